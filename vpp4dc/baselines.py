@@ -1,0 +1,216 @@
+"""Classical, learning-free densification baselines for sparse maps (depth, disparity, ...).
+
+* :func:`nearest_interpolation`: every pixel takes the value of the nearest valid pixel
+  (exact Euclidean distance; ties go to the valid pixel first in row-major order).
+* :func:`linear_interpolation`: piecewise-linear interpolation over the Delaunay triangulation
+  of the valid pixels; outside their convex hull, nearest interpolation.
+
+Both use OpenCV only (no SciPy). A sparse map is a float ``(H, W)`` array in which 0 and NaN
+mark empty pixels, unless an explicit ``valid`` mask says otherwise.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from .errors import InputError
+
+__all__ = ["nearest_interpolation", "linear_interpolation"]
+
+# Largest number of (triangle, pixel) candidate pairs tested at once by linear_interpolation.
+_CHUNK = 1 << 20
+
+
+def _sparse_and_valid(
+    sparse: Any, valid: Any, name: str = "sparse"
+) -> tuple[NDArray[np.float32], NDArray[np.bool_]]:
+    s = np.asarray(sparse)
+    if s.ndim == 3 and s.shape[2] == 1:
+        s = s[:, :, 0]
+    if s.ndim != 2:
+        raise InputError(f"{name}: expected a 2-D (H, W) map, got shape {np.shape(sparse)}")
+    if s.size == 0:
+        raise InputError(f"{name}: map is empty, shape {s.shape}")
+    if s.dtype == np.bool_ or s.dtype.kind not in "fiu":
+        raise InputError(f"{name}: dtype {s.dtype} is not numeric")
+    s = s.astype(np.float32, copy=False)
+    finite = np.isfinite(s)
+    if valid is None:
+        v = finite & (s != 0)
+    else:
+        v = np.asarray(valid)
+        if v.ndim == 3 and v.shape[2] == 1:
+            v = v[:, :, 0]
+        if v.dtype != np.bool_:
+            raise InputError(f"valid: expected a boolean mask, got dtype {v.dtype}")
+        if v.shape != s.shape:
+            raise InputError(
+                f"valid has shape {v.shape} but {name} has shape {s.shape}; they must match"
+            )
+        bad = int((v & ~finite).sum())
+        if bad:
+            raise InputError(f"valid: marks {bad} pixel(s) where {name} is NaN or inf")
+    if not v.any():
+        raise InputError(
+            f"{name}: no valid pixel to interpolate from (all {s.size} pixel(s) are 0, NaN, "
+            "inf or outside `valid`)"
+        )
+    return s, v
+
+
+def _nearest_index(valid: NDArray[np.bool_]) -> NDArray[np.int64]:
+    """For every pixel, the row-major rank (0-based) of its nearest valid pixel (exact L2).
+
+    ``cv2.distanceTransformWithLabels`` with one label per valid pixel gives an approximate
+    answer (its distance masks are not exactly Euclidean). It is then corrected by
+    propagation: each pixel adopts a neighbour's label if that label's pixel is strictly
+    closer in exact squared distance (ties: the smaller rank), until nothing changes.
+    """
+    h, w = valid.shape
+    src = np.where(valid, 0, 1).astype(np.uint8)
+    _, labels = cv2.distanceTransformWithLabels(
+        src, cv2.DIST_L2, cv2.DIST_MASK_5, labelType=cv2.DIST_LABEL_PIXEL
+    )
+    # DIST_LABEL_PIXEL numbers the zero pixels 1, 2, ... in row-major order.
+    ys, xs = np.nonzero(valid)
+    idx = labels.astype(np.int64) - 1
+    if len(ys) == 1 or h * w == 1:
+        return np.zeros((h, w), np.int64)
+    yy, xx = np.mgrid[0:h, 0:w]
+    best = (yy - ys[idx]) ** 2 + (xx - xs[idx]) ** 2
+    shifts = [(dy, dx) for dy in (-1, 0, 1) for dx in (-1, 0, 1) if dy or dx]
+    active = np.ones((h, w), bool)
+    while active.any():
+        padded = np.pad(idx, 1, mode="edge")
+        changed = np.zeros((h, w), bool)
+        ay, ax = np.nonzero(active)
+        cur = idx[ay, ax]
+        cur_d = best[ay, ax]
+        for dy, dx in shifts:
+            cand = padded[ay + 1 + dy, ax + 1 + dx]
+            d = (ay - ys[cand]) ** 2 + (ax - xs[cand]) ** 2
+            upd = (d < cur_d) | ((d == cur_d) & (cand < cur))
+            if upd.any():
+                cur = np.where(upd, cand, cur)
+                cur_d = np.where(upd, d, cur_d)
+        moved = cur != idx[ay, ax]
+        if not moved.any():
+            break
+        idx[ay, ax] = cur
+        best[ay, ax] = cur_d
+        changed[ay[moved], ax[moved]] = True
+        # Only pixels next to a change can improve in the next round.
+        active = cv2.dilate(changed.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
+    return idx
+
+
+def nearest_interpolation(
+    sparse: NDArray[np.floating], *, valid: NDArray[np.bool_] | None = None
+) -> NDArray[np.float32]:
+    """Fill every pixel with the value of the nearest valid pixel (Euclidean distance).
+
+    Deterministic: when several valid pixels are equally near, the one first in row-major
+    order wins. Valid pixels keep their own value exactly.
+
+    Args:
+        sparse: ``(H, W)`` map (float; any units). Empty pixels are 0 or NaN.
+        valid: optional boolean ``(H, W)`` mask of the pixels to interpolate from, replacing
+            the default ``finite and != 0`` (use it when 0 is a legitimate value). It must not
+            mark NaN/inf pixels.
+
+    Returns:
+        ``(H, W)`` float32 dense map, in the units of ``sparse``.
+
+    Raises:
+        InputError: bad shape or dtype, or no valid pixel at all.
+    """
+    s, v = _sparse_and_valid(sparse, valid)
+    values = s[v]  # row-major, matching the label ranks
+    return values[_nearest_index(v)].astype(np.float32, copy=False)
+
+
+def _delaunay_triangles(xs: NDArray[np.int64], ys: NDArray[np.int64], h: int, w: int):
+    """Delaunay triangles of integer points as ``(T, 3)`` arrays of x and y (int64)."""
+    subdiv = cv2.Subdiv2D((-1, -1, w + 2, h + 2))
+    subdiv.insert(np.stack([xs, ys], axis=1).astype(np.float32))
+    tri = subdiv.getTriangleList().reshape(-1, 3, 2)
+    # Drop the triangles that use Subdiv2D's virtual outer vertices.
+    inside = ((tri[..., 0] >= 0) & (tri[..., 0] <= w - 1) & (tri[..., 1] >= 0)
+              & (tri[..., 1] <= h - 1)).all(axis=1)
+    tri = np.rint(tri[inside]).astype(np.int64)
+    return tri[..., 0], tri[..., 1]
+
+
+def linear_interpolation(
+    sparse: NDArray[np.floating], *, valid: NDArray[np.bool_] | None = None
+) -> NDArray[np.float32]:
+    """Piecewise-linear interpolation over the Delaunay triangulation of the valid pixels.
+
+    Inside each triangle the value is the barycentric blend of its three corner values, so a
+    planar field is reproduced exactly (up to float rounding) inside the convex hull of the
+    valid pixels, and valid pixels keep their value. Pixels outside the hull (or every pixel
+    when the valid pixels are collinear) take the nearest valid value
+    (:func:`nearest_interpolation`).
+
+    Args:
+        sparse: ``(H, W)`` map (float; any units). Empty pixels are 0 or NaN.
+        valid: optional boolean ``(H, W)`` mask of the pixels to interpolate from (see
+            :func:`nearest_interpolation`).
+
+    Returns:
+        ``(H, W)`` float32 dense map, in the units of ``sparse``.
+
+    Raises:
+        InputError: bad shape or dtype, or no valid pixel at all.
+    """
+    s, v = _sparse_and_valid(sparse, valid)
+    h, w = s.shape
+    out = nearest_interpolation(s, valid=v).astype(np.float64)
+    if v.sum() < 3:
+        return out.astype(np.float32)
+    ys, xs = np.nonzero(v)
+    tx, ty = _delaunay_triangles(xs, ys, h, w)
+    if len(tx) == 0:
+        return out.astype(np.float32)
+    tz = s[ty, tx].astype(np.float64)
+    # Give every triangle a positive signed area (consistent orientation); drop degenerate ones.
+    area = (tx[:, 1] - tx[:, 0]) * (ty[:, 2] - ty[:, 0]) - (tx[:, 2] - tx[:, 0]) * (
+        ty[:, 1] - ty[:, 0]
+    )
+    flip = area < 0
+    for a in (tx, ty, tz):
+        a[flip, 1], a[flip, 2] = a[flip, 2].copy(), a[flip, 1].copy()
+    area = np.abs(area)
+    keep = area > 0
+    tx, ty, tz, area = tx[keep], ty[keep], tz[keep], area[keep]
+
+    x0, x1 = tx.min(axis=1), tx.max(axis=1)
+    y0, y1 = ty.min(axis=1), ty.max(axis=1)
+    bw = x1 - x0 + 1
+    sizes = bw * (y1 - y0 + 1)
+    start = 0
+    while start < len(sizes):
+        # A chunk of triangles whose bounding boxes hold at most _CHUNK pixels in total.
+        stop = start + 1 + int(np.searchsorted(np.cumsum(sizes[start + 1 :]), _CHUNK))
+        stop = min(stop, len(sizes))
+        sl = slice(start, stop)
+        t = np.repeat(np.arange(start, stop), sizes[sl])
+        offsets = np.cumsum(sizes[sl]) - sizes[sl]
+        k = np.arange(len(t)) - np.repeat(offsets, sizes[sl])
+        px = x0[t] + k % bw[t]
+        py = y0[t] + k // bw[t]
+        # Integer edge functions: exact inside/outside tests, >= 0 inside or on an edge.
+        w0 = (tx[t, 1] - px) * (ty[t, 2] - py) - (tx[t, 2] - px) * (ty[t, 1] - py)
+        w1 = (tx[t, 2] - px) * (ty[t, 0] - py) - (tx[t, 0] - px) * (ty[t, 2] - py)
+        w2 = area[t] - w0 - w1
+        ins = (w0 >= 0) & (w1 >= 0) & (w2 >= 0)
+        t, px, py, w0, w1, w2 = t[ins], px[ins], py[ins], w0[ins], w1[ins], w2[ins]
+        val = (w0 * tz[t, 0] + w1 * tz[t, 1] + w2 * tz[t, 2]) / area[t]
+        out[py, px] = val
+        start = stop
+    out[v] = s[v]  # exact hint values (the blend is exact there up to rounding)
+    return out.astype(np.float32)

@@ -1,0 +1,228 @@
+"""The ``vpp4dc`` command line: ``plugins``, ``complete``, ``demo`` (plugins may add more)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from . import __version__
+from .errors import InputError, MissingFileError, VPP4DCError
+
+
+def _json_options(text: str | None, what: str) -> dict[str, Any]:
+    if not text:
+        return {}
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise InputError(f"--{what}-options: not valid JSON ({exc.msg}): {text!r}") from None
+    if not isinstance(value, dict):
+        raise InputError(f"--{what}-options: expected a JSON object like '{{\"key\": 1}}', got {text!r}")
+    return value
+
+
+def read_intrinsics(spec: str) -> Any:
+    """Intrinsics from a file holding a 3×3 K (whitespace/comma separated) or from ``fx,fy,cx,cy``."""
+    from .camera import Intrinsics
+
+    path = Path(spec)
+    if path.exists():
+        try:
+            values = np.loadtxt(path, delimiter=None if "," not in path.read_text() else ",", dtype=np.float64)
+        except ValueError as exc:
+            raise InputError(f"--intrinsics {spec}: could not read a 3x3 matrix ({exc})") from None
+        return Intrinsics.from_matrix(np.asarray(values).reshape(3, 3) if np.size(values) == 9 else values)
+    parts = spec.split(",")
+    if len(parts) == 4:
+        try:
+            fx, fy, cx, cy = (float(p) for p in parts)
+        except ValueError:
+            raise InputError(f"--intrinsics: expected fx,fy,cx,cy numbers, got {spec!r}") from None
+        return Intrinsics(fx=fx, fy=fy, cx=cx, cy=cy)
+    raise MissingFileError(f"--intrinsics: {spec!r} is neither an existing file with a 3x3 K nor 'fx,fy,cx,cy'")
+
+
+def _build_pipeline(args: argparse.Namespace, intrinsics: Any, baseline: float) -> Any:
+    from .pipeline import Pipeline
+    from .plugins import create_matcher, create_pattern
+    from .projector import VirtualPatternProjector
+    from .rig import VirtualRig
+
+    matcher = create_matcher(args.matcher, **_json_options(args.matcher_options, "matcher"))
+    pattern = create_pattern(args.pattern, **_json_options(args.pattern_options, "pattern"))
+    rig = VirtualRig(intrinsics, baseline=baseline, direction=args.direction)
+    projector = VirtualPatternProjector(fill=args.fill, pad=not args.no_padding)
+    return Pipeline(rig=rig, matcher=matcher, pattern=pattern, projector=projector, seed=args.seed)
+
+
+def _add_pipeline_options(p: argparse.ArgumentParser, *, baseline_required: bool) -> None:
+    p.add_argument("--baseline", type=float, required=baseline_required, default=None,
+                   help="virtual baseline in metres (paper: KITTI 0.54, DDAD 0.30, NYU 0.15, VOID 0.10)")
+    p.add_argument("--direction", default="right", choices=["right", "left", "below", "above"],
+                   help="where the virtual target camera sits (default: right, as in the paper)")
+    p.add_argument("--matcher", default="sgm", help="registered matcher name (see `vpp4dc plugins`)")
+    p.add_argument("--matcher-options", default=None, help="JSON object of matcher options")
+    p.add_argument("--pattern", default="random", help="pattern name: random, rgb, adaptive, or a plugin's")
+    p.add_argument("--pattern-options", default=None, help='JSON object of pattern options, e.g. \'{"patch_size": 5}\'')
+    p.add_argument("--fill", type=float, default=0.0, help="grey level 0..255 where nothing is painted")
+    p.add_argument("--no-padding", action="store_true", help="do not extend the field of view on the left")
+    p.add_argument("--seed", type=int, default=0, help="seed of the random pattern")
+
+
+def cmd_plugins(args: argparse.Namespace) -> int:
+    from .plugins import report
+
+    print(json.dumps(report(), indent=2))
+    return 0
+
+
+def _output_paths(out: Path, stem: str) -> dict[str, Path]:
+    return {
+        "png": out / f"{stem}_depth.png",
+        "npy": out / f"{stem}_depth.npy",
+        "preview": out / f"{stem}_depth_color.png",
+    }
+
+
+def cmd_complete(args: argparse.Namespace) -> int:
+    from .camera import Extrinsics
+    from .geometry import filter_occluded_points, project_points
+    from .io import read_depth, read_image, write_depth, write_image
+    from .visualize import colorize_depth
+
+    image = read_image(args.image)
+    h, w = image.shape[:2]
+    if args.intrinsics:
+        intrinsics = read_intrinsics(args.intrinsics)
+    elif args.focal:
+        from .camera import Intrinsics
+
+        intrinsics = Intrinsics.from_focal(args.focal, w, h)
+    else:
+        raise InputError("give --intrinsics (3x3 K file or fx,fy,cx,cy) or --focal (px)")
+    if (args.sparse is None) == (args.points is None):
+        raise InputError("give exactly one of --sparse (a sparse depth map) or --points (3-D points)")
+    if args.sparse is not None:
+        sparse = read_depth(args.sparse, format=args.sparse_format)
+        inputs = [Path(args.image), Path(args.sparse)]
+    else:
+        path = Path(args.points)
+        pts = read_points(path)
+        extr = Extrinsics.from_matrix(np.loadtxt(args.extrinsics)) if args.extrinsics else None
+        sparse = project_points(pts, intrinsics, (h, w), extr)
+        inputs = [Path(args.image), path]
+    if args.filter_occluded:
+        sparse = filter_occluded_points(sparse)
+    out = Path(args.output)
+    stem = Path(args.image).stem
+    paths = _output_paths(out, stem)
+    resolved_inputs = {p.resolve() for p in inputs}
+    for p in paths.values():
+        if p.resolve() in resolved_inputs:
+            raise InputError(f"output {p} would overwrite an input file; choose another -o")
+        if p.exists() and not args.overwrite:
+            raise InputError(f"output {p} exists; pass --overwrite to replace it")
+    pipe = _build_pipeline(args, intrinsics, args.baseline)
+    result = pipe.complete(image, sparse)
+    depth = np.nan_to_num(result.depth, nan=0.0)
+    write_depth(paths["png"], np.minimum(depth, 255.0), format="kitti")
+    write_depth(paths["npy"], depth, format="npy")
+    write_image(paths["preview"], colorize_depth(depth))
+    summary = {
+        "outputs": {k: str(v) for k, v in paths.items()},
+        "hints": len(result.hints),
+        "valid_fraction": float(result.valid.mean()),
+        "timings_s": {k: round(v, 4) for k, v in result.timings.items()},
+    }
+    print(json.dumps(summary, indent=2))
+    return 0
+
+
+def read_points(path: Path) -> np.ndarray:
+    """``(N, >=3)`` points in metres from ``.npy`` or ``.npz`` (key ``data``, else the only array)."""
+    if not path.exists():
+        raise MissingFileError(f"--points: {path} does not exist")
+    try:
+        if path.suffix == ".npz":
+            with np.load(path, allow_pickle=False) as data:
+                key = "data" if "data" in data.files else (data.files[0] if len(data.files) == 1 else None)
+                if key is None:
+                    raise InputError(f"--points {path}: no 'data' array among {data.files}")
+                return np.asarray(data[key])
+        return np.asarray(np.load(path, allow_pickle=False))
+    except (OSError, ValueError) as exc:
+        raise InputError(f"--points {path}: could not read points ({exc})") from None
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    from .demo import run_demo
+
+    return run_demo(args)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="vpp4dc", description="Depth completion as virtual stereo (VPP4DC).")
+    parser.add_argument("--version", action="version", version=f"vpp4dc {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+
+    p = sub.add_parser("plugins", help="list installed plugins, matchers, patterns and broken plugins (JSON)")
+    p.set_defaults(func=cmd_plugins)
+
+    p = sub.add_parser("complete", help="complete one frame: RGB + sparse depth -> dense depth")
+    p.add_argument("--image", required=True, help="RGB image (PNG/JPG)")
+    p.add_argument("--sparse", help="sparse depth map (.png KITTI uint16/256, .npy, .npz, .pfm)")
+    p.add_argument("--sparse-format", default=None, choices=["kitti", "mm", "npy", "npz", "pfm"],
+                   help="format of --sparse (default: by extension; mm = uint16 millimetres)")
+    p.add_argument("--points", help="3-D points (.npy or .npz key 'data', N x >=3 metres) instead of --sparse")
+    p.add_argument("--extrinsics", help="4x4 camera-from-sensor matrix (text) for --points")
+    p.add_argument("--filter-occluded", action="store_true", help="drop LiDAR points seen through foreground (7x7, 1 m)")
+    p.add_argument("--focal", type=float, help="focal length in px (principal point at the centre)")
+    p.add_argument("--intrinsics", help="3x3 K file or fx,fy,cx,cy")
+    p.add_argument("-o", "--output", required=True, help="output folder")
+    p.add_argument("--overwrite", action="store_true", help="replace existing outputs (inputs are never replaced)")
+    _add_pipeline_options(p, baseline_required=True)
+    p.set_defaults(func=cmd_complete)
+
+    p = sub.add_parser("demo", help="run the pipeline on the embedded Motorcycle sample and compare with interpolation")
+    p.add_argument("--density", type=float, default=0.05, help="fraction of ground-truth pixels used as hints")
+    p.add_argument("--hints", type=int, default=None, help="number of hints (instead of --density)")
+    p.add_argument("--hint-seed", type=int, default=0, help="seed of the hint sampling")
+    p.add_argument("-o", "--output", default=None, help="folder for the depth maps and previews (optional)")
+    p.add_argument("--json", action="store_true", help="print the metrics as JSON")
+    _add_pipeline_options(p, baseline_required=False)
+    p.set_defaults(func=cmd_demo)
+
+    try:
+        from .plugins import get_plugin_manager
+
+        get_plugin_manager().hook.register_commands(subparsers=sub)
+    except VPP4DCError as exc:  # a broken plugin must not make the CLI unusable
+        print(f"vpp4dc: warning: plugin commands unavailable: {exc}", file=sys.stderr)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``vpp4dc`` command; returns the exit code."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 2
+    try:
+        return int(args.func(args) or 0)
+    except (VPP4DCError, FileNotFoundError) as exc:
+        print(f"vpp4dc {args.command}: error: {exc}", file=sys.stderr)
+        return 1
+    except (ValueError, TypeError) as exc:  # option errors raised by matchers and patterns
+        print(f"vpp4dc {args.command}: error: {exc}", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,25 @@
+"""The core's own registrations: the three patterns. Matchers come from plugin distributions."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from .hookspecs import Register, hookimpl
+from .pattern import AdaptivePattern, RandomPattern, RGBPattern
+
+
+def _adaptive(*, values_from: str = "random", **options: Any) -> AdaptivePattern:
+    """Adaptive patch (bilateral-style shape from the RGB image), random or RGB values."""
+    if values_from not in ("random", "rgb"):
+        raise ValueError(f"values_from: must be 'random' or 'rgb', got {values_from!r}")
+    own = ("colour", "uniform") if values_from == "random" else ("grey", "uniform")
+    inner_options = {k: options.pop(k) for k in own if k in options}
+    inner = RandomPattern(**inner_options) if values_from == "random" else RGBPattern(**inner_options)
+    return AdaptivePattern(values_from=inner, **options)
+
+
+@hookimpl
+def register_patterns(register: Register) -> None:
+    register("random", RandomPattern, description="random distinctive values from a seeded generator")
+    register("rgb", RGBPattern, description="the image's own colours at each hint")
+    register("adaptive", _adaptive, description="adaptive patch shaped by the image (paper: 5x5, sigma 1, t 0.001)")

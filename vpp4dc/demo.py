@@ -1,0 +1,93 @@
+"""``vpp4dc demo``: the whole pipeline on the embedded Motorcycle sample, next to interpolation."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .baselines import nearest_interpolation
+from .metrics import depth_metrics
+from .samples import motorcycle
+
+
+def _row(name: str, m_all: Any, m_holes: Any) -> str:
+    return (
+        f"{name:<28} {m_all.mae:8.4f} {m_all.rmse:8.4f} {m_holes.mae:8.4f} {m_holes.rmse:8.4f}"
+        f" {m_holes.rel * 100:7.2f}% {m_all.coverage * 100:6.1f}%"
+    )
+
+
+def run_demo(args: argparse.Namespace) -> int:
+    """Run the demo for parsed CLI ``args`` (see ``vpp4dc demo --help``); returns the exit code."""
+    from .cli import _build_pipeline
+
+    sample = motorcycle(density=args.density, count=args.hints, seed=args.hint_seed)
+    baseline = args.baseline if args.baseline is not None else sample.baseline
+    pipe = _build_pipeline(args, sample.intrinsics, baseline)
+    result = pipe.complete(sample.image, sample.sparse_depth)
+    nearest = nearest_interpolation(sample.sparse_depth)
+    holes = sample.sparse_depth == 0
+    rows = {
+        f"VPP + {args.matcher} ({args.pattern})": result.depth,
+        "nearest interpolation": nearest,
+    }
+    metrics = {
+        name: {"all": depth_metrics(pred, sample.gt_depth), "non_hint": depth_metrics(pred, sample.gt_depth, mask=holes)}
+        for name, pred in rows.items()
+    }
+    assert sample.sampling is not None
+    if args.json:
+        print(json.dumps({
+            "sample": sample.name,
+            "hints": {"method": sample.sampling.method, "count": sample.sampling.count,
+                      "density": sample.sampling.density, "seed": sample.sampling.seed},
+            "baseline_m": baseline,
+            "metrics": {k: {s: m.as_dict() for s, m in v.items()} for k, v in metrics.items()},
+            "timings_s": result.timings,
+        }, indent=2))
+    else:
+        print(f"sample: {sample.name} ({sample.image.shape[1]}x{sample.image.shape[0]}), ground-truth depth from "
+              "scikit-image's Middlebury 2014 disparity")
+        print(f"hints: {sample.sampling.count} sampled at random from the ground truth "
+              f"({sample.sampling.density * 100:.1f}% of GT pixels, seed {sample.sampling.seed}); "
+              f"virtual baseline {baseline:.3f} m, matcher {args.matcher}, pattern {args.pattern}")
+        print(f"{'method':<28} {'MAE all':>8} {'RMSE all':>8} {'MAE hole':>8} {'RMSE hol':>8} {'REL hol':>8} {'cover':>7}")
+        print(f"{'':<28} {'(m)':>8} {'(m)':>8} {'(m)':>8} {'(m)':>8}")
+        for name, m in metrics.items():
+            print(_row(name, m["all"], m["non_hint"]))
+        t = result.timings
+        print(f"time: project {t['project'] * 1e3:.1f} ms, match {t['match'] * 1e3:.1f} ms, "
+              f"total {t['total'] * 1e3:.1f} ms ('hole' = ground-truth pixels that are not hints)")
+    if args.output:
+        from .io import write_depth, write_image
+        from .visualize import colorize_depth, colorize_error, side_by_side
+
+        out = Path(args.output)
+        out.mkdir(parents=True, exist_ok=True)
+        depth = np.nan_to_num(result.depth, nan=0.0)
+        write_depth(out / "vpp_depth.png", depth, format="kitti")
+        write_depth(out / "nearest_depth.png", nearest, format="kitti")
+        vmin, vmax = float(sample.gt_depth[sample.gt_depth > 0].min()), float(sample.gt_depth.max())
+        panel = side_by_side(
+            [
+                sample.image,
+                colorize_depth(sample.gt_depth, vmin=vmin, vmax=vmax),
+                colorize_depth(depth, vmin=vmin, vmax=vmax),
+                colorize_depth(nearest, vmin=vmin, vmax=vmax),
+                colorize_error(depth, sample.gt_depth, max_error=0.5),
+            ],
+            labels=["RGB", "ground truth", f"VPP + {args.matcher}", "nearest", "VPP error (0-0.5 m)"],
+        )
+        write_image(out / "demo_panel.png", panel)
+        left = np.clip(result.pair.left, 0, 255).astype(np.uint8) if result.pair is not None else None
+        if left is not None:
+            right = np.clip(result.pair.right, 0, 255).astype(np.uint8)
+            if left.shape[2] == 1:
+                left, right = np.repeat(left, 3, 2), np.repeat(right, 3, 2)
+            write_image(out / "virtual_pair.png", side_by_side([left, right], labels=["virtual left", "virtual right"]))
+        print(f"wrote {out}/demo_panel.png, virtual_pair.png, vpp_depth.png, nearest_depth.png")
+    return 0

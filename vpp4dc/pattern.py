@@ -1,0 +1,263 @@
+"""Virtual patterns: what is painted around each hint, identically in both views.
+
+A :class:`Pattern` gives, for every hint and every pixel offset of its square patch (a
+*tap*, indexed ``(hint, k)`` with ``k`` the offset's position in the patch's raster order,
+see :func:`patch_offsets`), a weight and a value to paint. Where patches of different hints
+overlap in the reference view, the tap with the highest weight wins (ties: the nearer hint,
+then the later hint in raster order). For plain square patches the weight is the spatial
+term ``exp(-(dx² + dy²) / 2)`` so the closest hint centre wins; the adaptive pattern uses
+the paper's bilateral weight and leaves out taps whose weight is not above its threshold.
+
+Values are float32 in 0..255 with 1 (grey) or 3 (RGB) channels. Every random value comes
+from the ``numpy.random.Generator`` passed in, so a seed fixes the pattern.
+"""
+
+from __future__ import annotations
+
+from typing import Protocol, runtime_checkable
+
+import attrs
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from .errors import InputError
+from .hints import Hints
+
+PATCH_SIZES: tuple[int, ...] = (1, 3, 5, 7, 9)
+
+
+def _patch_size(instance: object, attribute: attrs.Attribute, value: int) -> None:
+    if value not in PATCH_SIZES:
+        raise InputError(f"patch_size: must be one of {PATCH_SIZES}, got {value!r}")
+
+
+@runtime_checkable
+class Pattern(Protocol):
+    """Something that paints hints (see the module documentation)."""
+
+    @property
+    def patch_size(self) -> int:
+        """Side of the square patch in pixels (odd)."""
+        ...
+
+    @property
+    def channels(self) -> int:
+        """1 (grey) or 3 (RGB): the channels of the virtual images."""
+        ...
+
+    @property
+    def needs_image(self) -> bool:
+        """True when the pattern reads the real image (RGB, adaptive)."""
+        ...
+
+    def weights(self, hints: Hints, image: NDArray[np.float32] | None) -> NDArray[np.float32]:
+        """``(patch_size², N)`` float32 weights in [0, 1] (offset-major); 0 = not painted.
+
+        Args:
+            hints: hints in the canonical orientation.
+            image: ``(H, W, 3)`` float32 0..255 real image in the same orientation, or None.
+        """
+        ...
+
+    def values(
+        self,
+        hints: Hints,
+        image: NDArray[np.float32] | None,
+        rng: np.random.Generator,
+        hint: NDArray[np.int64],
+        k: NDArray[np.int64],
+    ) -> NDArray[np.float32]:
+        """``(M, C)`` float32 values 0..255 of the taps ``(hint[i], k[i])``.
+
+        Random patterns draw the values of *every* tap from ``rng`` before selecting, so a
+        tap's value does not depend on which other taps were asked for.
+        """
+        ...
+
+
+def patch_offsets(patch_size: int) -> tuple[NDArray[np.int32], NDArray[np.int32]]:
+    """``(dy, dx)``, each ``(patch_size²,)`` int32, of a square patch in raster order."""
+    r = patch_size // 2
+    dy, dx = np.mgrid[-r : r + 1, -r : r + 1]
+    return dy.reshape(-1).astype(np.int32), dx.reshape(-1).astype(np.int32)
+
+
+def spatial_weights(patch_size: int, sigma: float = 1.0) -> NDArray[np.float32]:
+    """``(patch_size²,)`` float32 ``exp(-(dx² + dy²) / (2 sigma²))`` in raster order."""
+    dy, dx = patch_offsets(patch_size)
+    r2 = dy.astype(np.float64) ** 2 + dx.astype(np.float64) ** 2
+    return np.exp(-r2 / (2.0 * sigma**2)).astype(np.float32)
+
+
+def luminance(image: NDArray[np.float32]) -> NDArray[np.float32]:
+    """``(H, W)`` grey 0..255 from ``(H, W, 3)`` RGB (ITU-R BT.601 weights, as OpenCV)."""
+    if image.shape[2] == 1:
+        return image[:, :, 0]
+    rgb = np.ascontiguousarray(image, dtype=np.float32)
+    return cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
+
+
+def _need_image(image: NDArray[np.float32] | None, who: str) -> NDArray[np.float32]:
+    if image is None:
+        raise InputError(f"the {who} pattern needs the RGB image, but no image was given")
+    return image
+
+
+@attrs.frozen
+class RandomPattern:
+    """Random distinctive values from a seeded generator (the paper's default pattern).
+
+    Attributes:
+        patch_size: patch side in pixels (1, 3, 5, 7, 9).
+        colour: 3-channel values if True, grey if False.
+        uniform: one value per patch (True) or an independent value per pixel (False).
+    """
+
+    patch_size: int = attrs.field(default=5, validator=_patch_size)
+    colour: bool = True
+    uniform: bool = False
+
+    @property
+    def channels(self) -> int:
+        return 3 if self.colour else 1
+
+    @property
+    def needs_image(self) -> bool:
+        return False
+
+    def weights(self, hints: Hints, image: NDArray[np.float32] | None) -> NDArray[np.float32]:
+        return np.broadcast_to(spatial_weights(self.patch_size)[:, None], (self.patch_size**2, len(hints)))
+
+    def values(
+        self,
+        hints: Hints,
+        image: NDArray[np.float32] | None,
+        rng: np.random.Generator,
+        hint: NDArray[np.int64],
+        k: NDArray[np.int64],
+    ) -> NDArray[np.float32]:
+        n = len(hints)
+        per = 1 if self.uniform else self.patch_size**2
+        draws = rng.integers(0, 256, size=(per * n, self.channels), dtype=np.uint8)
+        flat = hint if self.uniform else k * n + hint
+        return draws[flat].astype(np.float32)
+
+
+@attrs.frozen
+class RGBPattern:
+    """The image's own colours: each patch pixel shows the RGB image at that pixel.
+
+    Attributes:
+        patch_size: patch side in pixels (1, 3, 5, 7, 9).
+        uniform: paint the whole patch with the colour at the hint itself.
+        grey: paint luminance (1 channel) instead of RGB.
+    """
+
+    patch_size: int = attrs.field(default=5, validator=_patch_size)
+    uniform: bool = False
+    grey: bool = False
+
+    @property
+    def channels(self) -> int:
+        return 1 if self.grey else 3
+
+    @property
+    def needs_image(self) -> bool:
+        return True
+
+    def weights(self, hints: Hints, image: NDArray[np.float32] | None) -> NDArray[np.float32]:
+        _need_image(image, "rgb")
+        return np.broadcast_to(spatial_weights(self.patch_size)[:, None], (self.patch_size**2, len(hints)))
+
+    def values(
+        self,
+        hints: Hints,
+        image: NDArray[np.float32] | None,
+        rng: np.random.Generator,
+        hint: NDArray[np.int64],
+        k: NDArray[np.int64],
+    ) -> NDArray[np.float32]:
+        img = _need_image(image, "rgb")
+        if self.grey:
+            img = luminance(img)[:, :, None]
+        ys, xs = hints.y[hint].astype(np.int64), hints.x[hint].astype(np.int64)
+        if not self.uniform:
+            dy, dx = patch_offsets(self.patch_size)
+            ys, xs = ys + dy[k], xs + dx[k]
+        h, w = img.shape[:2]
+        return np.ascontiguousarray(img[np.clip(ys, 0, h - 1), np.clip(xs, 0, w - 1)], dtype=np.float32)
+
+
+@attrs.frozen
+class AdaptivePattern:
+    """Patch shape adapted to the image (the paper's adaptive patch).
+
+    A tap at offset ``(dx, dy)`` from hint ``c`` has weight
+    ``W = exp(-(dx² + dy²) / (2 σxy²) - (I(p) - I(c))² / (2 σi²))`` on the 0..255 grey image
+    ``I`` (rounded to integers); it is painted when ``W > threshold`` (the hint itself always
+    is). Values come from ``values_from`` (random by default). The weight is a product of a
+    spatial table and a 256-entry intensity lookup, so no ``exp`` is evaluated per tap.
+
+    Attributes:
+        patch_size: patch side in pixels (1, 3, 5, 7, 9; paper: 5).
+        sigma_xy: spatial sigma, pixels (paper: 1).
+        sigma_i: intensity sigma, grey levels 0..255 (paper: 1).
+        threshold: paint taps with ``W > threshold`` (paper: 0.001).
+        values_from: the pattern giving the values (its own patch size is ignored).
+    """
+
+    patch_size: int = attrs.field(default=5, validator=_patch_size)
+    sigma_xy: float = attrs.field(default=1.0, converter=float)
+    sigma_i: float = attrs.field(default=1.0, converter=float)
+    threshold: float = attrs.field(default=0.001, converter=float)
+    values_from: RandomPattern | RGBPattern = attrs.field(factory=RandomPattern)
+
+    def __attrs_post_init__(self) -> None:
+        for name in ("sigma_xy", "sigma_i"):
+            v = getattr(self, name)
+            if not np.isfinite(v) or v <= 0:
+                raise InputError(f"{name}: must be a finite number > 0, got {v!r}")
+        if not (0 <= self.threshold < 1):
+            raise InputError(f"threshold: must lie in [0, 1), got {self.threshold!r}")
+
+    @property
+    def channels(self) -> int:
+        return self.values_from.channels
+
+    @property
+    def needs_image(self) -> bool:
+        return True
+
+    def weights(self, hints: Hints, image: NDArray[np.float32] | None) -> NDArray[np.float32]:
+        img = _need_image(image, "adaptive")
+        r = self.patch_size // 2
+        # Rounded 0..255 grey; a border of 'far' values makes taps outside the image weigh 0.
+        grey = np.clip(np.rint(luminance(img)), 0, 255).astype(np.int16)
+        h, w = grey.shape
+        gpad = np.pad(grey, r, mode="constant", constant_values=-1024).ravel()
+        dy, dx = patch_offsets(self.patch_size)
+        wr = w + 2 * r
+        base = (hints.y.astype(np.int64) + r) * wr + (hints.x.astype(np.int64) + r)
+        flat = (dy.astype(np.int64) * wr + dx)[:, None] + base[None, :]
+        diff = np.abs(gpad[flat] - gpad[base][None, :])
+        np.minimum(diff, 256, out=diff)
+        # table[k, diff] = spatial(k) * intensity(diff), with taps not above the threshold at 0
+        lut = np.exp(-(np.arange(257, dtype=np.float64) ** 2) / (2.0 * self.sigma_i**2))
+        lut[256] = 0.0
+        table = spatial_weights(self.patch_size, self.sigma_xy).astype(np.float64)[:, None] * lut[None, :]
+        table[table <= self.threshold] = 0.0
+        table[(dy == 0) & (dx == 0), :] = 1.0  # the hint itself is always painted
+        table = table.astype(np.float32)
+        return table[np.arange(self.patch_size**2)[:, None], diff]
+
+    def values(
+        self,
+        hints: Hints,
+        image: NDArray[np.float32] | None,
+        rng: np.random.Generator,
+        hint: NDArray[np.int64],
+        k: NDArray[np.int64],
+    ) -> NDArray[np.float32]:
+        inner = attrs.evolve(self.values_from, patch_size=self.patch_size)
+        return inner.values(hints, image, rng, hint, k)

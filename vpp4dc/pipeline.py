@@ -1,0 +1,171 @@
+"""The completion pipeline: rig + pattern + projector + matcher, each part swappable.
+
+>>> pipe = Pipeline(rig=VirtualRig(Intrinsics.from_matrix(K), baseline=0.54),
+...                 matcher=create_matcher("sgm"))
+>>> out = pipe.complete(rgb, sparse_depth)          # out.depth: (H, W) metres
+>>> variant = attrs.evolve(pipe, pattern=AdaptivePattern())
+"""
+
+from __future__ import annotations
+
+import time
+import warnings
+from typing import Any
+
+import attrs
+import numpy as np
+from numpy.typing import NDArray
+
+from .baselines import nearest_interpolation
+from .errors import InputError
+from .hints import Hints
+from .matcher import StereoMatcher, check_disparity_output
+from .pattern import Pattern, RandomPattern
+from .projector import Projector, VirtualPair, VirtualPatternProjector
+from .rig import VirtualRig
+from .validation import as_depth_map, as_image, same_shape
+
+
+@attrs.frozen(eq=False)
+class Completion:
+    """The result of :meth:`Pipeline.complete` (arrays in the image's own orientation).
+
+    Attributes:
+        depth: ``(H, W)`` float32 dense depth in metres (NaN only where nothing could be
+            estimated at all, e.g. no hints).
+        disparity: ``(H, W)`` float32 disparity of the virtual rig in pixels, NaN where the
+            matcher gave no estimate.
+        valid: ``(H, W)`` bool, pixels where the matcher itself gave an estimate (the rest of
+            ``depth`` was filled from the nearest estimate when ``fill_holes`` is on).
+        pair: the virtual pair the matcher saw (canonical orientation, padded).
+        hints: the hints (canonical orientation).
+        timings: seconds per stage: ``hints``, ``project``, ``match``, ``total``.
+    """
+
+    depth: NDArray[np.float32]
+    disparity: NDArray[np.float32]
+    valid: NDArray[np.bool_]
+    pair: VirtualPair | None
+    hints: Hints
+    timings: dict[str, float]
+
+
+def _seed(instance: object, attribute: attrs.Attribute, value: int) -> None:
+    if not isinstance(value, (int, np.integer)) or value < 0:
+        raise InputError(f"seed: must be an integer >= 0, got {value!r}")
+
+
+@attrs.frozen
+class Pipeline:
+    """Depth completion as virtual stereo.
+
+    Attributes:
+        rig: the virtual rig (intrinsics, baseline, direction).
+        matcher: any :class:`~vpp4dc.matcher.StereoMatcher`.
+        pattern: what to paint (default: random 5×5).
+        projector: how to paint it (default: :class:`VirtualPatternProjector`).
+        seed: seed of the ``numpy.random.Generator`` made for every call, so the same inputs
+            give the same output.
+        fill_holes: fill pixels the matcher leaves without estimate from the nearest estimate.
+    """
+
+    rig: VirtualRig
+    matcher: StereoMatcher
+    pattern: Pattern = attrs.field(factory=RandomPattern)
+    projector: Projector = attrs.field(factory=VirtualPatternProjector)
+    seed: int = attrs.field(default=0, validator=_seed)
+    fill_holes: bool = True
+
+    def _inputs(
+        self, image: Any, sparse_depth: Any
+    ) -> tuple[NDArray[np.float32] | None, NDArray[np.float32]]:
+        depth = as_depth_map(sparse_depth, "sparse_depth")
+        img = None
+        if image is not None:
+            img = as_image(image, "image")
+            same_shape(img.shape, depth.shape, "image", "sparse_depth")
+            if img.shape[2] == 1:
+                img = np.repeat(img, 3, axis=2)
+        elif self.pattern.needs_image:
+            raise InputError(f"pattern {type(self.pattern).__name__} needs the RGB image, but image=None")
+        return img, depth
+
+    def hints_from_depth(self, sparse_depth: Any) -> Hints:
+        """Canonical-orientation hints from an ``(H, W)`` sparse depth map in metres (0 = none)."""
+        depth = as_depth_map(sparse_depth, "sparse_depth")
+        disparity = np.zeros(depth.shape, dtype=np.float64)
+        valid = depth > 0
+        disparity[valid] = self.rig.bf / depth[valid].astype(np.float64)
+        return Hints.from_disparity_map(np.ascontiguousarray(self.rig.to_canonical(disparity)))
+
+    def project(self, image: Any, sparse_depth: Any) -> VirtualPair:
+        """The virtual pair for ``image`` ``(H, W, 3)`` (or None) and ``sparse_depth`` ``(H, W)`` m."""
+        img, depth = self._inputs(image, sparse_depth)
+        hints = self.hints_from_depth(depth)
+        return self._project(img, hints)
+
+    def _project(self, img: NDArray[np.float32] | None, hints: Hints) -> VirtualPair:
+        canon = None if img is None else np.ascontiguousarray(self.rig.to_canonical(img))
+        rng = np.random.default_rng(self.seed)
+        return self.projector.project(hints, self.pattern, canon, rng, divisor=self.matcher.info.divisor)
+
+    def complete(self, image: Any, sparse_depth: Any) -> Completion:
+        """Dense depth from ``image`` and ``sparse_depth``.
+
+        Args:
+            image: ``(H, W, 3)`` RGB (uint8, uint16 or float 0..255), ``(H, W)`` grey, or None
+                (only with patterns that do not read the image).
+            sparse_depth: ``(H, W)`` float depth in metres, 0 = no hint. NaN, inf and
+                negative values are errors.
+
+        Returns:
+            A :class:`Completion`. With no hints at all, every pixel is invalid (NaN depth,
+            ``valid`` all False) and a warning says so; the matcher is not run.
+        """
+        t_start = time.perf_counter()
+        img, depth = self._inputs(image, sparse_depth)
+        hints = self.hints_from_depth(depth)
+        t_hints = time.perf_counter()
+        h, w = depth.shape
+        info = self.matcher.info
+        if len(hints) == 0:
+            warnings.warn("sparse_depth has no valid hint (all zero): the completion is all invalid", RuntimeWarning, stacklevel=2)
+            nan = np.full((h, w), np.nan, dtype=np.float32)
+            timings = {"hints": t_hints - t_start, "project": 0.0, "match": 0.0, "total": time.perf_counter() - t_start}
+            return Completion(nan, nan.copy(), np.zeros((h, w), bool), None, hints, timings)
+        if info.max_disparity is not None:
+            beyond = int((hints.disparity > info.max_disparity).sum())
+            if beyond:
+                warnings.warn(
+                    f"{beyond} of {len(hints)} hints have a disparity above matcher {info.name!r}'s "
+                    f"max_disparity {info.max_disparity:g} px (nearer than "
+                    f"{self.rig.bf / info.max_disparity:.3g} m): lower the baseline or raise the matcher's range",
+                    RuntimeWarning,
+                    stacklevel=2,
+                )
+        pair = self._project(img, hints)
+        t_project = time.perf_counter()
+        context = None
+        if info.uses_context:
+            if img is None:
+                raise InputError(f"matcher {info.name!r} uses the RGB context, but image=None")
+            context = pair.pad(np.ascontiguousarray(self.rig.to_canonical(img)), mode="edge").astype(np.float32)
+        raw = self.matcher.compute(pair.left, pair.right, context=context)
+        from .plugins import matcher_origin
+
+        disp_canon = check_disparity_output(raw, pair.padded_shape, info.name, matcher_origin(info.name))
+        t_match = time.perf_counter()
+        disparity = np.ascontiguousarray(self.rig.from_canonical(pair.crop(disp_canon)), dtype=np.float32)
+        valid = np.isfinite(disparity) & (disparity > 0)
+        depth_out = np.full((h, w), np.nan, dtype=np.float32)
+        depth_out[valid] = (self.rig.bf / disparity[valid].astype(np.float64)).astype(np.float32)
+        if self.fill_holes and valid.any() and not valid.all():
+            depth_out = nearest_interpolation(np.where(valid, depth_out, 0).astype(np.float32))
+        t_end = time.perf_counter()
+        timings = {
+            "hints": t_hints - t_start,
+            "project": t_project - t_hints,
+            "match": t_match - t_project,
+            "total": t_end - t_start,
+        }
+        return Completion(depth_out, disparity, valid, pair, hints, timings)

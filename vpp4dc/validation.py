@@ -1,0 +1,96 @@
+"""Small checks shared by the public functions: each raises :class:`InputError` naming the argument."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .errors import InputError
+
+
+def as_image(image: Any, name: str = "image") -> NDArray[np.float32]:
+    """Validate an image and return it as a float32 ``(H, W, C)`` array with values in 0..255.
+
+    Accepts ``(H, W)`` grey, ``(H, W, 1)``, ``(H, W, 3)`` RGB or ``(H, W, 4)`` RGBA (alpha is
+    dropped); dtypes uint8 (0..255), uint16 (0..65535, rescaled to 0..255) or float
+    (values must lie in 0..255). NaN/inf are rejected.
+    The input array is never modified.
+    """
+    arr = np.asarray(image)
+    if arr.ndim == 2:
+        arr = arr[:, :, None]
+    if arr.ndim != 3 or arr.shape[2] not in (1, 3, 4):
+        raise InputError(
+            f"{name}: expected shape (H, W), (H, W, 1), (H, W, 3) or (H, W, 4), got {np.shape(image)}"
+        )
+    if arr.shape[0] < 1 or arr.shape[1] < 1:
+        raise InputError(f"{name}: image is empty, shape {arr.shape}")
+    if arr.shape[2] == 4:
+        arr = arr[:, :, :3]
+    if arr.dtype == np.uint8:
+        out = arr.astype(np.float32)
+    elif arr.dtype == np.uint16:
+        out = arr.astype(np.float32) * np.float32(255.0 / 65535.0)
+    elif arr.dtype.kind == "f":
+        out = arr.astype(np.float32)
+        if not np.isfinite(out).all():
+            raise InputError(f"{name}: contains NaN or inf values")
+        if out.min() < 0 or out.max() > 255:
+            raise InputError(
+                f"{name}: float images must hold values in 0..255, got {out.min():g}..{out.max():g}"
+            )
+    elif arr.dtype == np.bool_ or arr.dtype.kind in "iu":
+        raise InputError(f"{name}: dtype {arr.dtype} is not supported; use uint8, uint16 or float32 0..255")
+    else:
+        raise InputError(f"{name}: dtype {arr.dtype} is not an image dtype")
+    return out
+
+
+def as_depth_map(depth: Any, name: str = "sparse_depth") -> NDArray[np.float32]:
+    """Validate a sparse depth map in metres and return it as float32 ``(H, W)``; 0 means no hint.
+
+    NaN, inf and negative values are rejected with an error that counts them: a depth map
+    that holds them was almost always decoded wrongly, so vpp4dc does not guess.
+    """
+    arr = np.asarray(depth)
+    if arr.ndim == 3 and arr.shape[2] == 1:
+        arr = arr[:, :, 0]
+    if arr.ndim != 2:
+        raise InputError(f"{name}: expected a 2-D (H, W) depth map in metres, got shape {np.shape(depth)}")
+    if arr.dtype.kind not in "fiu" or arr.dtype == np.bool_:
+        raise InputError(f"{name}: dtype {arr.dtype} is not numeric")
+    if arr.dtype.kind in "iu":
+        raise InputError(
+            f"{name}: integer dtype {arr.dtype}; depth must be float metres "
+            "(read KITTI PNGs with vpp4dc.io.read_depth, which divides by 256)"
+        )
+    out = arr.astype(np.float32)
+    n_nan = int(np.isnan(out).sum())
+    if n_nan:
+        raise InputError(f"{name}: {n_nan} NaN value(s); use 0 for 'no measurement'")
+    n_inf = int(np.isinf(out).sum())
+    if n_inf:
+        raise InputError(f"{name}: {n_inf} infinite value(s); use 0 for 'no measurement'")
+    n_neg = int((out < 0).sum())
+    if n_neg:
+        raise InputError(f"{name}: {n_neg} negative depth value(s) (min {out.min():g} m)")
+    return out
+
+
+def positive_finite(value: Any, name: str) -> float:
+    """Return ``value`` as a float, raising :class:`InputError` unless it is finite and > 0."""
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise InputError(f"{name}: expected a number, got {value!r}") from None
+    if not np.isfinite(v) or v <= 0:
+        raise InputError(f"{name}: must be a finite number > 0, got {value!r}")
+    return v
+
+
+def same_shape(a_shape: tuple[int, ...], b_shape: tuple[int, ...], a: str, b: str) -> None:
+    """Raise :class:`InputError` unless the first two dimensions agree."""
+    if tuple(a_shape[:2]) != tuple(b_shape[:2]):
+        raise InputError(f"{a} has shape {tuple(a_shape[:2])} but {b} has shape {tuple(b_shape[:2])}; they must match")
