@@ -23,6 +23,7 @@ __all__ = ["nearest_interpolation", "linear_interpolation"]
 
 # Largest number of (triangle, pixel) candidate pairs tested at once by linear_interpolation.
 _CHUNK = 1 << 20
+_SUPER_MARGIN = 100
 
 
 def _sparse_and_valid(
@@ -76,36 +77,43 @@ def _nearest_index(valid: NDArray[np.bool_]) -> NDArray[np.int64]:
         src, cv2.DIST_L2, cv2.DIST_MASK_5, labelType=cv2.DIST_LABEL_PIXEL
     )
     # DIST_LABEL_PIXEL numbers the zero pixels 1, 2, ... in row-major order.
-    ys, xs = np.nonzero(valid)
-    idx = labels.astype(np.int64) - 1
-    if len(ys) == 1 or h * w == 1:
+    if int(valid.sum()) == 1:
         return np.zeros((h, w), np.int64)
-    yy, xx = np.mgrid[0:h, 0:w]
+    it = np.int32 if max(h, w) < 30000 else np.int64  # squared distances must not overflow
+    ys, xs = (a.astype(it) for a in np.nonzero(valid))
+    idx = labels.astype(it) - 1
+    yy, xx = (a.astype(it) for a in np.mgrid[0:h, 0:w])
     best = (yy - ys[idx]) ** 2 + (xx - xs[idx]) ** 2
-    shifts = [(dy, dx) for dy in (-1, 0, 1) for dx in (-1, 0, 1) if dy or dx]
-    active = np.ones((h, w), bool)
+    pw = w + 2  # row stride of the padded label image
+    offsets = [dy * pw + dx for dy in (-1, 0, 1) for dx in (-1, 0, 1) if dy or dx]
+    # A pixel whose 3x3 neighbourhood holds a single label cannot change in the first round.
+    kernel = np.ones((3, 3), np.uint8)
+    lab = idx.astype(np.float64)
+    active = cv2.dilate(lab, kernel) != cv2.erode(lab, kernel)
+    idx_flat, best_flat = idx.ravel(), best.ravel()
     while active.any():
-        padded = np.pad(idx, 1, mode="edge")
-        changed = np.zeros((h, w), bool)
-        ay, ax = np.nonzero(active)
-        cur = idx[ay, ax]
-        cur_d = best[ay, ax]
-        for dy, dx in shifts:
-            cand = padded[ay + 1 + dy, ax + 1 + dx]
+        padded = np.pad(idx, 1, mode="edge").ravel()
+        flat = np.flatnonzero(active)
+        ay, ax = (a.astype(it) for a in np.divmod(flat, w))
+        centre = (ay + 1) * pw + (ax + 1)
+        cur = idx_flat[flat]
+        cur_d = best_flat[flat]
+        for off in offsets:
+            cand = padded[centre + off]
             d = (ay - ys[cand]) ** 2 + (ax - xs[cand]) ** 2
             upd = (d < cur_d) | ((d == cur_d) & (cand < cur))
-            if upd.any():
-                cur = np.where(upd, cand, cur)
-                cur_d = np.where(upd, d, cur_d)
-        moved = cur != idx[ay, ax]
+            cur = np.where(upd, cand, cur)
+            cur_d = np.where(upd, d, cur_d)
+        moved = cur != idx_flat[flat]
         if not moved.any():
             break
-        idx[ay, ax] = cur
-        best[ay, ax] = cur_d
-        changed[ay[moved], ax[moved]] = True
+        idx_flat[flat] = cur
+        best_flat[flat] = cur_d
+        changed = np.zeros(h * w, np.uint8)
+        changed[flat[moved]] = 1
         # Only pixels next to a change can improve in the next round.
-        active = cv2.dilate(changed.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
-    return idx
+        active = cv2.dilate(changed.reshape(h, w), kernel).astype(bool)
+    return idx.astype(np.int64, copy=False)
 
 
 def nearest_interpolation(
@@ -135,7 +143,11 @@ def nearest_interpolation(
 
 def _delaunay_triangles(xs: NDArray[np.int64], ys: NDArray[np.int64], h: int, w: int):
     """Delaunay triangles of integer points as ``(T, 3)`` arrays of x and y (int64)."""
-    subdiv = cv2.Subdiv2D((-1, -1, w + 2, h + 2))
+    # Subdiv2D starts from a triangle of virtual vertices around ``rect``; the further away they
+    # are, the closer the result is to the true Delaunay triangulation near the convex hull
+    # (close virtual vertices would steal some hull edges and leave holes inside the hull).
+    margin = _SUPER_MARGIN * max(h, w)
+    subdiv = cv2.Subdiv2D((-margin, -margin, w + 2 * margin, h + 2 * margin))
     subdiv.insert(np.stack([xs, ys], axis=1).astype(np.float32))
     tri = subdiv.getTriangleList().reshape(-1, 3, 2)
     # Drop the triangles that use Subdiv2D's virtual outer vertices.

@@ -115,7 +115,9 @@ def _check_inputs(
         if m.dtype != np.bool_:
             raise InputError(f"mask: expected a boolean array, got dtype {m.dtype}")
         if m.shape != g.shape:
-            raise InputError(f"mask has shape {m.shape} but gt has shape {g.shape}; they must match")
+            raise InputError(
+                f"mask has shape {m.shape} but gt has shape {g.shape}; they must match"
+            )
     return p, g, m
 
 
@@ -187,8 +189,9 @@ def depth_metrics(
         raise InputError(f"max_depth ({hi:g} m) must be greater than min_depth ({lo:g} m)")
     sel = _evaluated(g, m, "depth")
     if lo is not None or hi is not None:
-        in_caps = (g >= (lo if lo is not None else -np.inf)) & (g <= (hi if hi is not None else np.inf))
-        capped = sel & in_caps
+        lo_g = lo if lo is not None else -np.inf
+        hi_g = hi if hi is not None else np.inf
+        capped = sel & (g >= lo_g) & (g <= hi_g)
         if not capped.any():
             raise InputError(
                 f"gt: none of the {int(sel.sum())} valid gt pixel(s) lies within "

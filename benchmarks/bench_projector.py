@@ -1,0 +1,153 @@
+"""Steady-state cost of ``VirtualPatternProjector.project`` (see benchmarks/README.md).
+
+Run from the repository root::
+
+    python benchmarks/bench_projector.py            # the installed/checked-out vpp4dc
+    python benchmarks/bench_projector.py --runs 50  # more runs per case
+
+Cases (each for ``AdaptivePattern()`` 5x5 and ``RandomPattern()`` 5x5, padding on):
+
+a. a KITTI-DC frame 1216x352 with 18 000 hints (the real frame from
+   ``../shared/data/kitti_dc/metric3d_kitti_demo_0000000005/`` when present, else a
+   synthetic KITTI-like frame);
+b. the same 18 000 hints in a frame of 4x the area (2432x704): the cost should follow the
+   hints, not the area;
+c. a Middlebury-size frame 741x500 with 500 hints.
+
+Times are medians of ``--runs`` runs after warm-up, in ms per frame. Ratios are against
+baselines measured in the same process (``np.copy`` of the float32 RGB frame of case a),
+so numbers from different machines can be compared. Nothing here asserts on time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import statistics
+import sys
+import time
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from vpp4dc.hints import Hints  # noqa: E402
+
+KITTI_DIR = ROOT / ".." / "shared" / "data" / "kitti_dc" / "metric3d_kitti_demo_0000000005"
+BASELINE_M = 0.54
+FOCAL_PX = 707.0493
+N_HINTS = 18_000
+SEED = 0
+
+
+def _median_ms(fn: Callable[[], object], runs: int, warmup: int = 3) -> float:
+    for _ in range(warmup):
+        fn()
+    times = []
+    for _ in range(runs):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return 1e3 * statistics.median(times)
+
+
+def _kitti_frame() -> tuple[np.ndarray, np.ndarray, str]:
+    """``(image (352, 1216, 3) float32 RGB, depth (352, 1216) metres, 0 = none, source)``."""
+    gt_path, rgb_path = KITTI_DIR / "groundtruth_depth.png", KITTI_DIR / "image.png"
+    if gt_path.is_file() and rgb_path.is_file():
+        import cv2
+
+        gt = cv2.imread(str(gt_path), cv2.IMREAD_UNCHANGED)
+        bgr = cv2.imread(str(rgb_path), cv2.IMREAD_COLOR)
+        if gt is not None and bgr is not None:
+            rows, cols = slice(-352, None), slice(13, 1229)
+            depth = gt[rows, cols].astype(np.float64) / 256.0
+            rgb = bgr[rows, cols, ::-1].astype(np.float32)
+            return np.ascontiguousarray(rgb), depth, f"real KITTI-DC frame ({KITTI_DIR.name})"
+    return (*_synthetic_kitti(), "synthetic KITTI-like frame (real frame not found)")
+
+
+def _synthetic_kitti(h: int = 352, w: int = 1216) -> tuple[np.ndarray, np.ndarray]:
+    """A road scene: ground plane, a few boxes, textured image; LiDAR-like valid depth."""
+    rng = np.random.default_rng(SEED)
+    yy, xx = np.mgrid[0:h, 0:w].astype(np.float64)
+    horizon = 0.25 * h
+    depth = np.where(yy > horizon + 1, 1.65 * FOCAL_PX / np.maximum(yy - horizon, 1.0), 80.0)
+    depth = np.minimum(depth, 80.0)
+    for _ in range(8):  # boxes (cars, poles) in front of the ground
+        x0, y0 = rng.integers(0, w - 100), rng.integers(int(horizon), h - 60)
+        bw, bh, z = rng.integers(20, 200), rng.integers(30, 120), rng.uniform(4.0, 30.0)
+        box = depth[y0 : y0 + bh, x0 : x0 + bw]
+        box[...] = np.minimum(box, z)
+    img = 128 + 60 * np.sin(xx / 7.0) * np.cos(yy / 11.0) + rng.normal(0, 20, (h, w))
+    img = np.clip(img, 0, 255)
+    rgb = np.stack([img, np.roll(img, 3, 1), np.roll(img, 5, 0)], axis=-1).astype(np.float32)
+    lidar = rng.random((h, w)) < 0.25  # GT-like density, top rows mostly empty
+    lidar &= yy > 0.2 * h
+    return rgb, np.where(lidar, depth, 0.0)
+
+
+def _sample_hints(depth: np.ndarray, n: int, shape: tuple[int, int] | None = None) -> Hints:
+    ys, xs = np.nonzero(depth > 0)
+    pick = np.sort(np.random.default_rng(SEED).choice(ys.size, size=min(n, ys.size), replace=False))
+    ys, xs = ys[pick], xs[pick]
+    disparity = BASELINE_M * FOCAL_PX / depth[ys, xs]
+    return Hints(y=ys, x=xs, disparity=disparity, shape=shape or depth.shape)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--runs", type=int, default=25, help="timed runs per case (>= 20 recommended)")
+    parser.add_argument(
+        "--package", default="vpp4dc", help="package providing .projector and .pattern (e.g. an old copy)"
+    )
+    args = parser.parse_args(argv)
+    projector_mod = importlib.import_module(f"{args.package}.projector")
+    pattern_mod = importlib.import_module(f"{args.package}.pattern")
+    projector = projector_mod.VirtualPatternProjector()
+    patterns = {"adaptive 5x5": pattern_mod.AdaptivePattern(), "random 5x5": pattern_mod.RandomPattern()}
+
+    # case a: the KITTI-size frame
+    rgb_a, depth_a, source = _kitti_frame()
+    hints_a = _sample_hints(depth_a, N_HINTS)
+    # case b: the same hints and image embedded in a frame of 4x the area (image mirrored
+    # into the rest so the adaptive pattern sees a plausible image everywhere)
+    h, w = depth_a.shape
+    rgb_b = np.ascontiguousarray(np.pad(rgb_a, ((0, h), (0, w), (0, 0)), mode="reflect"))
+    hints_b = Hints(y=hints_a.y, x=hints_a.x, disparity=hints_a.disparity, shape=(2 * h, 2 * w))
+    # case c: Middlebury-size frame, 500 hints with Middlebury-like disparities (20..120 px)
+    import cv2
+
+    rgb_c = cv2.resize(rgb_a, (741, 500), interpolation=cv2.INTER_AREA)
+    rng = np.random.default_rng(SEED)
+    flat = np.sort(rng.choice(741 * 500, size=500, replace=False))
+    yc, xc = flat // 741, flat % 741
+    hints_c = Hints(y=yc, x=xc, disparity=20.0 + 100.0 * yc / 500.0 + rng.uniform(0, 2, 500), shape=(500, 741))
+    cases = [
+        ("a", f"{w}x{h}, {len(hints_a)} hints", rgb_a, hints_a),
+        ("b", f"{2 * w}x{2 * h}, {len(hints_b)} hints", rgb_b, hints_b),
+        ("c", f"741x500, {len(hints_c)} hints", rgb_c, hints_c),
+    ]
+
+    base_ms = _median_ms(lambda: np.copy(rgb_a), max(args.runs, 50))
+    print(f"vpp4dc projector benchmark ({args.package}); case a uses the {source}")
+    print(f"baseline: np.copy of the {w}x{h}x3 float32 RGB frame = {base_ms:.3f} ms (median)")
+    print()
+    print(f"{'pattern':<14} {'case':<4} {'frame':<26} {'ms/frame':>9} {'x copy':>8} {'x case a':>9}")
+    for pname, pattern in patterns.items():
+        ms_a = None
+        for label, desc, rgb, hints in cases:
+            def run(rgb=rgb, hints=hints) -> object:
+                return projector.project(hints, pattern, rgb, np.random.default_rng(SEED))
+
+            ms = _median_ms(run, args.runs)
+            ms_a = ms if ms_a is None else ms_a
+            print(f"{pname:<14} {label:<4} {desc:<26} {ms:9.2f} {ms / base_ms:8.1f} {ms / ms_a:9.2f}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

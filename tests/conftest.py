@@ -1,0 +1,33 @@
+"""Shared fixtures. ``SHARED`` is the read-only data folder next to the repository (CI has it)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+SHARED = REPO.parent / "shared"
+
+
+def needs_shared(*parts: str) -> pytest.MarkDecorator:
+    """Skip (with a reason naming the missing path) unless ``../shared/<parts>`` exists."""
+    path = SHARED.joinpath(*parts)
+    return pytest.mark.skipif(not path.exists(), reason=f"needs {path.relative_to(REPO.parent)} (not present here)")
+
+
+@pytest.fixture
+def rng() -> np.random.Generator:
+    return np.random.default_rng(12345)
+
+
+@pytest.fixture
+def plane_scene() -> dict[str, np.ndarray]:
+    """A textured 96x160 image and the depth of a slanted plane (2.5..5 m), f = 200 px."""
+    g = np.random.default_rng(7)
+    h, w = 96, 160
+    image = g.integers(0, 256, size=(h, w, 3), dtype=np.uint8)
+    xs = np.arange(w, dtype=np.float32)[None, :]
+    depth = np.broadcast_to(2.5 + 2.5 * xs / (w - 1), (h, w)).astype(np.float32).copy()
+    return {"image": image, "depth": depth}

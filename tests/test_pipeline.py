@@ -1,0 +1,210 @@
+from __future__ import annotations
+
+import warnings
+
+import attrs
+import numpy as np
+import pytest
+
+from vpp4dc.camera import Intrinsics
+from vpp4dc.errors import InputError, PluginError
+from vpp4dc.matcher import MatcherInfo
+from vpp4dc.pattern import AdaptivePattern, RandomPattern, RGBPattern
+from vpp4dc.pipeline import Pipeline
+from vpp4dc.plugins import create_matcher
+from vpp4dc.rig import VirtualRig
+from vpp4dc.sampling import sample_random_hints
+
+FOCAL = 200.0
+BASELINE = 0.2
+
+
+class RecordingMatcher:
+    """Returns a fixed disparity and records what it was given."""
+
+    def __init__(self, value: float = 8.0, uses_context: bool = False, divisor: int = 1, out=None):
+        self.value = value
+        self.info = MatcherInfo(name="recording", max_disparity=100, divisor=divisor, uses_context=uses_context)
+        self.calls: list[dict] = []
+        self.out = out
+
+    def compute(self, left, right, *, context=None):
+        self.calls.append({"left": left, "right": right, "context": context})
+        if self.out is not None:
+            return self.out(left)
+        return np.full(left.shape[:2], self.value, dtype=np.float32)
+
+
+def rig(w: int, h: int, **kw) -> VirtualRig:
+    return VirtualRig(Intrinsics(FOCAL, FOCAL, w / 2, h / 2), baseline=BASELINE, **kw)
+
+
+@pytest.fixture
+def sgm():
+    return create_matcher("sgm", num_disparities=64)
+
+
+def test_sgm_completes_a_slanted_plane(plane_scene, sgm):
+    image, depth = plane_scene["image"], plane_scene["depth"]
+    sparse, _ = sample_random_hints(depth, density=0.05, seed=1)
+    pipe = Pipeline(rig=rig(160, 96), matcher=sgm)
+    out = pipe.complete(image, sparse)
+    assert out.depth.shape == depth.shape and out.depth.dtype == np.float32
+    assert np.isfinite(out.depth).all()
+    rel = np.abs(out.depth - depth) / depth
+    assert np.median(rel) < 0.02
+    assert out.valid.mean() > 0.8
+    assert set(out.timings) == {"hints", "project", "match", "total"}
+    assert len(out.hints) == int((sparse > 0).sum())
+
+
+@pytest.mark.parametrize("pattern", [RandomPattern(), RGBPattern(), AdaptivePattern(), RandomPattern(colour=False)])
+def test_every_pattern_runs_end_to_end(plane_scene, sgm, pattern):
+    sparse, _ = sample_random_hints(plane_scene["depth"], density=0.05, seed=2)
+    out = Pipeline(rig=rig(160, 96), matcher=sgm, pattern=pattern).complete(plane_scene["image"], sparse)
+    rel = np.abs(out.depth - plane_scene["depth"]) / plane_scene["depth"]
+    assert np.median(rel) < 0.05
+
+
+def test_disparity_to_depth_uses_the_rig(plane_scene):
+    m = RecordingMatcher(value=8.0)
+    sparse, _ = sample_random_hints(plane_scene["depth"], count=50, seed=0)
+    out = Pipeline(rig=rig(160, 96), matcher=m).complete(plane_scene["image"], sparse)
+    np.testing.assert_allclose(out.disparity, 8.0)
+    np.testing.assert_allclose(out.depth, FOCAL * BASELINE / 8.0, rtol=1e-6)
+
+
+def test_inputs_are_not_modified_and_results_are_deterministic(plane_scene, sgm):
+    image = plane_scene["image"].copy()
+    sparse, _ = sample_random_hints(plane_scene["depth"], density=0.05, seed=3)
+    sparse_copy = sparse.copy()
+    image.setflags(write=False)
+    sparse.setflags(write=False)
+    pipe = Pipeline(rig=rig(160, 96), matcher=sgm, seed=5)
+    a = pipe.complete(image, sparse)
+    b = pipe.complete(image, sparse)
+    assert np.array_equal(image, plane_scene["image"]) and np.array_equal(sparse, sparse_copy)
+    assert np.array_equal(a.depth, b.depth)
+    assert np.array_equal(a.pair.left, b.pair.left)
+    c = attrs.evolve(pipe, seed=6).complete(image, sparse)
+    assert not np.array_equal(a.pair.left, c.pair.left)
+
+
+def test_no_hints_gives_a_documented_all_invalid_result(plane_scene):
+    m = RecordingMatcher()
+    with pytest.warns(RuntimeWarning, match="no valid hint"):
+        out = Pipeline(rig=rig(160, 96), matcher=m).complete(plane_scene["image"], np.zeros((96, 160), np.float32))
+    assert np.isnan(out.depth).all() and not out.valid.any() and out.pair is None
+    assert m.calls == []
+
+
+def test_padding_divisor_and_crop(plane_scene):
+    m = RecordingMatcher(divisor=32)
+    sparse, _ = sample_random_hints(plane_scene["depth"], density=0.02, seed=4)
+    out = Pipeline(rig=rig(160, 96), matcher=m).complete(plane_scene["image"], sparse)
+    left = m.calls[0]["left"]
+    assert left.shape[0] % 32 == 0 and left.shape[1] % 32 == 0
+    assert out.pair.pad_left > 0  # hints near the left edge have disparity up to 16 px
+    assert out.depth.shape == (96, 160)
+
+
+def test_context_is_passed_only_to_matchers_that_use_it(plane_scene):
+    sparse, _ = sample_random_hints(plane_scene["depth"], count=100, seed=0)
+    plain, ctx = RecordingMatcher(), RecordingMatcher(uses_context=True)
+    Pipeline(rig=rig(160, 96), matcher=plain).complete(plane_scene["image"], sparse)
+    out = Pipeline(rig=rig(160, 96), matcher=ctx).complete(plane_scene["image"], sparse)
+    assert plain.calls[0]["context"] is None
+    context = ctx.calls[0]["context"]
+    assert context.shape == ctx.calls[0]["left"].shape[:2] + (3,) and context.dtype == np.float32
+    # the context is the real image, aligned with the padded left view
+    crop = out.pair.crop(context)
+    assert np.array_equal(crop, plane_scene["image"].astype(np.float32))
+
+
+def test_vertical_rig_completes_a_plane(sgm):
+    h, w = 160, 96  # the plane varies along y so a vertical rig sees it
+    g = np.random.default_rng(3)
+    image = g.integers(0, 256, (h, w, 3), dtype=np.uint8)
+    depth = np.broadcast_to(2.5 + 2.5 * np.arange(h, dtype=np.float32)[:, None] / (h - 1), (h, w)).copy()
+    sparse, _ = sample_random_hints(depth, density=0.05, seed=1)
+    out = Pipeline(rig=rig(w, h, direction="below"), matcher=sgm).complete(image, sparse)
+    assert np.median(np.abs(out.depth - depth) / depth) < 0.02
+
+
+@pytest.mark.parametrize(
+    "bad_output,match",
+    [
+        (lambda left: np.zeros(left.shape[:2], np.float64), "dtype float64"),
+        (lambda left: np.zeros((3, 3), np.float32), r"shape \(3, 3\)"),
+        (lambda left: -np.ones(left.shape[:2], np.float32), "negative"),
+        (lambda left: np.full(left.shape[:2], np.inf, np.float32), "inf"),
+        (lambda left: [[1.0]], "list"),
+    ],
+)
+def test_contract_check_names_the_matcher(plane_scene, bad_output, match):
+    sparse, _ = sample_random_hints(plane_scene["depth"], count=20, seed=0)
+    m = RecordingMatcher(out=bad_output)
+    with pytest.raises(PluginError, match=f"matcher 'recording'.*{match}"):
+        Pipeline(rig=rig(160, 96), matcher=m).complete(plane_scene["image"], sparse)
+
+
+def test_warns_about_hints_beyond_the_matchers_range(plane_scene):
+    sparse, _ = sample_random_hints(plane_scene["depth"], count=20, seed=0)
+    m = RecordingMatcher()
+    m.info = attrs.evolve(m.info, max_disparity=4.0)
+    with pytest.warns(RuntimeWarning, match="max_disparity 4"):
+        Pipeline(rig=rig(160, 96), matcher=m).complete(plane_scene["image"], sparse)
+
+
+def test_holes_are_filled_from_the_nearest_estimate(plane_scene):
+    def half(left):
+        out = np.full(left.shape[:2], 10.0, np.float32)
+        out[:, : left.shape[1] // 2] = np.nan
+        return out
+
+    sparse, _ = sample_random_hints(plane_scene["depth"], count=20, seed=0)
+    out = Pipeline(rig=rig(160, 96), matcher=RecordingMatcher(out=half)).complete(plane_scene["image"], sparse)
+    assert not out.valid.all() and out.valid.any()
+    np.testing.assert_allclose(out.depth, FOCAL * BASELINE / 10.0, rtol=1e-6)
+    raw = Pipeline(rig=rig(160, 96), matcher=RecordingMatcher(out=half), fill_holes=False).complete(plane_scene["image"], sparse)
+    assert np.isnan(raw.depth[~raw.valid]).all()
+
+
+def test_image_is_optional_for_random_patterns(plane_scene):
+    sparse, _ = sample_random_hints(plane_scene["depth"], count=20, seed=0)
+    out = Pipeline(rig=rig(160, 96), matcher=RecordingMatcher()).complete(None, sparse)
+    assert out.depth.shape == (96, 160)
+    with pytest.raises(InputError, match="needs the RGB image"):
+        Pipeline(rig=rig(160, 96), matcher=RecordingMatcher(), pattern=AdaptivePattern()).complete(None, sparse)
+
+
+@pytest.mark.parametrize(
+    "image,depth,match",
+    [
+        (np.zeros((10, 12, 3), np.uint8), np.zeros((10, 13), np.float32), "image has shape .* but sparse_depth"),
+        (np.zeros((10, 12, 3), np.uint8), np.full((10, 12), np.nan, np.float32), "NaN"),
+        (np.zeros((10, 12, 3), np.uint8), np.full((10, 12), np.inf, np.float32), "infinite"),
+        (np.zeros((10, 12, 3), np.uint8), -np.ones((10, 12), np.float32), "negative"),
+        (np.zeros((10, 12, 3), np.uint8), np.ones((10, 12), np.uint16), "integer dtype"),
+        (np.zeros((10, 12, 3), np.uint8), np.ones((10, 12, 2), np.float32), "2-D"),
+        (np.zeros((10, 12, 5), np.uint8), np.ones((10, 12), np.float32), "image: expected shape"),
+        (np.zeros((10, 12, 3), np.int64), np.ones((10, 12), np.float32), "image: dtype int64"),
+        (np.full((10, 12, 3), 300.0), np.ones((10, 12), np.float32), "0..255"),
+        ("not an image", np.ones((10, 12), np.float32), "image"),
+    ],
+)
+def test_bad_inputs_name_the_argument(image, depth, match):
+    with pytest.raises(InputError, match=match):
+        Pipeline(rig=rig(12, 10), matcher=RecordingMatcher()).complete(image, depth)
+
+
+def test_grey_and_rgba_and_16bit_images_are_accepted(plane_scene):
+    sparse, _ = sample_random_hints(plane_scene["depth"], count=30, seed=0)
+    pipe = Pipeline(rig=rig(160, 96), matcher=RecordingMatcher(), pattern=RGBPattern())
+    grey = plane_scene["image"][:, :, 0]
+    rgba = np.concatenate([plane_scene["image"], np.full((96, 160, 1), 255, np.uint8)], axis=2)
+    img16 = plane_scene["image"].astype(np.uint16) * 257
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        for img in (grey, rgba, img16):
+            assert pipe.complete(img, sparse).depth.shape == (96, 160)

@@ -1,0 +1,173 @@
+"""The registry, with fake plugin distributions installed through entry-point metadata."""
+
+from __future__ import annotations
+
+import textwrap
+import warnings
+from pathlib import Path
+
+import pytest
+
+from vpp4dc import plugins
+from vpp4dc.errors import PluginError, UnknownNameError
+
+FAKE_MATCHER = '''
+import numpy as np
+import vpp4dc
+from vpp4dc.matcher import MatcherInfo
+
+
+class ConstantMatcher:
+    """Constant disparity everywhere (a test matcher)."""
+
+    def __init__(self, value=3.0):
+        self.value = float(value)
+        self.info = MatcherInfo(name="{name}", max_disparity=64)
+
+    def compute(self, left, right, *, context=None):
+        return np.full(left.shape[:2], self.value, dtype=np.float32)
+
+
+@vpp4dc.hookimpl
+def register_matchers(register):
+    register("{name}", ConstantMatcher)
+'''
+
+
+def make_dist(site: Path, dist: str, module: str, source: str, ep_name: str | None = None) -> None:
+    """Write an installed distribution (module + .dist-info with an entry point) into ``site``."""
+    site.mkdir(parents=True, exist_ok=True)
+    (site / f"{module}.py").write_text(textwrap.dedent(source))
+    info = site / f"{dist.replace('-', '_')}-1.2.3.dist-info"  # wheel naming: no dash in the name
+    info.mkdir()
+    (info / "METADATA").write_text(f"Metadata-Version: 2.1\nName: {dist}\nVersion: 1.2.3\n")
+    (info / "entry_points.txt").write_text(f"[vpp4dc]\n{ep_name or module} = {module}\n")
+
+
+@pytest.fixture
+def site(tmp_path, monkeypatch):
+    site = tmp_path / "site"
+    site.mkdir()
+    monkeypatch.syspath_prepend(str(site))
+    monkeypatch.delenv(plugins.STRICT_ENV, raising=False)
+    plugins.reset()
+    yield site
+    plugins.reset()
+
+
+def test_third_party_matcher_is_discovered_through_its_entry_point(site):
+    make_dist(site, "fake-vpp4dc-const", "fake_const_plugin", FAKE_MATCHER.format(name="const"))
+    names = {r.name: r for r in plugins.list_matchers()}
+    assert "const" in names
+    assert names["const"].distribution == "fake-vpp4dc-const"
+    assert names["const"].version == "1.2.3"
+    assert names["const"].description.startswith("Constant disparity")
+    m = plugins.create_matcher("const", value=7)
+    assert m.value == 7.0
+    assert plugins.matcher_origin("const") == "fake-vpp4dc-const"
+    report = plugins.report()
+    assert {"plugin": "fake_const_plugin", "distribution": "fake-vpp4dc-const", "version": "1.2.3"} in report["plugins"]
+
+
+def test_core_patterns_are_registered():
+    plugins.reset()
+    names = [r.name for r in plugins.list_patterns()]
+    assert names == sorted(names)
+    assert {"random", "rgb", "adaptive"} <= set(names)
+    assert all(r.distribution == "vpp4dc" for r in plugins.list_patterns() if r.name in ("random", "rgb", "adaptive"))
+    p = plugins.create_pattern("adaptive", patch_size=7, sigma_i=2.0, values_from="rgb", grey=True)
+    assert p.patch_size == 7 and p.channels == 1
+
+
+def test_opencv_plugin_is_installed_as_a_distribution():
+    plugins.reset()
+    names = {r.name: r.distribution for r in plugins.list_matchers()}
+    assert names.get("sgm") == "vpp4dc-opencv"
+    assert names.get("bm") == "vpp4dc-opencv"
+
+
+def test_plugin_that_fails_to_import_is_reported_and_skipped(site):
+    make_dist(site, "fake-broken", "fake_broken_plugin", "raise RuntimeError('boom at import')\n")
+    make_dist(site, "fake-vpp4dc-ok", "fake_ok_plugin", FAKE_MATCHER.format(name="okm"))
+    with pytest.warns(RuntimeWarning, match="fake_broken_plugin.*fake-broken.*boom at import"):
+        names = [r.name for r in plugins.list_matchers()]
+    assert "okm" in names  # the good plugin still loads
+    broken = plugins.broken_plugins()
+    assert len(broken) == 1
+    assert broken[0].plugin == "fake_broken_plugin"
+    assert broken[0].distribution == "fake-broken"
+    assert "RuntimeError: boom at import" in broken[0].error
+    assert plugins.report()["broken"][0]["distribution"] == "fake-broken"
+    with pytest.raises(UnknownNameError, match="broken plugins: fake_broken_plugin"):
+        plugins.create_matcher("nope")
+
+
+def test_strict_mode_makes_a_broken_plugin_an_error(site, monkeypatch):
+    make_dist(site, "fake-broken", "fake_broken_plugin2", "import does_not_exist_anywhere\n")
+    monkeypatch.setenv(plugins.STRICT_ENV, "1")
+    with pytest.raises(PluginError, match="fake_broken_plugin2.*fake-broken.*ModuleNotFoundError"):
+        plugins.list_matchers()
+
+
+def test_hook_that_raises_is_reported(site):
+    source = '''
+import vpp4dc
+
+@vpp4dc.hookimpl
+def register_matchers(register):
+    raise ValueError("bad registration")
+'''
+    make_dist(site, "fake-raiser", "fake_raiser_plugin", source)
+    with pytest.warns(RuntimeWarning, match="register_matchers raised"):
+        plugins.list_matchers()
+    assert plugins.broken_plugins()[0].distribution == "fake-raiser"
+
+
+def test_duplicate_names_are_an_error_naming_both_distributions(site):
+    make_dist(site, "fake-one", "fake_one_plugin", FAKE_MATCHER.format(name="twin"))
+    make_dist(site, "fake-two", "fake_two_plugin", FAKE_MATCHER.format(name="twin"))
+    with pytest.raises(PluginError, match=r"'twin'.*two distributions.*fake-(one|two).*fake-(one|two)"):
+        plugins.list_matchers()
+
+
+def test_duplicate_with_a_builtin_name(site):
+    make_dist(site, "fake-sgm", "fake_sgm_plugin", FAKE_MATCHER.format(name="sgm"))
+    with pytest.raises(PluginError, match="vpp4dc-opencv.*fake-sgm|fake-sgm.*vpp4dc-opencv"):
+        plugins.list_matchers()
+
+
+def test_unknown_name_lists_what_is_installed():
+    plugins.reset()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        with pytest.raises(UnknownNameError, match="no matcher named 'nonexistent'.*installed: .*sgm"):
+            plugins.create_matcher("nonexistent")
+        with pytest.raises(UnknownNameError, match="no pattern named 'zigzag'"):
+            plugins.create_pattern("zigzag")
+
+
+def test_core_does_not_import_plugins_or_heavy_frameworks():
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, vpp4dc, vpp4dc.pipeline, vpp4dc.plugins\n"
+        "bad = [m for m in ('torch', 'onnxruntime', 'vpp4dc_opencv', 'skimage') if m in sys.modules]\n"
+        "assert not bad, bad\n"
+    )
+    subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def test_core_imports_with_torch_and_onnxruntime_blocked(tmp_path):
+    import subprocess
+    import sys
+
+    blocker = tmp_path / "blocker"
+    blocker.mkdir()
+    for name in ("torch", "onnxruntime"):
+        (blocker / f"{name}.py").write_text(f"raise ImportError('{name} is blocked in this test')\n")
+    code = "import vpp4dc, vpp4dc.cli, vpp4dc.pipeline; vpp4dc.plugins.list_matchers()\n"
+    env = {"PYTHONPATH": str(blocker)}
+    import os
+
+    subprocess.run([sys.executable, "-c", "import vpp4dc.plugins;" + code], check=True, env={**os.environ, **env})
