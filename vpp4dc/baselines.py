@@ -141,20 +141,59 @@ def nearest_interpolation(
     return values[_nearest_index(v)].astype(np.float32, copy=False)
 
 
-def _delaunay_triangles(xs: NDArray[np.int64], ys: NDArray[np.int64], h: int, w: int):
-    """Delaunay triangles of integer points as ``(T, 3)`` arrays of x and y (int64)."""
+def _delaunay_triangles(
+    xs: NDArray[np.int64], ys: NDArray[np.int64], h: int, w: int
+) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]]:
+    """Delaunay triangles of integer points: ``(T, 3)`` x and y corners, ``(T,)`` twice-areas.
+
+    Corners are ordered so that every twice-area (edge-function cross product) is > 0.
+    """
     # Subdiv2D starts from a triangle of virtual vertices around ``rect``; the further away they
     # are, the closer the result is to the true Delaunay triangulation near the convex hull
     # (close virtual vertices would steal some hull edges and leave holes inside the hull).
     margin = _SUPER_MARGIN * max(h, w)
     subdiv = cv2.Subdiv2D((-margin, -margin, w + 2 * margin, h + 2 * margin))
     subdiv.insert(np.stack([xs, ys], axis=1).astype(np.float32))
-    tri = subdiv.getTriangleList().reshape(-1, 3, 2)
+    tri = np.asarray(subdiv.getTriangleList(), dtype=np.float64).reshape(-1, 3, 2)
     # Drop the triangles that use Subdiv2D's virtual outer vertices.
     inside = ((tri[..., 0] >= 0) & (tri[..., 0] <= w - 1) & (tri[..., 1] >= 0)
               & (tri[..., 1] <= h - 1)).all(axis=1)
     tri = np.rint(tri[inside]).astype(np.int64)
-    return tri[..., 0], tri[..., 1]
+    tx, ty = tri[..., 0], tri[..., 1]
+    # Give every triangle a positive signed area (consistent orientation); drop degenerate ones.
+    area = (tx[:, 1] - tx[:, 0]) * (ty[:, 2] - ty[:, 0]) - (tx[:, 2] - tx[:, 0]) * (
+        ty[:, 1] - ty[:, 0]
+    )
+    flip = area < 0
+    for a in (tx, ty):
+        a[flip, 1], a[flip, 2] = a[flip, 2].copy(), a[flip, 1].copy()
+    keep = area != 0
+    return tx[keep], ty[keep], np.abs(area[keep])
+
+
+def _interpolate_on_segment(
+    out: NDArray[np.float64], xs: NDArray[np.int64], ys: NDArray[np.int64], zs: NDArray[Any]
+) -> None:
+    """If the points are collinear, write 1-D linear interpolation on the pixels of their
+    segment into ``out`` (in place); otherwise leave ``out`` alone."""
+    x0, y0 = xs[0], ys[0]
+    far = int(np.argmax((xs - x0) ** 2 + (ys - y0) ** 2))
+    dx, dy = xs[far] - x0, ys[far] - y0
+    if ((xs - x0) * dy - (ys - y0) * dx).any():
+        return  # not collinear (Subdiv2D found no proper triangle): keep nearest values
+    norm2 = dx * dx + dy * dy
+    t_pts = ((xs - x0) * dx + (ys - y0) * dy) / norm2
+    order = np.argsort(t_pts, kind="stable")
+    t_pts, z_pts = t_pts[order], zs[order].astype(np.float64)
+    lo_t = t_pts[0]
+    hi_t = t_pts[-1]
+    px0, px1 = xs.min(), xs.max()
+    py0, py1 = ys.min(), ys.max()
+    py, px = np.mgrid[py0 : py1 + 1, px0 : px1 + 1]
+    on = ((px - x0) * dy - (py - y0) * dx) == 0
+    t = ((px - x0) * dx + (py - y0) * dy) / norm2
+    on &= (t >= lo_t) & (t <= hi_t)
+    out[py[on], px[on]] = np.interp(t[on], t_pts, z_pts)
 
 
 def linear_interpolation(
@@ -164,9 +203,9 @@ def linear_interpolation(
 
     Inside each triangle the value is the barycentric blend of its three corner values, so a
     planar field is reproduced exactly (up to float rounding) inside the convex hull of the
-    valid pixels, and valid pixels keep their value. Pixels outside the hull (or every pixel
-    when the valid pixels are collinear) take the nearest valid value
-    (:func:`nearest_interpolation`).
+    valid pixels, and valid pixels keep their value. When the valid pixels are collinear the
+    hull is a segment, interpolated linearly along its length. Pixels outside the hull take
+    the nearest valid value (:func:`nearest_interpolation`).
 
     Args:
         sparse: ``(H, W)`` map (float; any units). Empty pixels are 0 or NaN.
@@ -182,23 +221,16 @@ def linear_interpolation(
     s, v = _sparse_and_valid(sparse, valid)
     h, w = s.shape
     out = nearest_interpolation(s, valid=v).astype(np.float64)
-    if v.sum() < 3:
-        return out.astype(np.float32)
     ys, xs = np.nonzero(v)
-    tx, ty = _delaunay_triangles(xs, ys, h, w)
-    if len(tx) == 0:
+    if len(ys) == 1:
+        return out.astype(np.float32)
+    tx = ty = area = np.empty((0, 3), np.int64)
+    if len(ys) >= 3:
+        tx, ty, area = _delaunay_triangles(xs, ys, h, w)
+    if len(tx) == 0:  # two points, or all collinear: the hull is a segment
+        _interpolate_on_segment(out, xs.astype(np.int64), ys.astype(np.int64), s[v])
         return out.astype(np.float32)
     tz = s[ty, tx].astype(np.float64)
-    # Give every triangle a positive signed area (consistent orientation); drop degenerate ones.
-    area = (tx[:, 1] - tx[:, 0]) * (ty[:, 2] - ty[:, 0]) - (tx[:, 2] - tx[:, 0]) * (
-        ty[:, 1] - ty[:, 0]
-    )
-    flip = area < 0
-    for a in (tx, ty, tz):
-        a[flip, 1], a[flip, 2] = a[flip, 2].copy(), a[flip, 1].copy()
-    area = np.abs(area)
-    keep = area > 0
-    tx, ty, tz, area = tx[keep], ty[keep], tz[keep], area[keep]
 
     x0, x1 = tx.min(axis=1), tx.max(axis=1)
     y0, y1 = ty.min(axis=1), ty.max(axis=1)

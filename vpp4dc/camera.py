@@ -43,8 +43,13 @@ class Intrinsics:
 
     @classmethod
     def from_matrix(cls, K: Any) -> Intrinsics:
-        """Build from a 3×3 camera matrix ``[[fx, s, cx], [0, fy, cy], [0, 0, 1]]`` (skew must be 0)."""
+        """Build from a 3×3 camera matrix ``[[fx, 0, cx], [0, fy, cy], [0, 0, 1]]`` (skew must be 0).
+
+        Nine values in row-major order (as KITTI's one-line ``intrinsics.txt``) are accepted too.
+        """
         k = np.asarray(K, dtype=np.float64)
+        if k.shape == (9,):
+            k = k.reshape(3, 3)
         if k.shape != (3, 3):
             raise InputError(f"K: expected a 3x3 matrix, got shape {k.shape}")
         if not np.isfinite(k).all():

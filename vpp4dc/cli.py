@@ -37,7 +37,7 @@ def read_intrinsics(spec: str) -> Any:
             values = np.loadtxt(path, delimiter=None if "," not in path.read_text() else ",", dtype=np.float64)
         except ValueError as exc:
             raise InputError(f"--intrinsics {spec}: could not read a 3x3 matrix ({exc})") from None
-        return Intrinsics.from_matrix(np.asarray(values).reshape(3, 3) if np.size(values) == 9 else values)
+        return Intrinsics.from_matrix(values.reshape(-1) if values.size == 9 else values)
     parts = spec.split(",")
     if len(parts) == 4:
         try:
