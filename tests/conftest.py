@@ -1,21 +1,9 @@
-"""Shared fixtures. ``SHARED`` is the read-only data folder next to the repository (CI has it)."""
+"""Shared fixtures."""
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
-
-REPO = Path(__file__).resolve().parents[1]
-SHARED = REPO.parent / "shared"
-
-
-def needs_shared(*parts: str) -> pytest.MarkDecorator:
-    """Skip (with a reason naming the missing path) unless ``../shared/<parts>`` exists."""
-    path = SHARED.joinpath(*parts)
-    return pytest.mark.skipif(not path.exists(), reason=f"needs {path.relative_to(REPO.parent)} (not present here)")
-
 
 @pytest.fixture
 def rng() -> np.random.Generator:

@@ -109,5 +109,6 @@ def test_demo_prints_vpp_and_interpolation_metrics(capsys, tmp_path):
     for row in rows.values():
         for split in ("all", "non_hint"):
             assert 0 < row[split]["mae"] < 1.0 and row[split]["rmse"] >= row[split]["mae"]
+        assert 0 < row["non_hint_disparity_px"]["epe"] < 10
     assert report["hints"]["count"] == 3000 and report["hints"]["method"] == "random"
     assert (tmp_path / "demo" / "demo_panel.png").exists()

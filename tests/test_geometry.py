@@ -8,7 +8,12 @@ from hypothesis.extra import numpy as hnp
 
 from vpp4dc.camera import Extrinsics, Intrinsics
 from vpp4dc.errors import InputError
-from vpp4dc.geometry import depth_to_disparity, disparity_to_depth, filter_occluded_points, project_points
+from vpp4dc.geometry import (
+    depth_to_disparity,
+    disparity_to_depth,
+    filter_occluded_points,
+    project_points,
+)
 
 positive = st.floats(min_value=1e-3, max_value=1e4, allow_nan=False, allow_infinity=False)
 depths = hnp.arrays(

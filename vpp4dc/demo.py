@@ -10,14 +10,22 @@ from typing import Any
 import numpy as np
 
 from .baselines import nearest_interpolation
-from .metrics import depth_metrics
-from .samples import motorcycle
+from .metrics import depth_metrics, disparity_metrics
+from .samples import MOTORCYCLE_BASELINE, MOTORCYCLE_DOFFS, MOTORCYCLE_FOCAL, motorcycle
 
 
-def _row(name: str, m_all: Any, m_holes: Any) -> str:
+def _middlebury_disparity(depth: np.ndarray) -> np.ndarray:
+    """Depth (m) -> the Motorcycle pair's own disparity in quarter-size px (``f·B/z - doffs``)."""
+    out = np.full(depth.shape, np.nan, dtype=np.float32)
+    ok = np.isfinite(depth) & (depth > 0)
+    out[ok] = MOTORCYCLE_FOCAL * MOTORCYCLE_BASELINE / depth[ok] - MOTORCYCLE_DOFFS
+    return out
+
+
+def _row(name: str, m_all: Any, m_holes: Any, epe: Any) -> str:
     return (
         f"{name:<28} {m_all.mae:8.4f} {m_all.rmse:8.4f} {m_holes.mae:8.4f} {m_holes.rmse:8.4f}"
-        f" {m_holes.rel * 100:7.2f}% {m_all.coverage * 100:6.1f}%"
+        f" {m_holes.rel * 100:7.2f}% {epe.epe:8.3f} {m_all.coverage * 100:6.1f}%"
     )
 
 
@@ -35,8 +43,13 @@ def run_demo(args: argparse.Namespace) -> int:
         f"VPP + {args.matcher} ({args.pattern})": result.depth,
         "nearest interpolation": nearest,
     }
+    gt_disp = _middlebury_disparity(sample.gt_depth)
     metrics = {
-        name: {"all": depth_metrics(pred, sample.gt_depth), "non_hint": depth_metrics(pred, sample.gt_depth, mask=holes)}
+        name: {
+            "all": depth_metrics(pred, sample.gt_depth),
+            "non_hint": depth_metrics(pred, sample.gt_depth, mask=holes),
+            "non_hint_disparity_px": disparity_metrics(_middlebury_disparity(pred), gt_disp, mask=holes),
+        }
         for name, pred in rows.items()
     }
     assert sample.sampling is not None
@@ -55,13 +68,15 @@ def run_demo(args: argparse.Namespace) -> int:
         print(f"hints: {sample.sampling.count} sampled at random from the ground truth "
               f"({sample.sampling.density * 100:.1f}% of GT pixels, seed {sample.sampling.seed}); "
               f"virtual baseline {baseline:.3f} m, matcher {args.matcher}, pattern {args.pattern}")
-        print(f"{'method':<28} {'MAE all':>8} {'RMSE all':>8} {'MAE hole':>8} {'RMSE hol':>8} {'REL hol':>8} {'cover':>7}")
-        print(f"{'':<28} {'(m)':>8} {'(m)':>8} {'(m)':>8} {'(m)':>8}")
+        print(f"{'method':<28} {'MAE all':>8} {'RMSE all':>8} {'MAE hole':>8} {'RMSE hol':>8} {'REL hol':>8}"
+              f" {'EPE hol':>8} {'cover':>7}")
+        print(f"{'':<28} {'(m)':>8} {'(m)':>8} {'(m)':>8} {'(m)':>8} {'':>8} {'(px)':>8}")
         for name, m in metrics.items():
-            print(_row(name, m["all"], m["non_hint"]))
+            print(_row(name, m["all"], m["non_hint"], m["non_hint_disparity_px"]))
         t = result.timings
         print(f"time: project {t['project'] * 1e3:.1f} ms, match {t['match'] * 1e3:.1f} ms, "
-              f"total {t['total'] * 1e3:.1f} ms ('hole' = ground-truth pixels that are not hints)")
+              f"total {t['total'] * 1e3:.1f} ms")
+        print("'hole' = ground-truth pixels that are not hints; EPE in the Motorcycle pair's own disparity (px)")
     if args.output:
         from .io import write_depth, write_image
         from .visualize import colorize_depth, colorize_error, side_by_side

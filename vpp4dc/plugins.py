@@ -112,23 +112,31 @@ def _report(reg: _Registry, plugin: str, dist: str, version: str, exc: BaseExcep
     )
 
 
+def _make_register(
+    kind: str, staged: dict[str, Registration], plugin: str, dist: str, version: str
+) -> Callable[..., None]:
+    """The ``register`` callable handed to one plugin's hook; it records into ``staged``."""
+
+    def register(name: str, factory: Callable[..., Any], *, description: str | None = None) -> None:
+        if not isinstance(name, str) or not name:
+            raise PluginError(f"{kind} names must be non-empty strings, got {name!r}")
+        if not callable(factory):
+            raise PluginError(f"{kind} {name!r}: factory {factory!r} is not callable")
+        if name in staged:
+            raise PluginError(f"{kind} {name!r} is registered twice by distribution {dist!r}")
+        desc = description if description is not None else _first_line(getattr(factory, "__doc__", ""))
+        staged[name] = Registration(kind, name, factory, plugin, dist, version, desc)
+
+    return register
+
+
 def _collect(reg: _Registry, kind: str, hook_name: str, table: dict[str, Registration], info: dict[str, tuple[str, str]]) -> None:
     hook = getattr(reg.manager.hook, hook_name)
     for impl in reversed(hook.get_hookimpls()):  # registration order
         plugin = impl.plugin_name
         dist, version = info.get(plugin, ("unknown", ""))
         staged: dict[str, Registration] = {}
-
-        def register(name: str, factory: Callable[..., Any], *, description: str | None = None) -> None:
-            if not isinstance(name, str) or not name:
-                raise PluginError(f"{kind} names must be non-empty strings, got {name!r}")
-            if not callable(factory):
-                raise PluginError(f"{kind} {name!r}: factory {factory!r} is not callable")
-            if name in staged:
-                raise PluginError(f"{kind} {name!r} is registered twice by distribution {dist!r}")
-            desc = description if description is not None else _first_line(getattr(factory, "__doc__", ""))
-            staged[name] = Registration(kind, name, factory, plugin, dist, version, desc)
-
+        register = _make_register(kind, staged, plugin, dist, version)
         try:
             impl.function(register=register)
         except Exception as exc:  # a plugin's bug must not take the others down
