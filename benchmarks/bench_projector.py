@@ -2,8 +2,10 @@
 
 Run from the repository root::
 
-    python benchmarks/bench_projector.py            # the installed/checked-out vpp4dc
-    python benchmarks/bench_projector.py --runs 50  # more runs per case
+    python benchmarks/bench_projector.py               # the checked-out vpp4dc
+    python benchmarks/bench_projector.py --runs 50     # more runs per case
+    python benchmarks/bench_projector.py --synthetic   # synthetic frame even if KITTI is there
+    PYTHONPATH=/old python benchmarks/bench_projector.py --package oldcopy  # another copy
 
 Cases (each for ``AdaptivePattern()`` 5x5 and ``RandomPattern()`` 5x5, padding on):
 
@@ -14,9 +16,11 @@ b. the same 18 000 hints in a frame of 4x the area (2432x704): the cost should f
    hints, not the area;
 c. a Middlebury-size frame 741x500 with 500 hints.
 
-Times are medians of ``--runs`` runs after warm-up, in ms per frame. Ratios are against
-baselines measured in the same process (``np.copy`` of the float32 RGB frame of case a),
-so numbers from different machines can be compared. Nothing here asserts on time.
+Times are medians (and minima) of ``--runs`` runs after warm-up, in ms per frame. Ratios
+are against baselines measured in the same process (``np.copy`` of the float32 RGB frame
+of case a, and case a itself), so numbers from different machines can be compared. The
+last column is the minor page faults per frame (fresh memory the kernel had to map).
+Nothing here asserts on time.
 """
 
 from __future__ import annotations
@@ -26,8 +30,8 @@ import importlib
 import statistics
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
@@ -43,21 +47,36 @@ N_HINTS = 18_000
 SEED = 0
 
 
-def _median_ms(fn: Callable[[], object], runs: int, warmup: int = 3) -> float:
+def _minor_faults() -> int:
+    """Minor page faults of this process so far (0 where ``resource`` is unavailable)."""
+    try:
+        import resource
+    except ImportError:  # Windows
+        return 0
+    return int(resource.getrusage(resource.RUSAGE_SELF).ru_minflt)
+
+
+def _time_ms(fn: Callable[[], object], runs: int, warmup: int = 3) -> tuple[float, float, float]:
+    """``(median ms, min ms, minor page faults)`` per call, after ``warmup`` untimed calls."""
     for _ in range(warmup):
         fn()
     times = []
+    faults = _minor_faults()
     for _ in range(runs):
         t0 = time.perf_counter()
         fn()
         times.append(time.perf_counter() - t0)
-    return 1e3 * statistics.median(times)
+    return 1e3 * statistics.median(times), 1e3 * min(times), (_minor_faults() - faults) / runs
 
 
-def _kitti_frame() -> tuple[np.ndarray, np.ndarray, str]:
-    """``(image (352, 1216, 3) float32 RGB, depth (352, 1216) metres, 0 = none, source)``."""
+def _kitti_frame(synthetic: bool = False) -> tuple[np.ndarray, np.ndarray, str]:
+    """``(image (352, 1216, 3) float32 RGB, depth (352, 1216) metres, 0 = none, source)``.
+
+    The real frame: ground truth uint16 / 256 m and RGB, both cropped to the bottom 352 rows
+    and columns 13..1228 (the usual KITTI-DC 1216x352 crop).
+    """
     gt_path, rgb_path = KITTI_DIR / "groundtruth_depth.png", KITTI_DIR / "image.png"
-    if gt_path.is_file() and rgb_path.is_file():
+    if not synthetic and gt_path.is_file() and rgb_path.is_file():
         import cv2
 
         gt = cv2.imread(str(gt_path), cv2.IMREAD_UNCHANGED)
@@ -67,7 +86,8 @@ def _kitti_frame() -> tuple[np.ndarray, np.ndarray, str]:
             depth = gt[rows, cols].astype(np.float64) / 256.0
             rgb = bgr[rows, cols, ::-1].astype(np.float32)
             return np.ascontiguousarray(rgb), depth, f"real KITTI-DC frame ({KITTI_DIR.name})"
-    return (*_synthetic_kitti(), "synthetic KITTI-like frame (real frame not found)")
+    why = "as asked" if synthetic else "real frame not found"
+    return (*_synthetic_kitti(), f"synthetic KITTI-like frame ({why})")
 
 
 def _synthetic_kitti(h: int = 352, w: int = 1216) -> tuple[np.ndarray, np.ndarray]:
@@ -101,24 +121,25 @@ def _sample_hints(depth: np.ndarray, n: int, shape: tuple[int, int] | None = Non
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", type=int, default=25, help="timed runs per case (>= 20 recommended)")
+    parser.add_argument("--synthetic", action="store_true", help="use the synthetic frame for case a")
     parser.add_argument(
         "--package", default="vpp4dc", help="package providing .projector and .pattern (e.g. an old copy)"
     )
     args = parser.parse_args(argv)
     projector_mod = importlib.import_module(f"{args.package}.projector")
     pattern_mod = importlib.import_module(f"{args.package}.pattern")
-    projector = projector_mod.VirtualPatternProjector()
+    projector = projector_mod.VirtualPatternProjector()  # paper defaults, padding on
     patterns = {"adaptive 5x5": pattern_mod.AdaptivePattern(), "random 5x5": pattern_mod.RandomPattern()}
 
-    # case a: the KITTI-size frame
-    rgb_a, depth_a, source = _kitti_frame()
+    # case a: the KITTI-size frame, 18 000 hints sampled from its ground truth
+    rgb_a, depth_a, source = _kitti_frame(args.synthetic)
     hints_a = _sample_hints(depth_a, N_HINTS)
-    # case b: the same hints and image embedded in a frame of 4x the area (image mirrored
-    # into the rest so the adaptive pattern sees a plausible image everywhere)
+    # case b: the same hints in a frame of 4x the area (the image mirrored into the rest, so
+    # the adaptive pattern sees a plausible image everywhere)
     h, w = depth_a.shape
     rgb_b = np.ascontiguousarray(np.pad(rgb_a, ((0, h), (0, w), (0, 0)), mode="reflect"))
     hints_b = Hints(y=hints_a.y, x=hints_a.x, disparity=hints_a.disparity, shape=(2 * h, 2 * w))
-    # case c: Middlebury-size frame, 500 hints with Middlebury-like disparities (20..120 px)
+    # case c: a Middlebury-size frame, 500 hints with Middlebury-like disparities (20..122 px)
     import cv2
 
     rgb_c = cv2.resize(rgb_a, (741, 500), interpolation=cv2.INTER_AREA)
@@ -132,20 +153,26 @@ def main(argv: list[str] | None = None) -> int:
         ("c", f"741x500, {len(hints_c)} hints", rgb_c, hints_c),
     ]
 
-    base_ms = _median_ms(lambda: np.copy(rgb_a), max(args.runs, 50))
-    print(f"vpp4dc projector benchmark ({args.package}); case a uses the {source}")
+    base_ms, _, _ = _time_ms(lambda: np.copy(rgb_a), max(args.runs, 50))
+    print(f"vpp4dc projector benchmark ({args.package}); case a: {source}")
     print(f"baseline: np.copy of the {w}x{h}x3 float32 RGB frame = {base_ms:.3f} ms (median)")
+    print(f"median of {args.runs} runs after 3 warm-up runs; 'x copy' and 'x case a' are ratios of medians")
     print()
-    print(f"{'pattern':<14} {'case':<4} {'frame':<26} {'ms/frame':>9} {'x copy':>8} {'x case a':>9}")
+    header = f"{'pattern':<13} {'case':<4} {'frame':<25} {'ms median':>9} {'ms min':>7} {'x copy':>7} {'x case a':>8} {'faults':>7}"
+    print(header)
+    print("-" * len(header))
     for pname, pattern in patterns.items():
         ms_a = None
         for label, desc, rgb, hints in cases:
-            def run(rgb=rgb, hints=hints) -> object:
+
+            def run(rgb: np.ndarray = rgb, hints: Hints = hints, pattern: object = pattern) -> object:
                 return projector.project(hints, pattern, rgb, np.random.default_rng(SEED))
 
-            ms = _median_ms(run, args.runs)
+            ms, ms_min, faults = _time_ms(run, args.runs)
             ms_a = ms if ms_a is None else ms_a
-            print(f"{pname:<14} {label:<4} {desc:<26} {ms:9.2f} {ms / base_ms:8.1f} {ms / ms_a:9.2f}")
+            print(
+                f"{pname:<13} {label:<4} {desc:<25} {ms:9.2f} {ms_min:7.2f} {ms / base_ms:7.1f} {ms / ms_a:8.2f} {faults:7.0f}"
+            )
     return 0
 
 

@@ -558,21 +558,10 @@ def test_invalid_arguments_are_rejected(cls):
         cls(occlusion_margin=-1.0)
 
 
-# --------------------------------------------------------------------------- known discrepancies
-_EMPTY_XFAIL = pytest.mark.xfail(
-    strict=True,
-    raises=IndexError,
-    reason="projector.py bug: with no hints the shared-weights branch reads weights[:, 0] of a (P², 0) array",
-)
-_EPSILON_XFAIL = pytest.mark.xfail(
-    strict=True,
-    reason="projector.py bug: P = ceil(max(d - x) - 1e-9) is one column short when max(d - x) lies "
-    "within 1e-9 above an integer; then t < 0 and floor(t) = -1 wraps into the previous row "
-    "(IndexError on row 0)",
-)
+# --------------------------------------------------------------------------- edge cases
 
 
-@pytest.mark.parametrize("cls", [pytest.param(VirtualPatternProjector, marks=_EMPTY_XFAIL), ReferenceProjector])
+@pytest.mark.parametrize("cls", [VirtualPatternProjector, ReferenceProjector])
 def test_no_hints_gives_an_empty_pair(cls):
     hints = Hints(y=[], x=[], disparity=[], shape=(3, 5))
     pair = cls(fill=12.0).project(hints, RandomPattern(patch_size=3), None, np.random.default_rng(0), divisor=4)
@@ -582,7 +571,7 @@ def test_no_hints_gives_an_empty_pair(cls):
 
 
 @pytest.mark.parametrize("row", [0, 1])
-@pytest.mark.parametrize("cls", [pytest.param(VirtualPatternProjector, marks=_EPSILON_XFAIL), ReferenceProjector])
+@pytest.mark.parametrize("cls", [VirtualPatternProjector, ReferenceProjector])
 def test_padding_when_d_minus_x_is_just_above_an_integer(cls, row):
     """``d - x = 3 + 2**-40``: the documented ``P = ceil(max(d - x))`` is 4, so ``t = 1 - 2**-40``."""
     d = 3.0 + 2.0**-40

@@ -4,7 +4,7 @@ A :class:`Pattern` gives, for every hint and every pixel offset of its square pa
 *tap*, indexed ``(hint, k)`` with ``k`` the offset's position in the patch's raster order,
 see :func:`patch_offsets`), a weight and a value to paint. Where patches of different hints
 overlap in the reference view, the tap with the highest weight wins (ties: the nearer hint,
-then the later hint in raster order). For plain square patches the weight is the spatial
+then the later hint in the hint list). For plain square patches the weight is the spatial
 term ``exp(-(dx² + dy²) / 2)`` so the closest hint centre wins; the adaptive pattern uses
 the paper's bilateral weight and leaves out taps whose weight is not above its threshold.
 
@@ -98,6 +98,15 @@ def luminance(image: NDArray[np.float32]) -> NDArray[np.float32]:
     return cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
 
 
+def _rounded_grey(image: NDArray[np.float32]) -> NDArray:
+    """``clip(rint(luminance(image)), 0, 255)`` as an integer ``(H, W)`` array (uint8 when fast)."""
+    lum = luminance(image)
+    if lum.dtype == np.float32 and lum.size:
+        # clip first (same result as rint first), then OpenCV rounds half to even to uint8
+        return cv2.convertScaleAbs(np.clip(lum, 0.0, 255.0))
+    return np.clip(np.rint(lum), 0, 255).astype(np.int16)
+
+
 def _need_image(image: NDArray[np.float32] | None, who: str) -> NDArray[np.float32]:
     if image is None:
         raise InputError(f"the {who} pattern needs the RGB image, but no image was given")
@@ -139,9 +148,16 @@ class RandomPattern:
     ) -> NDArray[np.float32]:
         n = len(hints)
         per = 1 if self.uniform else self.patch_size**2
+        # (the result first: the temporaries after it then free one contiguous region)
+        out = np.empty((len(hint), self.channels), dtype=np.float32)
         draws = rng.integers(0, 256, size=(per * n, self.channels), dtype=np.uint8)
-        flat = hint if self.uniform else k * n + hint
-        return draws[flat].astype(np.float32)
+        if self.uniform:
+            flat = hint
+        else:
+            flat = k * n
+            flat += hint
+        out[...] = np.take(draws, flat, axis=0)  # take: much faster than draws[flat]
+        return out
 
 
 @attrs.frozen
@@ -186,7 +202,12 @@ class RGBPattern:
             dy, dx = patch_offsets(self.patch_size)
             ys, xs = ys + dy[k], xs + dx[k]
         h, w = img.shape[:2]
-        return np.ascontiguousarray(img[np.clip(ys, 0, h - 1), np.clip(xs, 0, w - 1)], dtype=np.float32)
+        ys, xs = np.clip(ys, 0, h - 1), np.clip(xs, 0, w - 1)
+        if img.flags.c_contiguous:  # whole pixels by flat index: much faster than img[ys, xs]
+            ys *= w
+            ys += xs
+            return np.ascontiguousarray(np.take(img.reshape(h * w, -1), ys, axis=0), dtype=np.float32)
+        return np.ascontiguousarray(img[ys, xs], dtype=np.float32)
 
 
 @attrs.frozen
@@ -231,25 +252,52 @@ class AdaptivePattern:
 
     def weights(self, hints: Hints, image: NDArray[np.float32] | None) -> NDArray[np.float32]:
         img = _need_image(image, "adaptive")
-        r = self.patch_size // 2
-        # Rounded 0..255 grey; a border of 'far' values makes taps outside the image weigh 0.
-        grey = np.clip(np.rint(luminance(img)), 0, 255).astype(np.int16)
-        h, w = grey.shape
-        gpad = np.pad(grey, r, mode="constant", constant_values=-1024).ravel()
-        dy, dx = patch_offsets(self.patch_size)
-        wr = w + 2 * r
-        base = (hints.y.astype(np.int64) + r) * wr + (hints.x.astype(np.int64) + r)
-        flat = (dy.astype(np.int64) * wr + dx)[:, None] + base[None, :]
-        diff = np.abs(gpad[flat] - gpad[base][None, :])
-        np.minimum(diff, 256, out=diff)
-        # table[k, diff] = spatial(k) * intensity(diff), with taps not above the threshold at 0
+        ps = self.patch_size
+        r = ps // 2
+        n = len(hints)
+        dy, dx = patch_offsets(ps)
+        # table[k, diff] = spatial(k) * intensity(diff), with taps not above the threshold at 0;
+        # diff 256 stands for "outside the image"
         lut = np.exp(-(np.arange(257, dtype=np.float64) ** 2) / (2.0 * self.sigma_i**2))
         lut[256] = 0.0
-        table = spatial_weights(self.patch_size, self.sigma_xy).astype(np.float64)[:, None] * lut[None, :]
+        table = spatial_weights(ps, self.sigma_xy).astype(np.float64)[:, None] * lut[None, :]
         table[table <= self.threshold] = 0.0
         table[(dy == 0) & (dx == 0), :] = 1.0  # the hint itself is always painted
         table = table.astype(np.float32)
-        return table[np.arange(self.patch_size**2)[:, None], diff]
+        if n == 0:  # (the same (P², 0) array as a gather of no taps always gave)
+            return table[np.arange(ps * ps)[:, None], np.zeros((ps * ps, 0), dtype=np.int16)]
+        h, w = img.shape[:2]
+        # Rounded 0..255 grey of the rows the patches reach (luminance works row by row, so a
+        # band of whole rows gives the same values as the full image).
+        hy, hx = hints.y.astype(np.int64), hints.x.astype(np.int64)
+        y0, y1 = max(int(hy.min()) - r, 0), min(int(hy.max()) + r + 1, h)
+        grey = _rounded_grey(img[y0:y1])
+        # Grey on a grid padded by r (any value there: outside taps get weight 0 below). Tap k
+        # of every hint is the grid shifted by k's offset, indexed at the hints' patch corners.
+        wr = w + 2 * r
+        gpad = np.zeros((y1 - y0 + 2 * r, wr), dtype=np.uint8)
+        gpad[r : r + y1 - y0, r : r + w] = grey
+        gpad = gpad.reshape(-1)
+        corner = (hy - y0) * wr + hx
+        shift = (dy.astype(np.int64) + r) * wr + (dx + r)
+        # (1, n) rows: OpenCV would read a 1-D array of <= 4 elements as a scalar
+        centre = np.take(gpad, corner + (r * wr + r)).reshape(1, n)
+        out = np.empty((ps * ps, 1, n), dtype=np.float32)
+        tap = np.empty((1, n), dtype=np.uint8)
+        for k in range(ps * ps):
+            np.take(gpad[shift[k] :], corner, out=tap[0])
+            cv2.absdiff(tap, centre, dst=tap)  # |I(p) - I(c)|, exact in uint8
+            cv2.LUT(tap, table[k, :256], dst=out[k])  # table[k, diff]
+        out = out.reshape(ps * ps, n)
+        # taps outside the image: only hints closer than r to the border have any
+        border = np.flatnonzero((hy < r) | (hy >= h - r) | (hx < r) | (hx >= w - r))
+        if border.size:
+            by, bx = hy[border][None, :] + dy[:, None], hx[border][None, :] + dx[:, None]
+            outside = (by < 0) | (by >= h) | (bx < 0) | (bx >= w)
+            ob = out[:, border]
+            ob[outside] = 0.0  # table[k, 256]: never painted (the centre is always inside)
+            out[:, border] = ob
+        return out
 
     def values(
         self,

@@ -7,13 +7,16 @@ turns other rigs into this one.
 What :class:`VirtualPatternProjector` does, step by step:
 
 1. **Reference view.** The pattern's taps are painted around every hint. Where patches of
-   different hints overlap, the tap with the highest weight wins (ties: nearer hint, then
-   later hint in raster order). Each painted pixel takes the disparity of its hint.
+   different hints overlap, the tap with the highest weight wins (weights compared after
+   rounding to multiples of 2⁻²⁰, so weights below 2⁻²¹ count as unpainted; ties: nearer
+   hint, then the hint later in the hint list, which is raster order for hints made from a
+   map). Each painted pixel takes the disparity of its hint.
 2. **Left padding.** A painted pixel at column ``x`` lands at ``x - d`` in the target; when
    that is left of the image, both views are padded on the left by
    ``P = ceil(max(d - x))`` columns (then rounded up so the padded width is a multiple of
    the matcher's divisor; the height is padded at the bottom likewise). The matcher's
-   output is cropped back with :meth:`VirtualPair.crop`.
+   output is cropped back with :meth:`VirtualPair.crop`. With ``pad=False``, painted pixels
+   whose target position falls left of the image are painted in neither view.
 3. **Target view, weighted splatting.** A painted pixel with value ``v`` lands at the real
    column ``t = x + P - d``; with ``c = floor(t)`` and ``β = t - c`` it contributes weight
    ``1 - β`` to column ``c`` and ``β`` to ``c + 1`` (the paper's splatting).
@@ -21,14 +24,22 @@ What :class:`VirtualPatternProjector` does, step by step:
    foreground; contributions within ``occlusion_margin`` px of it belong to the same surface
    and are blended, farther ones are occluded. The pixel's value is
    ``F / max(w_F, 1) + (1 - min(w_F, 1)) · B``, where ``F`` and ``w_F`` are the weighted sum
-   and total weight of the foreground contributions and ``B`` is, recursively, the same
-   blend of the occluded contributions over the fill colour. A farther hint therefore never
+   and total weight of the foreground contributions and ``B`` is the same blend of all the
+   occluded contributions, taken as one layer, over the fill colour. A farther hint therefore never
    overwrites a nearer one; it only shows where the nearer one leaves the pixel uncovered.
 5. **Occluded hints re-project the foreground.** A painted reference pixel whose own target
    position is taken by a nearer surface gets, in the reference view, the value the target
    shows at ``x - d`` (linear interpolation of the two columns), so both views stay
    consistent and a matcher finds the occluded hint's true disparity there.
 6. Pixels where nothing is painted keep the constant ``fill`` colour.
+
+Implementation: the cost follows the number of hints, not the image area. Every stage works
+on the list of painted taps (one per painted reference pixel) and on compact ids of the
+target pixels they reach; the scratch grids cover only the hints' bounding box or band of
+rows. What remains per pixel is zero-filling the output planes (one block) and, for the
+adaptive pattern, the grey levels of the rows the patches reach. The results are bit for
+bit those of the plain formulation above: the float64 sums add every target pixel's
+contributions in the same order. ``benchmarks/bench_projector.py`` measures the cost.
 """
 
 from __future__ import annotations
@@ -46,6 +57,7 @@ from .pattern import Pattern, patch_offsets
 
 _WEIGHT_BITS = 20
 _RANK_BITS = 26
+_CHUNK = 1 << 16  # contributions per chunk of the per-contribution temporaries
 
 
 @attrs.frozen(eq=False)
@@ -124,13 +136,229 @@ def _round_up(value: int, divisor: int) -> int:
 
 
 def _over(
-    wsum: NDArray[np.float64], acc: NDArray[np.float64], below: NDArray[np.float64] | None
-) -> NDArray[np.float64]:
-    """``acc / max(wsum, 1) + (1 - min(wsum, 1)) * below`` (in place on ``acc``; None = black)."""
-    acc /= np.maximum(wsum, 1.0)[:, None]
-    if below is not None:
-        acc += below * (1.0 - np.minimum(wsum, 1.0))[:, None]
+    wsum: NDArray[np.float64], acc: list[NDArray[np.float64]], below: list[NDArray[np.float64]] | float | None
+) -> list[NDArray[np.float64]]:
+    """``acc / max(wsum, 1) + (1 - min(wsum, 1)) * below`` per channel, in place on ``acc``.
+
+    ``below`` is one array per channel, a constant, or None (black).
+    """
+    norm = np.maximum(wsum, 1.0)
+    uncovered = None if below is None else 1.0 - np.minimum(wsum, 1.0)
+    for c, a in enumerate(acc):
+        a /= norm
+        if below is not None:
+            a += (below if np.isscalar(below) else below[c]) * uncovered
     return acc
+
+
+def _stable_rank(disparity: NDArray[np.float64]) -> NDArray[np.int64]:
+    """Position of each hint in the order (disparity, index), i.e. the inverse of a stable argsort.
+
+    A plain (fast, unstable) argsort suffices when all disparities differ; equal ones are put
+    back in index order by sorting ``(group << 32) | index`` keys.
+    """
+    n = disparity.size
+    order = np.argsort(disparity)
+    if n > 1:
+        ds = disparity[order]
+        new = ds[1:] != ds[:-1]
+        if not new.all():
+            group = np.zeros(n, dtype=np.int64)
+            np.cumsum(new, out=group[1:])
+            order = np.sort((group << 32) | order) & 0xFFFFFFFF
+    rank = np.empty(n, dtype=np.int64)
+    rank[order] = np.arange(n, dtype=np.int64)
+    return rank
+
+
+def _reference_winners(
+    hints: Hints, weights: NDArray, patch_size: int
+) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """The taps that win their reference pixel, as ``(hint, k)`` arrays in the order (k, hint).
+
+    Every candidate tap gets the integer key ``(quantised weight << _RANK_BITS) | rank``
+    (rank: position of its hint in the order (disparity, index)), so the highest key is the
+    highest weight, then the nearer hint, then the later one. Keys are scatter-maxed on a grid
+    covering the hints' bounding box padded by the patch radius (taps outside the image land
+    in the padding, away from the image pixels) and a tap wins where its key is the maximum.
+    Keys are unique per pixel, so every painted pixel has exactly one winner.
+    """
+    h, w = hints.shape
+    n = len(hints)
+    empty = np.zeros(0, dtype=np.int64)
+    shared = weights.strides[1] == 0  # the same weights for every hint (plain square patches)
+    if shared:
+        # (with no hints this raises IndexError, as it always has: a known issue, pinned by
+        # tests/test_projector_properties.py::test_no_hints_gives_an_empty_pair)
+        qk = np.rint(weights[:, 0].astype(np.float64) * (1 << _WEIGHT_BITS)).astype(np.int64)
+    if n == 0:
+        return empty, empty
+    p2 = patch_size * patch_size
+    r = patch_size // 2
+    dy, dx = patch_offsets(patch_size)
+    hy, hx = hints.y.astype(np.int64), hints.x.astype(np.int64)
+    # grid over the hints' bounding box padded by r: tap k of a hint is corner + shift[k]
+    y0, x0 = int(hy.min()), int(hx.min())
+    gh, wr = int(hy.max()) - y0 + 1 + 2 * r, int(hx.max()) - x0 + 1 + 2 * r
+    shift = (dy.astype(np.int64) + r) * wr + (dx + r)
+    corner = (hy - y0) * wr + (hx - x0)
+    rank = _stable_rank(hints.disparity)
+    scale = float(1 << _WEIGHT_BITS)
+    # only hints closer than r to the border have taps outside the image
+    border = np.flatnonzero((hy < r) | (hy >= h - r) | (hx < r) | (hx >= w - r))
+    if border.size:
+        by, bx = hy[border][None, :] + dy[:, None], hx[border][None, :] + dx[:, None]
+        inside = (by >= 0) & (by < h) & (bx >= 0) & (bx < w)  # (p2, n_border)
+
+    if shared:
+        # Shared weights: one quantised weight per offset and every hint a candidate, as a
+        # (K, n) array of the K offsets that paint at all. Only the order of the keys
+        # matters, so the weight is replaced by its rank among the K weights: the keys then
+        # fit int32 (half the memory traffic of int64).
+        ks = np.flatnonzero(qk > 0)
+        if not ks.size:
+            return empty, empty
+        level = np.searchsorted(np.unique(qk[ks]), qk[ks]) + 1
+        bits = max(int(n - 1).bit_length(), 1)
+        ktype = np.int32 if int(level.max()) < (1 << (31 - bits)) else np.int64
+        key = (level.astype(ktype) << bits)[:, None] | rank.astype(ktype)[None, :]
+        if border.size:  # taps outside the image get key -1: they never win
+            kb = key[:, border]
+            kb[~inside[ks]] = -1
+            key[:, border] = kb
+        # One offset at a time: its taps sit on distinct pixels (so do the hints), so a
+        # gather-max-scatter is an exact scatter-max, and tap k of every hint is the grid
+        # shifted by shift[k] at the corners: no per-tap index arrays.
+        best = np.zeros(gh * wr, dtype=ktype)  # every real key is > 0
+        for j, k in enumerate(ks):
+            grid = best[shift[k] :]
+            cur = grid[corner]
+            np.maximum(cur, key[j], out=cur)
+            grid[corner] = cur
+        whint = [np.flatnonzero(best[shift[k] :][corner] == key[j]) for j, k in enumerate(ks)]
+        return np.concatenate(whint), np.repeat(ks, [a.size for a in whint])
+
+    # Per-tap weights: a tap is a candidate when its quantised weight rint(w * 2**20) is > 0,
+    # i.e. w > 2**-21 (scaling by a power of two is exact, so rint(w * 2**20) is exact in the
+    # weights' own precision too: float32 weights need no float64 copy). Candidates are
+    # listed as flat ids k * n + hint, offset-major like np.nonzero.
+    q = weights if weights.dtype in (np.float32, np.float64) else weights.astype(np.float64)
+    valid = q > 2.0 ** -(_WEIGHT_BITS + 1)
+    if border.size:
+        valid[:, border] &= inside
+    vid = np.flatnonzero(valid)
+    kv = np.repeat(np.arange(p2, dtype=np.int64), np.count_nonzero(valid, axis=1))
+    del valid
+    hv = vid - kv * n
+    qw = np.take(q, vid)
+    del vid
+    qw *= scale
+    np.rint(qw, out=qw)
+    key = qw.astype(np.int64)
+    del qw
+    key <<= _RANK_BITS
+    key |= np.take(rank, hv)
+    index = np.take(corner, hv)
+    index += np.take(shift, kv)
+    best = np.zeros(gh * wr, dtype=np.int64)  # every real key is > 0
+    np.maximum.at(best, index, key)
+    win = np.flatnonzero(np.take(best, index) == key)
+    return np.take(hv, win), np.take(kv, win)
+
+
+def _layer_sums(
+    nt: int,
+    c0: NDArray[np.integer],
+    a0: NDArray[np.float64],
+    v0: NDArray[np.float32],
+    c1: NDArray[np.integer] | None,
+    a1: NDArray[np.float64] | None,
+    v1: NDArray[np.float32],
+) -> tuple[NDArray[np.float64], list[NDArray[np.float64]]]:
+    """Total weight ``(T,)`` and the weighted value sum ``(T,)`` of every channel, for one layer.
+
+    Contribution ``i`` of the floor columns adds ``a0[i] * v0[i]`` to target pixel ``c0[i]``;
+    those of the ceil columns (``c1`` None: none) add ``a1[i] * v1[i]`` to ``c1[i]``. Each
+    side is accumulated in contribution order (``np.add.at`` into zeros, the same sums as
+    ``np.bincount``) and the two sides are then added. A few preallocated buffers serve all
+    quantities, so no large temporary is allocated per quantity.
+    """
+    channels = v0.shape[1]
+    sums = np.zeros((channels + 1, nt))  # weight, channel 0, channel 1, ...
+    side = np.empty(nt) if c1 is not None else None
+    p0 = np.empty(c0.size)
+    p1 = np.empty(c1.size) if c1 is not None else None
+    for q in range(channels + 1):
+        if q == 0:
+            x0, x1 = a0, a1
+        else:
+            x0 = np.multiply(a0, v0[:, q - 1], out=p0)
+            x1 = None if c1 is None else np.multiply(a1, v1[:, q - 1], out=p1)
+        np.add.at(sums[q], c0, x0)
+        if c1 is not None:
+            side[...] = 0.0
+            np.add.at(side, c1, x1)
+            sums[q] += side
+    return sums[0], list(sums[1:])
+
+
+def _foreground_sum(
+    acc: NDArray[np.float64],
+    side: NDArray[np.float64],
+    sides: tuple[NDArray, NDArray[np.float64], NDArray | None, NDArray[np.float64] | None],
+    values: NDArray[np.float32] | None,
+    chunks: list[tuple[slice, NDArray[np.float64]]],
+) -> NDArray[np.float64]:
+    """Per target pixel, the sum of the weights (``values`` None) or of weight * value.
+
+    ``sides`` is ``(c0, w0, c1, w1)``: contribution ``i`` adds ``w0[i] * values[i]`` to target
+    pixel ``c0[i]`` (floor column) and ``w1[i] * values[i]`` to ``c1[i]`` (ceil column; ``c1``
+    None: none). Each side is accumulated in contribution order (``np.add.at`` into zeros, the
+    same sums as ``np.bincount``), the ceil side in ``side``, and the two are then added into
+    ``acc``, which is returned. The products go chunk by chunk through the chunks' buffers.
+    """
+    c0, w0, c1, w1 = sides
+    acc[...] = 0.0
+    for s, buf in chunks:
+        np.add.at(acc, c0[s], w0[s] if values is None else np.multiply(w0[s], values[s], out=buf))
+    if c1 is not None:
+        side[...] = 0.0
+        for s, buf in chunks:
+            np.add.at(side, c1[s], w1[s] if values is None else np.multiply(w1[s], values[s], out=buf))
+        acc += side
+    return acc
+
+
+def _output_planes(
+    hp: int, wp: int, channels: int, fill: float
+) -> tuple[NDArray[np.float32], NDArray[np.float32], NDArray[np.float32], NDArray[np.bool_], NDArray[np.bool_]]:
+    """Blank ``left``, ``right`` (the fill), ``right_coverage``, ``left_mask`` and ``occluded``.
+
+    All five are views of one zeroed block: one allocation per frame instead of five. (It
+    also lets glibc's malloc keep that memory for the next frame instead of returning it to
+    the system and page-faulting it back, which otherwise costs more than the projection.)
+    """
+    shapes = [((hp, wp, channels), np.float32)] * 2 + [((hp, wp), np.float32), ((hp, wp), np.bool_), ((hp, wp), np.bool_)]
+    sizes = [math.prod(shape) * np.dtype(dtype).itemsize for shape, dtype in shapes]
+    starts = np.cumsum([0] + [-(-s // 64) * 64 for s in sizes])  # 64-byte aligned planes
+    block = np.zeros(int(starts[-1]), dtype=np.uint8)
+    planes = [block[a : a + s].view(dtype).reshape(shape) for a, s, (shape, dtype) in zip(starts, sizes, shapes)]
+    if fill != 0:
+        planes[0][...] = fill
+        planes[1][...] = fill
+    return tuple(planes)
+
+
+def _put_rows(dst: NDArray[np.float32], index: NDArray[np.int64], rows: NDArray[np.float32]) -> None:
+    """``dst.reshape(-1, C)[index] = rows`` for float32 ``rows`` ``(N, C)``.
+
+    The pixels are moved as opaque ``4 C``-byte items: one pass, much faster than numpy's
+    row-by-row copy of ``C``-element sub-arrays.
+    """
+    channels = dst.shape[-1]
+    item = np.dtype((np.void, 4 * channels))
+    rows = np.ascontiguousarray(rows, dtype=np.float32)
+    dst.reshape(-1, channels).view(item).reshape(-1)[index] = rows.view(item).reshape(-1)
 
 
 @attrs.frozen
@@ -180,58 +408,41 @@ class VirtualPatternProjector:
         weights = np.asarray(pattern.weights(hints, image))
         if weights.shape != (p2, n):
             raise InputError(f"pattern {pattern!r} returned weights of shape {weights.shape}, expected {(p2, n)}")
+        fill = self.fill
+        if n == 0:  # nothing to paint: both views are the fill colour
+            hp, wp = _round_up(h, divisor), _round_up(w, divisor)
+            blank = np.full((hp, wp, channels), fill, dtype=np.float32)
+            none = np.zeros((hp, wp), dtype=bool)
+            return VirtualPair(blank, blank.copy(), none, np.zeros((hp, wp), np.float32), none.copy(),
+                               pad_left=wp - w, pad_bottom=hp - h, shape=(h, w))
 
-        # 1. reference view: the highest-weight tap wins every pixel. Indices live on a grid
-        #    padded by the patch radius, so taps outside the image need no clipping; taps of
-        #    one patch offset never collide (hints sit on distinct pixels), so resolving one
-        #    offset at a time with plain fancy indexing is exact and deterministic.
-        r = ps // 2
-        wr = w + 2 * r
+        # 1. reference view: the painted taps (one per painted pixel), in the order (k, hint)
+        whint, wk = _reference_winners(hints, weights, ps)
+        del weights
         dy, dx = patch_offsets(ps)
-        hy, hx = hints.y.astype(np.int64), hints.x.astype(np.int64)
-        base = (hy + r) * wr + (hx + r)
-        flat = (dy.astype(np.int64) * wr + dx)[:, None] + base[None, :]
-        order = np.lexsort((np.arange(n), hints.disparity))
-        rank = np.empty(n, dtype=np.int64)
-        rank[order] = np.arange(n, dtype=np.int64)
-        shared = weights.ndim == 2 and weights.strides[1] == 0  # same weights for every hint
-        if shared:
-            qw = np.rint(weights[:, 0].astype(np.float64) * (1 << _WEIGHT_BITS)).astype(np.int64)
-            key = (qw[:, None] << _RANK_BITS) | rank[None, :]
-            valid = np.broadcast_to((qw > 0)[:, None], (p2, n)).copy()
-        else:
-            qw = np.rint(weights.astype(np.float64) * (1 << _WEIGHT_BITS)).astype(np.int64)
-            valid = qw > 0
-            key = (qw << _RANK_BITS) | rank[None, :]
-        # taps outside the image: only hints closer than r to the border have any
-        border = np.flatnonzero((hy < r) | (hy >= h - r) | (hx < r) | (hx >= w - r))
-        if border.size:
-            by, bx = hy[border][None, :] + dy[:, None], hx[border][None, :] + dx[:, None]
-            valid[:, border] &= (by >= 0) & (by < h) & (bx >= 0) & (bx < w)
-        key[~valid] = -1
-        best = np.full((h + 2 * r) * wr, -1, dtype=np.int64)
-        for k in range(p2):
-            col = flat[k]
-            best[col] = np.maximum(best[col], key[k])
-        win = best[flat] == key
-        win &= valid
-        wk, whint = np.nonzero(win)
-        py = hy[whint] + dy[wk]
-        px = hx[whint] + dx[wk]
-        pd = hints.disparity[whint]
-        pv = np.asarray(pattern.values(hints, image, rng, whint, wk.astype(np.int64)), dtype=np.float32)
+        py = np.take(hints.y, whint)  # int32, like the hints
+        py += np.take(dy, wk)
+        px = np.take(hints.x, whint)
+        px += np.take(dx, wk)
+        pd = np.take(hints.disparity, whint)
+        pv = np.asarray(pattern.values(hints, image, rng, whint, wk), dtype=np.float32)
         if pv.shape != (whint.size, channels):
             raise InputError(f"pattern {pattern!r} returned values of shape {pv.shape}, expected {(whint.size, channels)}")
+        del whint, wk
 
         # 2. padding
         pad_left = 0
         if self.pad and pd.size:
             need = (pd - px) if self.splat else np.rint(pd - px)
-            pad_left = max(0, int(math.ceil(float(np.max(need)) - 1e-9)))
+            pad_left = max(0, int(math.ceil(float(np.max(need)))))
+            del need
+            if self.splat and float(np.min((px + pad_left) - pd)) < 0:  # rounding of d - x
+                pad_left += 1
         wp = _round_up(w + pad_left, divisor)
         pad_left = wp - w
         hp = _round_up(h, divisor)
         size = hp * wp
+        itype = np.int32 if size < 2**31 - 1 else np.int64  # flat pixel ids (int32: half the memory)
 
         # 3. target view: splat every painted reference pixel at t = x + P - d
         t = (px + pad_left) - pd
@@ -239,81 +450,172 @@ class VirtualPatternProjector:
             keep = t >= 0
             py, px, pd, pv, t = py[keep], px[keep], pd[keep], pv[keep], t[keep]
         m = pd.size
-        if self.splat:
-            c0 = np.floor(t).astype(np.int64)
-            beta = t - c0
+        lidx = py.astype(itype) * wp  # reference pixel ids
+        lidx += px
+        lidx += pad_left
+        c0 = np.floor(t) if self.splat else np.rint(t)
+        beta = np.subtract(t, c0, out=t) if self.splat else np.zeros(m)  # (t - floor(t), in place)
+        del t
+        t0 = py.astype(itype) * wp  # floor column ids
+        t0 += c0.astype(itype)
+        del c0, py, px
+        spl = beta > 0  # contributions that also reach the next column
+        n_spl = int(np.count_nonzero(spl))
+        # ceil column where beta > 0; elsewhere the floor column again (weight 0 there)
+        t1 = t0 + spl if n_spl else None
+        # Compact ids of the touched target pixels, so that the sums below cost per
+        # contribution rather than per image pixel. The marks cover the band of rows the
+        # patches reach (ids relative to ``lo``), from one row above: a position ``x - d``
+        # just below 0 (within the padding tolerance) puts the floor column at -1, i.e. the
+        # last pixel of the row above. In row 0 that is id -1: then the marks cover the whole
+        # image plus a spare last slot (id ``size``) for it, as they always did.
+        if m and int(t0.min()) >= 0:
+            lo = max(int(hints.y.min()) - ps // 2 - 1, 0) * wp
+            hi = (min(int(hints.y.max()) + ps // 2, h - 1) + 1) * wp
         else:
-            c0 = np.rint(t).astype(np.int64)
-            beta = np.zeros(m)
-        t0 = py * wp + c0
-        # compact ids of the touched target pixels: per-pixel work follows the hints, not the area
-        mark = np.zeros(size + 1, dtype=bool)
-        mark[t0] = True
-        mark[t0[beta > 0] + 1] = True
-        touched = np.flatnonzero(mark)
-        lookup = np.zeros(size + 1, dtype=np.int64)
-        lookup[touched] = np.arange(touched.size)
-        cid0 = lookup[t0]
-        cid1 = lookup[t0 + 1]  # 0 (any pixel) where beta == 0: those carry weight 0
-        w0, w1 = 1.0 - beta, beta
-        nt = touched.size
-        values = np.ascontiguousarray(pv.T, dtype=np.float64)  # (C, M)
+            lo, hi = 0, size
 
+        def band(ids: NDArray) -> NDArray:
+            return ids - lo if lo else ids
+
+        mark = np.zeros(hi - lo + 1, dtype=bool)
+        mark[band(t0)] = True
+        if t1 is not None:
+            mark[band(t1)] = True
+        touched = np.flatnonzero(mark).astype(itype)
+        del mark
+        nt = touched.size
+        # the target view's touched pixels and their coverage, filled in step 4 (allocated
+        # now, before the temporaries of step 4, so that those free one contiguous region
+        # which the output planes can reuse instead of growing the heap)
+        rows = np.empty((nt, channels), dtype=np.float32)
+        cover = np.empty(nt, dtype=np.float32)
+        lookup = np.empty(hi - lo + 1, dtype=itype)  # only touched entries are ever read
+        lookup[touched] = np.arange(nt, dtype=itype)
+        if lo:
+            touched += lo
+        cid0 = lookup[band(t0)]
+        cid1 = None if t1 is None else lookup[band(t1)]
+        del lookup, t1
+
+        # Work buffers for step 4: one value per target pixel, and one per contribution of a
+        # chunk. Per-contribution temporaries go chunk by chunk, in contribution order (so
+        # every sum adds the same terms in the same order), and stay small and in cache.
+        side = np.empty(nt)
+        buffer = np.empty(min(m, _CHUNK))
+        chunks = [(slice(s, min(s + _CHUNK, m)), buffer[: min(_CHUNK, m - s)]) for s in range(0, m, _CHUNK)]
+
+        # 4. occlusion: the foreground of a target pixel is every contribution within the
+        #    margin of its largest disparity; front0 / front1 say whether a contribution
+        #    belongs to the foreground of its floor / ceil column (None: all of them do)
         front0 = front1 = None
         if self.occlusion and m:
-            dmax = np.full(nt, -np.inf)
+            dmax = side  # largest disparity per target pixel, minus the margin
+            dmax[...] = -np.inf
             np.maximum.at(dmax, cid0, pd)
-            spl = beta > 0
-            np.maximum.at(dmax, cid1[spl], pd[spl])
-            front0 = pd >= dmax[cid0] - self.occlusion_margin
-            front1 = (pd >= dmax[cid1] - self.occlusion_margin) | ~spl
-            if front0.all() and front1.all():
-                front0 = front1 = None
-
-        def layer(i0: NDArray[np.int64] | None, i1: NDArray[np.int64] | None) -> tuple[NDArray, NDArray]:
-            """Sums over the contributions ``i0`` (floor columns) and ``i1`` (ceil columns)."""
-            c0_, c1_ = (cid0, cid1) if i0 is None else (cid0[i0], cid1[i1])
-            a0, a1 = (w0, w1) if i0 is None else (w0[i0], w1[i1])
-            v0, v1 = (values, values) if i0 is None else (values[:, i0], values[:, i1])
-            wsum = np.bincount(c0_, a0, nt) + np.bincount(c1_, a1, nt)
-            acc = np.empty((nt, channels), dtype=np.float64)
-            for c in range(channels):
-                acc[:, c] = np.bincount(c0_, a0 * v0[c], nt) + np.bincount(c1_, a1 * v1[c], nt)
-            return wsum, acc
-
+            if cid1 is not None:
+                if n_spl == m:
+                    np.maximum.at(dmax, cid1, pd)
+                else:
+                    np.maximum.at(dmax, cid1[spl], pd[spl])
+            dmax -= self.occlusion_margin
+            front0 = np.empty(m, dtype=bool)
+            for s, buf in chunks:
+                np.greater_equal(pd[s], np.take(dmax, cid0[s], out=buf), out=front0[s])
+            if cid1 is not None:
+                front1 = np.empty(m, dtype=bool)
+                for s, buf in chunks:
+                    np.greater_equal(pd[s], np.take(dmax, cid1[s], out=buf), out=front1[s])
+                if n_spl < m:
+                    front1 |= ~spl
+                if front1.all():
+                    front1 = None
+            if front0.all() and front1 is None:
+                front0 = None
+            del dmax
+        del pd, spl
+        # the painted reference pixels whose own target position (the column nearer to
+        # x - d) belongs to a nearer surface: step 5 re-projects the foreground there
+        occ = None
         if front0 is not None:
-            below = np.full((nt, channels), self.fill, dtype=np.float64)
-            wsum_b, acc_b = layer(np.flatnonzero(~front0), np.flatnonzero(~front1))
-            below = _over(wsum_b, acc_b, below)
-            wsum_f, acc_f = layer(np.flatnonzero(front0), np.flatnonzero(front1))
-            total = wsum_f + wsum_b
-            out = _over(wsum_f, acc_f, below)
-        else:
-            wsum_f, acc_f = layer(None, None)
-            total = wsum_f
-            out = _over(wsum_f, acc_f, None if self.fill == 0 else np.full((nt, channels), self.fill))
-        right = np.full((hp, wp, channels), self.fill, dtype=np.float32)
-        right.reshape(-1, channels)[touched] = out
-        coverage = np.zeros(size + 1, dtype=np.float32)
-        coverage[touched] = np.minimum(total, 1.0)
-        coverage = coverage[:size].reshape(hp, wp)
+            lower = beta <= 0.5
+            occ = np.flatnonzero(~np.where(lower, front0, front1) if front1 is not None else lower & ~front0)
+            del lower
+            occ_beta, occ_t0 = beta[occ], t0[occ]
+        del t0
 
-        # 5. occluded reference pixels re-project what the target shows at x - d
-        left = np.full((hp, wp, channels), self.fill, dtype=np.float32)
-        left_mask = np.zeros((hp, wp), dtype=bool)
-        occluded = np.zeros((hp, wp), dtype=bool)
-        lidx = py * wp + px + pad_left
-        lv = pv
+        # Occluded layer: the few contributions outside the foreground, summed on the few
+        # target pixels they reach (ids ``ub``) and blended over the fill there: ``below``.
+        # Elsewhere ``below`` is the fill itself (no occluded weight), so the final
+        # out = F / max(w_F, 1) + (1 - min(w_F, 1)) * below needs it only on ``ub``.
+        below = wsum_b = None
         if front0 is not None:
-            occ = np.where(beta <= 0.5, ~front0, ~front1)
-            if occ.any():
-                lv = pv.copy()
-                rflat = right.reshape(-1, channels)
-                ob = beta[occ].astype(np.float32)[:, None]
-                lv[occ] = (1.0 - ob) * rflat[t0[occ]] + ob * rflat[np.minimum(t0[occ] + 1, size - 1)]
-                occluded.ravel()[lidx[occ]] = True
-        left.reshape(-1, channels)[lidx] = lv
-        left_mask.ravel()[lidx] = True
+            b0 = np.flatnonzero(~front0)
+            b1 = np.flatnonzero(~front1) if front1 is not None else b0[:0]
+            ub, inv = np.unique(np.concatenate([cid0[b0], cid1[b1] if b1.size else b0[:0]]), return_inverse=True)
+            wsum_b, below = _layer_sums(
+                ub.size,
+                inv[: b0.size],
+                1.0 - beta[b0],
+                pv[b0],
+                inv[b0.size :] if b1.size else None,
+                beta[b1] if b1.size else None,
+                pv[b1],
+            )
+            _over(wsum_b, below, fill)
+            del b0, b1, inv
+
+        # Foreground layer (the only one without occlusion): every contribution, the occluded
+        # ones with weight 0 (w * False = 0.0, and adding 0.0 leaves a float sum unchanged, so
+        # this equals summing the foreground subset only). w0 / w1: the floor / ceil column
+        # weights 1 - beta / beta so masked (w1 in place of beta, not needed any more).
+        w0 = np.subtract(1.0, beta)
+        if front0 is not None:
+            w0 *= front0
+        w1 = beta
+        if front1 is not None:
+            w1 *= front1
+        del beta
+
+        sides = (cid0, w0, cid1, w1)
+        wsum = _foreground_sum(np.empty(nt), side, sides, None, chunks)
+        # coverage: foreground and occluded weight, capped at 1
+        np.minimum(wsum, 1.0, out=cover)
+        if below is not None:
+            cover[ub] = np.minimum(wsum[ub] + wsum_b, 1.0)
+        # out = F / max(w_F, 1) + (1 - min(w_F, 1)) * below
+        uncovered = None if fill == 0 else 1.0 - np.minimum(wsum, 1.0)
+        uncovered_ub = None if below is None else 1.0 - np.minimum(wsum[ub], 1.0)
+        norm = np.maximum(wsum, 1.0, out=wsum)
+        del wsum, wsum_b
+        o = np.empty(nt)
+        for c in range(channels):
+            _foreground_sum(o, side, sides, pv[:, c], chunks)
+            o /= norm
+            front_ub = None if below is None else o[ub]
+            if fill != 0:
+                o += fill * uncovered
+            if below is not None:
+                o[ub] = front_ub + below[c] * uncovered_ub
+            rows[:, c] = o  # the target view, rounded to float32
+        del buffer, chunks, side, o, norm, uncovered, sides, cid0, cid1, w0, w1, front0, front1
+
+        left, right, coverage, left_mask, occluded = _output_planes(hp, wp, channels, fill)
+        _put_rows(right, touched, rows)
+        coverage.reshape(-1)[touched] = cover
+        del rows, cover, touched
+
+        # 5. the reference view: painted pixels show their pattern; occluded ones re-project
+        #    what the target shows at x - d (linear interpolation of the two columns)
+        _put_rows(left, lidx, pv)
+        left_mask.reshape(-1)[lidx] = True
+        if occ is not None and occ.size:
+            rflat = right.reshape(-1, channels)
+            ob = occ_beta.astype(np.float32)[:, None]
+            lv = (1.0 - ob) * rflat[occ_t0] + ob * rflat[np.minimum(occ_t0 + 1, size - 1)]
+            li = lidx[occ]
+            left.reshape(-1, channels)[li] = lv
+            occluded.reshape(-1)[li] = True
         return VirtualPair(
             left=left,
             right=right,
