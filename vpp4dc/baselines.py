@@ -4,6 +4,8 @@
   (exact Euclidean distance; ties go to the valid pixel first in row-major order).
 * :func:`linear_interpolation`: piecewise-linear interpolation over the Delaunay triangulation
   of the valid pixels; outside their convex hull, nearest interpolation.
+* Named :class:`Baseline` objects (``nearest``, ``linear``, ``ip_basic``) registered like
+  matchers (``vpp4dc.plugins.create_baseline``), so evaluations can name them.
 
 Both use OpenCV only (no SciPy). A sparse map is a float ``(H, W)`` array in which 0 and NaN
 mark empty pixels, unless an explicit ``valid`` mask says otherwise.
@@ -11,15 +13,23 @@ mark empty pixels, unless an explicit ``valid`` mask says otherwise.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Protocol, runtime_checkable
 
+import attrs
 import cv2
 import numpy as np
 from numpy.typing import NDArray
 
 from .errors import InputError
 
-__all__ = ["nearest_interpolation", "linear_interpolation"]
+__all__ = [
+    "Baseline",
+    "IPBasicBaseline",
+    "LinearBaseline",
+    "NearestBaseline",
+    "linear_interpolation",
+    "nearest_interpolation",
+]
 
 # Largest number of (triangle, pixel) candidate pairs tested at once by linear_interpolation.
 _CHUNK = 1 << 20
@@ -258,3 +268,55 @@ def linear_interpolation(
         start = stop
     out[v] = s[v]  # exact hint values (the blend is exact there up to rounding)
     return out.astype(np.float32)
+
+
+# --------------------------------------------------------------------------- named baselines
+
+
+@runtime_checkable
+class Baseline(Protocol):
+    """A learning-free completion method that evaluations run next to VPP on the same hints."""
+
+    @property
+    def name(self) -> str:
+        """Registry name, e.g. ``"nearest"``."""
+        ...
+
+    def complete(self, image: NDArray | None, sparse_depth: NDArray[np.float32]) -> NDArray[np.float32]:
+        """``(H, W)`` float32 dense depth in metres (0 = no estimate) from ``(H, W)`` sparse depth."""
+        ...
+
+
+@attrs.frozen
+class NearestBaseline:
+    """Nearest-neighbour interpolation of the hints."""
+
+    name: str = "nearest"
+
+    def complete(self, image: NDArray | None, sparse_depth: NDArray[np.float32]) -> NDArray[np.float32]:
+        return nearest_interpolation(sparse_depth)
+
+
+@attrs.frozen
+class LinearBaseline:
+    """Linear interpolation over the Delaunay triangulation of the hints (nearest outside the hull)."""
+
+    name: str = "linear"
+
+    def complete(self, image: NDArray | None, sparse_depth: NDArray[np.float32]) -> NDArray[np.float32]:
+        return linear_interpolation(sparse_depth)
+
+
+@attrs.frozen
+class IPBasicBaseline:
+    """IP-Basic (Ku et al. 2018), the paper's "SCPU" classical baseline."""
+
+    max_depth: float = 100.0
+    extrapolate: bool = True
+    blur: str = "bilateral"
+    name: str = "ip_basic"
+
+    def complete(self, image: NDArray | None, sparse_depth: NDArray[np.float32]) -> NDArray[np.float32]:
+        from .ip_basic import ip_basic
+
+        return ip_basic(sparse_depth, max_depth=self.max_depth, extrapolate=self.extrapolate, blur=self.blur)  # type: ignore[arg-type]

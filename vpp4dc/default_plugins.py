@@ -1,9 +1,10 @@
-"""The core's own registrations: the three patterns. Matchers come from plugin distributions."""
+"""The core's own registrations: the three patterns and the baselines. Matchers come from plugins."""
 
 from __future__ import annotations
 
 from typing import Any
 
+from .baselines import IPBasicBaseline, LinearBaseline, NearestBaseline
 from .hookspecs import Register, hookimpl
 from .pattern import AdaptivePattern, RandomPattern, RGBPattern
 
@@ -23,3 +24,10 @@ def register_patterns(register: Register) -> None:
     register("random", RandomPattern, description="random distinctive values from a seeded generator")
     register("rgb", RGBPattern, description="the image's own colours at each hint")
     register("adaptive", _adaptive, description="adaptive patch shaped by the image (paper: 5x5, sigma 1, t 0.001)")
+
+
+@hookimpl
+def register_baselines(register: Register) -> None:
+    register("nearest", NearestBaseline, description="nearest-neighbour interpolation of the hints")
+    register("linear", LinearBaseline, description="linear interpolation over the hints' Delaunay triangulation")
+    register("ip_basic", IPBasicBaseline, description="IP-Basic (Ku et al. 2018), classical CPU completion")

@@ -38,6 +38,12 @@ def register_patterns(register: Register) -> None:
 
 
 @hookspec
+def register_baselines(register: Register) -> None:
+    """Register learning-free completion baselines: ``register("name", Factory)``;
+    ``Factory(**options)`` returns a :class:`vpp4dc.baselines.Baseline`."""
+
+
+@hookspec
 def register_commands(subparsers: Any) -> None:
     """Add sub-commands to the ``vpp4dc`` CLI.
 

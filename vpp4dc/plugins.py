@@ -38,7 +38,7 @@ class Registration:
     """One registered matcher or pattern.
 
     Attributes:
-        kind: ``"matcher"`` or ``"pattern"``.
+        kind: ``"matcher"``, ``"pattern"`` or ``"baseline"``.
         name: the name users pass to :func:`create_matcher` / :func:`create_pattern`.
         factory: ``factory(**options)`` builds the object.
         plugin: the plugin (entry-point) name that registered it.
@@ -72,6 +72,7 @@ class _Registry:
     manager: pluggy.PluginManager
     matchers: dict[str, Registration]
     patterns: dict[str, Registration]
+    baselines: dict[str, Registration]
     broken: list[BrokenPlugin]
     plugins: list[dict[str, str]]
 
@@ -156,7 +157,7 @@ def _collect(reg: _Registry, kind: str, hook_name: str, table: dict[str, Registr
 def _load() -> _Registry:
     pm = pluggy.PluginManager(ENTRY_POINT_GROUP)
     pm.add_hookspecs(hookspecs)
-    reg = _Registry(manager=pm, matchers={}, patterns={}, broken=[], plugins=[])
+    reg = _Registry(manager=pm, matchers={}, patterns={}, baselines={}, broken=[], plugins=[])
     from . import __version__, default_plugins
 
     info: dict[str, tuple[str, str]] = {"vpp4dc.default_plugins": (CORE_DISTRIBUTION, __version__)}
@@ -180,6 +181,7 @@ def _load() -> _Registry:
         reg.plugins.append({"plugin": ep.name, "distribution": dist, "version": version})
     _collect(reg, "matcher", "register_matchers", reg.matchers, info)
     _collect(reg, "pattern", "register_patterns", reg.patterns, info)
+    _collect(reg, "baseline", "register_baselines", reg.baselines, info)
     return reg
 
 
@@ -212,6 +214,11 @@ def list_matchers() -> list[Registration]:
 def list_patterns() -> list[Registration]:
     """Every registered pattern, sorted by name."""
     return sorted(get_registry().patterns.values(), key=lambda r: r.name)
+
+
+def list_baselines() -> list[Registration]:
+    """Every registered learning-free baseline, sorted by name."""
+    return sorted(get_registry().baselines.values(), key=lambda r: r.name)
 
 
 def broken_plugins() -> list[BrokenPlugin]:
@@ -248,6 +255,12 @@ def create_pattern(name: str, **options: Any) -> Any:
     return entry.factory(**options)
 
 
+def create_baseline(name: str, **options: Any) -> Any:
+    """Build the baseline registered as ``name`` (``nearest``, ``linear``, ``ip_basic``, ...)."""
+    entry = _lookup(get_registry().baselines, "baseline", name)
+    return entry.factory(**options)
+
+
 def matcher_origin(name: str) -> str | None:
     """The distribution that registers matcher ``name``, or None."""
     entry = get_registry().matchers.get(name)
@@ -268,6 +281,7 @@ def report() -> dict[str, Any]:
         "plugins": list(reg.plugins),
         "matchers": entries(reg.matchers),
         "patterns": entries(reg.patterns),
+        "baselines": entries(reg.baselines),
         "broken": [
             {"plugin": b.plugin, "distribution": b.distribution, "version": b.version, "error": b.error}
             for b in reg.broken
