@@ -541,3 +541,8 @@ def write_depth(
     else:
         np.savez_compressed(buf, depth=f32)
     return _atomic_write(p, buf.getvalue())
+
+
+def write_text(path: str | os.PathLike[str], text: str) -> Path:
+    """Write UTF-8 ``text`` to ``path`` atomically (temporary file + ``os.replace``)."""
+    return _atomic_write(path, text.encode("utf-8"))

@@ -1,0 +1,98 @@
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from vpp4dc.camera import Intrinsics
+from vpp4dc.errors import InputError
+from vpp4dc.evaluation import MethodSpec, evaluate
+from vpp4dc.report import write_report
+from vpp4dc.samples import Sample
+from vpp4dc.sampling import sample_random_hints
+
+
+def make_samples(n: int, broken: int | None = None) -> list[Sample]:
+    out = []
+    for i in range(n):
+        g = np.random.default_rng(i)
+        h, w = 48, 80
+        image = g.integers(0, 256, (h, w, 3), dtype=np.uint8)
+        depth = np.broadcast_to(3.0 + np.arange(w, dtype=np.float32)[None, :] / w, (h, w)).copy()
+        sparse, rec = sample_random_hints(depth, density=0.05, seed=i)
+        if broken == i:
+            sparse = sparse[:, :-1]  # shape mismatch: this frame must fail, not the run
+        out.append(Sample(f"frame{i}", image, sparse, depth, Intrinsics(100, 100, w / 2, h / 2), 0.2, rec))
+    return out
+
+
+METHODS = [
+    MethodSpec.parse("nearest"),
+    MethodSpec.parse("linear"),
+    MethodSpec.parse('{"label": "sgm64", "matcher": "sgm", "options": {"num_disparities": 16}}'),
+]
+
+
+def test_method_parsing():
+    assert MethodSpec.parse("ip_basic") == MethodSpec("ip_basic", "baseline", "ip_basic")
+    m = MethodSpec.parse("vpp:sgm:adaptive")
+    assert (m.kind, m.name, m.pattern, m.label) == ("vpp", "sgm", "adaptive", "vpp-sgm-adaptive")
+    m = MethodSpec.parse('{"matcher": "bm", "pattern": "rgb", "baseline_m": 0.3}')
+    assert m.kind == "vpp" and m.label == "vpp-bm-rgb" and m.baseline_m == 0.3
+    for bad in ("vpp:", "{not json", '{"label": "x"}', '{"name": "a", "colour": 1}', "a:b"):
+        with pytest.raises(InputError):
+            MethodSpec.parse(bad)
+
+
+def test_evaluate_writes_records_tables_and_report(tmp_path):
+    summary = evaluate(make_samples(2), METHODS, tmp_path, progress=False)
+    assert summary.computed == 6 and summary.skipped == 0 and not summary.failures
+    agg = json.loads((tmp_path / "metrics.json").read_text())
+    assert set(agg) == {"nearest", "linear", "sgm64"}
+    for label in agg:
+        assert 0 <= agg[label]["non_hint"]["mae"] < 0.5 and agg[label]["all"]["coverage"] == 1.0
+    assert agg["linear"]["non_hint"]["mae"] < 0.01  # a plane: exact inside the hull, nearest outside
+    rows = (tmp_path / "metrics_frames.csv").read_text().splitlines()
+    assert len(rows) == 1 + 6 and rows[0].startswith("frame,method,hints,seconds,all_mae")
+    frame = tmp_path / "frames" / "frame0"
+    for name in ("rgb.png", "hints.png", "gt.png", "virtual_left.png", "virtual_right.png",
+                 "sgm64_depth.png", "nearest_error.png"):
+        assert (frame / name).stat().st_size > 0, name
+    report = write_report(tmp_path).read_text()
+    assert "<table>" in report and 'class="best"' in report and "frames/frame1/linear_depth.png" in report
+    assert "random hints from the ground truth" in report
+
+
+def test_rerun_skips_finished_work_and_an_interrupted_run_loses_nothing(tmp_path):
+    samples = make_samples(3)
+
+    def stop_after_first(name: str) -> None:
+        if name == "frame0":
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        evaluate(samples, METHODS, tmp_path, progress=False, on_frame=stop_after_first)
+    done = sorted(p.name for p in (tmp_path / "frames" / "frame0").glob("*.json"))
+    assert done == ["linear.json", "nearest.json", "sgm64.json"]
+    before = (tmp_path / "frames" / "frame0" / "sgm64.json").read_text()
+    summary = evaluate(samples, METHODS, tmp_path, progress=False)
+    assert summary.skipped == 3 and summary.computed == 6
+    assert (tmp_path / "frames" / "frame0" / "sgm64.json").read_text() == before
+    again = evaluate(samples, METHODS, tmp_path, progress=False)
+    assert again.computed == 0 and again.skipped == 9
+    assert not list(tmp_path.rglob("*.tmp*"))  # atomic writes leave no temporary files
+
+
+def test_a_bad_frame_is_recorded_and_the_run_goes_on(tmp_path):
+    summary = evaluate(make_samples(3, broken=1), METHODS[:1], tmp_path, progress=False)
+    assert list(summary.failures) == ["frame1"]
+    assert "InputError" in summary.failures["frame1"]
+    assert (tmp_path / "frames" / "frame1" / "error.json").exists()
+    assert summary.aggregate["nearest"]["time"]["frames"] == 2.0
+    assert "failed" in write_report(tmp_path).read_text()
+
+
+def test_duplicate_labels_are_refused(tmp_path):
+    with pytest.raises(InputError, match="unique"):
+        evaluate(make_samples(1), [METHODS[0], METHODS[0]], tmp_path, progress=False)

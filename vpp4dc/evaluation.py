@@ -1,0 +1,390 @@
+"""Evaluation: run VPP configurations and baselines over a dataset, frame by frame, resumably.
+
+Layout of an output folder (everything written atomically; a rerun skips what exists)::
+
+    OUT/run.json                       the methods and options of the run
+    OUT/frames/<frame>/<method>.json   one record per frame and method (metrics, time)
+    OUT/frames/<frame>/*.png           RGB, hints, virtual pair, depth and error maps
+    OUT/metrics_frames.csv             every record, one row each
+    OUT/metrics.csv, OUT/metrics.json  the mean over frames per method
+    OUT/report.html                    the visual report (see :mod:`vpp4dc.report`)
+
+Errors are reported on pixels with valid ground truth (the paper's protocol), on all of
+them and on those that are not hints; ``coverage`` is the share of valid-GT pixels given a
+value. Metrics are averaged over frames (each frame weighs the same, as KITTI does).
+"""
+
+from __future__ import annotations
+
+import csv
+import io as _io
+import json
+import math
+import re
+import sys
+import time
+from collections.abc import Callable, Iterable, Sequence
+from pathlib import Path
+from typing import Any
+
+import attrs
+import numpy as np
+from numpy.typing import NDArray
+
+from .errors import InputError
+from .metrics import depth_metrics
+
+METRIC_KEYS: tuple[str, ...] = ("mae", "rmse", "imae", "irmse", "rel", "coverage")
+SPLITS: tuple[str, ...] = ("all", "non_hint")
+
+
+def _safe(name: str) -> str:
+    return re.sub(r"[^A-Za-z0-9._+-]+", "_", name).strip("_") or "frame"
+
+
+@attrs.frozen
+class MethodSpec:
+    """One method of an evaluation.
+
+    Attributes:
+        label: unique name in tables and file names.
+        kind: ``"vpp"`` (a matcher on virtual pairs) or ``"baseline"`` (a registered baseline).
+        name: the matcher or baseline name.
+        options: its options.
+        pattern: pattern name (vpp only).
+        pattern_options: pattern options (vpp only).
+        baseline_m: virtual baseline in metres; None = the sample's suggestion (vpp only).
+        seed: pattern seed (vpp only).
+    """
+
+    label: str
+    kind: str
+    name: str
+    options: dict[str, Any] = attrs.field(factory=dict)
+    pattern: str = "random"
+    pattern_options: dict[str, Any] = attrs.field(factory=dict)
+    baseline_m: float | None = None
+    seed: int = 0
+
+    def __attrs_post_init__(self) -> None:
+        if self.kind not in ("vpp", "baseline"):
+            raise InputError(f"method {self.label!r}: kind must be 'vpp' or 'baseline', got {self.kind!r}")
+
+    @classmethod
+    def parse(cls, text: str) -> MethodSpec:
+        """From ``nearest`` / ``linear`` / ``ip_basic`` (baselines), ``vpp:MATCHER[:PATTERN]``,
+        or a JSON object with the attributes above (``label`` optional)."""
+        text = text.strip()
+        if text.startswith("{"):
+            try:
+                d = json.loads(text)
+            except json.JSONDecodeError as exc:
+                raise InputError(f"method {text!r}: not valid JSON ({exc.msg})") from None
+            if not isinstance(d, dict) or not ("name" in d or "matcher" in d):
+                raise InputError(f"method {text!r}: a JSON method needs a 'matcher' (VPP) or a 'name' (baseline)")
+            d.setdefault("kind", "vpp" if "pattern" in d or "matcher" in d else "baseline")
+            if "matcher" in d:
+                d["name"] = d.pop("matcher")
+            d.setdefault("label", _default_label(d))
+            unknown = set(d) - {f.name for f in attrs.fields(cls)}
+            if unknown:
+                raise InputError(f"method {text!r}: unknown keys {sorted(unknown)}")
+            return cls(**d)
+        if text.startswith("vpp:"):
+            parts = text.split(":")
+            if len(parts) not in (2, 3) or not parts[1]:
+                raise InputError(f"method {text!r}: expected vpp:MATCHER or vpp:MATCHER:PATTERN")
+            pattern = parts[2] if len(parts) == 3 else "random"
+            return cls(label=f"vpp-{parts[1]}-{pattern}", kind="vpp", name=parts[1], pattern=pattern)
+        if not text or ":" in text:
+            raise InputError(f"method {text!r}: expected a baseline name, vpp:MATCHER[:PATTERN] or JSON")
+        return cls(label=text, kind="baseline", name=text)
+
+    def as_dict(self) -> dict[str, Any]:
+        return attrs.asdict(self)
+
+
+def _default_label(d: dict[str, Any]) -> str:
+    name = d.get("name") or d.get("matcher")
+    if d.get("kind", "vpp") == "baseline":
+        return str(name)
+    return f"vpp-{name}-{d.get('pattern', 'random')}"
+
+
+class _Runner:
+    """Builds each method's objects once and runs them on samples."""
+
+    def __init__(self, method: MethodSpec) -> None:
+        from .plugins import create_baseline, create_matcher, create_pattern
+
+        self.method = method
+        if method.kind == "vpp":
+            self.matcher = create_matcher(method.name, **method.options)
+            self.pattern = create_pattern(method.pattern, **method.pattern_options)
+        else:
+            self.baseline = create_baseline(method.name, **method.options)
+
+    def run(self, sample: Any) -> tuple[NDArray[np.float32], Any]:
+        """Dense depth (0 / NaN = none) and, for VPP, the Completion."""
+        if self.method.kind == "baseline":
+            return self.baseline.complete(sample.image, sample.sparse_depth), None
+        from .pipeline import Pipeline
+        from .rig import VirtualRig
+
+        b = self.method.baseline_m if self.method.baseline_m is not None else sample.baseline
+        pipe = Pipeline(
+            rig=VirtualRig(sample.intrinsics, baseline=b),
+            matcher=self.matcher,
+            pattern=self.pattern,
+            seed=self.method.seed,
+        )
+        out = pipe.complete(sample.image, sample.sparse_depth)
+        return out.depth, out
+
+
+def _metrics(depth: NDArray, sample: Any) -> dict[str, dict[str, float]]:
+    holes = sample.sparse_depth == 0
+    result = {}
+    for split, mask in (("all", None), ("non_hint", holes)):
+        try:
+            m = depth_metrics(depth, sample.gt_depth, mask=mask)
+            result[split] = {k: float(getattr(m, k)) for k in METRIC_KEYS} | {"n": int(m.n)}
+        except InputError:  # no evaluable pixel in this split
+            result[split] = {k: float("nan") for k in METRIC_KEYS} | {"n": 0}
+    return result
+
+
+def _check_sample(sample: Any) -> None:
+    shapes = {"image": sample.image.shape[:2], "sparse_depth": sample.sparse_depth.shape[:2],
+              "gt_depth": sample.gt_depth.shape[:2]}
+    if len(set(shapes.values())) != 1:
+        raise InputError(f"sample {sample.name!r}: shapes differ: {shapes}")
+
+
+def _write_json(path: Path, value: Any) -> None:
+    from .io import write_text
+
+    write_text(path, json.dumps(value, indent=2, allow_nan=True))
+
+
+class Progress:
+    """A plain progress line on standard error: done/total, frames/s and ETA."""
+
+    def __init__(self, total: int | None, label: str = "eval", stream: Any = None) -> None:
+        self.total, self.label, self.done = total, label, 0
+        self.stream = stream if stream is not None else sys.stderr
+        self.start = time.perf_counter()
+
+    def step(self, note: str = "") -> None:
+        self.done += 1
+        elapsed = time.perf_counter() - self.start
+        rate = self.done / elapsed if elapsed > 0 else 0.0
+        if self.total:
+            eta = (self.total - self.done) / rate if rate > 0 else float("inf")
+            bar = "#" * int(20 * self.done / self.total)
+            text = f"\r{self.label} [{bar:<20}] {self.done}/{self.total} {rate:.2f} frames/s ETA {eta:.0f}s {note}"
+        else:
+            text = f"\r{self.label} {self.done} frames {rate:.2f} frames/s {note}"
+        print(text[:160].ljust(60), end="", file=self.stream, flush=True)
+
+    def close(self) -> str:
+        elapsed = time.perf_counter() - self.start
+        line = f"{self.label}: {self.done} frames in {elapsed:.1f} s ({self.done / elapsed if elapsed else 0:.2f} frames/s)"
+        print("\r" + line.ljust(60), file=self.stream, flush=True)
+        return line
+
+
+def _frame_images(frame_dir: Path, sample: Any, outputs: dict[str, NDArray], completion: Any) -> dict[str, str]:
+    """Write the frame's pictures (shared colour scale) and return {role: file name}."""
+    from .io import write_image
+    from .visualize import colorize_depth, colorize_error
+
+    gt = sample.gt_depth
+    valid = gt[np.isfinite(gt) & (gt > 0)]
+    vmin = float(np.percentile(valid, 2)) if valid.size else None
+    vmax = float(np.percentile(valid, 98)) if valid.size else None
+    files: dict[str, str] = {}
+
+    def put(name: str, rgb: NDArray) -> None:
+        write_image(frame_dir / name, rgb)
+        files[name[:-4]] = name
+
+    put("rgb.png", np.ascontiguousarray(sample.image))
+    put("gt.png", colorize_depth(gt, vmin=vmin, vmax=vmax))
+    hints = colorize_depth(sample.sparse_depth, vmin=vmin, vmax=vmax)
+    hints = _dilate_points(hints, sample.sparse_depth > 0)
+    put("hints.png", hints)
+    if completion is not None and completion.pair is not None:
+        for side in ("left", "right"):
+            img = np.clip(getattr(completion.pair, side), 0, 255).astype(np.uint8)
+            if img.shape[2] == 1:
+                img = np.repeat(img, 3, axis=2)
+            put(f"virtual_{side}.png", img)
+    err_max = float(np.percentile(valid, 98)) * 0.05 if valid.size else 1.0
+    for label, depth in outputs.items():
+        d = np.nan_to_num(depth, nan=0.0)
+        put(f"{_safe(label)}_depth.png", colorize_depth(d, vmin=vmin, vmax=vmax))
+        put(f"{_safe(label)}_error.png", colorize_error(d, gt, max_error=err_max))
+    return files
+
+
+def _dilate_points(rgb: NDArray[np.uint8], mask: NDArray[np.bool_]) -> NDArray[np.uint8]:
+    """Make single hint pixels visible (3×3) in a picture."""
+    import cv2
+
+    grown = cv2.dilate(rgb, np.ones((3, 3), np.uint8))
+    near = cv2.dilate(mask.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
+    out = rgb.copy()
+    out[near] = grown[near]
+    return out
+
+
+@attrs.frozen
+class EvalSummary:
+    """What :func:`evaluate` did.
+
+    Attributes:
+        out: the output folder.
+        frames: frame names in order.
+        computed: number of (frame, method) records computed in this run.
+        skipped: number of records found complete on disk and reused.
+        failures: ``{frame: error}`` for frames that failed (the run goes on).
+        aggregate: ``{method: {split: {metric: mean}}}``.
+    """
+
+    out: Path
+    frames: list[str]
+    computed: int
+    skipped: int
+    failures: dict[str, str]
+    aggregate: dict[str, dict[str, dict[str, float]]]
+
+
+def evaluate(
+    samples: Iterable[Any],
+    methods: Sequence[MethodSpec],
+    out: str | Path,
+    *,
+    resume: bool = True,
+    images: bool = True,
+    progress: bool = True,
+    total: int | None = None,
+    dataset_note: str = "",
+    on_frame: Callable[[str], None] | None = None,
+) -> EvalSummary:
+    """Run every method on every sample and write records, tables and pictures under ``out``.
+
+    Args:
+        samples: :class:`~vpp4dc.samples.Sample` objects (e.g. a dataset reader).
+        methods: what to run; labels must be unique.
+        out: output folder (created).
+        resume: reuse records already on disk (a killed run loses nothing it finished).
+        images: write the per-frame pictures for the report.
+        progress: print a progress line on standard error.
+        total: number of samples, for the progress bar (``len(samples)`` when available).
+        dataset_note: a line about the dataset for ``run.json`` and the report.
+        on_frame: called with each frame name once it is finished (for tests and UIs).
+    """
+    labels = [m.label for m in methods]
+    if len(set(labels)) != len(labels):
+        raise InputError(f"method labels must be unique, got {labels}")
+    if not methods:
+        raise InputError("no method to evaluate")
+    out = Path(out)
+    (out / "frames").mkdir(parents=True, exist_ok=True)
+    _write_json(out / "run.json", {"methods": [m.as_dict() for m in methods], "dataset": dataset_note})
+    runners: dict[str, _Runner] = {}
+    if total is None and hasattr(samples, "__len__"):
+        total = len(samples)  # type: ignore[arg-type]
+    bar = Progress(total) if progress else None
+    frames: list[str] = []
+    records: list[dict[str, Any]] = []
+    computed = skipped = 0
+    failures: dict[str, str] = {}
+    for sample in samples:
+        name = _safe(sample.name)
+        frames.append(name)
+        frame_dir = out / "frames" / name
+        frame_dir.mkdir(parents=True, exist_ok=True)
+        outputs: dict[str, NDArray] = {}
+        completion = None
+        try:
+            _check_sample(sample)
+            for method in methods:
+                path = frame_dir / f"{_safe(method.label)}.json"
+                if resume and path.exists():
+                    try:
+                        records.append(json.loads(path.read_text()))
+                        skipped += 1
+                        continue
+                    except (OSError, json.JSONDecodeError):
+                        pass  # an unreadable record is recomputed
+                runner = runners.get(method.label) or runners.setdefault(method.label, _Runner(method))
+                t0 = time.perf_counter()
+                depth, comp = runner.run(sample)
+                seconds = time.perf_counter() - t0
+                if comp is not None and completion is None:
+                    completion = comp
+                outputs[method.label] = depth
+                rec = {
+                    "frame": name,
+                    "method": method.label,
+                    "seconds": seconds,
+                    "hints": int((sample.sparse_depth > 0).sum()),
+                    "sampling": attrs.asdict(sample.sampling) if sample.sampling is not None else None,
+                    "metric": bool(getattr(sample, "metric", True)),
+                    "metrics": _metrics(depth, sample),
+                }
+                _write_json(path, rec)
+                records.append(rec)
+                computed += 1
+            if images and outputs:
+                _frame_images(frame_dir, sample, outputs, completion)
+        except Exception as exc:  # a failed frame is recorded and the run goes on
+            failures[name] = f"{type(exc).__name__}: {exc}"
+            _write_json(frame_dir / "error.json", {"frame": name, "error": failures[name]})
+        if bar:
+            bar.step(name)
+        if on_frame:
+            on_frame(name)
+    if bar:
+        bar.close()
+    aggregate = _aggregate(records, labels)
+    _write_tables(out, records, aggregate)
+    return EvalSummary(out, frames, computed, skipped, failures, aggregate)
+
+
+def _aggregate(records: list[dict[str, Any]], labels: Sequence[str]) -> dict[str, dict[str, dict[str, float]]]:
+    agg: dict[str, dict[str, dict[str, float]]] = {}
+    for label in labels:
+        rows = [r for r in records if r["method"] == label]
+        agg[label] = {}
+        for split in SPLITS:
+            agg[label][split] = {}
+            for key in METRIC_KEYS:
+                vals = [r["metrics"][split][key] for r in rows if not math.isnan(r["metrics"][split][key])]
+                agg[label][split][key] = float(np.mean(vals)) if vals else float("nan")
+        agg[label]["time"] = {"seconds": float(np.mean([r["seconds"] for r in rows])) if rows else float("nan"),
+                              "frames": float(len(rows))}
+    return agg
+
+
+def _write_tables(out: Path, records: list[dict[str, Any]], aggregate: dict[str, Any]) -> None:
+    from .io import write_text
+
+    cols = ["frame", "method", "hints", "seconds"] + [f"{s}_{k}" for s in SPLITS for k in METRIC_KEYS]
+    buf = _io.StringIO()
+    w = csv.writer(buf)
+    w.writerow(cols)
+    for r in records:
+        w.writerow([r["frame"], r["method"], r["hints"], f"{r['seconds']:.4f}"]
+                   + [f"{r['metrics'][s][k]:.6g}" for s in SPLITS for k in METRIC_KEYS])
+    write_text(out / "metrics_frames.csv", buf.getvalue())
+    buf = _io.StringIO()
+    w = csv.writer(buf)
+    w.writerow(["method", "frames", "seconds"] + [f"{s}_{k}" for s in SPLITS for k in METRIC_KEYS])
+    for label, a in aggregate.items():
+        w.writerow([label, int(a["time"]["frames"]), f"{a['time']['seconds']:.4f}"]
+                   + [f"{a[s][k]:.6g}" for s in SPLITS for k in METRIC_KEYS])
+    write_text(out / "metrics.csv", buf.getvalue())
+    _write_json(out / "metrics.json", aggregate)
