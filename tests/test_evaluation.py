@@ -96,3 +96,24 @@ def test_a_bad_frame_is_recorded_and_the_run_goes_on(tmp_path):
 def test_duplicate_labels_are_refused(tmp_path):
     with pytest.raises(InputError, match="unique"):
         evaluate(make_samples(1), [METHODS[0], METHODS[0]], tmp_path, progress=False)
+
+
+def test_eval_command_on_a_user_folder(tmp_path, capsys):
+    from vpp4dc.cli import main
+    from vpp4dc.io import write_depth, write_image
+
+    root = tmp_path / "data"
+    for sample in make_samples(2):
+        write_image(root / "image" / f"{sample.name}.png", sample.image)
+        write_depth(root / "gt" / f"{sample.name}.png", sample.gt_depth, format="kitti")
+    (root / "intrinsics.txt").write_text("100 0 40\n0 100 24\n0 0 1\n")
+    out = tmp_path / "out"
+    args = ["eval", str(root), "--kind", "folder", "--hints", "150", "--method", "nearest",
+            "--method", '{"label": "sgm", "matcher": "sgm", "options": {"num_disparities": 16}}', "-o", str(out)]
+    assert main(args) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["frames"] == 2 and report["computed"] == 4 and report["failures"] == {}
+    assert report["non_hint_mae_m"]["nearest"] < 0.1
+    assert (out / "report.html").exists() and (out / "metrics.csv").exists()
+    assert main(args) == 0
+    assert json.loads(capsys.readouterr().out)["skipped"] == 4

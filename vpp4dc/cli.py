@@ -160,6 +160,45 @@ def read_points(path: Path) -> np.ndarray:
         raise InputError(f"--points {path}: could not read points ({exc})") from None
 
 
+DEFAULT_EVAL_METHODS = ("vpp:sgm:random", "nearest", "linear", "ip_basic")
+
+
+def cmd_eval(args: argparse.Namespace) -> int:
+    import itertools
+
+    from .datasets import open_dataset
+    from .evaluation import MethodSpec, evaluate
+    from .report import write_report
+
+    options = _json_options(args.dataset_options, "dataset")
+    if args.density is not None:
+        options["density"] = args.density
+    if args.hints is not None:
+        options["count"] = args.hints
+    dataset = open_dataset(args.dataset, args.kind, **options)
+    methods = [MethodSpec.parse(m) for m in (args.method or DEFAULT_EVAL_METHODS)]
+    samples = iter(dataset)
+    total = len(dataset)
+    if args.limit is not None:
+        samples = itertools.islice(samples, args.limit)
+        total = min(total, args.limit)
+    note = f"{type(dataset).__name__} at {args.dataset} ({total} frames), options {json.dumps(options)}"
+    summary = evaluate(samples, methods, args.output, resume=not args.no_resume, images=not args.no_images,
+                       total=total, dataset_note=note)
+    if not args.no_report:
+        write_report(args.output, title=f"vpp4dc eval: {Path(args.dataset).name}")
+    print(json.dumps({
+        "output": str(summary.out),
+        "frames": len(summary.frames),
+        "computed": summary.computed,
+        "skipped": summary.skipped,
+        "failures": summary.failures,
+        "non_hint_mae_m": {k: v["non_hint"]["mae"] for k, v in summary.aggregate.items()},
+        "non_hint_rmse_m": {k: v["non_hint"]["rmse"] for k, v in summary.aggregate.items()},
+    }, indent=2))
+    return 1 if summary.failures and len(summary.failures) == len(summary.frames) else 0
+
+
 def cmd_demo(args: argparse.Namespace) -> int:
     from .demo import run_demo
 
@@ -197,6 +236,22 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print the metrics as JSON")
     _add_pipeline_options(p, baseline_required=False)
     p.set_defaults(func=cmd_demo)
+
+    p = sub.add_parser("eval", help="evaluate VPP configurations and baselines on a dataset folder")
+    p.add_argument("dataset", help="dataset folder (KITTI DC, NYU, VOID, Middlebury, DDAD-like or the user layout)")
+    p.add_argument("--kind", default=None, help="kitti_dc, nyu, void, middlebury, ddad or folder (default: detected)")
+    p.add_argument("--dataset-options", default=None, help="JSON object of reader options, e.g. '{\"crop\": \"paper\"}'")
+    p.add_argument("--density", type=float, default=None, help="fraction of GT pixels sampled as hints")
+    p.add_argument("--hints", type=int, default=None, help="number of hints sampled from the GT")
+    p.add_argument("--method", action="append", default=None,
+                   help="a baseline name (nearest, linear, ip_basic), vpp:MATCHER[:PATTERN], or a JSON object "
+                        f"(repeatable; default: {' '.join(DEFAULT_EVAL_METHODS)})")
+    p.add_argument("--limit", type=int, default=None, help="evaluate only the first N frames")
+    p.add_argument("-o", "--output", required=True, help="output folder (a rerun resumes it)")
+    p.add_argument("--no-resume", action="store_true", help="recompute records that already exist")
+    p.add_argument("--no-images", action="store_true", help="write no per-frame pictures")
+    p.add_argument("--no-report", action="store_true", help="write no HTML report")
+    p.set_defaults(func=cmd_eval)
 
     try:
         from .plugins import get_plugin_manager

@@ -9,7 +9,7 @@ Colour maps are OpenCV's (``cv2.applyColorMap``); the names accepted are the key
 from __future__ import annotations
 
 from collections.abc import Sequence
-from functools import lru_cache
+from functools import cache
 from typing import Any
 
 import cv2
@@ -42,7 +42,7 @@ _LOW_PERCENTILE = 2.0
 _HIGH_PERCENTILE = 98.0
 
 
-@lru_cache(maxsize=None)
+@cache
 def _lut(cmap: str) -> NDArray[np.uint8]:
     """The ``(256, 3)`` RGB lookup table of a colour map (index 0 = cold/low end)."""
     ramp = np.arange(256, dtype=np.uint8).reshape(256, 1)

@@ -20,7 +20,8 @@ Both matchers follow :class:`vpp4dc.matcher.StereoMatcher`:
 from __future__ import annotations
 
 import operator
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import cv2
 import numpy as np
@@ -29,7 +30,7 @@ from numpy.typing import NDArray
 from vpp4dc.errors import InputError
 from vpp4dc.matcher import MatcherInfo
 
-__all__ = ["SGMMatcher", "BMMatcher", "register_matchers"]
+__all__ = ["BMMatcher", "SGMMatcher", "register_matchers"]
 __version__ = "0.1.0"
 
 _SGBM_MODES: dict[str, int] = {

@@ -1,0 +1,129 @@
+"""Dataset readers: iterate the frames of a benchmark folder as :class:`DatasetSample` objects.
+
+Every reader is a small class with ``__iter__`` (samples, read lazily), ``__len__``,
+``names()``, ``load(name)`` and ``ds[i]`` / ``ds["name"]``. Samples are
+:class:`~vpp4dc.samples.Sample` subclasses: uint8 RGB, float32 metres (0 = none), intrinsics
+of the returned (cropped / resized) image, a suggested virtual baseline, and the record of
+how hints were drawn when the dataset has no real sparse input. See ``docs/datasets.md``.
+
+>>> ds = open_dataset("../shared/data/kitti_dc")          # doctest: +SKIP
+>>> for sample in ds: ...                                  # doctest: +SKIP
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any
+
+import attrs
+
+from ..errors import DataFileError, InputError, MissingFileError
+from ._common import HINT_METHODS, FrameDataset, listing, read_intrinsics_file
+from .ddad import DDAD
+from .folder import FolderDataset, looks_like_folder
+from .kitti_dc import KittiDC
+from .middlebury import Middlebury, middlebury_version
+from .nyu import NYUv2
+from .nyu import _is_frame as _is_nyu_frame
+from .sample import DatasetSample
+from .void import VOID, looks_like_void
+
+__all__ = [
+    "DATASET_KINDS",
+    "DDAD",
+    "HINT_METHODS",
+    "VOID",
+    "DatasetSample",
+    "FolderDataset",
+    "FrameDataset",
+    "KittiDC",
+    "Middlebury",
+    "NYUv2",
+    "detect_kind",
+    "open_dataset",
+    "read_intrinsics_file",
+]
+
+#: The dataset kinds :func:`open_dataset` knows.
+DATASET_KINDS: tuple[str, ...] = ("kitti_dc", "nyu", "void", "middlebury", "ddad", "folder")
+
+READERS: dict[str, type[FrameDataset]] = {
+    "kitti_dc": KittiDC,
+    "nyu": NYUv2,
+    "void": VOID,
+    "middlebury": Middlebury,
+    "ddad": DDAD,
+    "folder": FolderDataset,
+}
+
+
+def _frame_kind(path: Path) -> str | None:
+    """The kind of a single frame / scene folder, or None."""
+    if (path / "groundtruth_depth.png").is_file():
+        return "kitti_dc"
+    if _is_nyu_frame(path):
+        return "nyu"
+    if (path / "lidar_points.npz").is_file():
+        return "ddad"
+    if middlebury_version(path) is not None:
+        return "middlebury"
+    return None
+
+
+def detect_kind(path: str | os.PathLike[str]) -> str:
+    """Tell the dataset kind of a folder from its content (the folder itself, then its sub-folders).
+
+    Raises:
+        MissingFileError: ``path`` does not exist.
+        DataFileError: nothing recognisable, or sub-folders of several kinds.
+    """
+    root = Path(os.fspath(path))
+    if not root.exists():
+        raise MissingFileError(f"{root}: dataset folder does not exist")
+    if not root.is_dir():
+        raise DataFileError(f"{root}: a dataset must be a folder, found a file")
+    if looks_like_void(root):
+        return "void"
+    if looks_like_folder(root):
+        return "folder"
+    kind = _frame_kind(root)
+    if kind is not None:
+        return kind
+    kinds = {}
+    for child in sorted(p for p in root.iterdir() if p.is_dir()):
+        k = _frame_kind(child)
+        if k is not None:
+            kinds.setdefault(k, []).append(child.name)
+    if len(kinds) == 1:
+        return next(iter(kinds))
+    if len(kinds) > 1:
+        mixed = "; ".join(f"{k}: {', '.join(v[:3])}" for k, v in kinds.items())
+        raise DataFileError(f"{root}: sub-folders of several dataset kinds ({mixed}); open one of them")
+    raise DataFileError(
+        f"{root}: not a known dataset layout {DATASET_KINDS} (see docs/datasets.md); found {listing(root)}"
+    )
+
+
+def open_dataset(path: str | os.PathLike[str], kind: str | None = None, **options: Any) -> FrameDataset:
+    """Open a dataset folder with the reader for ``kind`` (detected from the content when None).
+
+    Args:
+        path: the dataset (or frame) folder.
+        kind: one of :data:`DATASET_KINDS`, or None to detect it with :func:`detect_kind`.
+        **options: the reader's options (e.g. ``crop="paper"`` for KITTI, ``count=500`` for NYU).
+
+    Raises:
+        InputError: unknown ``kind`` or an option the reader does not take.
+        MissingFileError, DataFileError: see :func:`detect_kind` and the readers.
+    """
+    if kind is None:
+        kind = detect_kind(path)
+    if kind not in READERS:
+        raise InputError(f"kind: expected one of {DATASET_KINDS}, got {kind!r}")
+    cls = READERS[kind]
+    accepted = [a.name for a in attrs.fields(cls) if a.init and a.name != "root"]
+    unknown = sorted(set(options) - set(accepted))
+    if unknown:
+        raise InputError(f"{kind}: unknown option(s) {unknown}; the reader takes {accepted}")
+    return cls(Path(os.fspath(path)), **options)

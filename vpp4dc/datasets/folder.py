@@ -1,0 +1,166 @@
+"""A simple layout for your own data.
+
+::
+
+    ROOT/image/NAME.png|jpg|jpeg      RGB (uint8; grey is expanded)
+    ROOT/sparse/NAME.png|npy|npz|pfm  optional: sparse input depth
+    ROOT/gt/NAME.png|npy|npz|pfm      optional: ground-truth depth
+    ROOT/intrinsics.txt               3x3 K (9 numbers) or "fx fy cx cy", for every frame; or
+    ROOT/intrinsics/NAME.txt          per-frame intrinsics (wins over ROOT/intrinsics.txt)
+
+Units: a depth PNG is uint16 with metres = value / 256 (KITTI convention; pass
+``png_format="mm"`` for value / 1000); ``.npy`` / ``.npz`` (key ``depth``) / ``.pfm`` hold float
+metres. 0 (or NaN/inf) = no measurement. At least one of ``sparse/`` and ``gt/`` must exist.
+With ``sparse/`` the file of every image must be there; without it the hints are drawn from
+``gt/`` with a seed (random, 5 % of the valid pixels by default; recorded in ``sampling``).
+Without ``gt/`` the ground truth is all zeros (nothing to evaluate).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import attrs
+import numpy as np
+
+from ..camera import Intrinsics
+from ..errors import DataFileError, MissingFileError
+from ..io import read_depth, read_image
+from ._common import (
+    FrameDataset,
+    check_choice,
+    check_hint_options,
+    check_shape,
+    listing,
+    read_intrinsics_file,
+    require_dir,
+    sample_hints,
+)
+from .sample import DatasetSample
+
+__all__ = ["FolderDataset", "IMAGE_EXTENSIONS", "DEPTH_EXTENSIONS"]
+
+IMAGE_EXTENSIONS: tuple[str, ...] = (".png", ".jpg", ".jpeg")
+DEPTH_EXTENSIONS: tuple[str, ...] = (".png", ".npy", ".npz", ".pfm")
+
+
+def looks_like_folder(root: Path) -> bool:
+    return (root / "image").is_dir() and ((root / "sparse").is_dir() or (root / "gt").is_dir())
+
+
+@attrs.define(kw_only=True)
+class FolderDataset(FrameDataset):
+    """Iterate ``ROOT/image/NAME.*`` frames with their sparse / gt depth (see the module docs).
+
+    Args:
+        root: the dataset folder.
+        png_format: ``"kitti"`` (value / 256, default) or ``"mm"`` (value / 1000) for depth PNGs.
+        hints: ``"random"`` or ``"scanlines"``, used when there is no ``sparse/`` folder.
+        count, density: random hints, number or fraction of valid GT pixels (default 0.05).
+        lines: scan lines for ``hints="scanlines"``.
+        seed: seed of the hint sampling.
+        baseline: suggested virtual baseline in metres (default 0.1; pick ~ the scene's scale).
+        intrinsics: use these instead of the intrinsics files.
+    """
+
+    png_format: str = "kitti"
+    hints: str = "random"
+    count: int | None = None
+    density: float | None = None
+    lines: int = 64
+    seed: int = 0
+    baseline: float = 0.1
+    intrinsics: Intrinsics | None = None
+
+    kind = "folder"
+
+    def _check_options(self) -> None:
+        check_choice(self.png_format, ("kitti", "mm"), "png_format")
+        check_hint_options(self.hints, self.count, self.density)
+
+    def _discover(self) -> list[tuple[str, Path]]:
+        require_dir(self.root, "dataset")
+        image_dir = self.root / "image"
+        if not image_dir.is_dir():
+            raise MissingFileError(f"{image_dir}: image folder does not exist (found {listing(self.root)})")
+        if not (self.root / "sparse").is_dir() and not (self.root / "gt").is_dir():
+            raise MissingFileError(
+                f"{self.root / 'sparse'}: neither sparse/ nor gt/ exists; at least one is needed "
+                f"(found {listing(self.root)})"
+            )
+        frames: list[tuple[str, Path]] = []
+        seen: dict[str, Path] = {}
+        for p in sorted(image_dir.iterdir()):
+            if p.is_file() and p.suffix.lower() in IMAGE_EXTENSIONS:
+                if p.stem in seen:
+                    raise DataFileError(f"{p}: two images named {p.stem!r} ({seen[p.stem].name}, {p.name})")
+                seen[p.stem] = p
+                frames.append((p.stem, p))
+        if not frames:
+            raise DataFileError(f"{image_dir}: no images ({'/'.join(IMAGE_EXTENSIONS)}); found {listing(image_dir)}")
+        return frames
+
+    def _depth(self, folder: str, name: str, shape: tuple[int, int]) -> np.ndarray | None:
+        d = self.root / folder
+        if not d.is_dir():
+            return None
+        matches = [d / f"{name}{ext}" for ext in DEPTH_EXTENSIONS if (d / f"{name}{ext}").is_file()]
+        if not matches:
+            raise MissingFileError(
+                f"{d / name}.*: no {folder} depth for frame {name!r} (looked for {'/'.join(DEPTH_EXTENSIONS)})"
+            )
+        if len(matches) > 1:
+            raise DataFileError(f"{d}: several {folder} files for {name!r}: {[m.name for m in matches]}")
+        p = matches[0]
+        depth = read_depth(p, format=self.png_format if p.suffix.lower() == ".png" else None)
+        check_shape(p, depth, shape, f"{folder} depth")
+        return depth
+
+    def _intrinsics(self, name: str) -> Intrinsics:
+        if self.intrinsics is not None:
+            return self.intrinsics
+        per_frame = self.root / "intrinsics" / f"{name}.txt"
+        if (self.root / "intrinsics").is_dir():
+            return read_intrinsics_file(per_frame)
+        shared = self.root / "intrinsics.txt"
+        if not shared.is_file():
+            raise MissingFileError(f"{shared}: no such file (nor {self.root / 'intrinsics'}/NAME.txt)")
+        return read_intrinsics_file(shared)
+
+    def _load(self, name: str, path: Path) -> DatasetSample:
+        image = read_image(path)
+        shape = image.shape[:2]
+        sparse = self._depth("sparse", name, shape)
+        gt = self._depth("gt", name, shape)
+        K = self._intrinsics(name)
+        sampling = None
+        info: dict[str, object] = {}
+        if gt is None:
+            gt = np.zeros(shape, dtype=np.float32)
+        if sparse is None:
+            sparse, sampling = sample_hints(
+                gt,
+                method=self.hints,
+                count=self.count,
+                density=self.density,
+                seed=self.seed,
+                lines=self.lines,
+                intrinsics=K,
+                default_density=0.05,
+                where=path,
+            )
+            info["hints_from"] = "gt (sampled)"
+        else:
+            info["hints_from"] = "sparse"
+        return DatasetSample(
+            name=name,
+            image=image,
+            sparse_depth=sparse,
+            gt_depth=gt,
+            intrinsics=K,
+            baseline=float(self.baseline),
+            sampling=sampling,
+            kind=self.kind,
+            source=str(path),
+            info=info,
+        )
