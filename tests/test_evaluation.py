@@ -117,3 +117,23 @@ def test_eval_command_on_a_user_folder(tmp_path, capsys):
     assert (out / "report.html").exists() and (out / "metrics.csv").exists()
     assert main(args) == 0
     assert json.loads(capsys.readouterr().out)["skipped"] == 4
+
+
+def test_sweeps_write_tables_and_a_curve(tmp_path):
+    from vpp4dc.sweep import run_sweep
+
+    res = run_sweep("baseline", make_samples(1), tmp_path / "b", options={"num_disparities": 32},
+                    baselines=(0.1, 0.2, 0.4), progress=False)
+    rows = res["rows"]
+    assert [r["baseline_m"] for r in rows] == [0.1, 0.2, 0.4]
+    assert min(r["relative_mae"] for r in rows) == 1.0
+    assert (tmp_path / "b" / "curve.png").stat().st_size > 0
+    assert (tmp_path / "b" / "table.md").read_text().startswith("| method | baseline_m |")
+    res = run_sweep("patch", make_samples(1), tmp_path / "p", options={"num_disparities": 16}, sizes=(1, 3),
+                    progress=False)
+    labels = [r["method"] for r in res["rows"]]
+    assert labels == ["random-1x1-pad", "random-1x1-nopad", "adaptive-1x1-pad", "adaptive-1x1-nopad",
+                      "random-3x3-pad", "random-3x3-nopad", "adaptive-3x3-pad", "adaptive-3x3-nopad"]
+    assert all(np.isfinite(r["mae"]) for r in res["rows"])
+    with pytest.raises(InputError, match="sweep"):
+        run_sweep("zoom", make_samples(1), tmp_path / "z", progress=False)

@@ -199,6 +199,29 @@ def cmd_eval(args: argparse.Namespace) -> int:
     return 1 if summary.failures and len(summary.failures) == len(summary.frames) else 0
 
 
+def cmd_sweep(args: argparse.Namespace) -> int:
+    import itertools
+
+    from .datasets import open_dataset
+    from .sweep import run_sweep
+
+    options = _json_options(args.dataset_options, "dataset")
+    if args.density is not None:
+        options["density"] = args.density
+    if args.hints is not None:
+        options["count"] = args.hints
+    dataset = open_dataset(args.dataset, args.kind, **options)
+    total = len(dataset) if args.limit is None else min(len(dataset), args.limit)
+    samples = itertools.islice(iter(dataset), total)
+    baselines = [float(v) for v in args.baselines.split(",")]
+    sizes = [int(v) for v in args.sizes.split(",")]
+    result = run_sweep(args.sweep, samples, args.output, matcher=args.matcher,
+                       options=_json_options(args.matcher_options, "matcher"), pattern=args.pattern,
+                       baselines=baselines, sizes=sizes, total=total)
+    print((Path(args.output) / "table.md").read_text(), end="")
+    return 0 if not result["failures"] else 1
+
+
 def cmd_demo(args: argparse.Namespace) -> int:
     from .demo import run_demo
 
@@ -252,6 +275,22 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-images", action="store_true", help="write no per-frame pictures")
     p.add_argument("--no-report", action="store_true", help="write no HTML report")
     p.set_defaults(func=cmd_eval)
+
+    p = sub.add_parser("sweep", help="the paper's sweeps: virtual baseline (Fig. 6) or patch size x adaptive x padding (Tab. 1)")
+    p.add_argument("sweep", choices=["baseline", "patch"])
+    p.add_argument("dataset", help="dataset folder")
+    p.add_argument("--kind", default=None)
+    p.add_argument("--dataset-options", default=None)
+    p.add_argument("--density", type=float, default=None)
+    p.add_argument("--hints", type=int, default=None)
+    p.add_argument("--limit", type=int, default=None)
+    p.add_argument("--matcher", default="sgm")
+    p.add_argument("--matcher-options", default=None)
+    p.add_argument("--pattern", default="random", help="pattern of the baseline sweep")
+    p.add_argument("--baselines", default="0.05,0.1,0.2,0.3,0.54,1.0", help="metres, comma separated")
+    p.add_argument("--sizes", default="1,3,5,7", help="patch sizes of the patch sweep")
+    p.add_argument("-o", "--output", required=True)
+    p.set_defaults(func=cmd_sweep)
 
     try:
         from .plugins import get_plugin_manager

@@ -55,6 +55,8 @@ class MethodSpec:
         pattern_options: pattern options (vpp only).
         baseline_m: virtual baseline in metres; None = the sample's suggestion (vpp only).
         seed: pattern seed (vpp only).
+        projector_options: options of :class:`~vpp4dc.projector.VirtualPatternProjector`
+            (e.g. ``{"pad": false}``; vpp only).
     """
 
     label: str
@@ -65,6 +67,7 @@ class MethodSpec:
     pattern_options: dict[str, Any] = attrs.field(factory=dict)
     baseline_m: float | None = None
     seed: int = 0
+    projector_options: dict[str, Any] = attrs.field(factory=dict)
 
     def __attrs_post_init__(self) -> None:
         if self.kind not in ("vpp", "baseline"):
@@ -121,6 +124,9 @@ class _Runner:
         if method.kind == "vpp":
             self.matcher = create_matcher(method.name, **method.options)
             self.pattern = create_pattern(method.pattern, **method.pattern_options)
+            from .projector import VirtualPatternProjector
+
+            self.projector = VirtualPatternProjector(**method.projector_options)
         else:
             self.baseline = create_baseline(method.name, **method.options)
 
@@ -136,6 +142,7 @@ class _Runner:
             rig=VirtualRig(sample.intrinsics, baseline=b),
             matcher=self.matcher,
             pattern=self.pattern,
+            projector=self.projector,
             seed=self.method.seed,
         )
         out = pipe.complete(sample.image, sample.sparse_depth)
