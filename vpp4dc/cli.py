@@ -160,22 +160,28 @@ def read_points(path: Path) -> np.ndarray:
         raise InputError(f"--points {path}: could not read points ({exc})") from None
 
 
-DEFAULT_EVAL_METHODS = ("vpp:sgm:random", "nearest", "linear", "ip_basic")
-
-
-def cmd_eval(args: argparse.Namespace) -> int:
-    import itertools
-
+def _open_dataset(args: argparse.Namespace) -> tuple[Any, dict[str, Any]]:
+    """The dataset named by ``eval`` / ``sweep`` arguments, with --density / --hints applied."""
     from .datasets import open_dataset
-    from .evaluation import MethodSpec, evaluate
-    from .report import write_report
 
     options = _json_options(args.dataset_options, "dataset")
     if args.density is not None:
         options["density"] = args.density
     if args.hints is not None:
         options["count"] = args.hints
-    dataset = open_dataset(args.dataset, args.kind, **options)
+    return open_dataset(args.dataset, args.kind, **options), options
+
+
+DEFAULT_EVAL_METHODS = ("vpp:sgm:random", "nearest", "linear", "ip_basic")
+
+
+def cmd_eval(args: argparse.Namespace) -> int:
+    import itertools
+
+    from .evaluation import MethodSpec, evaluate
+    from .report import write_report
+
+    dataset, options = _open_dataset(args)
     methods = [MethodSpec.parse(m) for m in (args.method or DEFAULT_EVAL_METHODS)]
     samples = iter(dataset)
     total = len(dataset)
@@ -202,15 +208,9 @@ def cmd_eval(args: argparse.Namespace) -> int:
 def cmd_sweep(args: argparse.Namespace) -> int:
     import itertools
 
-    from .datasets import open_dataset
     from .sweep import run_sweep
 
-    options = _json_options(args.dataset_options, "dataset")
-    if args.density is not None:
-        options["density"] = args.density
-    if args.hints is not None:
-        options["count"] = args.hints
-    dataset = open_dataset(args.dataset, args.kind, **options)
+    dataset, _ = _open_dataset(args)
     total = len(dataset) if args.limit is None else min(len(dataset), args.limit)
     samples = itertools.islice(iter(dataset), total)
     baselines = [float(v) for v in args.baselines.split(",")]
