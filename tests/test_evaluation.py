@@ -137,3 +137,38 @@ def test_sweeps_write_tables_and_a_curve(tmp_path):
     assert all(np.isfinite(r["mae"]) for r in res["rows"])
     with pytest.raises(InputError, match="sweep"):
         run_sweep("zoom", make_samples(1), tmp_path / "z", progress=False)
+
+
+def test_killing_a_running_eval_and_rerunning_it_finishes_without_redoing_frames(tmp_path):
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from vpp4dc.io import write_depth, write_image
+
+    root = tmp_path / "data"
+    for sample in make_samples(6):
+        write_image(root / "image" / f"{sample.name}.png", sample.image)
+        write_depth(root / "gt" / f"{sample.name}.png", sample.gt_depth, format="kitti")
+    (root / "intrinsics.txt").write_text("100 0 40\n0 100 24\n0 0 1\n")
+    out = tmp_path / "out"
+    cmd = [sys.executable, "-m", "vpp4dc", "eval", str(root), "--kind", "folder", "--hints", "150",
+           "--method", '{"label": "sgm", "matcher": "sgm", "options": {"num_disparities": 192, "mode": "hh"}}',
+           "-o", str(out)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and not list(out.glob("frames/*/sgm.json")):
+        time.sleep(0.02)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    finished = sorted(p.parent.name for p in out.glob("frames/*/sgm.json"))
+    assert 1 <= len(finished)
+    stamps = {name: os.stat(out / "frames" / name / "sgm.json").st_mtime_ns for name in finished}
+    rerun = subprocess.run(cmd, capture_output=True, text=True, check=True)
+    report = json.loads(rerun.stdout)
+    assert report["frames"] == 6 and report["skipped"] == len(finished) and report["computed"] == 6 - len(finished)
+    for name, stamp in stamps.items():  # finished records were not rewritten
+        assert os.stat(out / "frames" / name / "sgm.json").st_mtime_ns == stamp
+    assert not list(out.rglob("*.tmp*"))

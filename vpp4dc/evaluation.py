@@ -1,6 +1,7 @@
 """Evaluation: run VPP configurations and baselines over a dataset, frame by frame, resumably.
 
-Layout of an output folder (everything written atomically; a rerun skips what exists)::
+Layout of an output folder (everything written atomically; a rerun skips what exists and
+removes temporary files a killed run left behind)::
 
     OUT/run.json                       the methods and options of the run
     OUT/frames/<frame>/<method>.json   one record per frame and method (metrics, time)
@@ -299,6 +300,8 @@ def evaluate(
         raise InputError("no method to evaluate")
     out = Path(out)
     (out / "frames").mkdir(parents=True, exist_ok=True)
+    for stale in out.rglob(".*.tmp"):  # left by a run that was killed mid-write
+        stale.unlink(missing_ok=True)
     _write_json(out / "run.json", {"methods": [m.as_dict() for m in methods], "dataset": dataset_note})
     runners: dict[str, _Runner] = {}
     if total is None and hasattr(samples, "__len__"):
@@ -314,6 +317,7 @@ def evaluate(
         frame_dir = out / "frames" / name
         frame_dir.mkdir(parents=True, exist_ok=True)
         outputs: dict[str, NDArray] = {}
+        pending: list[tuple[Path, dict[str, Any]]] = []
         completion = None
         try:
             _check_sample(sample)
@@ -342,11 +346,14 @@ def evaluate(
                     "metric": bool(getattr(sample, "metric", True)),
                     "metrics": _metrics(depth, sample),
                 }
+                pending.append((path, rec))
+            # pictures first, records last: a record on disk means its frame is complete
+            if images and outputs:
+                _frame_images(frame_dir, sample, outputs, completion)
+            for path, rec in pending:
                 _write_json(path, rec)
                 records.append(rec)
                 computed += 1
-            if images and outputs:
-                _frame_images(frame_dir, sample, outputs, completion)
         except Exception as exc:  # a failed frame is recorded and the run goes on
             failures[name] = f"{type(exc).__name__}: {exc}"
             _write_json(frame_dir / "error.json", {"frame": name, "error": failures[name]})
