@@ -105,7 +105,7 @@ def test_demo_prints_vpp_and_interpolation_metrics(capsys, tmp_path):
     out = capsys.readouterr().out
     report = json.loads(out[: out.rindex("}") + 1])
     rows = report["metrics"]
-    assert set(rows) == {"VPP + sgm (random)", "nearest interpolation"}
+    assert set(rows) == {"VPP + sgm (random)", "nearest interpolation", "linear interpolation"}
     for row in rows.values():
         for split in ("all", "non_hint"):
             assert 0 < row[split]["mae"] < 1.0 and row[split]["rmse"] >= row[split]["mae"]

@@ -208,3 +208,24 @@ def test_grey_and_rgba_and_16bit_images_are_accepted(plane_scene):
         warnings.simplefilter("error")
         for img in (grey, rgba, img16):
             assert pipe.complete(img, sparse).depth.shape == (96, 160)
+
+
+def test_fusion_fills_the_matchers_holes_from_the_interpolated_hints(plane_scene):
+    from vpp4dc.baselines import linear_interpolation
+    from vpp4dc.fusion import Fusion
+
+    def half(left):
+        out = np.full(left.shape[:2], 10.0, np.float32)
+        out[:, : left.shape[1] // 2] = np.nan
+        return out
+
+    sparse, _ = sample_random_hints(plane_scene["depth"], count=200, seed=0)
+    pipe = Pipeline(rig=rig(160, 96), matcher=RecordingMatcher(out=half), fusion=Fusion())
+    out = pipe.complete(plane_scene["image"], sparse)
+    lin = linear_interpolation(sparse)
+    holes = ~out.valid & (sparse == 0)
+    assert holes.any()
+    np.testing.assert_allclose(out.depth[holes], lin[holes], rtol=1e-6)
+    kept = out.valid & (sparse == 0)
+    np.testing.assert_allclose(out.depth[kept], FOCAL * BASELINE / 10.0, rtol=1e-6)
+    assert np.array_equal(out.depth[sparse > 0], sparse[sparse > 0])  # hints keep their value

@@ -58,7 +58,12 @@ def _build_pipeline(args: argparse.Namespace, intrinsics: Any, baseline: float) 
     pattern = create_pattern(args.pattern, **_json_options(args.pattern_options, "pattern"))
     rig = VirtualRig(intrinsics, baseline=baseline, direction=args.direction)
     projector = VirtualPatternProjector(fill=args.fill, pad=not args.no_padding)
-    return Pipeline(rig=rig, matcher=matcher, pattern=pattern, projector=projector, seed=args.seed)
+    fusion = None
+    if args.fusion:
+        from .fusion import Fusion
+
+        fusion = Fusion(method=args.fusion, radius=args.fusion_radius)
+    return Pipeline(rig=rig, matcher=matcher, pattern=pattern, projector=projector, seed=args.seed, fusion=fusion)
 
 
 def _add_pipeline_options(p: argparse.ArgumentParser, *, baseline_required: bool) -> None:
@@ -73,6 +78,10 @@ def _add_pipeline_options(p: argparse.ArgumentParser, *, baseline_required: bool
     p.add_argument("--fill", type=float, default=0.0, help="grey level 0..255 where nothing is painted")
     p.add_argument("--no-padding", action="store_true", help="do not extend the field of view on the left")
     p.add_argument("--seed", type=int, default=0, help="seed of the random pattern")
+    p.add_argument("--fusion", default=None, choices=["linear", "nearest"],
+                   help="fill the matcher's holes from this interpolation of the hints (default: nearest estimate)")
+    p.add_argument("--fusion-radius", type=float, default=float("inf"),
+                   help="with --fusion: also hand pixels farther than this many px from every hint to the interpolation")
 
 
 def cmd_plugins(args: argparse.Namespace) -> int:

@@ -1,4 +1,5 @@
-"""``vpp4dc demo``: the whole pipeline on the embedded Motorcycle sample, next to interpolation."""
+"""``vpp4dc demo``: the whole pipeline on the embedded Motorcycle sample, next to nearest and
+linear interpolation of the same hints."""
 
 from __future__ import annotations
 
@@ -9,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from .baselines import nearest_interpolation
+from .baselines import linear_interpolation, nearest_interpolation
 from .metrics import depth_metrics, disparity_metrics
 from .samples import MOTORCYCLE_BASELINE, MOTORCYCLE_DOFFS, MOTORCYCLE_FOCAL, motorcycle
 
@@ -39,9 +40,11 @@ def run_demo(args: argparse.Namespace) -> int:
     result = pipe.complete(sample.image, sample.sparse_depth)
     nearest = nearest_interpolation(sample.sparse_depth)
     holes = sample.sparse_depth == 0
+    label = f"VPP + {args.matcher} ({args.pattern}{', fusion' if args.fusion else ''})"
     rows = {
-        f"VPP + {args.matcher} ({args.pattern})": result.depth,
+        label: result.depth,
         "nearest interpolation": nearest,
+        "linear interpolation": linear_interpolation(sample.sparse_depth),
     }
     gt_disp = _middlebury_disparity(sample.gt_depth)
     metrics = {

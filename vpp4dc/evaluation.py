@@ -58,6 +58,8 @@ class MethodSpec:
         seed: pattern seed (vpp only).
         projector_options: options of :class:`~vpp4dc.projector.VirtualPatternProjector`
             (e.g. ``{"pad": false}``; vpp only).
+        fusion: options of :class:`~vpp4dc.fusion.Fusion` (e.g. ``{"radius": 2}``), or None for
+            no fusion (vpp only).
     """
 
     label: str
@@ -69,6 +71,7 @@ class MethodSpec:
     baseline_m: float | None = None
     seed: int = 0
     projector_options: dict[str, Any] = attrs.field(factory=dict)
+    fusion: dict[str, Any] | None = None
 
     def __attrs_post_init__(self) -> None:
         if self.kind not in ("vpp", "baseline"):
@@ -128,6 +131,9 @@ class _Runner:
             from .projector import VirtualPatternProjector
 
             self.projector = VirtualPatternProjector(**method.projector_options)
+            from .fusion import Fusion
+
+            self.fusion = Fusion(**method.fusion) if method.fusion is not None else None
         else:
             self.baseline = create_baseline(method.name, **method.options)
 
@@ -145,6 +151,7 @@ class _Runner:
             pattern=self.pattern,
             projector=self.projector,
             seed=self.method.seed,
+            fusion=self.fusion,
         )
         out = pipe.complete(sample.image, sample.sparse_depth)
         return out.depth, out

@@ -18,6 +18,7 @@ from numpy.typing import NDArray
 
 from .baselines import nearest_interpolation
 from .errors import InputError
+from .fusion import Fusion
 from .hints import Hints
 from .matcher import StereoMatcher, check_disparity_output
 from .pattern import Pattern, RandomPattern
@@ -66,7 +67,12 @@ class Pipeline:
         projector: how to paint it (default: :class:`VirtualPatternProjector`).
         seed: seed of the ``numpy.random.Generator`` made for every call, so the same inputs
             give the same output.
-        fill_holes: fill pixels the matcher leaves without estimate from the nearest estimate.
+        fill_holes: fill pixels the matcher leaves without estimate from the nearest estimate
+            (ignored when ``fusion`` is set).
+        fusion: optional :class:`~vpp4dc.fusion.Fusion` of the matcher's depth with the
+            interpolated hints (e.g. ``Fusion()`` fills the matcher's holes from linear
+            interpolation of the hints instead of the nearest estimate; ``Fusion(radius=2)``
+            also hands pixels farther than 2 px from every hint to the interpolation).
     """
 
     rig: VirtualRig
@@ -75,6 +81,7 @@ class Pipeline:
     projector: Projector = attrs.field(factory=VirtualPatternProjector)
     seed: int = attrs.field(default=0, validator=_seed)
     fill_holes: bool = True
+    fusion: Fusion | None = None
 
     def _inputs(
         self, image: Any, sparse_depth: Any
@@ -159,7 +166,9 @@ class Pipeline:
         valid = np.isfinite(disparity) & (disparity > 0)
         depth_out = np.full((h, w), np.nan, dtype=np.float32)
         depth_out[valid] = (self.rig.bf / disparity[valid].astype(np.float64)).astype(np.float32)
-        if self.fill_holes and valid.any() and not valid.all():
+        if self.fusion is not None:
+            depth_out = self.fusion(depth_out, depth)
+        elif self.fill_holes and valid.any() and not valid.all():
             depth_out = nearest_interpolation(np.where(valid, depth_out, 0).astype(np.float32))
         t_end = time.perf_counter()
         timings = {

@@ -57,7 +57,19 @@ ROUND1: dict[str, dict] = {
     "adapt5": {"_pattern": ["adaptive", {"patch_size": 5}]},
     "adapt7": {"_pattern": ["adaptive", {"patch_size": 7}]},
 }
-CONFIGS = {"round1": ROUND1}
+# Round 2: combinations of the round-1 settings that helped on most datasets in both regimes.
+ROUND2: dict[str, dict] = {
+    "default": {},
+    "bs5-u15": {"block_size": 5, "uniqueness_ratio": 15},
+    "bs5-u15-sp100": {"block_size": 5, "uniqueness_ratio": 15, "speckle_window_size": 100},
+    "bs5-u10-sp100": {"block_size": 5, "uniqueness_ratio": 10, "speckle_window_size": 100},
+    "bs5-u15-P2x32": {"block_size": 5, "uniqueness_ratio": 15, **P(2, 32, 5)},
+    "bs5-u15-sp100-P2x32": {"block_size": 5, "uniqueness_ratio": 15, "speckle_window_size": 100, **P(2, 32, 5)},
+    "bs7-u15": {"block_size": 7, "uniqueness_ratio": 15},
+    "bs7-u15-sp100": {"block_size": 7, "uniqueness_ratio": 15, "speckle_window_size": 100},
+    "bs3-u15-P2x32": {"uniqueness_ratio": 15, **P(2, 32, 3)},
+}
+CONFIGS = {"round1": ROUND1, "round2": ROUND2}
 
 
 def summarize(rows: list[dict], ref: str = "default") -> None:

@@ -219,8 +219,8 @@ def test_fixed_point_conversion_matches_opencv(name: str) -> None:
     if name == "sgm":
         m = SGMMatcher(num_disparities=32, block_size=5, mode="sgbm")
         cvm = cv2.StereoSGBM_create(
-            minDisparity=0, numDisparities=32, blockSize=5, P1=200, P2=800, disp12MaxDiff=1,
-            preFilterCap=15, uniquenessRatio=5, speckleWindowSize=50, speckleRange=2,
+            minDisparity=0, numDisparities=32, blockSize=5, P1=50, P2=800, disp12MaxDiff=1,
+            preFilterCap=15, uniquenessRatio=15, speckleWindowSize=50, speckleRange=2,
             mode=cv2.STEREO_SGBM_MODE_SGBM,
         )
         border = (0, 0, 32, 5)
@@ -252,8 +252,8 @@ def test_sgm_info_and_penalties() -> None:
         uses_context=False,
         needs_gpu=False,
     )
-    assert m.penalties(1) == (8 * 25, 32 * 25)
-    assert m.penalties(3) == (8 * 3 * 25, 32 * 3 * 25)
+    assert m.penalties(1) == (2 * 25, 32 * 25)
+    assert m.penalties(3) == (2 * 3 * 25, 32 * 3 * 25)
     assert SGMMatcher(p1=10, p2=100).penalties(3) == (10, 100)
     assert isinstance(m, StereoMatcher)
 
@@ -267,9 +267,12 @@ def test_bm_info() -> None:
 
 def test_defaults() -> None:
     o = SGMMatcher().options
-    assert o["num_disparities"] == 192 and o["block_size"] == 3 and o["mode"] == "hh"
+    assert o["num_disparities"] == 192 and o["block_size"] == 5 and o["mode"] == "hh"
     assert o["p1"] is None and o["p2"] is None and o["min_disparity"] == 0
-    assert 0 <= o["uniqueness_ratio"] <= 5 and o["disp12_max_diff"] <= 2
+    assert o["uniqueness_ratio"] == 15 and o["disp12_max_diff"] == 1
+    # Tuned on real frames (docs/tuning.md): a weak P1 = 2*C*bs^2, the usual P2 = 32*C*bs^2.
+    assert SGMMatcher().penalties(3) == (2 * 3 * 25, 32 * 3 * 25)
+    assert SGMMatcher(block_size=3).penalties(1) == (18, 288)
     assert BMMatcher().options["num_disparities"] == 192
 
 
@@ -280,7 +283,7 @@ def test_defaults() -> None:
         ({"num_disparities": 100}, "num_disparities"),
         ({"num_disparities": 64.0}, "num_disparities"),
         ({"block_size": 4}, "block_size"),
-        ({"block_size": 13}, "block_size"),
+        ({"block_size": 33}, "block_size"),
         ({"block_size": True}, "block_size"),
         ({"mode": "fast"}, "mode"),
         ({"p1": -1}, "p1"),
@@ -299,10 +302,21 @@ def test_sgm_option_errors(kwargs: dict, option: str) -> None:
 
 
 def test_sgm_p2_must_exceed_default_p1() -> None:
-    m = SGMMatcher(p2=10)  # p1 defaults to 8*C*9 >= 72
+    m = SGMMatcher(p2=10)  # p1 defaults to 2*C*25 >= 50
     left, right = textured_pair(12.0)
     with pytest.raises(ValueError, match=r"^p2: "):
         m.compute(left, right)
+
+
+def test_sgm_opencv_clamps_disp12_and_pre_filter_cap() -> None:
+    """Documented OpenCV behaviour: disp12_max_diff <= 0 acts as 1, pre_filter_cap < 15 as 15."""
+    left, right, _ = virtual_pair()
+    base = SGMMatcher(num_disparities=64).compute(left, right)
+    for kw in ({"disp12_max_diff": -1}, {"disp12_max_diff": 0}, {"pre_filter_cap": 1}):
+        np.testing.assert_array_equal(SGMMatcher(num_disparities=64, **kw).compute(left, right), base)
+    assert not np.array_equal(
+        SGMMatcher(num_disparities=64, pre_filter_cap=31).compute(left, right), base, equal_nan=True
+    )
 
 
 def test_options_are_keyword_only() -> None:

@@ -202,27 +202,33 @@ class SGMMatcher(_OpenCVMatcher):
     """Semi-global (block) matching, ``cv2.StereoSGBM``; registry name ``"sgm"``.
 
     The defaults suit virtual-pattern pairs (sparse random-coloured patches on black, identical
-    in both views): a 3x3 block, all 8 aggregation paths (``mode="hh"``), a light uniqueness
-    check (5 %), light speckle filtering (blobs up to 50 px, 2 px range), a tight left-right
-    check (1 px) and a low prefilter cap (15). ``mode="sgbm"`` is about 2x faster and uses less
-    memory, at some accuracy cost on sparse or slanted scenes.
+    in both views) and were tuned on real frames (KITTI DC, NYU v2, Middlebury, DDAD-like, at 5 %
+    and at 500 hints; ``docs/tuning.md``): a 5x5 block, all 8 aggregation paths (``mode="hh"``),
+    a weak small-step penalty ``P1 = 2*C*block_size**2`` with the usual ``P2 = 32*C*block_size**2``,
+    a firm uniqueness check (15 %), light speckle filtering (blobs up to 50 px, 2 px range) and a
+    1 px left-right check. ``mode="sgbm"`` is about 2x faster and uses less memory, at some
+    accuracy cost on sparse or slanted scenes.
+
+    Two OpenCV behaviours to know: ``disp12_max_diff <= 0`` acts as 1 (StereoSGBM's left-right
+    check cannot be switched off), and ``pre_filter_cap`` values below 15 act as 15.
 
     Args:
         num_disparities: disparity search range in pixels, a positive multiple of 16; the
             largest disparity returned is ``min_disparity + num_disparities - 1``.
-        block_size: matching window side, odd, 1..11.
+        block_size: matching window side, odd, 1..31 (17 is the reference VPP code's setting).
         mode: ``"sgbm"`` (5 paths), ``"hh"`` (full 8 paths, more memory), ``"3way"`` (faster
             3-pass variant) or ``"hh4"`` (4 paths).
-        p1: smoothness penalty for disparity changes of 1 px; None means ``8 * C * block_size**2``
-            with ``C`` the number of input channels.
+        p1: smoothness penalty for disparity changes of 1 px; None means ``2 * C * block_size**2``
+            with ``C`` the number of input channels (OpenCV's sample uses ``8 * C * block_size**2``).
         p2: penalty for larger changes, must be > p1; None means ``32 * C * block_size**2``.
         uniqueness_ratio: margin in percent by which the best cost must beat the second best
             (0 disables the check), 0..100.
         speckle_window_size: largest connected blob (pixels) considered a speckle and removed;
             0 disables speckle filtering.
         speckle_range: largest disparity variation (pixels) inside one connected component.
-        disp12_max_diff: largest left-right consistency difference in pixels; negative disables.
-        pre_filter_cap: clip value of the x-derivative prefilter, 1..255.
+        disp12_max_diff: largest left-right consistency difference in pixels (values <= 0 act
+            as 1 in OpenCV's StereoSGBM).
+        pre_filter_cap: clip value of the x-derivative prefilter, 1..255 (below 15 acts as 15).
         min_disparity: smallest disparity searched, >= 0.
     """
 
@@ -233,11 +239,11 @@ class SGMMatcher(_OpenCVMatcher):
         self,
         *,
         num_disparities: int = 192,
-        block_size: int = 3,
+        block_size: int = 5,
         mode: str = "hh",
         p1: int | None = None,
         p2: int | None = None,
-        uniqueness_ratio: int = 5,
+        uniqueness_ratio: int = 15,
         speckle_window_size: int = 50,
         speckle_range: int = 2,
         disp12_max_diff: int = 1,
@@ -253,7 +259,7 @@ class SGMMatcher(_OpenCVMatcher):
         super().__init__(
             {
                 "num_disparities": _num_disparities(num_disparities),
-                "block_size": _odd("block_size", block_size, 1, 11),
+                "block_size": _odd("block_size", block_size, 1, 31),
                 "mode": mode.lower(),
                 "p1": p1v,
                 "p2": p2v,
@@ -270,7 +276,7 @@ class SGMMatcher(_OpenCVMatcher):
         """The ``(P1, P2)`` used for inputs with ``channels`` channels (explicit or default)."""
         o = self._options
         area = channels * o["block_size"] ** 2
-        p1 = o["p1"] if o["p1"] is not None else 8 * area
+        p1 = o["p1"] if o["p1"] is not None else 2 * area
         p2 = o["p2"] if o["p2"] is not None else 32 * area
         if p2 <= p1:
             raise ValueError(
