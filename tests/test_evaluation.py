@@ -172,3 +172,23 @@ def test_killing_a_running_eval_and_rerunning_it_finishes_without_redoing_frames
     for name, stamp in stamps.items():  # finished records were not rewritten
         assert os.stat(out / "frames" / name / "sgm.json").st_mtime_ns == stamp
     assert not list(out.rglob("*.tmp*"))
+
+
+def test_eval_runs_a_grid_of_hint_densities(tmp_path, capsys):
+    from vpp4dc.cli import main
+    from vpp4dc.io import write_depth, write_image
+
+    root = tmp_path / "data"
+    for sample in make_samples(1):
+        write_image(root / "image" / f"{sample.name}.png", sample.image)
+        write_depth(root / "gt" / f"{sample.name}.png", sample.gt_depth, format="kitti")
+    (root / "intrinsics.txt").write_text("100 0 40\n0 100 24\n0 0 1\n")
+    assert main(["eval", str(root), "--kind", "folder", "--hints", "50,400", "--method", "nearest",
+                 "--no-images", "-o", str(tmp_path / "out")]) == 0
+    results = json.loads(capsys.readouterr().out)
+    assert [r["hints"] for r in results] == [{"count": 50}, {"count": 400}]
+    assert results[1]["non_hint_mae_m"]["nearest"] < results[0]["non_hint_mae_m"]["nearest"]
+    assert (tmp_path / "out" / "count-50" / "report.html").exists()
+    assert (tmp_path / "out" / "count-400" / "metrics.csv").exists()
+    assert main(["eval", str(root), "--kind", "folder", "--hints", "5x", "-o", str(tmp_path / "o")]) == 1
+    assert "--hints" in capsys.readouterr().err

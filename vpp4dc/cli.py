@@ -169,16 +169,28 @@ def read_points(path: Path) -> np.ndarray:
         raise InputError(f"--points {path}: could not read points ({exc})") from None
 
 
-def _open_dataset(args: argparse.Namespace) -> tuple[Any, dict[str, Any]]:
-    """The dataset named by ``eval`` / ``sweep`` arguments, with --density / --hints applied."""
+def _open_dataset(args: argparse.Namespace, **extra: Any) -> tuple[Any, dict[str, Any]]:
+    """The dataset named by ``eval`` / ``sweep`` arguments, with the hint options ``extra``."""
     from .datasets import open_dataset
 
     options = _json_options(args.dataset_options, "dataset")
-    if args.density is not None:
-        options["density"] = args.density
-    if args.hints is not None:
-        options["count"] = args.hints
+    options.update(extra)
     return open_dataset(args.dataset, args.kind, **options), options
+
+
+def _hint_grid(args: argparse.Namespace) -> list[dict[str, Any]]:
+    """``--density 0.05,0.01`` / ``--hints 500,1500`` -> one reader option set per value."""
+    grid: list[dict[str, Any]] = []
+    for flag, key, cast in (("density", "density", float), ("hints", "count", int)):
+        text = getattr(args, flag)
+        if text is None:
+            continue
+        try:
+            values = [cast(v) for v in str(text).split(",") if v.strip()]
+        except ValueError:
+            raise InputError(f"--{flag}: expected a number or a comma-separated list, got {text!r}") from None
+        grid += [{key: v} for v in values]
+    return grid or [{}]
 
 
 DEFAULT_EVAL_METHODS = ("vpp:sgm:random", "nearest", "linear", "ip_basic")
@@ -190,28 +202,35 @@ def cmd_eval(args: argparse.Namespace) -> int:
     from .evaluation import MethodSpec, evaluate
     from .report import write_report
 
-    dataset, options = _open_dataset(args)
     methods = [MethodSpec.parse(m) for m in (args.method or DEFAULT_EVAL_METHODS)]
-    samples = iter(dataset)
-    total = len(dataset)
-    if args.limit is not None:
-        samples = itertools.islice(samples, args.limit)
-        total = min(total, args.limit)
-    note = f"{type(dataset).__name__} at {args.dataset} ({total} frames), options {json.dumps(options)}"
-    summary = evaluate(samples, methods, args.output, resume=not args.no_resume, images=not args.no_images,
-                       total=total, dataset_note=note)
-    if not args.no_report:
-        write_report(args.output, title=f"vpp4dc eval: {Path(args.dataset).name}")
-    print(json.dumps({
-        "output": str(summary.out),
-        "frames": len(summary.frames),
-        "computed": summary.computed,
-        "skipped": summary.skipped,
-        "failures": summary.failures,
-        "non_hint_mae_m": {k: v["non_hint"]["mae"] for k, v in summary.aggregate.items()},
-        "non_hint_rmse_m": {k: v["non_hint"]["rmse"] for k, v in summary.aggregate.items()},
-    }, indent=2))
-    return 1 if summary.failures and len(summary.failures) == len(summary.frames) else 0
+    grid = _hint_grid(args)
+    results = []
+    for hint_options in grid:
+        dataset, options = _open_dataset(args, **hint_options)
+        out = Path(args.output)
+        if len(grid) > 1:  # one sub-folder per hint setting, e.g. OUT/count-500
+            (key, value), = hint_options.items()
+            out = out / f"{key}-{value:g}"
+        total = len(dataset) if args.limit is None else min(len(dataset), args.limit)
+        samples = itertools.islice(iter(dataset), total)
+        note = f"{type(dataset).__name__} at {args.dataset} ({total} frames), options {json.dumps(options)}"
+        summary = evaluate(samples, methods, out, resume=not args.no_resume, images=not args.no_images,
+                           total=total, dataset_note=note)
+        if not args.no_report:
+            write_report(out, title=f"vpp4dc eval: {Path(args.dataset).name} {json.dumps(hint_options)}")
+        results.append({
+            "output": str(summary.out),
+            "hints": hint_options,
+            "frames": len(summary.frames),
+            "computed": summary.computed,
+            "skipped": summary.skipped,
+            "failures": summary.failures,
+            "non_hint_mae_m": {k: v["non_hint"]["mae"] for k, v in summary.aggregate.items()},
+            "non_hint_rmse_m": {k: v["non_hint"]["rmse"] for k, v in summary.aggregate.items()},
+        })
+    print(json.dumps(results[0] if len(results) == 1 else results, indent=2))
+    failed_all = any(r["failures"] and len(r["failures"]) == r["frames"] for r in results)
+    return 1 if failed_all else 0
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
@@ -219,7 +238,10 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 
     from .sweep import run_sweep
 
-    dataset, _ = _open_dataset(args)
+    grid = _hint_grid(args)
+    if len(grid) > 1:
+        raise InputError("sweep: give one --density or --hints value")
+    dataset, _ = _open_dataset(args, **grid[0])
     total = len(dataset) if args.limit is None else min(len(dataset), args.limit)
     samples = itertools.islice(iter(dataset), total)
     baselines = [float(v) for v in args.baselines.split(",")]
@@ -273,8 +295,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("dataset", help="dataset folder (KITTI DC, NYU, VOID, Middlebury, DDAD-like or the user layout)")
     p.add_argument("--kind", default=None, help="kitti_dc, nyu, void, middlebury, ddad or folder (default: detected)")
     p.add_argument("--dataset-options", default=None, help="JSON object of reader options, e.g. '{\"crop\": \"paper\"}'")
-    p.add_argument("--density", type=float, default=None, help="fraction of GT pixels sampled as hints")
-    p.add_argument("--hints", type=int, default=None, help="number of hints sampled from the GT")
+    p.add_argument("--density", default=None,
+                   help="fraction of GT pixels sampled as hints; a comma-separated list runs each (OUT/density-X)")
+    p.add_argument("--hints", default=None,
+                   help="number of hints sampled from the GT; a comma-separated list runs each (OUT/count-N)")
     p.add_argument("--method", action="append", default=None,
                    help="a baseline name (nearest, linear, ip_basic), vpp:MATCHER[:PATTERN], or a JSON object "
                         f"(repeatable; default: {' '.join(DEFAULT_EVAL_METHODS)})")
@@ -290,8 +314,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("dataset", help="dataset folder")
     p.add_argument("--kind", default=None)
     p.add_argument("--dataset-options", default=None)
-    p.add_argument("--density", type=float, default=None)
-    p.add_argument("--hints", type=int, default=None)
+    p.add_argument("--density", default=None, help="fraction of GT pixels sampled as hints")
+    p.add_argument("--hints", default=None, help="number of hints sampled from the GT")
     p.add_argument("--limit", type=int, default=None)
     p.add_argument("--matcher", default="sgm")
     p.add_argument("--matcher-options", default=None)
