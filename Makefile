@@ -1,35 +1,42 @@
 # Two entry points for a fresh machine (see README "Quickstart"):
 #   make demo   create .venv, install vpp4dc + the OpenCV plugin, run `vpp4dc demo`
-#   make test   create .venv, install the dev extras, run the test suite
+#   make test   create .venv, install the dev extras and every plugin, run the test suite
 PYTHON ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
-STAMP := $(VENV)/.installed
 PIP := $(BIN)/python -m pip
+# torch is pinned for dev/CI installs: this exact version installs a CPU build from local disk
+TORCH ?= torch==2.13.0
+CORE_STAMP := $(VENV)/.installed-core
+DEV_STAMP := $(VENV)/.installed-dev
 
 .PHONY: demo test install bench lint clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
 
-$(STAMP): $(BIN)/python pyproject.toml plugins/vpp4dc-opencv/pyproject.toml
+$(CORE_STAMP): $(BIN)/python pyproject.toml plugins/vpp4dc-opencv/pyproject.toml
 	$(PIP) install --quiet -e ".[demo,testing]" -e plugins/vpp4dc-opencv
-	touch $(STAMP)
+	touch $(CORE_STAMP)
 
-install: $(STAMP)
+$(DEV_STAMP): $(CORE_STAMP) plugins/vpp4dc-torch/pyproject.toml
+	$(PIP) install --quiet "$(TORCH)" -e plugins/vpp4dc-torch
+	touch $(DEV_STAMP)
 
-demo: $(STAMP)
+install: $(DEV_STAMP)
+
+demo: $(CORE_STAMP)
 	$(BIN)/vpp4dc demo
 
-test: $(STAMP)
+test: $(DEV_STAMP)
 	$(BIN)/python -m pytest -q
 
-bench: $(STAMP)
+bench: $(DEV_STAMP)
 	$(BIN)/python benchmarks/bench_projector.py
 
-lint: $(STAMP)
+lint: $(CORE_STAMP)
 	$(PIP) install --quiet ruff
-	$(BIN)/ruff check vpp4dc plugins tests benchmarks
+	$(BIN)/ruff check vpp4dc plugins tests benchmarks contrib
 
 clean:
 	rm -rf $(VENV) .pytest_cache .hypothesis build *.egg-info plugins/*/*.egg-info

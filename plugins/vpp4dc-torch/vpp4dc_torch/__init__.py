@@ -1,0 +1,33 @@
+"""PyTorch stereo networks for vpp4dc (a plugin distribution: ``vpp4dc-torch``).
+
+Registers each network under the ``vpp4dc`` entry-point group. torch and the networks'
+modules are imported only when a matcher is created, so listing plugins stays fast.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import vpp4dc
+
+__version__ = "0.1.0"
+
+
+def _psmnet(**options: Any) -> Any:
+    """PSMNet (Chang & Chen 2018), stacked hourglass, max disparity 192; needs weights=FILE."""
+    from .psmnet import PSMNetMatcher
+
+    return PSMNetMatcher(**options)
+
+
+def _raft_stereo(**options: Any) -> Any:
+    """RAFT-Stereo (Lipson et al. 2021), default / realtime configs, optional RGB context; needs weights=FILE."""
+    from .raft_stereo import RAFTStereoMatcher
+
+    return RAFTStereoMatcher(**options)
+
+
+@vpp4dc.hookimpl
+def register_matchers(register: Any) -> None:
+    register("psmnet", _psmnet)
+    register("raft-stereo", _raft_stereo)

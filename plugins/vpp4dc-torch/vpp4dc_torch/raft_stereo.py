@@ -1,0 +1,511 @@
+"""RAFT-Stereo (Lipson, Teed & Deng, 3DV 2021) as a vpp4dc matcher, written from the paper.
+
+The network: a feature encoder (instance norm) turns both views into 256-channel features at
+1/2**n_downsample resolution; their dot products along each row form a 1-D correlation volume,
+pooled along the disparity axis into a 4-level pyramid. A context encoder (batch norm) on the
+left view (or, in the vppdc variant, on the real RGB ``context``) initialises a multi-level
+ConvGRU (1/4, 1/8, 1/16 of the feature resolution's scale chain) and supplies per-level
+gate biases. Each iteration looks up 9 correlation samples per level around the current match,
+encodes them with the current flow, updates the GRUs (coarse to fine) and adds a predicted
+flow step. The final low-resolution flow is convex-upsampled with a predicted mask.
+
+Module names follow the published checkpoints' state-dict keys, so those load unchanged.
+Flow is ``x_right - x_left``, i.e. *negative* disparity; :class:`RAFTStereoMatcher` returns
+``-flow``.
+
+Configs: ``"default"`` (3 GRU levels, separate feature encoder, n_downsample 2) and
+``"realtime"`` (shared backbone, n_downsample 3, 2 GRU levels, slow-fast GRU schedule).
+``context_variant=True`` is the vppdc variant (default config; the context encoder reads the RGB
+context while the feature encoder reads the virtual-pattern pair; images in 0..1, optionally
+mapped to [-1, 1] with ``normalize=True``).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from numpy.typing import NDArray
+from torch import nn
+
+from vpp4dc.errors import InputError
+from vpp4dc.matcher import MatcherInfo
+
+from .common import image_to_tensor, load_into, load_state_dict, resolve_device
+
+WEIGHTS_WHERE = "https://github.com/princeton-vl/RAFT-Stereo (raftstereo-*.pth) and https://github.com/bartn8/vppdc"
+
+CONFIGS: dict[str, dict[str, Any]] = {
+    "default": dict(hidden_dims=(128, 128, 128), shared_backbone=False, corr_levels=4, corr_radius=4,
+                    n_downsample=2, context_norm="batch", slow_fast_gru=False, n_gru_layers=3),
+    "realtime": dict(hidden_dims=(128, 128, 128), shared_backbone=True, corr_levels=4, corr_radius=4,
+                     n_downsample=3, context_norm="batch", slow_fast_gru=True, n_gru_layers=2),
+}
+
+
+def _norm(kind: str, channels: int) -> nn.Module:
+    if kind == "batch":
+        return nn.BatchNorm2d(channels)
+    if kind == "instance":
+        return nn.InstanceNorm2d(channels)
+    if kind == "group":
+        return nn.GroupNorm(channels // 8, channels)
+    if kind == "none":
+        return nn.Identity()
+    raise ValueError(f"unknown norm {kind!r}")
+
+
+class ResidualBlock(nn.Module):
+    """Two 3x3 conv+norm+relu, with a strided 1x1 projection on the skip when the shape changes."""
+
+    def __init__(self, cin: int, cout: int, norm: str, stride: int = 1) -> None:
+        super().__init__()
+        self.conv1 = nn.Conv2d(cin, cout, 3, stride=stride, padding=1)
+        self.conv2 = nn.Conv2d(cout, cout, 3, padding=1)
+        self.relu = nn.ReLU(inplace=True)
+        self.norm1 = _norm(norm, cout)
+        self.norm2 = _norm(norm, cout)
+        self.downsample: nn.Module | None = None
+        if stride != 1 or cin != cout:
+            self.norm3 = _norm(norm, cout)
+            self.downsample = nn.Sequential(nn.Conv2d(cin, cout, 1, stride=stride), self.norm3)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        y = self.relu(self.norm1(self.conv1(x)))
+        y = self.relu(self.norm2(self.conv2(y)))
+        if self.downsample is not None:
+            x = self.downsample(x)
+        return self.relu(x + y)
+
+
+def _stage(cin: int, cout: int, norm: str, stride: int) -> nn.Sequential:
+    return nn.Sequential(ResidualBlock(cin, cout, norm, stride), ResidualBlock(cout, cout, norm, 1))
+
+
+class BasicEncoder(nn.Module):
+    """Feature encoder: 7x7 conv, three residual stages (64, 96, 128), 1x1 to ``out_dim``."""
+
+    def __init__(self, out_dim: int = 256, norm: str = "instance", downsample: int = 2) -> None:
+        super().__init__()
+        self.conv1 = nn.Conv2d(3, 64, 7, stride=1 + (downsample > 2), padding=3)
+        self.norm1 = _norm(norm, 64)
+        self.relu1 = nn.ReLU(inplace=True)
+        self.layer1 = _stage(64, 64, norm, 1)
+        self.layer2 = _stage(64, 96, norm, 1 + (downsample > 1))
+        self.layer3 = _stage(96, 128, norm, 1 + (downsample > 0))
+        self.conv2 = nn.Conv2d(128, out_dim, 1)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        x = self.relu1(self.norm1(self.conv1(x)))
+        x = self.layer3(self.layer2(self.layer1(x)))
+        return self.conv2(x)
+
+
+class MultiBasicEncoder(nn.Module):
+    """Context encoder: the same trunk plus two more strided stages, with a (hidden, context) head
+    pair at each of the three scales (module names ``outputs08/16/32`` as in the checkpoints)."""
+
+    def __init__(self, dims: tuple[int, int, int], norm: str = "batch", downsample: int = 2) -> None:
+        super().__init__()
+        self.conv1 = nn.Conv2d(3, 64, 7, stride=1 + (downsample > 2), padding=3)
+        self.norm1 = _norm(norm, 64)
+        self.relu1 = nn.ReLU(inplace=True)
+        self.layer1 = _stage(64, 64, norm, 1)
+        self.layer2 = _stage(64, 96, norm, 1 + (downsample > 1))
+        self.layer3 = _stage(96, 128, norm, 1 + (downsample > 0))
+        self.layer4 = _stage(128, 128, norm, 2)
+        self.layer5 = _stage(128, 128, norm, 2)
+        # two heads per scale: [0] hidden state (tanh), [1] context (relu)
+        self.outputs08 = nn.ModuleList(
+            [nn.Sequential(ResidualBlock(128, 128, norm, 1), nn.Conv2d(128, dims[2], 3, padding=1)) for _ in range(2)])
+        self.outputs16 = nn.ModuleList(
+            [nn.Sequential(ResidualBlock(128, 128, norm, 1), nn.Conv2d(128, dims[1], 3, padding=1)) for _ in range(2)])
+        self.outputs32 = nn.ModuleList([nn.Conv2d(128, dims[0], 3, padding=1) for _ in range(2)])
+
+    def trunk(self, x: torch.Tensor) -> torch.Tensor:
+        x = self.relu1(self.norm1(self.conv1(x)))
+        return self.layer3(self.layer2(self.layer1(x)))
+
+    def heads(self, x: torch.Tensor, num_layers: int) -> list[list[torch.Tensor]]:
+        out = [[head(x) for head in self.outputs08]]
+        if num_layers >= 2:
+            x = self.layer4(x)
+            out.append([head(x) for head in self.outputs16])
+        if num_layers >= 3:
+            x = self.layer5(x)
+            out.append([head(x) for head in self.outputs32])
+        return out
+
+
+class ConvGRU(nn.Module):
+    """Convolutional GRU whose gates also receive additive biases from the context encoder."""
+
+    def __init__(self, hidden: int, inp: int, k: int = 3) -> None:
+        super().__init__()
+        self.convz = nn.Conv2d(hidden + inp, hidden, k, padding=k // 2)
+        self.convr = nn.Conv2d(hidden + inp, hidden, k, padding=k // 2)
+        self.convq = nn.Conv2d(hidden + inp, hidden, k, padding=k // 2)
+
+    def forward(self, h: torch.Tensor, cz: torch.Tensor, cr: torch.Tensor, cq: torch.Tensor,
+                *xs: torch.Tensor) -> torch.Tensor:
+        x = torch.cat(xs, dim=1)
+        hx = torch.cat([h, x], dim=1)
+        z = torch.sigmoid(self.convz(hx) + cz)
+        r = torch.sigmoid(self.convr(hx) + cr)
+        q = torch.tanh(self.convq(torch.cat([r * h, x], dim=1)) + cq)
+        return (1 - z) * h + z * q
+
+
+class BasicMotionEncoder(nn.Module):
+    """Encodes the correlation samples and the current flow into 128 channels (126 + the flow)."""
+
+    def __init__(self, corr_channels: int) -> None:
+        super().__init__()
+        self.convc1 = nn.Conv2d(corr_channels, 64, 1)
+        self.convc2 = nn.Conv2d(64, 64, 3, padding=1)
+        self.convf1 = nn.Conv2d(2, 64, 7, padding=3)
+        self.convf2 = nn.Conv2d(64, 64, 3, padding=1)
+        self.conv = nn.Conv2d(128, 128 - 2, 3, padding=1)
+
+    def forward(self, flow: torch.Tensor, corr: torch.Tensor) -> torch.Tensor:
+        c = F.relu(self.convc2(F.relu(self.convc1(corr))))
+        f = F.relu(self.convf2(F.relu(self.convf1(flow))))
+        out = F.relu(self.conv(torch.cat([c, f], dim=1)))
+        return torch.cat([out, flow], dim=1)
+
+
+class FlowHead(nn.Module):
+    def __init__(self, cin: int = 128, hidden: int = 256, cout: int = 2) -> None:
+        super().__init__()
+        self.conv1 = nn.Conv2d(cin, hidden, 3, padding=1)
+        self.conv2 = nn.Conv2d(hidden, cout, 3, padding=1)
+        self.relu = nn.ReLU(inplace=True)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.conv2(self.relu(self.conv1(x)))
+
+
+def _pool2x(x: torch.Tensor) -> torch.Tensor:
+    return F.avg_pool2d(x, 3, stride=2, padding=1)
+
+
+def _resize_to(x: torch.Tensor, ref: torch.Tensor) -> torch.Tensor:
+    return F.interpolate(x, ref.shape[2:], mode="bilinear", align_corners=True)
+
+
+class BasicMultiUpdateBlock(nn.Module):
+    """The multi-level GRU update: levels talk to their neighbours (pooled finer, resized coarser)."""
+
+    def __init__(self, hidden_dims: tuple[int, int, int], n_gru_layers: int, corr_channels: int,
+                 n_downsample: int) -> None:
+        super().__init__()
+        self.n_gru_layers = n_gru_layers
+        self.encoder = BasicMotionEncoder(corr_channels)
+        enc_dim = 128
+        self.gru08 = ConvGRU(hidden_dims[2], enc_dim + hidden_dims[1] * (n_gru_layers > 1))
+        self.gru16 = ConvGRU(hidden_dims[1], hidden_dims[0] * (n_gru_layers == 3) + hidden_dims[2])
+        self.gru32 = ConvGRU(hidden_dims[0], hidden_dims[1])
+        self.flow_head = FlowHead(hidden_dims[2], 256, 2)
+        factor = 2 ** n_downsample
+        self.mask = nn.Sequential(nn.Conv2d(hidden_dims[2], 256, 3, padding=1), nn.ReLU(inplace=True),
+                                  nn.Conv2d(256, factor * factor * 9, 1))
+
+    def forward(self, net: list[torch.Tensor], inp: list[list[torch.Tensor]], corr: torch.Tensor | None = None,
+                flow: torch.Tensor | None = None, iter08: bool = True, iter16: bool = True, iter32: bool = True,
+                update: bool = True) -> Any:
+        if iter32:
+            net[2] = self.gru32(net[2], *inp[2], _pool2x(net[1]))
+        if iter16:
+            if self.n_gru_layers > 2:
+                net[1] = self.gru16(net[1], *inp[1], _pool2x(net[0]), _resize_to(net[2], net[1]))
+            else:
+                net[1] = self.gru16(net[1], *inp[1], _pool2x(net[0]))
+        if iter08:
+            assert corr is not None and flow is not None
+            motion = self.encoder(flow, corr)
+            if self.n_gru_layers > 1:
+                net[0] = self.gru08(net[0], *inp[0], motion, _resize_to(net[1], net[0]))
+            else:
+                net[0] = self.gru08(net[0], *inp[0], motion)
+        if not update:
+            return net
+        delta = self.flow_head(net[0])
+        mask = 0.25 * self.mask(net[0])
+        return net, mask, delta
+
+
+def _normalized_grid_x(x: torch.Tensor, width: int) -> torch.Tensor:
+    return 2 * x / (width - 1) - 1
+
+
+class CorrBlock1D:
+    """'reg': the full row-wise correlation volume, pooled along the disparity axis into a pyramid;
+    lookups sample 2r+1 points around ``x / 2**level`` with linear interpolation (zeros outside)."""
+
+    def __init__(self, fmap1: torch.Tensor, fmap2: torch.Tensor, num_levels: int = 4, radius: int = 4) -> None:
+        self.num_levels, self.radius = num_levels, radius
+        b, d, h, w1 = fmap1.shape
+        w2 = fmap2.shape[3]
+        corr = torch.einsum("bdhi,bdhj->bhij", fmap1, fmap2) / math.sqrt(d)
+        corr = corr.reshape(b * h * w1, 1, 1, w2)
+        self.shape = (b, h, w1)
+        self.pyramid = [corr]
+        for _ in range(num_levels - 1):
+            corr = F.avg_pool2d(corr, [1, 2], stride=[1, 2])
+            self.pyramid.append(corr)
+
+    def __call__(self, coords: torch.Tensor) -> torch.Tensor:
+        b, h, w1 = self.shape
+        r = self.radius
+        x = coords[:, :1].permute(0, 2, 3, 1).reshape(b * h * w1, 1, 1, 1)
+        dx = torch.linspace(-r, r, 2 * r + 1, device=coords.device, dtype=coords.dtype).view(2 * r + 1, 1)
+        out = []
+        for i, corr in enumerate(self.pyramid):
+            xs = dx + x / 2 ** i  # (N, 1, 2r+1, 1)
+            grid = torch.cat([_normalized_grid_x(xs, corr.shape[-1]), torch.zeros_like(xs)], dim=-1)
+            sampled = F.grid_sample(corr, grid, align_corners=True)  # (N, 1, 1, 2r+1)
+            out.append(sampled.view(b, h, w1, -1))
+        return torch.cat(out, dim=-1).permute(0, 3, 1, 2).contiguous().float()
+
+
+def _sample_rows(fmap_padded: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+    """Linear interpolation along W at positions ``x`` (B, H, W1) of a feature map whose last
+    axis was padded with one zero column on each side (B, D, H, W+2), so samples outside
+    ``[0, W-1]`` fall on zeros: returns (B, D, H, W1)."""
+    b, d, h, wp = fmap_padded.shape
+    w1 = x.shape[-1]
+    x0 = torch.floor(x)
+    t = (x - x0).unsqueeze(1)
+    i0 = x0.clamp(-1, wp - 2).long() + 1
+    i1 = (x0 + 1).clamp(-1, wp - 2).long() + 1
+    idx = torch.cat([i0, i1], dim=-1).unsqueeze(1).expand(b, d, h, 2 * w1)
+    g = torch.gather(fmap_padded, 3, idx)
+    return g[..., :w1] * (1 - t) + g[..., w1:] * t
+
+
+class AltCorrBlock1D:
+    """'alt': the same lookup without storing the volume: the right features are pooled along W
+    (pooling commutes with the dot product) and interpolated at each sample, then dotted."""
+
+    def __init__(self, fmap1: torch.Tensor, fmap2: torch.Tensor, num_levels: int = 4, radius: int = 4) -> None:
+        self.num_levels, self.radius = num_levels, radius
+        self.fmap1 = fmap1
+        self.scale = math.sqrt(fmap1.shape[1])
+        self.pyramid = [F.pad(fmap2, (1, 1))]
+        for _ in range(num_levels - 1):
+            fmap2 = F.avg_pool2d(fmap2, [1, 2], stride=[1, 2])
+            self.pyramid.append(F.pad(fmap2, (1, 1)))
+
+    def __call__(self, coords: torch.Tensor) -> torch.Tensor:
+        x = coords[:, 0]  # (B, H, W1)
+        r = self.radius
+        out = []
+        for i, f2 in enumerate(self.pyramid):
+            xl = x / 2 ** i
+            for k in range(-r, r + 1):
+                warped = _sample_rows(f2, xl + k)
+                out.append((warped * self.fmap1).sum(dim=1) / self.scale)
+        return torch.stack(out, dim=1).float()
+
+
+def _coords_grid(b: int, h: int, w: int, device: torch.device) -> torch.Tensor:
+    ys, xs = torch.meshgrid(torch.arange(h, device=device), torch.arange(w, device=device), indexing="ij")
+    return torch.stack([xs, ys], dim=0).float()[None].repeat(b, 1, 1, 1)
+
+
+class RAFTStereo(nn.Module):
+    """The network. ``forward`` takes images already in the network's input range ([-1, 1] for
+    the official models) and returns ``(flow_low, flow_up)`` of the last iteration."""
+
+    def __init__(self, config: str = "default", corr: str = "reg", mixed_precision: bool = False) -> None:
+        super().__init__()
+        if config not in CONFIGS:
+            raise InputError(f"raft-stereo: config must be one of {sorted(CONFIGS)}, got {config!r}")
+        if corr not in ("reg", "alt"):
+            raise InputError(f"raft-stereo: corr must be 'reg' or 'alt', got {corr!r}")
+        cfg = CONFIGS[config]
+        self.cfg = cfg
+        self.corr_impl = corr
+        self.mixed_precision = mixed_precision
+        hd = tuple(cfg["hidden_dims"])
+        self.n_gru_layers = cfg["n_gru_layers"]
+        self.n_downsample = cfg["n_downsample"]
+        corr_channels = cfg["corr_levels"] * (2 * cfg["corr_radius"] + 1)
+        self.cnet = MultiBasicEncoder(hd, cfg["context_norm"], self.n_downsample)
+        self.update_block = BasicMultiUpdateBlock(hd, self.n_gru_layers, corr_channels, self.n_downsample)
+        self.context_zqr_convs = nn.ModuleList(
+            [nn.Conv2d(hd[i], hd[i] * 3, 3, padding=1) for i in range(self.n_gru_layers)])
+        if cfg["shared_backbone"]:
+            self.conv2 = nn.Sequential(ResidualBlock(128, 128, "instance", 1), nn.Conv2d(128, 256, 3, padding=1))
+        else:
+            self.fnet = BasicEncoder(256, "instance", self.n_downsample)
+
+    def _upsample(self, flow: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        """Convex combination of each low-res pixel's 3x3 neighbourhood, weights = softmax(mask)."""
+        n, d, h, w = flow.shape
+        f = 2 ** self.n_downsample
+        mask = torch.softmax(mask.view(n, 1, 9, f, f, h, w), dim=2)
+        nb = F.unfold(f * flow, [3, 3], padding=1).view(n, d, 9, 1, 1, h, w)
+        up = torch.sum(mask * nb, dim=2)  # (n, d, f, f, h, w)
+        return up.permute(0, 1, 4, 2, 5, 3).reshape(n, d, f * h, f * w)
+
+    def forward(self, left: torch.Tensor, right: torch.Tensor, iters: int = 12, context: torch.Tensor | None = None,
+                record: dict[str, torch.Tensor] | None = None, corr: str | None = None
+                ) -> tuple[torch.Tensor, torch.Tensor]:
+        """``record``, when given, receives the intermediates named as in the reference vectors
+        (``fnet_left`` or ``conv2_left/right``, ``cnet_outputsXX_j`` pre-activation, ``corr_iter0``);
+        ``corr`` overrides the correlation implementation for this call."""
+        corr_impl = self.corr_impl if corr is None else corr
+        if corr_impl not in ("reg", "alt"):
+            raise InputError(f"raft-stereo: corr must be 'reg' or 'alt', got {corr_impl!r}")
+        dev_type = left.device.type
+        amp = torch.autocast(dev_type, enabled=self.mixed_precision and dev_type == "cuda")
+        with amp:
+            if self.cfg["shared_backbone"]:
+                if context is not None:
+                    raise InputError("raft-stereo: a separate context image needs the default config")
+                trunk = self.cnet.trunk(torch.cat([left, right], dim=0))
+                cnet_out = self.cnet.heads(trunk[: left.shape[0]], self.n_gru_layers)
+                fmaps = self.conv2(trunk)
+                fmap1, fmap2 = fmaps.split(left.shape[0], dim=0)
+                if record is not None:
+                    record["conv2_left"], record["conv2_right"] = fmap1.float(), fmap2.float()
+            else:
+                cnet_out = self.cnet.heads(self.cnet.trunk(left if context is None else context), self.n_gru_layers)
+                fmaps = self.fnet(torch.cat([left, right], dim=0))
+                fmap1, fmap2 = fmaps.split(left.shape[0], dim=0)
+                if record is not None:
+                    record["fnet_left"] = fmap1.float()
+            if record is not None:
+                for lvl, name in zip(cnet_out, ("08", "16", "32")):
+                    record[f"cnet_outputs{name}_0"], record[f"cnet_outputs{name}_1"] = lvl[0].float(), lvl[1].float()
+            net = [torch.tanh(lvl[0]) for lvl in cnet_out]
+            inp = [list(conv(torch.relu(lvl[1])).split(conv.out_channels // 3, dim=1))
+                   for lvl, conv in zip(cnet_out, self.context_zqr_convs)]
+        block = CorrBlock1D if corr_impl == "reg" else AltCorrBlock1D
+        corr_fn = block(fmap1.float(), fmap2.float(), num_levels=self.cfg["corr_levels"],
+                        radius=self.cfg["corr_radius"])
+        b, _, h, w = net[0].shape
+        coords0 = _coords_grid(b, h, w, net[0].device)
+        coords1 = coords0.clone()
+        three = self.n_gru_layers == 3
+        two = self.n_gru_layers >= 2
+        flow_up = coords1[:, :1]
+        for itr in range(iters):
+            corr = corr_fn(coords1)
+            if record is not None and itr == 0:
+                record["corr_iter0"] = corr
+            flow = coords1 - coords0
+            with amp:
+                if three and self.cfg["slow_fast_gru"]:
+                    net = self.update_block(net, inp, iter32=True, iter16=False, iter08=False, update=False)
+                if two and self.cfg["slow_fast_gru"]:
+                    net = self.update_block(net, inp, iter32=three, iter16=True, iter08=False, update=False)
+                net, mask, delta = self.update_block(net, inp, corr, flow, iter32=three, iter16=two)
+            delta = delta.float()
+            delta[:, 1] = 0.0
+            coords1 = coords1 + delta
+            if itr == iters - 1:
+                flow_up = self._upsample(coords1 - coords0, mask.float())[:, :1]
+        return coords1 - coords0, flow_up
+
+
+def _pad(x: torch.Tensor, divisor: int, mode: str) -> tuple[torch.Tensor, tuple[int, int, int, int]]:
+    h, w = x.shape[-2:]
+    ph, pw = (-h) % divisor, (-w) % divisor
+    pad = (pw // 2, pw - pw // 2, ph // 2, ph - ph // 2)
+    if ph or pw:
+        x = F.pad(x, pad, mode="replicate") if mode == "replicate" else F.pad(x, pad, mode="constant", value=0.0)
+    return x, pad
+
+
+class RAFTStereoMatcher:
+    """vpp4dc matcher running RAFT-Stereo.
+
+    Args:
+        weights: local checkpoint (official ``raftstereo-*.pth`` or vppdc's, DataParallel keys ok).
+        config: ``"default"`` or ``"realtime"`` (must fit the checkpoint).
+        context_variant: vppdc variant: the context encoder reads ``context`` (the real RGB), the
+            feature encoder the virtual pair; images enter in 0..1 (default config only).
+        normalize: vppdc variant only: map the 0..1 images to [-1, 1] (vppdc's ``--normalize``).
+        iters: GRU iterations.
+        corr: ``"reg"`` (full volume) or ``"alt"`` (memory-saving lookup, same result).
+        mixed_precision: autocast to float16 on CUDA.
+        device: ``"cpu"``, ``"cuda"`` or None (CUDA when available).
+
+    Inputs of any size are padded (split evenly, replicate; zeros for the vppdc variant, as
+    its test script does) to multiples of 32 and the output cropped back. The output is
+    ``-flow_up`` in pixels; negative values (pointing the wrong way) become NaN.
+    """
+
+    divisor = 32
+
+    def __init__(self, *, weights: str, config: str = "default", context_variant: bool = False,
+                 normalize: bool = False, iters: int = 12, corr: str = "reg", mixed_precision: bool = False,
+                 device: str | None = None) -> None:
+        if not isinstance(iters, (int, np.integer)) or iters < 1:
+            raise InputError(f"raft-stereo: iters must be an integer >= 1, got {iters!r}")
+        if context_variant and config != "default":
+            raise InputError("raft-stereo: context_variant=True needs config='default' (the vppdc model)")
+        self.device = resolve_device(device)
+        self.model = RAFTStereo(config, corr=corr, mixed_precision=mixed_precision)
+        state = load_state_dict(weights, network="raft-stereo", where=WEIGHTS_WHERE)
+        state = {k: (v.float() if v.is_floating_point() else v) for k, v in state.items()}
+        load_into(self.model, state, network="raft-stereo", source=f"{weights} (config={config!r})")
+        self.model.eval().to(self.device)
+        self.config = config
+        self.context_variant = bool(context_variant)
+        self.normalize = bool(normalize)
+        self.iters = int(iters)
+        self._info = MatcherInfo(
+            name="raft-stereo",
+            description=f"RAFT-Stereo ({config}{', vppdc context' if context_variant else ''}, {iters} iters)",
+            max_disparity=None, divisor=self.divisor, uses_context=self.context_variant,
+        )
+
+    @property
+    def info(self) -> MatcherInfo:
+        return self._info
+
+    def _prepare(self, img: torch.Tensor) -> torch.Tensor:
+        if self.context_variant:
+            x = img / 255.0
+            return 2 * x - 1 if self.normalize else x
+        return 2 * (img / 255.0) - 1.0
+
+    @torch.no_grad()
+    def run(self, left: torch.Tensor, right: torch.Tensor, context: torch.Tensor | None = None,
+            iters: int | None = None, record: dict[str, torch.Tensor] | None = None, corr: str | None = None
+            ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Raw network on 1x3xHxW 0..255 tensors (sizes multiple of 32): ``(flow_low, flow_up)``."""
+        ctx = None
+        if self.context_variant:
+            if context is None:
+                raise InputError("raft-stereo: context_variant=True needs the RGB context image")
+            ctx = self._prepare(context.to(self.device))
+        return self.model(self._prepare(left.to(self.device)), self._prepare(right.to(self.device)),
+                          iters=self.iters if iters is None else iters, context=ctx, record=record, corr=corr)
+
+    def compute(self, left: NDArray[np.float32], right: NDArray[np.float32], *,
+                context: NDArray[np.float32] | None = None) -> NDArray[np.float32]:
+        if np.shape(left) != np.shape(right):
+            raise InputError(f"raft-stereo: left {np.shape(left)} and right {np.shape(right)} differ in shape")
+        h, w = np.shape(left)[:2]
+        mode = "zeros" if self.context_variant else "replicate"
+        lt, pad = _pad(image_to_tensor(left), self.divisor, mode)
+        rt, _ = _pad(image_to_tensor(right), self.divisor, mode)
+        ct = None
+        if self.context_variant:
+            if context is None:
+                raise InputError("raft-stereo: context_variant=True needs the RGB context (info.uses_context)")
+            if np.shape(context)[:2] != (h, w):
+                raise InputError(f"raft-stereo: context {np.shape(context)} does not match left {np.shape(left)}")
+            ct, _ = _pad(image_to_tensor(context), self.divisor, mode)
+        _, flow_up = self.run(lt, rt, ct)
+        disp = -flow_up[0, 0, pad[2]: pad[2] + h, pad[0]: pad[0] + w].float().cpu().numpy()
+        disp = np.ascontiguousarray(disp, dtype=np.float32)
+        disp[~(disp >= 0)] = np.nan
+        return disp
