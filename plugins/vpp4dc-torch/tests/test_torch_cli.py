@@ -1,4 +1,4 @@
-"""`vpp4dc complete --matcher raft-stereo|psmnet --weights FILE` end to end on a real KITTI frame."""
+"""`vpp4dc complete --matcher raft-stereo|igev-stereo|psmnet --weights FILE` end to end on a real KITTI frame."""
 
 from __future__ import annotations
 
@@ -72,3 +72,19 @@ def test_missing_weights_is_a_clear_cli_error(tmp_path, capsys):
                  "--baseline", "0.1", "--matcher", "psmnet", "-o", str(tmp_path / "o")])
     assert code == 1
     assert "weights" in capsys.readouterr().err
+
+
+IGEV = SHARED / "reference" / "igev-stereo.random.pth"
+
+
+@pytest.mark.skipif(not (FRAME.exists() and IGEV.exists()), reason=f"needs {FRAME} and {IGEV} (not present here)")
+def test_complete_with_igev_stereo_random_weights(tmp_path, capsys):
+    sparse = _sparse(tmp_path)
+    code = main(["complete", "--image", str(FRAME / "image.png"), "--sparse", str(sparse),
+                 "--intrinsics", str(FRAME / "intrinsics.txt"), "--baseline", "0.54",
+                 "--matcher", "igev-stereo", "--weights", str(IGEV), "--matcher-options", '{"iters": 1}',
+                 "-o", str(tmp_path / "out")])
+    assert code == 0
+    capsys.readouterr()
+    depth = np.load(tmp_path / "out" / "image_depth.npy")
+    assert depth.shape == (375, 1242) and np.isfinite(depth).all() and (depth >= 0).all()

@@ -27,7 +27,15 @@ def _raft_stereo(**options: Any) -> Any:
     return RAFTStereoMatcher(**options)
 
 
+def _igev_stereo(**options: Any) -> Any:
+    """IGEV-Stereo (Xu et al. 2023), default configuration; needs weights=FILE."""
+    from .igev_stereo import IGEVStereoMatcher
+
+    return IGEVStereoMatcher(**options)
+
+
 @vpp4dc.hookimpl
 def register_matchers(register: Any) -> None:
     register("psmnet", _psmnet)
     register("raft-stereo", _raft_stereo)
+    register("igev-stereo", _igev_stereo)
