@@ -192,3 +192,17 @@ def test_eval_runs_a_grid_of_hint_densities(tmp_path, capsys):
     assert (tmp_path / "out" / "count-400" / "metrics.csv").exists()
     assert main(["eval", str(root), "--kind", "folder", "--hints", "5x", "-o", str(tmp_path / "o")]) == 1
     assert "--hints" in capsys.readouterr().err
+
+
+def test_weights_of_learned_matchers_are_recorded(tmp_path):
+    from vpp4dc.evaluation import _weights_record
+
+    w = tmp_path / "net.pth"
+    w.write_bytes(b"0123456789")
+    rec = _weights_record(str(w))
+    assert rec == {"file": "net.pth", "bytes": 10,
+                   "sha256": "84d89877f0d4041efb6bf91a16f0248f2fd573e6af05c19f96bedb9f882f7882"}
+    assert _weights_record(None) is None
+    assert _weights_record(str(tmp_path / "gone.pth")) == {"file": "gone.pth", "missing": True}
+    evaluate(make_samples(1), METHODS[:1], tmp_path / "o", progress=False)
+    assert json.loads((tmp_path / "o" / "frames" / "frame0" / "nearest.json").read_text())["weights"] is None

@@ -125,6 +125,7 @@ class _Runner:
         from .plugins import create_baseline, create_matcher, create_pattern
 
         self.method = method
+        self.weights = _weights_record(method.options.get("weights"))
         if method.kind == "vpp":
             self.matcher = create_matcher(method.name, **method.options)
             self.pattern = create_pattern(method.pattern, **method.pattern_options)
@@ -155,6 +156,22 @@ class _Runner:
         )
         out = pipe.complete(sample.image, sample.sparse_depth)
         return out.depth, out
+
+
+def _weights_record(path: Any) -> dict[str, Any] | None:
+    """File name, size and sha256 of a learned matcher's weights, recorded with its results."""
+    if not path:
+        return None
+    import hashlib
+
+    p = Path(str(path))
+    if not p.is_file():
+        return {"file": p.name, "missing": True}
+    digest = hashlib.sha256()
+    with p.open("rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            digest.update(block)
+    return {"file": p.name, "bytes": p.stat().st_size, "sha256": digest.hexdigest()}
 
 
 def _metrics(depth: NDArray, sample: Any) -> dict[str, dict[str, float]]:
@@ -351,6 +368,7 @@ def evaluate(
                     "hints": int((sample.sparse_depth > 0).sum()),
                     "sampling": attrs.asdict(sample.sampling) if sample.sampling is not None else None,
                     "metric": bool(getattr(sample, "metric", True)),
+                    "weights": runner.weights,
                     "metrics": _metrics(depth, sample),
                 }
                 pending.append((path, rec))
