@@ -19,6 +19,7 @@ unchanged. Disparity is positive: a left pixel at ``x`` matches the right pixel 
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -527,13 +528,26 @@ class IGEVStereoMatcher:
 
     def compute(self, left: NDArray[np.float32], right: NDArray[np.float32], *,
                 context: NDArray[np.float32] | None = None) -> NDArray[np.float32]:
-        if np.shape(left) != np.shape(right):
-            raise InputError(f"igev-stereo: left {np.shape(left)} and right {np.shape(right)} differ in shape")
-        h, w = np.shape(left)[:2]
-        lt, pad = _pad(image_to_tensor(left), self.divisor, "replicate")
-        rt, _ = _pad(image_to_tensor(right), self.divisor, "replicate")
+        return self.compute_batch([left], [right])[0]
+
+    def compute_batch(self, lefts: Sequence[NDArray[np.float32]], rights: Sequence[NDArray[np.float32]],
+                      contexts: Sequence[NDArray[np.float32]] | None = None) -> list[NDArray[np.float32]]:
+        """:meth:`compute` for several frames of one size in one forward pass (``contexts`` ignored)."""
+        if len(lefts) != len(rights) or not lefts:
+            raise InputError("igev-stereo: compute_batch needs as many left and right images, at least one")
+        shape = np.shape(lefts[0])
+        for left, right in zip(lefts, rights):
+            if np.shape(left) != shape or np.shape(right) != shape:
+                raise InputError(f"igev-stereo: left {np.shape(left)} and right {np.shape(right)} differ in shape "
+                                 f"(every image of a batch must have shape {shape})")
+        h, w = shape[:2]
+        lt, pad = _pad(torch.cat([image_to_tensor(x) for x in lefts]), self.divisor, "replicate")
+        rt, _ = _pad(torch.cat([image_to_tensor(x) for x in rights]), self.divisor, "replicate")
         up = self.run(lt, rt)
-        disp = up[0, 0, pad[2]: pad[2] + h, pad[0]: pad[0] + w].float().cpu().numpy()
-        disp = np.ascontiguousarray(disp, dtype=np.float32)
-        disp[~(disp >= 0)] = np.nan
-        return disp
+        out = []
+        for i in range(len(lefts)):
+            disp = up[i, 0, pad[2]: pad[2] + h, pad[0]: pad[0] + w].float().cpu().numpy()
+            disp = np.ascontiguousarray(disp, dtype=np.float32)
+            disp[~(disp >= 0)] = np.nan
+            out.append(disp)
+        return out

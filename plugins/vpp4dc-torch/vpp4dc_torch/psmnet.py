@@ -26,6 +26,7 @@ Conventions reproduced from the reference (all needed to match it within 2e-3 px
 from __future__ import annotations
 
 import os
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -365,13 +366,28 @@ class PSMNetMatcher:
 
         ``context`` is ignored. Gray (C = 1) inputs are replicated to three channels.
         """
-        left_arr, right_arr = np.asarray(left), np.asarray(right)
-        if left_arr.shape != right_arr.shape:
-            raise InputError(f"psmnet: left {left_arr.shape} and right {right_arr.shape} differ in shape")
-        h, w = left_arr.shape[:2]
-        x_left, top, _right_pad = self.preprocess(left_arr)
-        x_right, _, _ = self.preprocess(right_arr)
+        return self.compute_batch([left], [right])[0]
+
+    def compute_batch(self, lefts: Sequence[NDArray[np.float32]], rights: Sequence[NDArray[np.float32]],
+                      contexts: Sequence[NDArray[np.float32]] | None = None) -> list[NDArray[np.float32]]:
+        """:meth:`compute` for several frames of one size in one forward pass (``contexts`` ignored)."""
+        if len(lefts) != len(rights) or not lefts:
+            raise InputError("psmnet: compute_batch needs as many left and right images, at least one")
+        shape = np.shape(lefts[0])
+        for left, right in zip(lefts, rights):
+            if np.shape(left) != shape or np.shape(right) != shape:
+                raise InputError(f"psmnet: left {np.shape(left)} and right {np.shape(right)} differ in shape "
+                                 f"(every image of a batch must have shape {shape})")
+        h, w = shape[:2]
+        prepared_l = [self.preprocess(np.asarray(x)) for x in lefts]
+        prepared_r = [self.preprocess(np.asarray(x)) for x in rights]
+        top = prepared_l[0][1]
+        x_left = torch.cat([p[0] for p in prepared_l])
+        x_right = torch.cat([p[0] for p in prepared_r])
         with torch.inference_mode():
-            disp = self.model(x_left, x_right)       # (1, Hp, Wp)
-        out = disp[0, top:top + h, :w].detach().to("cpu").numpy().astype(np.float32, copy=True)
-        return np.maximum(out, 0.0, out=out)   # soft argmin is >= 0; guards against -0.0/rounding
+            disp = self.model(x_left, x_right)       # (N, Hp, Wp)
+        out = []
+        for i in range(len(lefts)):
+            d = disp[i, top:top + h, :w].detach().to("cpu").numpy().astype(np.float32, copy=True)
+            out.append(np.maximum(d, 0.0, out=d))   # soft argmin is >= 0; guards against -0.0/rounding
+        return out

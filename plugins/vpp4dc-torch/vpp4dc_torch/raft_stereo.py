@@ -23,6 +23,7 @@ mapped to [-1, 1] with ``normalize=True``).
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -491,21 +492,35 @@ class RAFTStereoMatcher:
 
     def compute(self, left: NDArray[np.float32], right: NDArray[np.float32], *,
                 context: NDArray[np.float32] | None = None) -> NDArray[np.float32]:
-        if np.shape(left) != np.shape(right):
-            raise InputError(f"raft-stereo: left {np.shape(left)} and right {np.shape(right)} differ in shape")
-        h, w = np.shape(left)[:2]
+        return self.compute_batch([left], [right], None if context is None else [context])[0]
+
+    def compute_batch(self, lefts: Sequence[NDArray[np.float32]], rights: Sequence[NDArray[np.float32]],
+                      contexts: Sequence[NDArray[np.float32]] | None = None) -> list[NDArray[np.float32]]:
+        """:meth:`compute` for several frames of one size in one forward pass (``N`` frames in, ``N`` out)."""
+        if len(lefts) != len(rights) or not lefts or (contexts is not None and len(contexts) != len(lefts)):
+            raise InputError("raft-stereo: compute_batch needs as many left, right (and context) images, at least one")
+        shape = np.shape(lefts[0])
+        for left, right in zip(lefts, rights):
+            if np.shape(left) != shape or np.shape(right) != shape:
+                raise InputError(f"raft-stereo: every image of a batch must have shape {shape}, got "
+                                 f"{np.shape(left)} / {np.shape(right)}")
+        h, w = shape[:2]
         mode = "zeros" if self.context_variant else "replicate"
-        lt, pad = _pad(image_to_tensor(left), self.divisor, mode)
-        rt, _ = _pad(image_to_tensor(right), self.divisor, mode)
+        lt, pad = _pad(torch.cat([image_to_tensor(x) for x in lefts]), self.divisor, mode)
+        rt, _ = _pad(torch.cat([image_to_tensor(x) for x in rights]), self.divisor, mode)
         ct = None
         if self.context_variant:
-            if context is None:
+            if contexts is None:
                 raise InputError("raft-stereo: context_variant=True needs the RGB context (info.uses_context)")
-            if np.shape(context)[:2] != (h, w):
-                raise InputError(f"raft-stereo: context {np.shape(context)} does not match left {np.shape(left)}")
-            ct, _ = _pad(image_to_tensor(context), self.divisor, mode)
+            for c in contexts:
+                if np.shape(c)[:2] != (h, w):
+                    raise InputError(f"raft-stereo: context {np.shape(c)} does not match left {shape}")
+            ct, _ = _pad(torch.cat([image_to_tensor(c) for c in contexts]), self.divisor, mode)
         _, flow_up = self.run(lt, rt, ct)
-        disp = -flow_up[0, 0, pad[2]: pad[2] + h, pad[0]: pad[0] + w].float().cpu().numpy()
-        disp = np.ascontiguousarray(disp, dtype=np.float32)
-        disp[~(disp >= 0)] = np.nan
-        return disp
+        out = []
+        for i in range(len(lefts)):
+            disp = -flow_up[i, 0, pad[2]: pad[2] + h, pad[0]: pad[0] + w].float().cpu().numpy()
+            disp = np.ascontiguousarray(disp, dtype=np.float32)
+            disp[~(disp >= 0)] = np.nan
+            out.append(disp)
+        return out
