@@ -262,8 +262,11 @@ def create_baseline(name: str, **options: Any) -> Any:
 
 
 def matcher_origin(name: str) -> str | None:
-    """The distribution that registers matcher ``name``, or None."""
-    entry = get_registry().matchers.get(name)
+    """The distribution that registers matcher ``name``, or None (also when the registry is broken)."""
+    try:
+        entry = get_registry().matchers.get(name)
+    except PluginError:
+        return None
     return entry.distribution if entry else None
 
 
