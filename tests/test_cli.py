@@ -112,3 +112,11 @@ def test_demo_prints_vpp_and_interpolation_metrics(capsys, tmp_path):
         assert 0 < row["non_hint_disparity_px"]["epe"] < 10
     assert report["hints"]["count"] == 3000 and report["hints"]["method"] == "random"
     assert (tmp_path / "demo" / "demo_panel.png").exists()
+
+
+def test_test_matcher_command_prints_the_check_table(capsys):
+    assert main(["test-matcher", "sgm", "--options", '{"num_disparities": 32}']) == 0
+    out = capsys.readouterr().out
+    for check in ("output_contract", "inputs_not_modified", "constant_shift", "virtual_pattern_plane"):
+        assert check in out
+    assert main(["test-matcher", "nope"]) == 1

@@ -329,6 +329,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-o", "--output", required=True)
     p.set_defaults(func=cmd_sweep)
 
+    from .testing.cli import add_command as add_test_matcher
+
+    add_test_matcher(sub)
+
     try:
         from .plugins import get_plugin_manager
 

@@ -1,0 +1,659 @@
+"""Conformance kit for matcher plugins, in the spirit of scikit-learn's ``check_estimator``.
+
+>>> from vpp4dc.testing import check_matcher
+>>> results = check_matcher("sgm", options={"num_disparities": 32})   # raises on the first failure
+>>> [r.status for r in results]
+['pass', 'pass', ...]
+
+Every check is a plain function ``check(matcher, *, size, name, options)`` that returns None
+or raises :class:`AssertionError` with a message naming the problem; :data:`CHECKS` lists them
+in the order :func:`check_matcher` runs them. Plugin authors use it from their tests::
+
+    from vpp4dc.testing import parametrize_with_checks
+
+    @parametrize_with_checks([MyMatcher(), "sgm"])
+    def test_conformance(matcher, check):
+        check(matcher)
+
+Conventions shared by the checks (so that each one tests one property):
+
+* Inputs are float32 ``(H, W, 3)`` in 0..255, left = reference, right = target displaced
+  to the right (a point at column ``x`` in left is at ``x - d`` in right).
+* Except in ``output_contract`` and ``odd_sizes``, the output is read leniently: only its
+  shape must be right (else the check fails naming the shape); it is read as float64, and
+  NaN, inf and negative values all count as "no estimate". Dtype and sign are
+  ``output_contract``'s job.
+* Except in ``odd_sizes``, sizes are ``size`` (default ``(64, 96)``) rounded up to a multiple
+  of ``lcm(info.divisor, 16)``.
+* Comparisons between two runs that should agree (pickling, re-creation, context) allow
+  0.01 px and require the same NaN positions; ``deterministic`` alone asks for bit-identical
+  output.
+
+This module imports neither pytest nor hypothesis (they are imported inside the functions
+that need them), and ``import vpp4dc`` never imports it.
+"""
+
+from __future__ import annotations
+
+import math
+import pickle
+import time
+import warnings
+from collections.abc import Callable, Iterable, Mapping
+from typing import Any
+
+import attrs
+import numpy as np
+from numpy.typing import NDArray
+
+from ..matcher import MatcherInfo
+
+__all__ = [
+    "CHECKS",
+    "CheckResult",
+    "MatcherCheckError",
+    "check_matcher",
+    "parametrize_with_checks",
+    "DEFAULT_SIZE",
+]
+
+DEFAULT_SIZE = (64, 96)
+PAIR_TOLERANCE = 0.01  # px, for "same behaviour" comparisons between two runs
+_STATUSES = ("pass", "fail", "xfail", "skip")
+
+
+class MatcherCheckError(AssertionError):
+    """Raised by :func:`check_matcher` with ``on_fail="raise"``; names the failing check."""
+
+
+@attrs.frozen
+class CheckResult:
+    """The outcome of one check.
+
+    Attributes:
+        check: the check's name (a key of :data:`CHECKS`).
+        status: ``"pass"``, ``"fail"``, ``"xfail"`` (failed, but listed in
+            ``expected_failures``) or ``"skip"``.
+        message: the failure message, the skip reason, or the expected-failure reason and
+            the failure (``"reason; failure"``); ``""`` for a plain pass.
+        seconds: wall time of the check.
+    """
+
+    check: str
+    status: str = attrs.field(validator=attrs.validators.in_(_STATUSES))
+    message: str = ""
+    seconds: float = 0.0
+
+    @property
+    def reason(self) -> str:
+        """Alias of :attr:`message`."""
+        return self.message
+
+    @property
+    def ok(self) -> bool:
+        """True unless the check failed unexpectedly."""
+        return self.status != "fail"
+
+
+# --------------------------------------------------------------------------- helpers
+
+
+def _name_of(matcher: Any) -> str:
+    try:
+        return str(matcher.info.name)
+    except Exception:
+        return type(matcher).__name__
+
+
+def _round_up(value: int, divisor: int) -> int:
+    return int(math.ceil(value / divisor) * divisor)
+
+
+def _divisor(matcher: Any) -> int:
+    try:
+        return max(int(matcher.info.divisor), 1)
+    except Exception:
+        return 1
+
+
+def _nice_size(matcher: Any, size: tuple[int, int]) -> tuple[int, int]:
+    step = math.lcm(_divisor(matcher), 16)
+    return _round_up(int(size[0]), step), _round_up(int(size[1]), step)
+
+
+def _texture(rng: np.random.Generator, h: int, w: int, channels: int = 3) -> NDArray[np.float32]:
+    """Random texture 0..255 with a little spatial correlation (a 2x2 box blur of uniform noise)."""
+    t = rng.uniform(0.0, 255.0, size=(h + 1, w + 1, channels))
+    t = (t[:-1, :-1] + t[1:, :-1] + t[:-1, 1:] + t[1:, 1:]) / 4.0
+    return np.ascontiguousarray(t, dtype=np.float32)
+
+
+def _shifted_pair(
+    rng: np.random.Generator, h: int, w: int, d: int, channels: int = 3
+) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
+    """A pair with constant integer disparity ``d``: ``right[:, x - d] == left[:, x]``."""
+    t = _texture(rng, h, w + d, channels)
+    return np.ascontiguousarray(t[:, :w]), np.ascontiguousarray(t[:, d : d + w])
+
+
+def _compute(matcher: Any, left: NDArray, right: NDArray, context: NDArray | None = None) -> NDArray:
+    if context is None:
+        return matcher.compute(left, right)
+    return matcher.compute(left, right, context=context)
+
+
+def _lenient(out: Any, shape: tuple[int, int], who: str) -> NDArray[np.float64]:
+    """The output as float64 with NaN for every non-estimate; fail only on a wrong shape."""
+    arr = np.asarray(out)
+    if arr.shape != tuple(shape):
+        raise AssertionError(f"{who}: returned shape {arr.shape}, expected {tuple(shape)} (H, W) for inputs of that size")
+    arr = arr.astype(np.float64)
+    arr[~np.isfinite(arr) | (arr < 0)] = np.nan
+    return arr
+
+
+def _same_behaviour(a: NDArray[np.float64], b: NDArray[np.float64], what: str) -> None:
+    na, nb = np.isnan(a), np.isnan(b)
+    if not np.array_equal(na, nb):
+        raise AssertionError(
+            f"{what}: NaN positions differ ({int((na != nb).sum())} of {a.size} pixels)"
+        )
+    if na.all():
+        return
+    diff = float(np.max(np.abs(a[~na] - b[~na])))
+    if diff > PAIR_TOLERANCE:
+        raise AssertionError(f"{what}: outputs differ by up to {diff:.4g} px (tolerance {PAIR_TOLERANCE} px)")
+
+
+_gpu_cache: dict[str, tuple[bool, str]] = {}
+
+
+def _gpu_status() -> tuple[bool, str]:
+    """(available, reason when not) for CUDA through torch, imported lazily and cached."""
+    if "cuda" not in _gpu_cache:
+        try:
+            import torch  # noqa: PLC0415 - only for matchers that declare needs_gpu
+        except Exception as exc:  # not installed or broken
+            _gpu_cache["cuda"] = (False, f"torch cannot be imported ({type(exc).__name__}: {exc})")
+        else:
+            ok = bool(torch.cuda.is_available())
+            _gpu_cache["cuda"] = (ok, "" if ok else "torch.cuda.is_available() is False")
+    return _gpu_cache["cuda"]
+
+
+def _can_compute(matcher: Any) -> tuple[bool, str]:
+    """Whether the matcher can run here; the reason when it cannot (needs_gpu without CUDA)."""
+    try:
+        needs = bool(matcher.info.needs_gpu)
+    except Exception:
+        return True, ""
+    if not needs:
+        return True, ""
+    ok, why = _gpu_status()
+    return ok, ("" if ok else f"matcher declares needs_gpu=True and {why}")
+
+
+# --------------------------------------------------------------------------- checks
+
+
+def check_output_contract(matcher: Any, *, size: tuple[int, int] = DEFAULT_SIZE, **_: Any) -> None:
+    """The output is a numpy float32 ``(H, W)`` array, no inf, no negative values (NaN allowed).
+
+    Run on a random-texture pair with disparity 6 px, once with 3-channel and once with
+    1-channel inputs (the contract allows ``C`` of 1 or 3), at ``size`` rounded up to
+    ``lcm(info.divisor, 16)``.
+    """
+    h, w = _nice_size(matcher, size)
+    for channels in (3, 1):
+        left, right = _shifted_pair(np.random.default_rng(1), h, w, 6, channels)
+        out = _compute(matcher, left, right)
+        where = f"with {channels}-channel inputs of shape {left.shape}"
+        if not isinstance(out, np.ndarray):
+            raise AssertionError(f"output_contract: returned {type(out).__name__} {where}, expected a numpy array")
+        if out.dtype != np.float32:
+            raise AssertionError(f"output_contract: returned dtype {out.dtype} {where}, expected float32")
+        if out.shape != (h, w):
+            raise AssertionError(f"output_contract: returned shape {out.shape} {where}, expected {(h, w)} (H, W)")
+        if np.isinf(out).any():
+            raise AssertionError(
+                f"output_contract: returned {int(np.isinf(out).sum())} inf values {where}; use NaN for 'no estimate'"
+            )
+        neg = np.isfinite(out) & (out < 0)
+        if neg.any():
+            raise AssertionError(
+                f"output_contract: returned {int(neg.sum())} negative values (min {float(out[neg].min()):g}) {where}; "
+                "disparities must be >= 0, NaN for 'no estimate'"
+            )
+
+
+def check_inputs_not_modified(matcher: Any, *, size: tuple[int, int] = DEFAULT_SIZE, **_: Any) -> None:
+    """``compute`` never writes to ``left``, ``right`` or ``context``.
+
+    Twice: first with read-only arrays (``writeable=False``; an attempt to write raises
+    ``ValueError`` inside the matcher, reported here), then with writeable arrays whose
+    bytes are compared with copies taken before the call.
+    """
+    h, w = _nice_size(matcher, size)
+    left, right = _shifted_pair(np.random.default_rng(2), h, w, 6)
+    context = _texture(np.random.default_rng(3), h, w)
+    ro = [a.copy() for a in (left, right, context)]
+    for a in ro:
+        a.setflags(write=False)
+    try:
+        _compute(matcher, ro[0], ro[1], ro[2])
+    except ValueError as exc:
+        if "read-only" in str(exc) or "not writeable" in str(exc) or "readonly" in str(exc):
+            raise AssertionError(
+                f"inputs_not_modified: compute tried to write to a read-only input ({exc})"
+            ) from exc
+        raise
+    rw = [a.copy() for a in (left, right, context)]
+    _compute(matcher, rw[0], rw[1], rw[2])
+    for label, before, after in zip(("left", "right", "context"), (left, right, context), rw):
+        if before.tobytes() != after.tobytes():
+            changed = int(np.count_nonzero(before != after))
+            raise AssertionError(f"inputs_not_modified: compute modified its {label!r} input ({changed} values changed)")
+
+
+def _odd_shapes(matcher: Any, size: tuple[int, int]) -> list[tuple[int, int]]:
+    div = _divisor(matcher)
+    h, w = int(size[0]), int(size[1])
+    raw = [(h | 1, w | 1), (h // 2 + 1 | 1, w - 1 | 1), (37, 53)]
+    shapes = []
+    for a, b in raw:
+        s = (_round_up(a, div), _round_up(b, div))
+        if s not in shapes:
+            shapes.append(s)
+    return shapes
+
+
+def check_odd_sizes(matcher: Any, *, size: tuple[int, int] = DEFAULT_SIZE, **_: Any) -> None:
+    """Inputs of unusual sizes give an output of exactly that ``(H, W)``, without crashing.
+
+    Precisely: the shapes ``(H|1, W|1)``, ``((H//2+1)|1, (W-1)|1)`` and ``(37, 53)`` (``H, W``
+    = ``size``; ``|1`` makes the number odd), each rounded up to a multiple of
+    ``info.divisor`` -- the sizes the pipeline hands over after padding. With
+    ``divisor == 1`` (or any odd divisor) they stay odd, so a matcher that declares
+    ``divisor=1`` but silently crops or rounds to a multiple of 2, 8, 16... fails here;
+    sizes that are *not* multiples of ``divisor`` are never passed, as the contract lets the
+    matcher refuse them. Only the output's type and shape are checked.
+    """
+    for h, w in _odd_shapes(matcher, size):
+        left, right = _shifted_pair(np.random.default_rng(4), h, w, 4)
+        try:
+            out = _compute(matcher, left, right)
+        except Exception as exc:
+            raise AssertionError(
+                f"odd_sizes: compute raised on inputs of shape {left.shape} "
+                f"(info.divisor={_divisor(matcher)}): {type(exc).__name__}: {exc}"
+            ) from exc
+        shape = getattr(out, "shape", None)
+        if not isinstance(out, np.ndarray) or shape != (h, w):
+            raise AssertionError(
+                f"odd_sizes: returned shape {shape} for inputs of shape {left.shape}, expected {(h, w)} (H, W); "
+                f"info.divisor={_divisor(matcher)} declares that this size must work"
+            )
+
+
+SHIFT = 6
+
+
+def check_constant_shift(matcher: Any, *, size: tuple[int, int] = DEFAULT_SIZE, **_: Any) -> None:
+    """A random-texture pair shifted by 6 px is recovered.
+
+    Tolerance: in the interior (8 px from the top, bottom and right borders, and
+    ``6 + 8`` px from the left border, where the target has no match), at least 50 % of the
+    pixels have an estimate and the median absolute error of those estimates is < 1 px.
+    """
+    h, w = _nice_size(matcher, size)
+    left, right = _shifted_pair(np.random.default_rng(5), h, w, SHIFT)
+    out = _lenient(_compute(matcher, left, right), (h, w), "constant_shift")
+    m = 8
+    inner = out[m : h - m, SHIFT + m : w - m]
+    valid = np.isfinite(inner)
+    frac = float(valid.mean()) if inner.size else 0.0
+    if frac < 0.5:
+        raise AssertionError(
+            f"constant_shift: only {frac:.0%} of the interior has an estimate (need >= 50 %) for a {SHIFT} px shift"
+        )
+    err = float(np.median(np.abs(inner[valid] - SHIFT)))
+    if err >= 1.0:
+        raise AssertionError(
+            f"constant_shift: median abs error {err:.3g} px in the interior for a {SHIFT} px shift (need < 1 px; "
+            f"median estimate {float(np.median(inner[valid])):.3g} px)"
+        )
+
+
+def virtual_plane_scene(
+    shape: tuple[int, int], seed: int = 0, density: float = 0.05, d_range: tuple[float, float] = (4.0, 20.0)
+) -> tuple[NDArray[np.float32], NDArray[np.float64]]:
+    """A random planar scene: ``(sparse_depth, disparity)`` for a rig with ``bf = 100`` px·m.
+
+    The plane's disparity ``a + b x + c y`` spans a random sub-range of ``d_range`` over the
+    image; ``density`` of the pixels (seeded) carry a hint.
+    """
+    h, w = shape
+    g = np.random.default_rng(seed)
+    lo, hi = sorted(g.uniform(*d_range, size=2))
+    corners = g.uniform(lo, hi, size=3)  # disparity at (0,0), (0,w-1), (h-1,0)
+    ys, xs = np.mgrid[0:h, 0:w].astype(np.float64)
+    disp = corners[0] + (corners[1] - corners[0]) * xs / max(w - 1, 1) + (corners[2] - corners[0]) * ys / max(h - 1, 1)
+    disp = np.clip(disp, d_range[0], d_range[1])
+    mask = g.random((h, w)) < density
+    depth = np.zeros((h, w), dtype=np.float32)
+    depth[mask] = (100.0 / disp[mask]).astype(np.float32)
+    return depth, disp
+
+
+def check_virtual_pattern_plane(matcher: Any, *, size: tuple[int, int] = DEFAULT_SIZE, **_: Any) -> None:
+    """A virtual-pattern pair of a random plane, made by the core projector, is recovered.
+
+    Scene: a plane with disparity in 4..20 px (seeded), hints at 5 % of the pixels, the
+    default :class:`~vpp4dc.pattern.RandomPattern` painted by the core projector through
+    :meth:`vpp4dc.pipeline.Pipeline.project` (seed 0). The pair is padded further on the left and
+    bottom with the fill colour to a multiple of ``lcm(info.divisor, 16)`` (shape handling is
+    ``odd_sizes``' job). Tolerance: on the pixels painted in the left view, at least 50 % have
+    an estimate and the median absolute error of those is < 1 px.
+    """
+    from ..camera import Intrinsics
+    from ..pattern import RandomPattern
+    from ..pipeline import Pipeline
+    from ..rig import VirtualRig
+
+    h, w = _nice_size(matcher, size)
+    depth, disp = virtual_plane_scene((h, w), seed=11)
+    rig = VirtualRig(Intrinsics.from_focal(100.0, w, h), baseline=1.0)  # bf = 100
+    pair = Pipeline(rig=rig, matcher=matcher, pattern=RandomPattern(), seed=0).project(None, depth)
+    hp, wp = pair.padded_shape
+    step = math.lcm(_divisor(matcher), 16)
+    extra_left, extra_bottom = _round_up(wp, step) - wp, _round_up(hp, step) - hp
+    widths = ((0, extra_bottom), (extra_left, 0), (0, 0))
+    left = np.pad(pair.left, widths, constant_values=0.0)  # the projector's default fill
+    right = np.pad(pair.right, widths, constant_values=0.0)
+    out = _lenient(_compute(matcher, left, right), left.shape[:2], "virtual_pattern_plane")
+    out = pair.crop(out[:hp, extra_left:])
+    painted = pair.crop(pair.left_mask)
+    est = out[painted]
+    valid = np.isfinite(est)
+    frac = float(valid.mean()) if est.size else 0.0
+    if frac < 0.5:
+        raise AssertionError(
+            f"virtual_pattern_plane: only {frac:.0%} of the {est.size} painted pixels have an estimate (need >= 50 %)"
+        )
+    err = float(np.median(np.abs(est[valid] - disp[painted][valid])))
+    if err >= 1.0:
+        raise AssertionError(
+            f"virtual_pattern_plane: median abs error {err:.3g} px on painted pixels (need < 1 px; "
+            f"true disparity {disp.min():.1f}..{disp.max():.1f} px)"
+        )
+
+
+def check_deterministic(matcher: Any, *, size: tuple[int, int] = DEFAULT_SIZE, **_: Any) -> None:
+    """The same input twice gives bit-identical output, NaN positions included."""
+    h, w = _nice_size(matcher, size)
+    left, right = _shifted_pair(np.random.default_rng(6), h, w, 5)
+    a = np.asarray(_compute(matcher, left.copy(), right.copy()))
+    b = np.asarray(_compute(matcher, left.copy(), right.copy()))
+    if a.shape != b.shape:
+        raise AssertionError(f"deterministic: two runs returned shapes {a.shape} and {b.shape}")
+    na, nb = np.isnan(a), np.isnan(b)
+    if not np.array_equal(na, nb):
+        raise AssertionError(f"deterministic: NaN positions differ between two runs ({int((na != nb).sum())} pixels)")
+    if not np.array_equal(a[~na], b[~nb]):
+        diff = float(np.max(np.abs(a[~na].astype(np.float64) - b[~nb].astype(np.float64))))
+        raise AssertionError(f"deterministic: two runs on the same input differ by up to {diff:.3g} px")
+
+
+def _small_pair(matcher: Any, size: tuple[int, int]) -> tuple[NDArray[np.float32], NDArray[np.float32], tuple[int, int]]:
+    h, w = _nice_size(matcher, (min(size[0], 32), min(size[1], 64)))
+    left, right = _shifted_pair(np.random.default_rng(7), h, w, 5)
+    return left, right, (h, w)
+
+
+def check_picklable(matcher: Any, *, size: tuple[int, int] = DEFAULT_SIZE, **_: Any) -> None:
+    """``pickle`` round trip gives a matcher with an equal ``info`` and the same output on a small pair.
+
+    "Same output": same NaN positions and values within 0.01 px. If the matcher needs a GPU
+    and none is available, only the round trip and ``info`` are checked.
+    """
+    try:
+        clone = pickle.loads(pickle.dumps(matcher))
+    except Exception as exc:
+        raise AssertionError(f"picklable: pickle round trip failed: {type(exc).__name__}: {exc}") from exc
+    if clone.info != matcher.info:
+        raise AssertionError(f"picklable: info changed in the round trip: {matcher.info!r} -> {clone.info!r}")
+    if not _can_compute(matcher)[0]:
+        return
+    left, right, shape = _small_pair(matcher, size)
+    a = _lenient(_compute(matcher, left, right), shape, "picklable")
+    b = _lenient(_compute(clone, left, right), shape, "picklable (unpickled copy)")
+    _same_behaviour(a, b, "picklable: the unpickled matcher behaves differently")
+
+
+def check_recreatable_from_name(
+    matcher: Any, *, size: tuple[int, int] = DEFAULT_SIZE, name: str | None = None, options: Mapping[str, Any] | None = None, **_: Any
+) -> None:
+    """``create_matcher(name, **options)`` again gives a matcher with equal ``info`` and output.
+
+    Only meaningful when the kit was given a registry name; :func:`check_matcher` skips it
+    otherwise. "Same output" as in ``picklable``.
+    """
+    if name is None:
+        raise AssertionError("recreatable_from_name: no registry name given (check_matcher skips this check then)")
+    from ..plugins import create_matcher
+
+    try:
+        again = create_matcher(name, **dict(options or {}))
+    except Exception as exc:
+        raise AssertionError(
+            f"recreatable_from_name: create_matcher({name!r}, **{dict(options or {})!r}) raised {type(exc).__name__}: {exc}"
+        ) from exc
+    if again.info != matcher.info:
+        raise AssertionError(f"recreatable_from_name: info differs: {matcher.info!r} vs {again.info!r}")
+    if not _can_compute(matcher)[0]:
+        return
+    left, right, shape = _small_pair(matcher, size)
+    a = _lenient(_compute(matcher, left, right), shape, "recreatable_from_name")
+    b = _lenient(_compute(again, left, right), shape, "recreatable_from_name (re-created)")
+    _same_behaviour(a, b, f"recreatable_from_name: a second create_matcher({name!r}) behaves differently")
+
+
+def check_info_honest(matcher: Any, *, size: tuple[int, int] = DEFAULT_SIZE, **_: Any) -> None:
+    """``info`` is a :class:`~vpp4dc.matcher.MatcherInfo` and the matcher behaves as it declares.
+
+    * ``max_disparity`` (when not None): no finite output exceeds it by more than 0.5 px, on
+      a 6 px shifted pair and on a pair of two unrelated random images (which invites
+      arbitrary disparities).
+    * ``uses_context`` False: passing a random ``context`` changes nothing (same NaN positions,
+      values within 0.01 px of the run without context).
+
+    If the matcher needs a GPU and none is available, only the type of ``info`` is checked.
+    """
+    info = matcher.info
+    if not isinstance(info, MatcherInfo):
+        raise AssertionError(f"info_honest: info is {type(info).__name__}, expected vpp4dc.matcher.MatcherInfo")
+    if not _can_compute(matcher)[0]:
+        return
+    h, w = _nice_size(matcher, size)
+    g = np.random.default_rng(8)
+    left, right = _shifted_pair(g, h, w, SHIFT)
+    base = _lenient(_compute(matcher, left, right), (h, w), "info_honest")
+    if info.max_disparity is not None:
+        noise = _lenient(_compute(matcher, _texture(g, h, w), _texture(g, h, w)), (h, w), "info_honest")
+        for label, out in (("a 6 px shifted pair", base), ("two unrelated random images", noise)):
+            if np.isfinite(out).any() and float(np.nanmax(out)) > info.max_disparity + 0.5:
+                raise AssertionError(
+                    f"info_honest: output {float(np.nanmax(out)):.3g} px on {label} exceeds "
+                    f"info.max_disparity={info.max_disparity:g} (+0.5 px slack)"
+                )
+    if not info.uses_context:
+        context = _texture(g, h, w)
+        with_ctx = _lenient(_compute(matcher, left, right, context), (h, w), "info_honest")
+        _same_behaviour(
+            base, with_ctx, "info_honest: info.uses_context is False but passing a context changes the output"
+        )
+
+
+Check = Callable[..., None]
+
+CHECKS: dict[str, Check] = {
+    "output_contract": check_output_contract,
+    "inputs_not_modified": check_inputs_not_modified,
+    "odd_sizes": check_odd_sizes,
+    "constant_shift": check_constant_shift,
+    "virtual_pattern_plane": check_virtual_pattern_plane,
+    "deterministic": check_deterministic,
+    "picklable": check_picklable,
+    "recreatable_from_name": check_recreatable_from_name,
+    "info_honest": check_info_honest,
+}
+"""The checks, by name, in the order :func:`check_matcher` runs them."""
+
+# checks that only run the matcher (skipped when it needs a GPU that is not there);
+# picklable and info_honest check what they can without running it.
+_HEAVY = {"output_contract", "inputs_not_modified", "odd_sizes", "constant_shift", "virtual_pattern_plane", "deterministic"}
+
+
+# --------------------------------------------------------------------------- runner
+
+
+def _resolve(matcher_or_name: Any, options: Mapping[str, Any] | None) -> tuple[Any, str | None]:
+    if isinstance(matcher_or_name, str):
+        from ..plugins import create_matcher
+
+        return create_matcher(matcher_or_name, **dict(options or {})), matcher_or_name
+    if options:
+        raise TypeError("check_matcher: options= is only for a matcher given by name")
+    return matcher_or_name, None
+
+
+def _run_one(
+    check_name: str,
+    matcher: Any,
+    *,
+    name: str | None,
+    options: Mapping[str, Any] | None,
+    size: tuple[int, int],
+    expected_failures: Mapping[str, str],
+) -> CheckResult:
+    t0 = time.perf_counter()
+    if check_name == "recreatable_from_name" and name is None:
+        return CheckResult(check_name, "skip", "matcher given as an object, not by registry name", 0.0)
+    if check_name in _HEAVY:
+        ok, why = _can_compute(matcher)
+        if not ok:
+            return CheckResult(check_name, "skip", why, 0.0)
+    try:
+        CHECKS[check_name](matcher, size=size, name=name, options=options)
+    except Exception as exc:
+        msg = str(exc) if isinstance(exc, AssertionError) else f"{check_name}: raised {type(exc).__name__}: {exc}"
+        dt = time.perf_counter() - t0
+        if check_name in expected_failures:
+            return CheckResult(check_name, "xfail", f"{expected_failures[check_name]}; {msg}", dt)
+        return CheckResult(check_name, "fail", msg, dt)
+    dt = time.perf_counter() - t0
+    if check_name in expected_failures:
+        # an expected failure that passes is reported as a pass, with a note
+        return CheckResult(check_name, "pass", f"listed in expected_failures ({expected_failures[check_name]}) but passed", dt)
+    return CheckResult(check_name, "pass", "", dt)
+
+
+def check_matcher(
+    matcher_or_name: Any,
+    *,
+    options: Mapping[str, Any] | None = None,
+    expected_failures: Mapping[str, str] | None = None,
+    on_fail: str = "raise",
+    size: tuple[int, int] = DEFAULT_SIZE,
+    checks: Iterable[str] | None = None,
+) -> list[CheckResult]:
+    """Run every check of :data:`CHECKS` on a matcher.
+
+    Args:
+        matcher_or_name: a matcher object, or a registry name (then built with
+            ``create_matcher(name, **options)`` and ``recreatable_from_name`` runs).
+        options: the matcher's options, with a name only.
+        expected_failures: ``{check name: reason}``; those checks' failures become ``"xfail"``.
+        on_fail: ``"raise"`` (after all checks ran, raise :class:`MatcherCheckError`, an
+            ``AssertionError``, naming every failed check), ``"warn"`` (a ``UserWarning`` per
+            failure) or ``"return"`` (just return the results).
+        size: ``(H, W)`` of the test images (rounded up as each check says).
+        checks: a subset of check names to run (default: all, in order).
+
+    Returns:
+        One :class:`CheckResult` per check, in :data:`CHECKS` order.
+    """
+    if on_fail not in ("raise", "warn", "return"):
+        raise ValueError(f"on_fail: must be 'raise', 'warn' or 'return', got {on_fail!r}")
+    expected = dict(expected_failures or {})
+    unknown = sorted(set(expected) - set(CHECKS))
+    if unknown:
+        raise ValueError(f"expected_failures: unknown checks {unknown}; known: {list(CHECKS)}")
+    selected = list(CHECKS) if checks is None else [c for c in CHECKS if c in set(checks)]
+    if checks is not None:
+        bad = sorted(set(checks) - set(CHECKS))
+        if bad:
+            raise ValueError(f"checks: unknown checks {bad}; known: {list(CHECKS)}")
+    matcher, name = _resolve(matcher_or_name, options)
+    results = [
+        _run_one(c, matcher, name=name, options=options, size=tuple(size), expected_failures=expected)
+        for c in selected
+    ]
+    failed = [r for r in results if r.status == "fail"]
+    if failed:
+        who = _name_of(matcher)
+        if on_fail == "raise":
+            lines = "\n".join(f"  {r.message}" for r in failed)
+            raise MatcherCheckError(f"matcher {who!r} failed {len(failed)} check(s): {', '.join(r.check for r in failed)}\n{lines}")
+        if on_fail == "warn":
+            for r in failed:
+                warnings.warn(f"matcher {who!r} failed check {r.check}: {r.message}", UserWarning, stacklevel=2)
+    return results
+
+
+def format_results(results: Iterable[CheckResult]) -> str:
+    """A plain-text table: check, status, time, message."""
+    rows = [("check", "status", "time", "message")] + [
+        (r.check, r.status, f"{r.seconds:.2f}s", r.message.replace("\n", " ")) for r in results
+    ]
+    w0 = max(len(r[0]) for r in rows)
+    w1 = max(len(r[1]) for r in rows)
+    w2 = max(len(r[2]) for r in rows)
+    return "\n".join(f"{a:<{w0}}  {b:<{w1}}  {c:>{w2}}  {d}".rstrip() for a, b, c, d in rows)
+
+
+def parametrize_with_checks(matchers: Iterable[Any], *, options: Mapping[str, Mapping[str, Any]] | None = None):
+    """A ``pytest.mark.parametrize`` over ``(matcher, check)``: one test id per pair.
+
+    ``matchers`` holds objects or registry names (names are built with
+    ``create_matcher(name, **options.get(name, {}))`` at collection time). The test receives
+    ``matcher`` (the object) and ``check``, a callable ``check(matcher)`` that runs one check
+    (raising ``AssertionError`` on failure; ``recreatable_from_name`` is bound to the name,
+    and for objects it calls ``pytest.skip``; checks of a matcher that needs an absent GPU skip
+    too). Ids look like ``sgm-output_contract``.
+    """
+    import functools
+
+    import pytest
+
+    opts = dict(options or {})
+    params = []
+    for m in matchers:
+        name = m if isinstance(m, str) else None
+        mopts = dict(opts.get(name, {})) if name else {}
+        obj, _ = _resolve(m, mopts if name else None)
+        label = name or _name_of(obj)
+        for check_name in CHECKS:
+
+            def run(matcher: Any, _c: str = check_name, _n: str | None = name, _o: dict = mopts) -> None:
+                if _c == "recreatable_from_name" and _n is None:
+                    pytest.skip("matcher given as an object, not by registry name")
+                if _c in _HEAVY:
+                    ok, why = _can_compute(matcher)
+                    if not ok:
+                        pytest.skip(why)
+                CHECKS[_c](matcher, name=_n, options=_o)
+
+            run = functools.wraps(CHECKS[check_name])(run)
+            params.append(pytest.param(obj, run, id=f"{label}-{check_name}"))
+    return pytest.mark.parametrize(("matcher", "check"), params)

@@ -1,0 +1,82 @@
+"""Opt-in pytest plugin: ``pytest -p vpp4dc.testing.pytest_plugin``.
+
+* ``--vpp4dc-matcher NAME`` (repeatable) adds one test item per (matcher, check), named
+  ``vpp4dc-check[NAME-check]``, to the session; ``--vpp4dc-options JSON`` gives the options
+  for all of them.
+* The ``matcher_check`` fixture is :func:`vpp4dc.testing.check_matcher` with ``on_fail="raise"``::
+
+      def test_my_matcher(matcher_check):
+          matcher_check(MyMatcher(), expected_failures={"odd_sizes": "needs /8 sizes"})
+"""
+
+from __future__ import annotations
+
+import json
+from typing import Any
+
+import pytest
+
+from . import _HEAVY, CHECKS, _can_compute, _resolve, check_matcher
+
+
+def pytest_addoption(parser: Any) -> None:
+    group = parser.getgroup("vpp4dc")
+    group.addoption("--vpp4dc-matcher", action="append", default=[], metavar="NAME",
+                    help="run the vpp4dc matcher conformance kit on this registered matcher")
+    group.addoption("--vpp4dc-options", default="{}", metavar="JSON",
+                    help="options (a JSON object) for the --vpp4dc-matcher matchers")
+
+
+@pytest.fixture
+def matcher_check():
+    """``check_matcher`` raising ``AssertionError`` on any failure (keyword arguments pass through)."""
+
+    def run(matcher_or_name: Any, **kwargs: Any):
+        kwargs.setdefault("on_fail", "raise")
+        return check_matcher(matcher_or_name, **kwargs)
+
+    return run
+
+
+class _CheckItem(pytest.Item):
+    def __init__(self, *, name: str, parent: Any, matcher_name: str, options: dict, check: str) -> None:
+        super().__init__(name=name, parent=parent)
+        self.matcher_name, self.options, self.check = matcher_name, options, check
+
+    def runtest(self) -> None:
+        matcher, _ = _resolve(self.matcher_name, self.options)
+        if self.check in _HEAVY:
+            ok, why = _can_compute(matcher)
+            if not ok:
+                pytest.skip(why)
+        CHECKS[self.check](matcher, name=self.matcher_name, options=self.options)
+
+    def repr_failure(self, excinfo: Any, style: Any = None) -> str:
+        if isinstance(excinfo.value, AssertionError):
+            return f"{self.matcher_name}: {excinfo.value}"
+        return super().repr_failure(excinfo)
+
+    def reportinfo(self):
+        return self.path, None, f"vpp4dc-check[{self.matcher_name}-{self.check}]"
+
+
+class _CheckCollector(pytest.Collector):
+    def __init__(self, *, names: list[str], options: dict, **kwargs: Any) -> None:
+        super().__init__(**kwargs)
+        self.names, self.options = names, options
+
+    def collect(self):
+        for n in self.names:
+            for c in CHECKS:
+                yield _CheckItem.from_parent(self, name=f"{n}-{c}", matcher_name=n, options=self.options, check=c)
+
+
+def pytest_collection_modifyitems(session: Any, config: Any, items: list) -> None:
+    names = config.getoption("--vpp4dc-matcher")
+    if not names:
+        return
+    options = json.loads(config.getoption("--vpp4dc-options"))
+    if not isinstance(options, dict):
+        raise pytest.UsageError("--vpp4dc-options: must be a JSON object")
+    coll = _CheckCollector.from_parent(session, name="vpp4dc-check", names=list(names), options=options)
+    items.extend(coll.collect())
