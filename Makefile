@@ -19,8 +19,8 @@ $(CORE_STAMP): $(BIN)/python pyproject.toml plugins/vpp4dc-opencv/pyproject.toml
 	$(PIP) install --quiet -e ".[demo,testing]" -e plugins/vpp4dc-opencv
 	touch $(CORE_STAMP)
 
-$(DEV_STAMP): $(CORE_STAMP) plugins/vpp4dc-torch/pyproject.toml
-	$(PIP) install --quiet "$(TORCH)" -e plugins/vpp4dc-torch
+$(DEV_STAMP): $(CORE_STAMP) plugins/vpp4dc-torch/pyproject.toml contrib/vpp4dc-census/pyproject.toml
+	$(PIP) install --quiet "$(TORCH)" -e plugins/vpp4dc-torch -e contrib/vpp4dc-census
 	touch $(DEV_STAMP)
 
 install: $(DEV_STAMP)
