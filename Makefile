@@ -1,6 +1,7 @@
 # Two entry points for a fresh machine (see README "Quickstart"):
 #   make demo   create .venv, install vpp4dc + the OpenCV plugin, run `vpp4dc demo`
 #   make test   create .venv, install the dev extras and every plugin, run the test suite
+#   make docs   build the documentation site (mkdocs --strict) into build/site
 PYTHON ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
@@ -10,7 +11,7 @@ TORCH ?= torch==2.13.0
 CORE_STAMP := $(VENV)/.installed-core
 DEV_STAMP := $(VENV)/.installed-dev
 
-.PHONY: demo test install bench lint clean
+.PHONY: demo test docs install bench lint clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -30,6 +31,10 @@ demo: $(CORE_STAMP)
 
 test: $(DEV_STAMP)
 	$(BIN)/python -m pytest -q
+
+docs: $(CORE_STAMP)
+	$(PIP) install --quiet -e ".[docs]"
+	NO_MKDOCS_2_WARNING=1 $(BIN)/mkdocs build --strict
 
 bench: $(DEV_STAMP)
 	$(BIN)/python benchmarks/bench_projector.py

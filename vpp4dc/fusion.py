@@ -167,7 +167,10 @@ def fuse(
             gave no estimate (``Completion.disparity`` converted, *before* hole filling).
         sparse_depth: ``(H, W)`` hints in metres, 0 = none (the pipeline's input).
         method: ``"linear"`` or ``"nearest"`` interpolation of the hints.
-        radius, falloff, valid, max_rel_diff: the matcher's weight, see :func:`confidence`.
+        radius: see :func:`confidence` (the matcher's weight).
+        falloff: see :func:`confidence`.
+        valid: see :func:`confidence`.
+        max_rel_diff: see :func:`confidence`.
         keep_hints: hint pixels take the hint value exactly.
         interpolated: a precomputed interpolation of ``sparse_depth`` (skips recomputing it).
 

@@ -81,7 +81,7 @@ def read_lidar_points(path: Path) -> NDArray[np.float64]:
 class DDAD(FrameDataset):
     """Iterate DDAD-like frames under ``root`` as :class:`DatasetSample` (real LiDAR input).
 
-    Args:
+    Attributes:
         root: a frame folder or a folder of frame folders (see the module docs).
         gt: ``"holdout"`` (default) or ``"accumulated"``.
         hint_fraction: for ``"holdout"``, the fraction (0, 1) of projected pixels used as hints.

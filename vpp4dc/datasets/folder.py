@@ -52,7 +52,7 @@ def looks_like_folder(root: Path) -> bool:
 class FolderDataset(FrameDataset):
     """Iterate ``ROOT/image/NAME.*`` frames with their sparse / gt depth (see the module docs).
 
-    Args:
+    Attributes:
         root: the dataset folder.
         png_format: ``"kitti"`` (value / 256, default) or ``"mm"`` (value / 1000) for depth PNGs.
         hints: ``"random"`` or ``"scanlines"``, used when there is no ``sparse/`` folder.

@@ -82,7 +82,7 @@ def _is_frame(path: Path) -> bool:
 class KittiDC(FrameDataset):
     """Iterate the KITTI DC frames under ``root`` as :class:`DatasetSample` (metres, RGB uint8).
 
-    Args:
+    Attributes:
         root: a frame folder or a folder of frame folders (see the module docs).
         crop: ``"none"``, ``"benchmark"`` (1216x352, default) or ``"paper"`` (1216x240).
         use_velodyne: use ``velodyne_raw.png`` as the sparse input when present (default);

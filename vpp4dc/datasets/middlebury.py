@@ -112,7 +112,7 @@ def _scene_key(name: str) -> str:
 class Middlebury(FrameDataset):
     """Iterate Middlebury scenes under ``root`` as :class:`DatasetSample` (see the module docs).
 
-    Args:
+    Attributes:
         root: a scene folder or a folder of scene folders.
         gt_mask: ``"all"`` (default), ``"nonocc"``, ``"disc"`` or ``"none"``: keep the 2001/2003
             ground truth inside that mask only (ignored where the mask file is absent).

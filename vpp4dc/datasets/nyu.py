@@ -61,7 +61,7 @@ def _is_frame(path: Path) -> bool:
 class NYUv2(FrameDataset):
     """Iterate NYU Depth V2 frames under ``root`` as :class:`DatasetSample`.
 
-    Args:
+    Attributes:
         root: a frame folder or a folder of frame folders (see the module docs).
         protocol: ``"paper"`` (304x228, default) or ``"full"`` (640x480).
         hints: ``"random"`` (default) or ``"scanlines"``.

@@ -73,7 +73,7 @@ def looks_like_void(root: Path) -> bool:
 class VOID(FrameDataset):
     """Iterate VOID frames under ``root`` as :class:`DatasetSample` (real sparse input).
 
-    Args:
+    Attributes:
         root: a VOID root (with ``void_150`` / ``void_500`` / ``void_1500``), a variant
             folder or a sequence folder (see the module docs).
         variant: 150, 500 or 1500; needed only when ``root`` holds several variants.

@@ -1,9 +1,10 @@
 """Conformance kit for matcher plugins, in the spirit of scikit-learn's ``check_estimator``.
 
->>> from vpp4dc.testing import check_matcher
->>> results = check_matcher("sgm", options={"num_disparities": 32})   # raises on the first failure
->>> [r.status for r in results]
-['pass', 'pass', ...]
+Example::
+
+    from vpp4dc.testing import check_matcher
+    results = check_matcher("sgm", options={"num_disparities": 32})  # MatcherCheckError if a check fails
+    print([r.status for r in results])                                 # "pass" for every check
 
 Every check is a plain function ``check(matcher, *, size, name, options)`` that returns None
 or raises :class:`AssertionError` with a message naming the problem; :data:`CHECKS` lists them

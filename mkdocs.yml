@@ -1,0 +1,28 @@
+site_name: vpp4dc
+site_description: Depth completion as virtual stereo (VPP4DC)
+docs_dir: docs
+site_dir: build/site
+strict: true
+theme:
+  name: material
+nav:
+  - Home: index.md
+  - The method: method.md
+  - Command line: cli.md
+  - Datasets: datasets.md
+  - File formats: formats.md
+  - Writing a plugin: plugins.md
+  - Torch matchers: torch.md
+  - Tuning: tuning.md
+  - API reference: api.md
+plugins:
+  - search
+  - mkdocstrings:
+      handlers:
+        python:
+          paths: [., plugins/vpp4dc-torch]
+          options:
+            docstring_style: google
+            show_source: false
+            show_root_heading: true
+            members_order: source
