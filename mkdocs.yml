@@ -7,6 +7,7 @@ theme:
   name: material
 nav:
   - Home: index.md
+  - Getting started: getting-started.md
   - The method: method.md
   - Command line: cli.md
   - Datasets: datasets.md
