@@ -334,3 +334,36 @@ def test_strategies_draw_valid_inputs() -> None:
 
     pairs()
     pipelines()
+
+
+class FixedSize(_Base):
+    """Accepts only 64x96 inputs (like a static-shape exported model) and says so."""
+
+    @property
+    def info(self) -> MatcherInfo:
+        return attrs.evolve(super().info, fixed_size=(64, 96))
+
+    def compute(self, left, right, *, context=None):
+        if left.shape[:2] != (64, 96):
+            raise ValueError(f"fixed-size model got {left.shape[:2]}")
+        return super().compute(left, right, context=context)
+
+
+def test_fixed_size_matchers_are_checked_at_their_size_and_skip_odd_sizes() -> None:
+    results = check_matcher(FixedSize(), on_fail="return")
+    st = _statuses(results)
+    assert st["odd_sizes"] == "skip" and "fixed_size=(64, 96)" in {r.check: r for r in results}["odd_sizes"].message
+    assert not _failed(results), _failed(results)
+
+
+def test_pipeline_refuses_a_frame_that_does_not_fit_a_fixed_size_matcher() -> None:
+    from vpp4dc.camera import Intrinsics
+    from vpp4dc.errors import InputError
+    from vpp4dc.pipeline import Pipeline
+    from vpp4dc.rig import VirtualRig
+
+    depth = np.zeros((40, 50), np.float32)
+    depth[20, 30] = 3.0
+    pipe = Pipeline(rig=VirtualRig(Intrinsics(50, 50, 25, 20), 0.1), matcher=FixedSize())
+    with pytest.raises(InputError, match=r"only accepts inputs of size \(64, 96\)"):
+        pipe.complete(None, depth)

@@ -40,6 +40,8 @@ class MatcherInfo:
         divisor: input height and width must be multiples of this (the pipeline pads).
         uses_context: the matcher reads the real RGB ``context`` image.
         needs_gpu: the matcher only runs on a GPU.
+        fixed_size: ``(H, W)`` when the matcher accepts only inputs of exactly that size
+            (e.g. an exported static-shape model); None = any size (a multiple of ``divisor``).
     """
 
     name: str
@@ -48,6 +50,9 @@ class MatcherInfo:
     divisor: int = attrs.field(default=1, validator=_positive_int)
     uses_context: bool = False
     needs_gpu: bool = False
+    fixed_size: tuple[int, int] | None = attrs.field(
+        default=None, converter=lambda v: None if v is None else (int(v[0]), int(v[1]))
+    )
 
 
 @runtime_checkable

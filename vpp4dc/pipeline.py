@@ -157,6 +157,11 @@ class Pipeline:
             if img is None:
                 raise InputError(f"matcher {info.name!r} uses the RGB context, but image=None")
             context = pair.pad(np.ascontiguousarray(self.rig.to_canonical(img)), mode="edge").astype(np.float32)
+        if info.fixed_size is not None and pair.padded_shape != tuple(info.fixed_size):
+            raise InputError(
+                f"matcher {info.name!r} only accepts inputs of size {tuple(info.fixed_size)} (H, W), but the "
+                f"padded virtual pair is {pair.padded_shape}: resize or crop the frame, or use a dynamic-shape matcher"
+            )
         raw = self.matcher.compute(pair.left, pair.right, context=context)
         from .plugins import matcher_origin
 

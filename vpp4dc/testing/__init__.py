@@ -117,7 +117,18 @@ def _divisor(matcher: Any) -> int:
         return 1
 
 
+def _fixed_size(matcher: Any) -> tuple[int, int] | None:
+    try:
+        fixed = getattr(matcher.info, "fixed_size", None)
+    except Exception:
+        return None
+    return None if fixed is None else (int(fixed[0]), int(fixed[1]))
+
+
 def _nice_size(matcher: Any, size: tuple[int, int]) -> tuple[int, int]:
+    fixed = _fixed_size(matcher)
+    if fixed is not None:  # a fixed-size matcher is always checked at its own size
+        return fixed
     step = math.lcm(_divisor(matcher), 16)
     return _round_up(int(size[0]), step), _round_up(int(size[1]), step)
 
@@ -362,12 +373,17 @@ def check_virtual_pattern_plane(matcher: Any, *, size: tuple[int, int] = DEFAULT
     from ..rig import VirtualRig
 
     h, w = _nice_size(matcher, size)
+    fixed = _fixed_size(matcher)
+    if fixed is not None:  # leave room for the projector's left padding (disparities <= 20 px)
+        w = max(w - 32, 16)
     depth, disp = virtual_plane_scene((h, w), seed=11)
     rig = VirtualRig(Intrinsics.from_focal(100.0, w, h), baseline=1.0)  # bf = 100
     pair = Pipeline(rig=rig, matcher=matcher, pattern=RandomPattern(), seed=0).project(None, depth)
     hp, wp = pair.padded_shape
     step = math.lcm(_divisor(matcher), 16)
     extra_left, extra_bottom = _round_up(wp, step) - wp, _round_up(hp, step) - hp
+    if fixed is not None:
+        extra_left, extra_bottom = fixed[1] - wp, fixed[0] - hp
     widths = ((0, extra_bottom), (extra_left, 0), (0, 0))
     left = np.pad(pair.left, widths, constant_values=0.0)  # the projector's default fill
     right = np.pad(pair.right, widths, constant_values=0.0)
@@ -544,6 +560,8 @@ def _run_one(
         ok, why = _can_compute(matcher)
         if not ok:
             return CheckResult(check_name, "skip", why, 0.0)
+    if check_name == "odd_sizes" and _fixed_size(matcher) is not None:
+        return CheckResult(check_name, "skip", f"matcher declares fixed_size={_fixed_size(matcher)}", 0.0)
     try:
         CHECKS[check_name](matcher, size=size, name=name, options=options)
     except Exception as exc:
