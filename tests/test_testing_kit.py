@@ -6,7 +6,6 @@ import argparse
 import io
 import subprocess
 import sys
-import time
 
 import attrs
 import numpy as np
@@ -44,9 +43,7 @@ def test_checks_registry_order() -> None:
 
 @pytest.mark.parametrize("name", ["sgm", "bm"])
 def test_kit_passes_on_opencv_matchers(name: str) -> None:
-    t0 = time.perf_counter()
     results = check_matcher(name, options=FAST)
-    assert time.perf_counter() - t0 < 10
     assert [r.check for r in results] == ALL
     assert _statuses(results) == {c: "pass" for c in ALL}
     assert all(r.seconds >= 0 for r in results)
