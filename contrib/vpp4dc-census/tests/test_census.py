@@ -13,11 +13,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from vpp4dc_census import CensusMatcher, census_transform
+
 import vpp4dc.plugins
 from vpp4dc.matcher import StereoMatcher
 from vpp4dc.testing import check_matcher, parametrize_with_checks
-
-from vpp4dc_census import CensusMatcher, census_transform
 
 REPO_ROOT = Path(__file__).resolve().parents[3]
 KITTI_FRAME = REPO_ROOT.parent / "shared" / "data" / "kitti_dc" / "metric3d_kitti_demo_0000000005"
