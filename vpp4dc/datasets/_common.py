@@ -225,6 +225,22 @@ class FrameDataset:
     def _load(self, name: str, path: Path) -> DatasetSample:  # pragma: no cover - abstract
         raise NotImplementedError
 
+    def _sample_hints(
+        self, gt: NDArray[np.float32], intrinsics: Intrinsics | None, where: Path, default_density: float
+    ) -> tuple[NDArray[np.float32], HintSampling]:
+        """:func:`sample_hints` with this reader's ``hints``, ``count``, ``density``, ``seed``, ``lines``."""
+        return sample_hints(
+            gt,
+            method=self.hints,  # type: ignore[attr-defined]
+            count=self.count,  # type: ignore[attr-defined]
+            density=self.density,  # type: ignore[attr-defined]
+            seed=self.seed,  # type: ignore[attr-defined]
+            lines=self.lines,  # type: ignore[attr-defined]
+            intrinsics=intrinsics,
+            default_density=default_density,
+            where=where,
+        )
+
     # -- public
     def names(self) -> list[str]:
         """The frame names, in reading order."""

@@ -34,8 +34,7 @@ from ._common import (
     listing,
     read_intrinsics_file,
     require_dir,
-    sample_hints,
-)
+    )
 from .sample import DatasetSample
 
 __all__ = ["FolderDataset", "IMAGE_EXTENSIONS", "DEPTH_EXTENSIONS"]
@@ -138,17 +137,7 @@ class FolderDataset(FrameDataset):
         if gt is None:
             gt = np.zeros(shape, dtype=np.float32)
         if sparse is None:
-            sparse, sampling = sample_hints(
-                gt,
-                method=self.hints,
-                count=self.count,
-                density=self.density,
-                seed=self.seed,
-                lines=self.lines,
-                intrinsics=K,
-                default_density=0.05,
-                where=path,
-            )
+            sparse, sampling = self._sample_hints(gt, K, path, default_density=0.05)
             info["hints_from"] = "gt (sampled)"
         else:
             info["hints_from"] = "sparse"

@@ -40,8 +40,7 @@ from ._common import (
     frame_dirs,
     read_intrinsics_file,
     require_file,
-    sample_hints,
-)
+    )
 from .sample import DatasetSample
 
 __all__ = ["KITTI_BASELINE", "KITTI_CROPS", "KittiDC", "crop_window"]
@@ -137,17 +136,7 @@ class KittiDC(FrameDataset):
             sparse, sampling = crop(velo, left, top, cw, ch), None
             info["hints_from"] = "velodyne_raw.png"
         else:
-            sparse, sampling = sample_hints(
-                gt,
-                method=self.hints,
-                count=self.count,
-                density=self.density,
-                seed=self.seed,
-                lines=self.lines,
-                intrinsics=K,
-                default_density=0.2,
-                where=path,
-            )
+            sparse, sampling = self._sample_hints(gt, K, path, default_density=0.2)
             info["hints_from"] = "ground truth (sampled)"
         return DatasetSample(
             name=name,

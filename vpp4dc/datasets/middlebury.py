@@ -46,8 +46,7 @@ from ._common import (
     frame_dirs,
     read_grey,
     require_file,
-    sample_hints,
-)
+    )
 from .sample import DatasetSample
 
 __all__ = [
@@ -252,17 +251,7 @@ class Middlebury(FrameDataset):
             )
             info["disparity_scale"] = scale
         right = read_image(right_path) if right_path.is_file() else None
-        sparse, sampling = sample_hints(
-            gt,
-            method=self.hints,
-            count=self.count,
-            density=self.density,
-            seed=self.seed,
-            lines=self.lines,
-            intrinsics=K,
-            where=path,
-            default_density=0.05,
-        )
+        sparse, sampling = self._sample_hints(gt, K, path, default_density=0.05)
         return DatasetSample(
             name=name,
             image=image,
