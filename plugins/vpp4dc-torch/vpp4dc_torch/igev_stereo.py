@@ -31,7 +31,7 @@ from torch import nn
 from vpp4dc.errors import InputError
 from vpp4dc.matcher import MatcherInfo
 
-from .common import image_to_tensor, load_into, load_state_dict, resolve_device
+from .common import check_batch, image_to_tensor, load_into, load_state_dict, resolve_device
 from .raft_stereo import ConvGRU, ResidualBlock, _pad, _pool2x, _resize_to, _stage
 
 WEIGHTS_WHERE = "https://github.com/gangweiX/IGEV (IGEV-Stereo sceneflow.pth / kitti15.pth / middlebury.pth)"
@@ -533,14 +533,7 @@ class IGEVStereoMatcher:
     def compute_batch(self, lefts: Sequence[NDArray[np.float32]], rights: Sequence[NDArray[np.float32]],
                       contexts: Sequence[NDArray[np.float32]] | None = None) -> list[NDArray[np.float32]]:
         """:meth:`compute` for several frames of one size in one forward pass (``contexts`` ignored)."""
-        if len(lefts) != len(rights) or not lefts:
-            raise InputError("igev-stereo: compute_batch needs as many left and right images, at least one")
-        shape = np.shape(lefts[0])
-        for left, right in zip(lefts, rights):
-            if np.shape(left) != shape or np.shape(right) != shape:
-                raise InputError(f"igev-stereo: left {np.shape(left)} and right {np.shape(right)} differ in shape "
-                                 f"(every image of a batch must have shape {shape})")
-        h, w = shape[:2]
+        h, w = check_batch("igev-stereo", lefts, rights, None)
         lt, pad = _pad(torch.cat([image_to_tensor(x) for x in lefts]), self.divisor, "replicate")
         rt, _ = _pad(torch.cat([image_to_tensor(x) for x in rights]), self.divisor, "replicate")
         up = self.run(lt, rt)

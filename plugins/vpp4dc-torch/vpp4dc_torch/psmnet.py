@@ -38,7 +38,7 @@ from torch import nn
 from vpp4dc.errors import InputError
 from vpp4dc.matcher import MatcherInfo
 
-from .common import image_to_tensor, load_into, load_state_dict, resolve_device
+from .common import check_batch, image_to_tensor, load_into, load_state_dict, resolve_device
 
 __all__ = ["PSMNet", "PSMNetMatcher", "normalize_and_pad", "IMAGENET_MEAN", "IMAGENET_STD"]
 
@@ -371,14 +371,7 @@ class PSMNetMatcher:
     def compute_batch(self, lefts: Sequence[NDArray[np.float32]], rights: Sequence[NDArray[np.float32]],
                       contexts: Sequence[NDArray[np.float32]] | None = None) -> list[NDArray[np.float32]]:
         """:meth:`compute` for several frames of one size in one forward pass (``contexts`` ignored)."""
-        if len(lefts) != len(rights) or not lefts:
-            raise InputError("psmnet: compute_batch needs as many left and right images, at least one")
-        shape = np.shape(lefts[0])
-        for left, right in zip(lefts, rights):
-            if np.shape(left) != shape or np.shape(right) != shape:
-                raise InputError(f"psmnet: left {np.shape(left)} and right {np.shape(right)} differ in shape "
-                                 f"(every image of a batch must have shape {shape})")
-        h, w = shape[:2]
+        h, w = check_batch("psmnet", lefts, rights, None)
         prepared_l = [self.preprocess(np.asarray(x)) for x in lefts]
         prepared_r = [self.preprocess(np.asarray(x)) for x in rights]
         top = prepared_l[0][1]

@@ -35,7 +35,7 @@ from torch import nn
 from vpp4dc.errors import InputError
 from vpp4dc.matcher import MatcherInfo
 
-from .common import image_to_tensor, load_into, load_state_dict, resolve_device
+from .common import check_batch, image_to_tensor, load_into, load_state_dict, resolve_device
 
 WEIGHTS_WHERE = "https://github.com/princeton-vl/RAFT-Stereo (raftstereo-*.pth) and https://github.com/bartn8/vppdc"
 
@@ -497,14 +497,7 @@ class RAFTStereoMatcher:
     def compute_batch(self, lefts: Sequence[NDArray[np.float32]], rights: Sequence[NDArray[np.float32]],
                       contexts: Sequence[NDArray[np.float32]] | None = None) -> list[NDArray[np.float32]]:
         """:meth:`compute` for several frames of one size in one forward pass (``N`` frames in, ``N`` out)."""
-        if len(lefts) != len(rights) or not lefts or (contexts is not None and len(contexts) != len(lefts)):
-            raise InputError("raft-stereo: compute_batch needs as many left, right (and context) images, at least one")
-        shape = np.shape(lefts[0])
-        for left, right in zip(lefts, rights):
-            if np.shape(left) != shape or np.shape(right) != shape:
-                raise InputError(f"raft-stereo: every image of a batch must have shape {shape}, got "
-                                 f"{np.shape(left)} / {np.shape(right)}")
-        h, w = shape[:2]
+        h, w = check_batch("raft-stereo", lefts, rights, contexts)
         mode = "zeros" if self.context_variant else "replicate"
         lt, pad = _pad(torch.cat([image_to_tensor(x) for x in lefts]), self.divisor, mode)
         rt, _ = _pad(torch.cat([image_to_tensor(x) for x in rights]), self.divisor, mode)
@@ -512,9 +505,6 @@ class RAFTStereoMatcher:
         if self.context_variant:
             if contexts is None:
                 raise InputError("raft-stereo: context_variant=True needs the RGB context (info.uses_context)")
-            for c in contexts:
-                if np.shape(c)[:2] != (h, w):
-                    raise InputError(f"raft-stereo: context {np.shape(c)} does not match left {shape}")
             ct, _ = _pad(torch.cat([image_to_tensor(c) for c in contexts]), self.divisor, mode)
         _, flow_up = self.run(lt, rt, ct)
         out = []
