@@ -20,8 +20,8 @@ $(CORE_STAMP): $(BIN)/python pyproject.toml plugins/vpp4dc-opencv/pyproject.toml
 	$(PIP) install --quiet -e ".[demo,testing]" -e plugins/vpp4dc-opencv
 	touch $(CORE_STAMP)
 
-$(DEV_STAMP): $(CORE_STAMP) plugins/vpp4dc-torch/pyproject.toml contrib/vpp4dc-census/pyproject.toml
-	$(PIP) install --quiet "$(TORCH)" -e plugins/vpp4dc-torch -e contrib/vpp4dc-census
+$(DEV_STAMP): $(CORE_STAMP) plugins/vpp4dc-torch/pyproject.toml plugins/vpp4dc-onnx/pyproject.toml contrib/vpp4dc-census/pyproject.toml
+	$(PIP) install --quiet "$(TORCH)" -e "plugins/vpp4dc-torch[export]" -e "plugins/vpp4dc-onnx[testing]" -e contrib/vpp4dc-census
 	touch $(DEV_STAMP)
 
 install: $(DEV_STAMP)
@@ -44,4 +44,4 @@ lint: $(CORE_STAMP)
 	$(BIN)/ruff check vpp4dc plugins tests benchmarks contrib
 
 clean:
-	rm -rf $(VENV) .pytest_cache .hypothesis build *.egg-info plugins/*/*.egg-info
+	rm -rf $(VENV) .pytest_cache .hypothesis build *.egg-info plugins/*/*.egg-info contrib/*/*.egg-info

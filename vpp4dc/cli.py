@@ -57,6 +57,8 @@ def _build_pipeline(args: argparse.Namespace, intrinsics: Any, baseline: float) 
     matcher_options = _json_options(args.matcher_options, "matcher")
     if getattr(args, "weights", None):
         matcher_options["weights"] = args.weights
+    if getattr(args, "model", None):
+        matcher_options["model"] = args.model
     matcher = create_matcher(args.matcher, **matcher_options)
     pattern = create_pattern(args.pattern, **_json_options(args.pattern_options, "pattern"))
     rig = VirtualRig(intrinsics, baseline=baseline, direction=args.direction)
@@ -77,6 +79,8 @@ def _add_pipeline_options(p: argparse.ArgumentParser, *, baseline_required: bool
     p.add_argument("--matcher", default="sgm", help="registered matcher name (see `vpp4dc plugins`)")
     p.add_argument("--matcher-options", default=None, help="JSON object of matcher options")
     p.add_argument("--weights", default=None, help="local weights file of a learned matcher (same as the 'weights' option)")
+    p.add_argument("--model", default=None,
+                   help="local exported model of a runtime matcher, e.g. --matcher onnx (same as the 'model' option)")
     p.add_argument("--pattern", default="random", help="pattern name: random, rgb, adaptive, or a plugin's")
     p.add_argument("--pattern-options", default=None, help='JSON object of pattern options, e.g. \'{"patch_size": 5}\'')
     p.add_argument("--fill", type=float, default=0.0, help="grey level 0..255 where nothing is painted")

@@ -263,3 +263,17 @@ def test_registered_and_runs_in_the_pipeline():
     assert ctx.info.uses_context
     out2 = Pipeline(rig=rig, matcher=ctx).complete(image, sparse)
     assert out2.depth.shape == (h, w)
+
+
+def test_narrow_frames_where_a_pyramid_level_is_one_column_wide(realtime_matcher):
+    """Realtime config, 64x96: the last correlation level is 1 column wide, where the official
+    code divides by zero and returns NaN everywhere; 64x32 would pool it to 0 columns."""
+    import torch
+
+    g = torch.Generator().manual_seed(0)
+    left, right = torch.rand(1, 3, 64, 96, generator=g) * 255, torch.rand(1, 3, 64, 96, generator=g) * 255
+    _, flow_up = realtime_matcher.run(left, right, iters=2)
+    assert torch.isfinite(flow_up).all()
+    img = np.random.default_rng(0).uniform(0, 255, (40, 30, 3)).astype(np.float32)
+    out = realtime_matcher.compute(img, np.roll(img, -2, axis=1))  # padded to 64 columns inside
+    assert out.shape == (40, 30) and out.dtype == np.float32

@@ -39,3 +39,10 @@ def register_matchers(register: Any) -> None:
     register("psmnet", _psmnet)
     register("raft-stereo", _raft_stereo)
     register("igev-stereo", _igev_stereo)
+
+
+@vpp4dc.hookimpl
+def register_commands(subparsers: Any) -> None:
+    from .cli_export import add_command
+
+    add_command(subparsers)

@@ -249,18 +249,21 @@ class Hourglass(nn.Module):
 
 def groupwise_volume(left: torch.Tensor, right: torch.Tensor, planes: int, groups: int) -> torch.Tensor:
     """(B, G, D, H, W): per channel group, the mean of left(x) * right(x - d); zeros where x < d
-    (all planes d >= W are zero)."""
+    (all planes d >= W are zero). Built functionally (shifted copies of a zero-padded right
+    view, stacked), so the traced graph has no in-place index writes and any width works."""
     b, c, h, w = left.shape
-    vol = left.new_zeros([b, groups, planes, h, w])
-    for d in range(min(planes, w)):
-        prod = left[..., d:] * (right[..., :-d] if d > 0 else right)
-        vol[:, :, d, :, d:] = prod.view(b, groups, c // groups, h, w - d).mean(dim=2)
-    return vol.contiguous()
+    padded = F.pad(right, (planes, 0))  # padded[..., planes + x] = right[..., x]; zeros for x < 0
+    out = []
+    for d in range(planes):
+        shifted = padded[..., planes - d: planes - d + w]
+        out.append((left * shifted).view(b, groups, c // groups, h, w).mean(dim=2))
+    return torch.stack(out, dim=2)
 
 
 def _grid_sample_rows(vol: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
     """Linear interpolation of (N, C, 1, W) at pixel positions x (N, 1, K, 1), zeros outside."""
-    grid = torch.cat([2 * x / (vol.shape[-1] - 1) - 1, torch.zeros_like(x)], dim=-1)
+    # max(.., 1): a level one column wide is read at that column (the official code divides by 0)
+    grid = torch.cat([2 * x / max(vol.shape[-1] - 1, 1) - 1, torch.zeros_like(x)], dim=-1)
     return F.grid_sample(vol, grid, align_corners=True)
 
 
@@ -486,6 +489,19 @@ class IGEVStereo(nn.Module):
         return self.upsample_disp(disp, mask_feat, stem_2x)
 
 
+class IGEVStereoExport(nn.Module):
+    """The network as a plain module for graph export: ``(left, right)``, each (N, 3, H, W)
+    float32 RGB 0..255 with H, W multiples of 32, -> (N, 1, H, W) disparity in pixels."""
+
+    def __init__(self, net: IGEVStereo, iters: int) -> None:
+        super().__init__()
+        self.net = net
+        self.iters = iters
+
+    def forward(self, left: torch.Tensor, right: torch.Tensor) -> torch.Tensor:
+        return self.net(left, right, iters=self.iters)
+
+
 class IGEVStereoMatcher:
     """vpp4dc matcher running IGEV-Stereo (default configuration, max_disp 192).
 
@@ -518,6 +534,14 @@ class IGEVStereoMatcher:
     @property
     def info(self) -> MatcherInfo:
         return self._info
+
+    def export_module(self, iters: int | None = None) -> nn.Module:
+        """:class:`IGEVStereoExport` of this matcher (``iters`` unrolled; default: the matcher's)."""
+        return IGEVStereoExport(self.model, self.iters if iters is None else int(iters)).eval()
+
+    def export_description(self) -> dict[str, Any]:
+        """What :mod:`vpp4dc.model_description` needs to know of the exported module."""
+        return dict(name="igev-stereo", context=None, divisor=self.divisor, pad_mode="replicate")
 
     @torch.no_grad()
     def run(self, left: torch.Tensor, right: torch.Tensor, iters: int | None = None,

@@ -239,7 +239,10 @@ class BasicMultiUpdateBlock(nn.Module):
 
 
 def _normalized_grid_x(x: torch.Tensor, width: int) -> torch.Tensor:
-    return 2 * x / (width - 1) - 1
+    # the official code divides by width - 1, which is 0 for a pyramid level one column wide
+    # (realtime config at image widths <= 96, default at <= 32) and turns the whole output
+    # into NaN; here such a level is read at its single column (and exported graphs agree)
+    return 2 * x / max(width - 1, 1) - 1
 
 
 class CorrBlock1D:
@@ -406,21 +409,45 @@ class RAFTStereo(nn.Module):
                 if two and self.cfg["slow_fast_gru"]:
                     net = self.update_block(net, inp, iter32=three, iter16=True, iter08=False, update=False)
                 net, mask, delta = self.update_block(net, inp, corr, flow, iter32=three, iter16=two)
-            delta = delta.float()
-            delta[:, 1] = 0.0
+            # stereo: no vertical motion (a functional form, so exported graphs need no ScatterND)
+            delta = torch.cat([delta[:, :1].float(), torch.zeros_like(delta[:, 1:], dtype=torch.float32)], dim=1)
             coords1 = coords1 + delta
             if itr == iters - 1:
                 flow_up = self._upsample(coords1 - coords0, mask.float())[:, :1]
         return coords1 - coords0, flow_up
 
 
-def _pad(x: torch.Tensor, divisor: int, mode: str) -> tuple[torch.Tensor, tuple[int, int, int, int]]:
+def _pad(x: torch.Tensor, divisor: int, mode: str, min_width: int = 1) -> tuple[torch.Tensor, tuple[int, int, int, int]]:
     h, w = x.shape[-2:]
-    ph, pw = (-h) % divisor, (-w) % divisor
+    ph, pw = (-h) % divisor, max((-w) % divisor, min_width - w)
     pad = (pw // 2, pw - pw // 2, ph // 2, ph - ph // 2)
     if ph or pw:
         x = F.pad(x, pad, mode="replicate") if mode == "replicate" else F.pad(x, pad, mode="constant", value=0.0)
     return x, pad
+
+
+class RAFTStereoExport(nn.Module):
+    """The matcher as a plain module for graph export: ``(left, right[, context])``, each
+    (N, 3, H, W) float32 RGB 0..255 with H, W multiples of 32, -> (N, 1, H, W) disparity in
+    pixels (``-flow_up``; padding, cropping and NaN for negative values stay outside)."""
+
+    def __init__(self, matcher: RAFTStereoMatcher, iters: int) -> None:
+        super().__init__()
+        self.net = matcher.model
+        self.context_variant = matcher.context_variant
+        self.normalize = matcher.normalize
+        self.iters = iters
+
+    def _prepare(self, img: torch.Tensor) -> torch.Tensor:
+        if self.context_variant:
+            x = img / 255.0
+            return 2 * x - 1 if self.normalize else x
+        return 2 * (img / 255.0) - 1.0
+
+    def forward(self, left: torch.Tensor, right: torch.Tensor, context: torch.Tensor | None = None) -> torch.Tensor:
+        ctx = self._prepare(context) if (self.context_variant and context is not None) else None
+        _, flow_up = self.net(self._prepare(left), self._prepare(right), iters=self.iters, context=ctx)
+        return -flow_up
 
 
 class RAFTStereoMatcher:
@@ -471,6 +498,16 @@ class RAFTStereoMatcher:
     def info(self) -> MatcherInfo:
         return self._info
 
+    def export_module(self, iters: int | None = None) -> nn.Module:
+        """:class:`RAFTStereoExport` of this matcher (``iters`` unrolled; default: the matcher's)."""
+        return RAFTStereoExport(self, self.iters if iters is None else int(iters)).eval()
+
+    def export_description(self) -> dict[str, Any]:
+        """What :mod:`vpp4dc.model_description` needs to know of the exported module."""
+        name = f"raft-stereo-{self.config}" + ("-context" if self.context_variant else "")
+        return dict(name=name, context="context" if self.context_variant else None, divisor=self.divisor,
+                    pad_mode="zeros" if self.context_variant else "replicate")
+
     def _prepare(self, img: torch.Tensor) -> torch.Tensor:
         if self.context_variant:
             x = img / 255.0
@@ -499,13 +536,16 @@ class RAFTStereoMatcher:
         """:meth:`compute` for several frames of one size in one forward pass (``N`` frames in, ``N`` out)."""
         h, w = check_batch("raft-stereo", lefts, rights, contexts)
         mode = "zeros" if self.context_variant else "replicate"
-        lt, pad = _pad(torch.cat([image_to_tensor(x) for x in lefts]), self.divisor, mode)
-        rt, _ = _pad(torch.cat([image_to_tensor(x) for x in rights]), self.divisor, mode)
+        # the correlation pyramid halves the feature width corr_levels - 1 times: keep >= 1 column
+        cfg = self.model.cfg
+        min_w = 2 ** (cfg["n_downsample"] + cfg["corr_levels"] - 1)
+        lt, pad = _pad(torch.cat([image_to_tensor(x) for x in lefts]), self.divisor, mode, min_w)
+        rt, _ = _pad(torch.cat([image_to_tensor(x) for x in rights]), self.divisor, mode, min_w)
         ct = None
         if self.context_variant:
             if contexts is None:
                 raise InputError("raft-stereo: context_variant=True needs the RGB context (info.uses_context)")
-            ct, _ = _pad(torch.cat([image_to_tensor(c) for c in contexts]), self.divisor, mode)
+            ct, _ = _pad(torch.cat([image_to_tensor(c) for c in contexts]), self.divisor, mode, min_w)
         _, flow_up = self.run(lt, rt, ct)
         out = []
         for i in range(len(lefts)):

@@ -1,0 +1,27 @@
+"""ONNX Runtime stereo matcher for vpp4dc (a plugin distribution: ``vpp4dc-onnx``).
+
+Registers ``onnx``: ``create_matcher("onnx", model="model.onnx")`` runs any stereo model
+described by a :class:`vpp4dc.model_description.ModelDescription` (beside the model as
+``model.json`` or in its metadata). onnxruntime is imported when the matcher is created, and
+torch never is.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import vpp4dc
+
+__version__ = "0.1.0"
+
+
+def _onnx(**options: Any) -> Any:
+    """Any stereo ONNX model with a vpp4dc model description; needs model=FILE."""
+    from .matcher import ONNXMatcher
+
+    return ONNXMatcher(**options)
+
+
+@vpp4dc.hookimpl
+def register_matchers(register: Any) -> None:
+    register("onnx", _onnx)

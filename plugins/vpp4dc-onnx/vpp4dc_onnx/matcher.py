@@ -1,0 +1,298 @@
+"""The ``onnx`` matcher: a stereo model exported to ONNX, run with ONNX Runtime.
+
+Everything the graph needs is read from its :class:`~vpp4dc.model_description.ModelDescription`:
+input names, layout, colour order, value range and normalisation, context input, output
+sign and scale, divisor and whether sizes are dynamic. Padding (to the divisor, or up to a
+static model's size), cropping back and the float-pixel contract (NaN where the output is
+negative or not finite) happen here, so any stereo model fits vpp4dc's
+:class:`~vpp4dc.matcher.StereoMatcher` protocol.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from vpp4dc.errors import InputError, MissingFileError, PluginError
+from vpp4dc.matcher import MatcherInfo
+from vpp4dc.model_description import (
+    METADATA_KEY,
+    ModelDescription,
+    read_description,
+    sidecar_path,
+)
+
+#: Short provider names accepted by ``providers=`` (ONNX Runtime's full names work too).
+PROVIDERS = {
+    "cpu": "CPUExecutionProvider",
+    "cuda": "CUDAExecutionProvider",
+    "tensorrt": "TensorrtExecutionProvider",
+    "openvino": "OpenVINOExecutionProvider",
+    "coreml": "CoreMLExecutionProvider",
+    "dml": "DmlExecutionProvider",
+}
+
+_GREY = np.array([0.299, 0.587, 0.114], dtype=np.float32)  # ITU-R BT.601 luma, as OpenCV
+
+
+def _resolve_providers(providers: str | Sequence[str], available: Sequence[str]) -> list[str]:
+    wanted = [providers] if isinstance(providers, str) else list(providers)
+    if not wanted:
+        raise InputError("onnx: providers must name at least one execution provider")
+    out = []
+    for p in wanted:
+        full = PROVIDERS.get(str(p).lower(), str(p))
+        if full not in available:
+            raise InputError(f"onnx: execution provider {p!r} ({full}) is not available in this onnxruntime; "
+                             f"available: {list(available)}")
+        out.append(full)
+    if "CPUExecutionProvider" not in out:  # nodes a GPU provider cannot run fall back to the CPU
+        out.append("CPUExecutionProvider")
+    return out
+
+
+def _dims(shape: Sequence[Any]) -> list[int | None]:
+    return [d if isinstance(d, int) and d > 0 else None for d in shape]
+
+
+class ONNXMatcher:
+    """vpp4dc matcher running a stereo ONNX model with ONNX Runtime.
+
+    Args:
+        model: the local ``.onnx`` file.
+        description: the model description: a JSON file path, a dict, or None to read
+            ``model.json`` beside the model, else the model's ``"vpp4dc"`` metadata.
+        providers: execution provider(s), in order of preference: ``"cpu"`` (default),
+            ``"cuda"``, ``"tensorrt"``, ... or ONNX Runtime's full names. The CPU provider is
+            always appended as the fallback for nodes another provider cannot run.
+        threads: intra-op threads of the CPU provider (None: ONNX Runtime's default, all cores).
+        device_id: GPU index for the CUDA / TensorRT providers.
+
+    Raises:
+        MissingFileError: the model or description file does not exist.
+        PluginError: the file is not an ONNX model, or the graph does not match its description.
+        InputError: bad options (unknown provider, bad description).
+    """
+
+    def __init__(self, *, model: str | os.PathLike[str], description: str | os.PathLike[str] | Mapping[str, Any] | None = None,
+                 providers: str | Sequence[str] = "cpu", threads: int | None = None, device_id: int = 0) -> None:
+        import onnxruntime as ort
+
+        if model is None or str(model) == "":
+            raise InputError("onnx: model=... is required: the local path of a .onnx file (see `vpp4dc export`)")
+        path = Path(model)
+        if not path.is_file():
+            raise MissingFileError(f"onnx: model file {path} does not exist")
+        if threads is not None and (isinstance(threads, bool) or not isinstance(threads, int) or threads < 1):
+            raise InputError(f"onnx: threads must be an integer >= 1 or None, got {threads!r}")
+        chosen = _resolve_providers(providers, ort.get_available_providers())
+        options = ort.SessionOptions()
+        options.log_severity_level = 3
+        if threads is not None:
+            options.intra_op_num_threads = threads
+            options.inter_op_num_threads = 1
+        provider_options = [{"device_id": int(device_id)} if p in ("CUDAExecutionProvider", "TensorrtExecutionProvider")
+                            else {} for p in chosen]
+        try:
+            self.session = ort.InferenceSession(str(path), sess_options=options, providers=chosen,
+                                                provider_options=provider_options)
+        except Exception as exc:  # onnxruntime raises its own Fail / InvalidProtobuf / InvalidGraph
+            first = str(exc).strip().splitlines()[0][:300] if str(exc).strip() else type(exc).__name__
+            raise PluginError(f"onnx: {path} is not a model ONNX Runtime can load: {first}") from None
+        self.path = path
+        self.description = self._find_description(description)
+        self._init_args: dict[str, Any] = dict(model=str(path), description=self.description.to_dict(),
+                                               providers=providers, threads=threads, device_id=device_id)
+        self._check_graph()
+        self.providers = list(self.session.get_providers())
+        d = self.description
+        self._info = MatcherInfo(
+            name="onnx", description=f"ONNX Runtime: {d.name} ({', '.join(self.providers)})",
+            max_disparity=d.max_disparity, divisor=d.divisor, uses_context=d.context is not None,
+        )
+
+    # ------------------------------------------------------------------ description and graph
+    def _find_description(self, given: str | os.PathLike[str] | Mapping[str, Any] | None) -> ModelDescription:
+        if isinstance(given, Mapping):
+            return ModelDescription.from_dict(given, where="onnx: description")
+        if given is not None:
+            return read_description(given)
+        side = sidecar_path(self.path)
+        if side.is_file():
+            return read_description(side)
+        meta = self.session.get_modelmeta().custom_metadata_map
+        if METADATA_KEY in meta:
+            try:
+                data = json.loads(meta[METADATA_KEY])
+            except json.JSONDecodeError as exc:
+                raise PluginError(f"onnx: {self.path}: metadata {METADATA_KEY!r} is not JSON ({exc})") from None
+            return ModelDescription.from_dict(data, where=f"onnx: {self.path} metadata {METADATA_KEY!r}")
+        raise PluginError(
+            f"onnx: {self.path} has no vpp4dc model description: write {side.name} beside it "
+            f"(see docs/onnx.md) or pass description=...; is it a stereo model exported with `vpp4dc export`?")
+
+    def _check_graph(self) -> None:
+        d = self.description
+        inputs = {i.name: i for i in self.session.get_inputs()}
+        outputs = {o.name: o for o in self.session.get_outputs()}
+        wanted = [d.left, d.right] + ([d.context] if d.context else [])
+        missing = [n for n in wanted if n not in inputs]
+        if missing:
+            raise PluginError(f"onnx: {self.path}: the description names input(s) {missing} the graph does not have "
+                              f"(graph inputs: {list(inputs)}); not the stereo model the description is for?")
+        extra = [n for n in inputs if n not in wanted]
+        if extra:
+            raise PluginError(f"onnx: {self.path}: graph input(s) {extra} are not described "
+                              f"(described: {wanted}); a stereo model takes left, right and optionally context")
+        if d.output not in outputs:
+            raise PluginError(f"onnx: {self.path}: output {d.output!r} is not in the graph (outputs: {list(outputs)})")
+        channel_axis = 1 if d.layout == "NCHW" else 3
+        ref: list[int | None] | None = None
+        for name in wanted:
+            shape = inputs[name].shape
+            if len(shape) != 4:
+                raise PluginError(f"onnx: {self.path}: input {name!r} has shape {shape}; a stereo model takes "
+                                  f"4-D {d.layout} images")
+            if "float" not in inputs[name].type:
+                raise PluginError(f"onnx: {self.path}: input {name!r} is {inputs[name].type}, expected a float tensor")
+            dims = _dims(shape)
+            if dims[channel_axis] is not None and dims[channel_axis] != d.channels:
+                raise PluginError(f"onnx: {self.path}: input {name!r} has {dims[channel_axis]} channels "
+                                  f"({d.layout} {shape}) but the description says color={d.color!r} "
+                                  f"({d.channels} channel(s))")
+            spatial = [dims[2], dims[3]] if d.layout == "NCHW" else [dims[1], dims[2]]
+            if ref is None:
+                ref = spatial
+            if d.dynamic and any(v is not None for v in spatial):
+                raise PluginError(f"onnx: {self.path}: input {name!r} has a fixed size {shape} but the "
+                                  f"description says dynamic=true")
+            if not d.dynamic and spatial not in ([d.height, d.width], [None, None]):
+                raise PluginError(f"onnx: {self.path}: input {name!r} has size {shape}, the description "
+                                  f"says {d.height}x{d.width}")
+        batch = _dims(inputs[d.left].shape)[0]
+        self._max_batch = batch if batch is not None else None
+        out_rank = len(outputs[d.output].shape)
+        if out_rank not in (2, 3, 4):
+            raise PluginError(f"onnx: {self.path}: output {d.output!r} has shape {outputs[d.output].shape}; "
+                              f"a disparity is (N, 1, H, W), (N, H, W) or (H, W)")
+
+    @property
+    def info(self) -> MatcherInfo:
+        return self._info
+
+    def __getstate__(self) -> dict[str, Any]:
+        # an InferenceSession cannot be pickled: keep what re-creates it (for worker processes)
+        return dict(self._init_args)
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__init__(**state)  # type: ignore[misc]
+
+    # ------------------------------------------------------------------ running
+    def _target_size(self, h: int, w: int) -> tuple[int, int]:
+        d = self.description
+        if d.dynamic:
+            return h + (-h) % d.divisor, w + (-w) % d.divisor
+        assert d.height is not None and d.width is not None
+        if h > d.height or w > d.width:
+            raise InputError(f"onnx: {d.name} ({self.path.name}) is a static model of size {d.height}x{d.width} "
+                             f"(H x W); the input is {h}x{w}: export it with --dynamic or at a larger size")
+        return d.height, d.width
+
+    def _prepare(self, image: NDArray[Any], size: tuple[int, int], what: str) -> NDArray[np.float32]:
+        d = self.description
+        arr = np.asarray(image, dtype=np.float32)
+        if arr.ndim == 2:
+            arr = arr[:, :, None]
+        if arr.ndim != 3 or arr.shape[2] not in (1, 3):
+            raise InputError(f"onnx: {what} must be (H, W), (H, W, 1) or (H, W, 3), got shape {np.shape(image)}")
+        if d.color == "grey":
+            arr = arr if arr.shape[2] == 1 else (arr @ _GREY)[:, :, None]
+        else:
+            arr = np.repeat(arr, 3, axis=2) if arr.shape[2] == 1 else arr
+            if d.color == "bgr":
+                arr = arr[:, :, ::-1]
+        h, w = arr.shape[:2]
+        th, tw = size
+        ph, pw = th - h, tw - w
+        if ph or pw:  # split evenly, as the torch matchers do
+            pads = ((ph // 2, ph - ph // 2), (pw // 2, pw - pw // 2), (0, 0))
+            arr = np.pad(arr, pads, mode="edge" if d.pad_mode == "replicate" else "constant")
+        low, high = d.input_range
+        arr = low + (high - low) * arr / 255.0
+        arr = (arr - np.asarray(d.mean, np.float32)) / np.asarray(d.std, np.float32)
+        if d.layout == "NCHW":
+            arr = arr.transpose(2, 0, 1)
+        return np.ascontiguousarray(arr, dtype=np.float32)
+
+    def compute(self, left: NDArray[np.float32], right: NDArray[np.float32], *,
+                context: NDArray[np.float32] | None = None) -> NDArray[np.float32]:
+        """Disparity (H, W) float32 pixels of ``left`` (H, W[, C]) 0..255 against ``right``."""
+        return self.compute_batch([left], [right], None if context is None else [context])[0]
+
+    def compute_batch(self, lefts: Sequence[NDArray[np.float32]], rights: Sequence[NDArray[np.float32]],
+                      contexts: Sequence[NDArray[np.float32]] | None = None) -> list[NDArray[np.float32]]:
+        """:meth:`compute` for several frames of one size (one run when the graph's batch is dynamic)."""
+        d = self.description
+        if len(lefts) != len(rights) or not lefts or (contexts is not None and len(contexts) != len(lefts)):
+            raise InputError("onnx: compute_batch needs as many left and right (and context) images, at least one")
+        shape = np.shape(lefts[0])
+        for left, right in zip(lefts, rights):
+            if np.shape(left) != shape or np.shape(right) != shape:
+                raise InputError(f"onnx: left {np.shape(left)} and right {np.shape(right)} differ in shape "
+                                 f"(every image of a batch must have shape {shape})")
+        if len(shape) not in (2, 3):
+            raise InputError(f"onnx: images must be (H, W) or (H, W, C), got shape {shape}")
+        if d.context is not None:
+            if contexts is None:
+                raise InputError(f"onnx: {d.name} reads the RGB context image (info.uses_context); pass context=")
+            for c in contexts:
+                if np.shape(c)[:2] != shape[:2]:
+                    raise InputError(f"onnx: context {np.shape(c)} does not match left {shape}")
+        h, w = int(shape[0]), int(shape[1])
+        size = self._target_size(h, w)
+        feeds: dict[str, list[NDArray[np.float32]]] = {d.left: [], d.right: []}
+        if d.context is not None:
+            feeds[d.context] = []
+        for i in range(len(lefts)):
+            feeds[d.left].append(self._prepare(lefts[i], size, "left"))
+            feeds[d.right].append(self._prepare(rights[i], size, "right"))
+            if d.context is not None:
+                assert contexts is not None
+                feeds[d.context].append(self._prepare(contexts[i], size, "context"))
+        step = len(lefts) if self._max_batch is None else self._max_batch
+        outputs: list[NDArray[np.float32]] = []
+        for start in range(0, len(lefts), step):
+            batch = {k: np.stack(v[start:start + step]) for k, v in feeds.items()}
+            try:
+                (raw,) = self.session.run([d.output], batch)
+            except Exception as exc:  # onnxruntime's own error types
+                first = str(exc).strip().splitlines()[0][:300]
+                raise PluginError(f"onnx: running {self.path.name} on a batch of {size[0]}x{size[1]} failed: {first}") from None
+            outputs.extend(self._read_output(np.asarray(raw), len(batch[d.left]), size))
+        ph, pw = size[0] - h, size[1] - w
+        top, left_pad = ph // 2, pw // 2
+        out = []
+        for disp in outputs:
+            disp = np.ascontiguousarray(disp[top: top + h, left_pad: left_pad + w], dtype=np.float32)
+            disp[~(np.isfinite(disp) & (disp >= 0))] = np.nan
+            out.append(disp)
+        return out
+
+    def _read_output(self, raw: NDArray[Any], n: int, size: tuple[int, int]) -> list[NDArray[np.float32]]:
+        d = self.description
+        arr = raw
+        if arr.ndim == 4 and arr.shape[1] == 1:
+            arr = arr[:, 0]
+        elif arr.ndim == 2 and n == 1:
+            arr = arr[None]
+        if arr.ndim != 3 or arr.shape[0] != n or tuple(arr.shape[1:]) != tuple(size):
+            raise PluginError(f"onnx: {self.path.name} returned {d.output!r} of shape {raw.shape}; expected "
+                              f"({n}, 1, {size[0]}, {size[1]}) for inputs of {size[0]}x{size[1]}")
+        arr = arr.astype(np.float32) * np.float32(d.disparity_sign * d.disparity_scale)
+        return list(arr)
