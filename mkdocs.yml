@@ -14,6 +14,7 @@ nav:
   - File formats: formats.md
   - Writing a plugin: plugins.md
   - Torch matchers: torch.md
+  - ONNX export and runtime: onnx.md
   - Tuning: tuning.md
   - API reference: api.md
 plugins:
@@ -21,7 +22,7 @@ plugins:
   - mkdocstrings:
       handlers:
         python:
-          paths: [., plugins/vpp4dc-torch]
+          paths: [., plugins/vpp4dc-torch, plugins/vpp4dc-onnx]
           options:
             docstring_style: google
             show_source: false

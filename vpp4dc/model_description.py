@@ -74,14 +74,16 @@ class ModelDescription:
 
     Attributes:
         name: a name for people and logs, e.g. ``"raft-stereo-default"``.
-        left, right: graph input names of the left (reference) and right views.
+        left: graph input name of the left (reference) view.
+        right: graph input name of the right view.
         context: graph input name of the real RGB context image, or None if the model has none.
         output: graph output name of the disparity; its shape is ``(N, 1, H, W)``, ``(N, H, W)``
             or ``(H, W)`` (N = 1).
         layout: ``"NCHW"`` or ``"NHWC"`` of every image input.
         color: ``"rgb"``, ``"bgr"`` or ``"grey"`` (one channel) for every image input.
         input_range: ``(low, high)`` the 0..255 images are mapped to before mean/std.
-        mean, std: per-channel (or one) normalisation after ``input_range``.
+        mean: per-channel (or one) value subtracted after ``input_range``.
+        std: per-channel (or one) divisor after ``mean``.
         disparity_sign: +1 if the output is the usual positive disparity, -1 for
             flow-style outputs (``x_right - x_left``).
         disparity_scale: pixels per output unit (e.g. 1/16 for fixed-point outputs, or the
@@ -89,7 +91,8 @@ class ModelDescription:
         divisor: height and width must be multiples of this (the runtime pads, then crops).
         dynamic: the model accepts any size that is a multiple of ``divisor``; otherwise only
             ``height`` x ``width`` (smaller inputs are padded up to it).
-        height, width: the fixed input size (required when not dynamic; informative otherwise).
+        height: the fixed input height (required when not dynamic; informative otherwise).
+        width: the fixed input width, likewise.
         pad_mode: ``"replicate"`` or ``"zeros"``: how the runtime pads to the divisor / size.
         max_disparity: largest disparity the model can return (pixels), or None.
         source: free text: what the model was exported from (network, weights sha256, iters).

@@ -80,8 +80,9 @@ def export_onnx(
     Args:
         matcher: ``"raft-stereo"`` or ``"igev-stereo"`` (see :data:`EXPORTABLE`).
         weights: local checkpoint of the matcher.
-        height, width: the traced input size in pixels, multiples of 32 (for a static model,
-            the one size it accepts; smaller frames are padded up to it at run time).
+        height: the traced input height in pixels, a multiple of 32 (for a static model, the
+            one height it accepts; smaller frames are padded up to it at run time).
+        width: the traced input width in pixels, likewise.
         output: the ``.onnx`` file to write; the description goes to the same path with ``.json``.
         dynamic: symbolic height and width (any multiple of 32 at run time).
         iters: GRU iterations unrolled into the graph (default: the matcher's default).
