@@ -1,7 +1,8 @@
 """Property tests of the virtual-pattern projector.
 
-The fast :class:`VirtualPatternProjector` is checked against the slow, loop-by-loop
-:class:`ReferenceProjector` on random small scenes, and both against properties that follow
+The fast :class:`VirtualPatternProjector` (both backends: the compiled loops and numpy, which
+must agree bit for bit) is checked against the slow, loop-by-loop
+:class:`ReferenceProjector` on random small scenes, and all against properties that follow
 from the rules in :mod:`vpp4dc.projector` without re-implementing them: exact reprojection
 with integer disparities, the documented splat weights, occlusion (a nearer hint is never
 overwritten), padding (no painted pixel is lost), determinism and that inputs stay untouched.
@@ -9,7 +10,9 @@ overwritten), padding (no painted pixel is lost), determinism and that inputs st
 
 from __future__ import annotations
 
+import functools
 import math
+import shutil
 from collections import defaultdict
 
 import numpy as np
@@ -20,11 +23,14 @@ from hypothesis import strategies as st
 from vpp4dc.errors import InputError
 from vpp4dc.hints import Hints
 from vpp4dc.pattern import PATCH_SIZES, AdaptivePattern, RandomPattern, RGBPattern, patch_offsets
+from vpp4dc import projector as projector_module
 from vpp4dc.projector import VirtualPair, VirtualPatternProjector
 from vpp4dc.reference_projector import ReferenceProjector
 
 SETTINGS = dict(deadline=None, suppress_health_check=[HealthCheck.too_slow])
-PROJECTORS = [VirtualPatternProjector, ReferenceProjector]
+NATIVE = functools.partial(VirtualPatternProjector, backend="auto")  # the compiled loops where built
+NUMPY = functools.partial(VirtualPatternProjector, backend="numpy")
+PROJECTORS = [NATIVE, NUMPY, ReferenceProjector]
 
 
 # --------------------------------------------------------------------------- helpers
@@ -135,6 +141,60 @@ def test_fast_projector_equals_reference(scene, pattern, options, divisor):
     fast = VirtualPatternProjector(**options).project(hints, pattern, image, np.random.default_rng(seed), divisor=divisor)
     ref = ReferenceProjector(**options).project(hints, pattern, image, np.random.default_rng(seed), divisor=divisor)
     _assert_same_pair(fast, ref)
+
+
+needs_native = pytest.mark.skipif(projector_module._kernels is None,
+                                  reason="vpp4dc._kernels is not built (no C compiler at install time)")
+
+
+def test_the_compiled_loops_are_built_where_a_compiler_is():
+    if shutil.which("cc") is None and shutil.which("gcc") is None:
+        pytest.skip("no C compiler here: vpp4dc uses its numpy projector")
+    assert projector_module._kernels is not None, "vpp4dc._kernels was not built although a C compiler is installed"
+
+
+@needs_native
+@settings(max_examples=200, **SETTINGS)
+@given(scene=scenes(), pattern=ALL_PATTERNS, options=projector_options, divisor=divisors)
+def test_native_backend_equals_numpy_bit_for_bit(scene, pattern, options, divisor):
+    hints, image, seed = scene
+    a = VirtualPatternProjector(backend="native", **options).project(
+        hints, pattern, image, np.random.default_rng(seed), divisor=divisor)
+    b = VirtualPatternProjector(backend="numpy", **options).project(
+        hints, pattern, image, np.random.default_rng(seed), divisor=divisor)
+    for name in ("left", "right", "right_coverage", "left_mask", "occluded"):
+        x, y = getattr(a, name), getattr(b, name)
+        assert x.dtype == y.dtype and x.shape == y.shape, name
+        assert np.array_equal(x.view(np.uint8), y.view(np.uint8)), name  # bits, not values
+    assert (a.pad_left, a.pad_bottom, a.shape) == (b.pad_left, b.pad_bottom, b.shape)
+
+
+@needs_native
+@pytest.mark.parametrize("pattern", [RandomPattern(patch_size=5), AdaptivePattern(), RGBPattern(patch_size=3),
+                                     AdaptivePattern(patch_size=9, sigma_i=20.0, values_from=RGBPattern())])
+@pytest.mark.parametrize("options", [{}, {"pad": False}, {"splat": False}, {"occlusion": False}, {"fill": 128.0},
+                                     {"occlusion_margin": 0.0}])
+def test_native_equals_numpy_on_a_dense_scene(pattern, options):
+    """Thousands of hints with many occlusions, a frame larger than the hypothesis scenes."""
+    g = np.random.default_rng(9)
+    h, w = 120, 200
+    d_map = np.where(g.random((h, w)) < 0.2, g.uniform(0.5, 60, (h, w)), 0.0)
+    hints = Hints.from_disparity_map(d_map)
+    image = _image(g, h, w, flat=False)
+    a = VirtualPatternProjector(backend="native", **options).project(hints, pattern, image, np.random.default_rng(4), divisor=32)
+    b = VirtualPatternProjector(backend="numpy", **options).project(hints, pattern, image, np.random.default_rng(4), divisor=32)
+    assert _same_exactly(a, b)
+    if options.get("occlusion", True):
+        assert a.occluded.sum() > 50
+
+
+def test_backend_option_is_checked(monkeypatch):
+    with pytest.raises(InputError, match="backend: must be one of"):
+        VirtualPatternProjector(backend="gpu")
+    monkeypatch.setattr(projector_module, "_kernels", None)
+    with pytest.raises(InputError, match="was not built here"):
+        VirtualPatternProjector(backend="native")
+    VirtualPatternProjector(backend="auto")  # falls back to numpy
 
 
 @pytest.mark.parametrize(

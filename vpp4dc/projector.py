@@ -55,6 +55,13 @@ from .errors import InputError
 from .hints import Hints
 from .pattern import Pattern, patch_offsets
 
+try:  # the compiled loops (vpp4dc/_kernels.c), built at install time when a C compiler is there
+    from . import _kernels
+except ImportError:  # pragma: no cover - pure-python installs
+    _kernels = None
+
+_BACKENDS = ("auto", "native", "numpy")
+
 _WEIGHT_BITS = 20
 _RANK_BITS = 26
 _CHUNK = 1 << 16  # contributions per chunk of the per-contribution temporaries
@@ -266,6 +273,29 @@ def _reference_winners(
     return np.take(hv, win), np.take(kv, win)
 
 
+def _native_winners(hints: Hints, weights: NDArray, patch_size: int) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """:func:`_reference_winners` in the compiled loops (the same keys, the same order)."""
+    h, w = hints.shape
+    n = len(hints)
+    if n == 0:
+        empty = np.zeros(0, dtype=np.int64)
+        return empty, empty
+    p2 = patch_size * patch_size
+    shared = weights.strides[1] == 0
+    wts = weights[:, 0] if shared else weights
+    if wts.dtype not in (np.float32, np.float64):
+        wts = wts.astype(np.float64)
+    wts = np.ascontiguousarray(wts)
+    out_hint = np.empty(p2 * n, dtype=np.int64)
+    out_k = np.empty(p2 * n, dtype=np.int64)
+    count = _kernels.winners(
+        np.ascontiguousarray(hints.y, dtype=np.int32), np.ascontiguousarray(hints.x, dtype=np.int32),
+        _stable_rank(hints.disparity), wts, wts.dtype.itemsize, int(shared), int(patch_size), int(h), int(w),
+        out_hint, out_k,
+    )
+    return out_hint[:count], out_k[:count]
+
+
 def _layer_sums(
     nt: int,
     c0: NDArray[np.integer],
@@ -373,6 +403,9 @@ class VirtualPatternProjector:
             target pixel count as the same surface.
         splat: weighted splatting of real-valued disparities (False rounds ``x - d`` to the
             nearest column).
+        backend: ``"native"`` (the compiled loops in ``vpp4dc._kernels``), ``"numpy"`` (the
+            vectorised implementation in this module) or ``"auto"`` (native when it was built,
+            else numpy). Both give bit-identical pairs.
     """
 
     fill: float = attrs.field(default=0.0, converter=float)
@@ -380,8 +413,14 @@ class VirtualPatternProjector:
     occlusion: bool = True
     occlusion_margin: float = attrs.field(default=1.0, converter=float)
     splat: bool = True
+    backend: str = "auto"
 
     def __attrs_post_init__(self) -> None:
+        if self.backend not in _BACKENDS:
+            raise InputError(f"backend: must be one of {list(_BACKENDS)}, got {self.backend!r}")
+        if self.backend == "native" and _kernels is None:
+            raise InputError("backend='native': vpp4dc._kernels was not built here (no C compiler at install "
+                             "time); use backend='numpy' or 'auto'")
         if not (0.0 <= self.fill <= 255.0):
             raise InputError(f"fill: must be a grey level in 0..255, got {self.fill!r}")
         if not np.isfinite(self.occlusion_margin) or self.occlusion_margin < 0:
@@ -416,8 +455,9 @@ class VirtualPatternProjector:
             return VirtualPair(blank, blank.copy(), none, np.zeros((hp, wp), np.float32), none.copy(),
                                pad_left=wp - w, pad_bottom=hp - h, shape=(h, w))
 
+        native = _kernels is not None and self.backend != "numpy"
         # 1. reference view: the painted taps (one per painted pixel), in the order (k, hint)
-        whint, wk = _reference_winners(hints, weights, ps)
+        whint, wk = _native_winners(hints, weights, ps) if native else _reference_winners(hints, weights, ps)
         del weights
         dy, dx = patch_offsets(ps)
         py = np.take(hints.y, whint)  # int32, like the hints
@@ -443,6 +483,9 @@ class VirtualPatternProjector:
         hp = _round_up(h, divisor)
         size = hp * wp
         itype = np.int32 if size < 2**31 - 1 else np.int64  # flat pixel ids (int32: half the memory)
+
+        if native:
+            return self._native_rest(py, px, pd, pv, channels, pad_left, wp, hp, h, w)
 
         # 3. target view: splat every painted reference pixel at t = x + P - d
         t = (px + pad_left) - pd
@@ -626,3 +669,17 @@ class VirtualPatternProjector:
             pad_bottom=int(hp - h),
             shape=(h, w),
         )
+
+    def _native_rest(self, py: NDArray, px: NDArray, pd: NDArray, pv: NDArray, channels: int, pad_left: int,
+                     wp: int, hp: int, h: int, w: int) -> VirtualPair:
+        """Steps 3-5 in the compiled loops: the same arithmetic, in the same order, as above."""
+        left, right, coverage, left_mask, occluded = _output_planes(hp, wp, channels, self.fill)
+        _kernels.splat(
+            np.ascontiguousarray(py, dtype=np.int32), np.ascontiguousarray(px, dtype=np.int32),
+            np.ascontiguousarray(pd, dtype=np.float64), np.ascontiguousarray(pv, dtype=np.float32),
+            channels, int(pad_left), int(wp), int(hp), int(self.splat), int(self.pad), int(self.occlusion),
+            float(self.occlusion_margin), float(self.fill),
+            left, right, coverage, left_mask.view(np.uint8), occluded.view(np.uint8),
+        )
+        return VirtualPair(left=left, right=right, left_mask=left_mask, right_coverage=coverage, occluded=occluded,
+                           pad_left=int(pad_left), pad_bottom=int(hp - h), shape=(h, w))

@@ -1,0 +1,501 @@
+/*
+ * Compiled loops of the virtual-pattern projector (vpp4dc.projector, backend "native").
+ *
+ * Two functions, called from VirtualPatternProjector.project with numpy arrays (any object
+ * exporting a C-contiguous buffer of the stated item type):
+ *
+ *   winners(hy, hx, rank, weights, shared, patch, h, w, out_hint, out_k) -> count
+ *   splat(py, px, pd, pv, channels, pad_left, wp, hp, splat, pad, occlusion, margin, fill,
+ *         left, right, coverage, left_mask, occluded) -> None
+ *
+ * They compute exactly what the numpy implementation in projector.py computes (the same
+ * float64 sums, added in the same order per target pixel: floor-column contributions in
+ * contribution order, then the ceil-column ones, then the two added), so the outputs are
+ * bit-identical. Build with -ffp-contract=off (no fused multiply-add) to keep that true.
+ *
+ * The cost follows the number of hints: scratch memory indexed by pixel (a key grid and a
+ * pixel -> compact-id map) persists between calls and only the entries a call touched are
+ * reset; everything else is per painted pixel. The GIL is held throughout (the scratch is
+ * shared), so concurrent calls from threads serialise.
+ */
+#define PY_SSIZE_T_CLEAN
+#include <Python.h>
+#include <math.h>
+#include <stdint.h>
+#include <string.h>
+
+/* ------------------------------------------------------------------ persistent scratch */
+static int64_t *g_keys = NULL;     /* per pixel of the hint image: best key, 0 = none */
+static Py_ssize_t g_keys_cap = 0;
+static int32_t *g_map = NULL;      /* per target pixel: compact id + 1, 0 = not touched */
+static Py_ssize_t g_map_cap = 0;
+static double *g_acc = NULL;       /* per compact pixel: accumulators */
+static Py_ssize_t g_acc_cap = 0;
+static int64_t *g_ids = NULL;      /* per contribution: compact ids of the floor, then the ceil columns */
+static double *g_beta = NULL;      /* per contribution: beta */
+static int64_t *g_t0 = NULL;       /* per contribution: flat floor-column id */
+static unsigned char *g_flags = NULL; /* per contribution: bit0 kept, bit1 spl, bit2 front0, bit3 front1 */
+static Py_ssize_t g_contrib_cap = 0;
+static int64_t *g_touched = NULL;  /* compact id -> flat target id */
+static Py_ssize_t g_touched_cap = 0;
+
+/* round half to even, as numpy's rint, without a libm call (x86-64 baseline has no SSE4.1
+ * round instruction): adding and subtracting 2**52 (2**23 in float) rounds in the default
+ * rounding mode, exactly, for 0 <= x < 2**52; anything else goes to rint() */
+static inline int64_t round_even(double x)
+{
+    if (x >= 0.0 && x < 4503599627370496.0) {
+        volatile double y = x + 4503599627370496.0; /* volatile: keep the two roundings apart */
+        return (int64_t)(y - 4503599627370496.0);
+    }
+    return x != x ? 0 : (int64_t)rint(x);
+}
+
+static inline int64_t round_even_f(float x)
+{
+    if (x >= 0.0f && x < 8388608.0f) {
+        volatile float y = x + 8388608.0f;
+        return (int64_t)(y - 8388608.0f);
+    }
+    return x != x ? 0 : (int64_t)rintf(x);
+}
+
+static inline double floor_fast(double t) { return t >= 0.0 && t < 9.2e18 ? (double)(int64_t)t : floor(t); }
+
+static int grow_zeroed(void **ptr, Py_ssize_t *cap, Py_ssize_t need, size_t item)
+{
+    if (need <= *cap)
+        return 0;
+    Py_ssize_t n = need + need / 4 + 1024;
+    void *p = calloc((size_t)n, item);
+    if (!p) {
+        PyErr_NoMemory();
+        return -1;
+    }
+    free(*ptr);
+    *ptr = p;
+    *cap = n;
+    return 0;
+}
+
+static int grow_plain(void **ptr, Py_ssize_t *cap, Py_ssize_t need, size_t item)
+{
+    if (need <= *cap)
+        return 0;
+    Py_ssize_t n = need + need / 4 + 1024;
+    void *p = realloc(*ptr, (size_t)n * item);
+    if (!p) {
+        PyErr_NoMemory();
+        return -1;
+    }
+    *ptr = p;
+    *cap = n;
+    return 0;
+}
+
+static int get_buf(PyObject *obj, Py_buffer *view, Py_ssize_t itemsize, Py_ssize_t count, int writable, const char *name)
+{
+    if (PyObject_GetBuffer(obj, view, (writable ? PyBUF_WRITABLE : 0) | PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) < 0)
+        return -1;
+    if (view->itemsize != itemsize || (count >= 0 && view->len != count * itemsize)) {
+        PyErr_Format(PyExc_ValueError, "_kernels: %s: expected %zd items of %zd bytes, got %zd bytes of items of %zd",
+                     name, count, itemsize, view->len, view->itemsize);
+        PyBuffer_Release(view);
+        return -1;
+    }
+    return 0;
+}
+
+/* ------------------------------------------------------------------ winners */
+static PyObject *k_winners(PyObject *self, PyObject *args)
+{
+    PyObject *o_hy, *o_hx, *o_rank, *o_w, *o_oh, *o_ok;
+    int shared, patch, wbytes;
+    Py_ssize_t h, w;
+    if (!PyArg_ParseTuple(args, "OOOOiiinnOO", &o_hy, &o_hx, &o_rank, &o_w, &wbytes, &shared, &patch, &h, &w,
+                          &o_oh, &o_ok))
+        return NULL;
+    Py_buffer bhy, bhx, brank, bw, boh, bok;
+    if (get_buf(o_hy, &bhy, 4, -1, 0, "hy") < 0)
+        return NULL;
+    Py_ssize_t n = bhy.len / 4;
+    Py_ssize_t p2 = (Py_ssize_t)patch * patch;
+    if (get_buf(o_hx, &bhx, 4, n, 0, "hx") < 0)
+        goto fail0;
+    if (get_buf(o_rank, &brank, 8, n, 0, "rank") < 0)
+        goto fail1;
+    if (get_buf(o_w, &bw, wbytes, shared ? p2 : p2 * n, 0, "weights") < 0)
+        goto fail2;
+    if (get_buf(o_oh, &boh, 8, p2 * n, 1, "out_hint") < 0)
+        goto fail3;
+    if (get_buf(o_ok, &bok, 8, p2 * n, 1, "out_k") < 0)
+        goto fail4;
+    if (grow_zeroed((void **)&g_keys, &g_keys_cap, h * w, sizeof(int64_t)) < 0)
+        goto fail5;
+    {
+        const int32_t *hy = (const int32_t *)bhy.buf, *hx = (const int32_t *)bhx.buf;
+        const int64_t *rank = (const int64_t *)brank.buf;
+        int64_t *oh = (int64_t *)boh.buf, *ok = (int64_t *)bok.buf;
+        const int r = patch / 2;
+        Py_ssize_t count = 0;
+        for (int pass = 0; pass < 2; pass++) {
+            for (Py_ssize_t k = 0; k < p2; k++) {
+                const int dy = (int)(k / patch) - r, dx = (int)(k % patch) - r;
+                int64_t qs = 0;
+                if (shared) {
+                    qs = wbytes == 4 ? round_even_f(((const float *)bw.buf)[k] * 1048576.0f)
+                                     : round_even(((const double *)bw.buf)[k] * 1048576.0);
+                    if (qs <= 0)
+                        continue;
+                }
+                for (Py_ssize_t i = 0; i < n; i++) {
+                    const Py_ssize_t y = (Py_ssize_t)hy[i] + dy, x = (Py_ssize_t)hx[i] + dx;
+                    if (y < 0 || y >= h || x < 0 || x >= w)
+                        continue;
+                    int64_t q = qs;
+                    if (!shared) {
+                        q = wbytes == 4 ? round_even_f(((const float *)bw.buf)[k * n + i] * 1048576.0f)
+                                        : round_even(((const double *)bw.buf)[k * n + i] * 1048576.0);
+                        if (q <= 0)
+                            continue;
+                    }
+                    const int64_t key = (q << 26) | rank[i];
+                    int64_t *slot = &g_keys[y * w + x];
+                    if (pass == 0) {
+                        if (key > *slot)
+                            *slot = key;
+                    } else if (*slot == key) {
+                        oh[count] = i;
+                        ok[count] = k;
+                        count++;
+                    }
+                }
+            }
+        }
+        /* reset what this call touched */
+        for (Py_ssize_t j = 0; j < count; j++) {
+            const Py_ssize_t i = oh[j], k = ok[j];
+            g_keys[((Py_ssize_t)hy[i] + (k / patch) - r) * w + (Py_ssize_t)hx[i] + (k % patch) - r] = 0;
+        }
+        PyBuffer_Release(&bok);
+        PyBuffer_Release(&boh);
+        PyBuffer_Release(&bw);
+        PyBuffer_Release(&brank);
+        PyBuffer_Release(&bhx);
+        PyBuffer_Release(&bhy);
+        return PyLong_FromSsize_t(count);
+    }
+fail5:
+    PyBuffer_Release(&bok);
+fail4:
+    PyBuffer_Release(&boh);
+fail3:
+    PyBuffer_Release(&bw);
+fail2:
+    PyBuffer_Release(&brank);
+fail1:
+    PyBuffer_Release(&bhx);
+fail0:
+    PyBuffer_Release(&bhy);
+    return NULL;
+}
+
+/* ------------------------------------------------------------------ splat */
+enum { KEPT = 1, SPL = 2, FRONT0 = 4, FRONT1 = 8 };
+
+static PyObject *k_splat(PyObject *self, PyObject *args)
+{
+    PyObject *o_py, *o_px, *o_pd, *o_pv, *o_left, *o_right, *o_cov, *o_lmask, *o_occ;
+    int channels, do_splat, do_pad, do_occ;
+    Py_ssize_t pad_left, wp, hp;
+    double margin, fill;
+    if (!PyArg_ParseTuple(args, "OOOOinnniiiddOOOOO", &o_py, &o_px, &o_pd, &o_pv, &channels, &pad_left, &wp, &hp,
+                          &do_splat, &do_pad, &do_occ, &margin, &fill, &o_left, &o_right, &o_cov, &o_lmask, &o_occ))
+        return NULL;
+    if (channels < 1) {
+        PyErr_SetString(PyExc_ValueError, "_kernels: channels must be >= 1");
+        return NULL;
+    }
+    Py_buffer bpy, bpx, bpd, bpv, bl, br, bc, bm, bo;
+    if (get_buf(o_py, &bpy, 4, -1, 0, "py") < 0)
+        return NULL;
+    const Py_ssize_t m = bpy.len / 4, size = hp * wp, C = channels;
+    int ok = 0;
+    if (get_buf(o_px, &bpx, 4, m, 0, "px") < 0)
+        goto r0;
+    if (get_buf(o_pd, &bpd, 8, m, 0, "pd") < 0)
+        goto r1;
+    if (get_buf(o_pv, &bpv, 4, m * C, 0, "pv") < 0)
+        goto r2;
+    if (get_buf(o_left, &bl, 4, size * C, 1, "left") < 0)
+        goto r3;
+    if (get_buf(o_right, &br, 4, size * C, 1, "right") < 0)
+        goto r4;
+    if (get_buf(o_cov, &bc, 4, size, 1, "coverage") < 0)
+        goto r5;
+    if (get_buf(o_lmask, &bm, 1, size, 1, "left_mask") < 0)
+        goto r6;
+    if (get_buf(o_occ, &bo, 1, size, 1, "occluded") < 0)
+        goto r7;
+    if (grow_zeroed((void **)&g_map, &g_map_cap, size, sizeof(int32_t)) < 0 ||
+        grow_plain((void **)&g_ids, &g_contrib_cap, 2 * m, sizeof(int64_t)) < 0)
+        goto r8;
+    {
+        static Py_ssize_t cap_beta = 0, cap_t0 = 0, cap_flags = 0;
+        if (grow_plain((void **)&g_beta, &cap_beta, m, sizeof(double)) < 0 ||
+            grow_plain((void **)&g_t0, &cap_t0, m, sizeof(int64_t)) < 0 ||
+            grow_plain((void **)&g_flags, &cap_flags, m, 1) < 0 ||
+            grow_plain((void **)&g_touched, &g_touched_cap, 2 * m, sizeof(int64_t)) < 0)
+            goto r8;
+    }
+    {
+        const int32_t *py = (const int32_t *)bpy.buf, *px = (const int32_t *)bpx.buf;
+        const double *pd = (const double *)bpd.buf;
+        const float *pv = (const float *)bpv.buf;
+        float *left = (float *)bl.buf, *right = (float *)br.buf, *cov = (float *)bc.buf;
+        unsigned char *lmask = (unsigned char *)bm.buf, *occm = (unsigned char *)bo.buf;
+        int64_t *id0 = g_ids, *id1 = g_ids + m;
+        Py_ssize_t nt = 0, n_spl = 0;
+        int bad = 0;
+
+        /* 1. landing columns, compact ids of the touched target pixels */
+        for (Py_ssize_t i = 0; i < m; i++) {
+            const double t = (double)((int64_t)px[i] + pad_left) - pd[i];
+            unsigned char f = 0;
+            if (!do_pad && !(t >= 0)) {
+                g_flags[i] = 0;
+                continue;
+            }
+            f |= KEPT;
+            const double c0 = do_splat ? floor_fast(t) : (double)round_even(t);
+            const double beta = do_splat ? t - c0 : 0.0;
+            const int64_t t0 = (int64_t)py[i] * wp + (int64_t)c0;
+            const int spl = beta > 0;
+            if (t0 < 0 || t0 + spl >= size) {
+                bad = 1;
+                break;
+            }
+            if (spl) {
+                f |= SPL;
+                n_spl++;
+            }
+            g_beta[i] = beta;
+            g_t0[i] = t0;
+            g_flags[i] = f;
+            for (int s = 0; s <= spl; s++) {
+                int32_t *slot = &g_map[t0 + s];
+                if (*slot == 0) {
+                    g_touched[nt] = t0 + s;
+                    *slot = (int32_t)(++nt);
+                }
+                (s ? id1 : id0)[i] = *slot - 1;
+            }
+            if (!spl)
+                id1[i] = id0[i];
+        }
+        if (bad) {
+            for (Py_ssize_t j = 0; j < nt; j++)
+                g_map[g_touched[j]] = 0;
+            PyErr_SetString(PyExc_ValueError, "_kernels: a target column falls outside the padded view");
+            goto r8;
+        }
+        /* accumulators per compact pixel: dmax, fg w floor/ceil, bg w floor/ceil, fg v floor/ceil x C, bg v floor/ceil x C */
+        const Py_ssize_t stride = 5 + 4 * C;
+        if (grow_plain((void **)&g_acc, &g_acc_cap, nt * stride, sizeof(double)) < 0) {
+            for (Py_ssize_t j = 0; j < nt; j++)
+                g_map[g_touched[j]] = 0;
+            goto r8;
+        }
+        double *acc = g_acc;
+        memset(acc, 0, (size_t)(nt * stride) * sizeof(double));
+#define DMAX(j) acc[(j) * stride]
+#define FW0(j) acc[(j) * stride + 1]
+#define FW1(j) acc[(j) * stride + 2]
+#define BW0(j) acc[(j) * stride + 3]
+#define BW1(j) acc[(j) * stride + 4]
+#define FV0(j, c) acc[(j) * stride + 5 + (c)]
+#define FV1(j, c) acc[(j) * stride + 5 + C + (c)]
+#define BV0(j, c) acc[(j) * stride + 5 + 2 * C + (c)]
+#define BV1(j, c) acc[(j) * stride + 5 + 3 * C + (c)]
+        const int ceil_side = n_spl > 0;
+
+        /* 2. occlusion: foreground = within the margin of the largest disparity */
+        int any_back = 0;
+        if (do_occ) {
+            for (Py_ssize_t j = 0; j < nt; j++)
+                DMAX(j) = -INFINITY;
+            for (Py_ssize_t i = 0; i < m; i++) {
+                if (!(g_flags[i] & KEPT))
+                    continue;
+                if (pd[i] > DMAX(id0[i]))
+                    DMAX(id0[i]) = pd[i];
+                if ((g_flags[i] & SPL) && pd[i] > DMAX(id1[i]))
+                    DMAX(id1[i]) = pd[i];
+            }
+            for (Py_ssize_t j = 0; j < nt; j++)
+                DMAX(j) -= margin;
+            for (Py_ssize_t i = 0; i < m; i++) {
+                if (!(g_flags[i] & KEPT))
+                    continue;
+                if (pd[i] >= DMAX(id0[i]))
+                    g_flags[i] |= FRONT0;
+                if (!(g_flags[i] & SPL) || pd[i] >= DMAX(id1[i]))
+                    g_flags[i] |= FRONT1;
+                if ((g_flags[i] & (FRONT0 | FRONT1)) != (FRONT0 | FRONT1))
+                    any_back = 1;
+            }
+        } else {
+            for (Py_ssize_t i = 0; i < m; i++)
+                if (g_flags[i] & KEPT)
+                    g_flags[i] |= FRONT0 | FRONT1;
+        }
+
+        /* 3. sums, floor side then ceil side, each in contribution order */
+        for (Py_ssize_t i = 0; i < m; i++) {
+            const unsigned char f = g_flags[i];
+            if (!(f & KEPT))
+                continue;
+            const double b = g_beta[i], a = 1.0 - b;
+            const int64_t j0 = id0[i], j1 = id1[i];
+            const double w0 = (f & FRONT0) ? a : 0.0 * a;
+            const double w1 = (f & FRONT1) ? b : 0.0 * b;
+            const float *v = pv + i * C;
+            FW0(j0) += w0;
+            for (Py_ssize_t c = 0; c < C; c++)
+                FV0(j0, c) += w0 * (double)v[c];
+            if (ceil_side) {
+                FW1(j1) += w1;
+                for (Py_ssize_t c = 0; c < C; c++)
+                    FV1(j1, c) += w1 * (double)v[c];
+            }
+            if (any_back) {
+                if (!(f & FRONT0)) {
+                    BW0(j0) += a;
+                    for (Py_ssize_t c = 0; c < C; c++)
+                        BV0(j0, c) += a * (double)v[c];
+                }
+                if (!(f & FRONT1)) {
+                    BW1(j1) += b;
+                    for (Py_ssize_t c = 0; c < C; c++)
+                        BV1(j1, c) += b * (double)v[c];
+                }
+            }
+        }
+
+        /* 4. the target view: F / max(wF, 1) + (1 - min(wF, 1)) * B, B the occluded layer over the fill */
+        for (Py_ssize_t j = 0; j < nt; j++) {
+            const int64_t p = g_touched[j];
+            const double wsum = ceil_side ? FW0(j) + FW1(j) : FW0(j);
+            const double norm = wsum > 1.0 ? wsum : 1.0;
+            const double uncovered = 1.0 - (wsum < 1.0 ? wsum : 1.0);
+            for (Py_ssize_t c = 0; c < C; c++) {
+                const double fsum = ceil_side ? FV0(j, c) + FV1(j, c) : FV0(j, c);
+                double o = fsum / norm;
+                if (fill != 0)
+                    o += fill * uncovered;
+                right[p * C + c] = (float)o;
+            }
+            cov[p] = (float)(wsum < 1.0 ? wsum : 1.0);
+            DMAX(j) = wsum; /* keep the foreground weight for the occluded layer below */
+        }
+        if (any_back) {
+            /* pixels an occluded contribution reached (floor side of !front0, ceil side of !front1) */
+            for (Py_ssize_t i = 0; i < m; i++) {
+                const unsigned char f = g_flags[i];
+                if (!(f & KEPT))
+                    continue;
+                int64_t js[2];
+                int nj = 0;
+                if (!(f & FRONT0))
+                    js[nj++] = id0[i];
+                if (!(f & FRONT1))
+                    js[nj++] = id1[i];
+                for (int q = 0; q < nj; q++) {
+                    const int64_t j = js[q];
+                    int32_t *slot = &g_map[g_touched[j]];
+                    if (*slot < 0)
+                        continue; /* done already */
+                    *slot = -*slot;
+                    const int64_t p = g_touched[j];
+                    const double wsb = BW0(j) + BW1(j);
+                    const double normb = wsb > 1.0 ? wsb : 1.0;
+                    const double uncb = 1.0 - (wsb < 1.0 ? wsb : 1.0);
+                    const double wsum = DMAX(j);
+                    const double norm = wsum > 1.0 ? wsum : 1.0;
+                    const double unc = 1.0 - (wsum < 1.0 ? wsum : 1.0);
+                    for (Py_ssize_t c = 0; c < C; c++) {
+                        const double below = (BV0(j, c) + BV1(j, c)) / normb + fill * uncb;
+                        const double fsum = ceil_side ? FV0(j, c) + FV1(j, c) : FV0(j, c);
+                        right[p * C + c] = (float)(fsum / norm + below * unc);
+                    }
+                    const double cv = wsum + wsb;
+                    cov[p] = (float)(cv < 1.0 ? cv : 1.0);
+                }
+            }
+        }
+
+        /* 5. the reference view; occluded painted pixels re-project what the target shows */
+        for (Py_ssize_t i = 0; i < m; i++) {
+            const unsigned char f = g_flags[i];
+            if (!(f & KEPT))
+                continue;
+            const int64_t li = (int64_t)py[i] * wp + px[i] + pad_left;
+            memcpy(left + li * C, pv + i * C, (size_t)C * sizeof(float));
+            lmask[li] = 1;
+        }
+        if (any_back) {
+            for (Py_ssize_t i = 0; i < m; i++) {
+                const unsigned char f = g_flags[i];
+                if (!(f & KEPT))
+                    continue;
+                const int lower = g_beta[i] <= 0.5;
+                if (lower ? (f & FRONT0) : (f & FRONT1))
+                    continue;
+                const int64_t li = (int64_t)py[i] * wp + px[i] + pad_left;
+                const int64_t t0 = g_t0[i], t1 = t0 + 1 < size ? t0 + 1 : size - 1;
+                const float ob = (float)g_beta[i];
+                for (Py_ssize_t c = 0; c < C; c++) {
+                    const float x0 = (1.0f - ob) * right[t0 * C + c];
+                    const float x1 = ob * right[t1 * C + c];
+                    left[li * C + c] = x0 + x1;
+                }
+                occm[li] = 1;
+            }
+        }
+        for (Py_ssize_t j = 0; j < nt; j++)
+            g_map[g_touched[j]] = 0;
+        ok = 1;
+    }
+r8:
+    PyBuffer_Release(&bo);
+r7:
+    PyBuffer_Release(&bm);
+r6:
+    PyBuffer_Release(&bc);
+r5:
+    PyBuffer_Release(&br);
+r4:
+    PyBuffer_Release(&bl);
+r3:
+    PyBuffer_Release(&bpv);
+r2:
+    PyBuffer_Release(&bpd);
+r1:
+    PyBuffer_Release(&bpx);
+r0:
+    PyBuffer_Release(&bpy);
+    if (!ok)
+        return NULL;
+    Py_RETURN_NONE;
+}
+
+static PyMethodDef methods[] = {
+    {"winners", k_winners, METH_VARARGS, "Winning taps of the reference view, in the order (k, hint)."},
+    {"splat", k_splat, METH_VARARGS, "Target view, occlusion and reference view from the painted pixels."},
+    {NULL, NULL, 0, NULL},
+};
+
+static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "_kernels",
+                                    "Compiled loops of vpp4dc.projector (see _kernels.c).", -1, methods};
+
+PyMODINIT_FUNC PyInit__kernels(void) { return PyModule_Create(&module); }
