@@ -1,0 +1,242 @@
+"""The projector's performance targets, each as a ratio against the plain implementation.
+
+    python benchmarks/bench_projector_targets.py [--runs 30] [--plot scaling.png] [--no-reference]
+
+Rows (adaptive 5x5 pattern, occlusion handling and left padding on, paper defaults):
+
+1. KITTI-DC 1216x352, 18 000 hints sampled from the real frame's ground truth (synthetic
+   road scene when ../shared is missing): steady state per frame.
+2. Middlebury size 741x500, 500 hints: steady state per frame.
+3. A fresh process: interpreter start -> import -> first completed KITTI-DC frame with SGM
+   (``Pipeline.complete``), median of 3 fresh processes.
+4. Batched projection on a GPU (``vpp4dc_torch.projection``), 16 KITTI frames, when torch sees
+   a GPU; otherwise the row says so.
+
+Each row shows the compiled backend (``backend="native"``), the numpy backend, and the plain
+implementation (``ReferenceProjector``: loops in Python, the readable oracle; timed once,
+it takes seconds) in the same process, absolute ms and ratios. Then a stage breakdown of
+row 1 and, with ``--plot``, a scaling plot (time against the number of hints, and against
+the image area for a fixed set of hints), with the data as CSV beside it. The machine's load
+average is printed at the start and the end. Nothing asserts on time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import subprocess
+import sys
+import textwrap
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+import bench_projector as bp  # noqa: E402
+
+from vpp4dc.hints import Hints  # noqa: E402
+from vpp4dc.pattern import AdaptivePattern  # noqa: E402
+from vpp4dc.projector import VirtualPatternProjector  # noqa: E402
+from vpp4dc.reference_projector import ReferenceProjector  # noqa: E402
+
+
+def _ms(fn: Callable[[], object], runs: int, warmup: int = 3) -> float:
+    for _ in range(warmup):
+        fn()
+    times = []
+    for _ in range(runs):
+        t = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t)
+    return 1e3 * statistics.median(times)
+
+
+def _middlebury_case(rgb_a: np.ndarray) -> tuple[np.ndarray, Hints]:
+    import cv2
+
+    rgb = cv2.resize(rgb_a, (741, 500), interpolation=cv2.INTER_AREA)
+    rng = np.random.default_rng(bp.SEED)
+    flat = np.sort(rng.choice(741 * 500, size=500, replace=False))
+    y, x = flat // 741, flat % 741
+    return rgb, Hints(y=y, x=x, disparity=20.0 + 100.0 * y / 500.0 + rng.uniform(0, 2, 500), shape=(500, 741))
+
+
+FRESH = textwrap.dedent("""
+    import time, sys
+    t0 = time.perf_counter()
+    import numpy as np
+    from vpp4dc.camera import Intrinsics
+    from vpp4dc.pipeline import Pipeline
+    from vpp4dc.pattern import AdaptivePattern
+    from vpp4dc.plugins import create_matcher
+    from vpp4dc.projector import VirtualPatternProjector
+    from vpp4dc.rig import VirtualRig
+    sys.path.insert(0, {bench!r})
+    import bench_projector as bp
+    t_import = time.perf_counter() - t0
+    rgb, depth, _ = bp._kitti_frame()
+    sparse = np.where(np.random.default_rng(0).random(depth.shape) < 0.05, depth, 0.0).astype(np.float32)
+    t1 = time.perf_counter()
+    pipe = Pipeline(rig=VirtualRig(Intrinsics(fx=bp.FOCAL_PX, fy=bp.FOCAL_PX, cx=608.0, cy=176.0), baseline=0.54),
+                    matcher=create_matcher("sgm", num_disparities=192), pattern=AdaptivePattern(),
+                    projector=VirtualPatternProjector(backend={backend!r}))
+    out = pipe.complete(rgb.astype(np.uint8), sparse)
+    t_frame = time.perf_counter() - t1
+    print(t_import, t_frame, out.timings.get("project", float("nan")), float(np.isfinite(out.depth).mean()))
+""")
+
+
+def _fresh(backend: str, wall0: float | None = None) -> tuple[float, float, float, float]:
+    """``(total s from interpreter start, import s, first frame s, projection s)`` of one fresh process."""
+    code = FRESH.format(bench=str(ROOT / "benchmarks"), backend=backend)
+    t = time.perf_counter()
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    total = time.perf_counter() - t
+    t_import, t_frame, t_proj, _ = (float(v) for v in out.stdout.split())
+    return total, t_import, t_frame, t_proj
+
+
+def _stages(hints: Hints, pattern: AdaptivePattern, rgb: np.ndarray, runs: int) -> list[tuple[str, float]]:
+    import vpp4dc.projector as pj
+
+    weights = np.asarray(pattern.weights(hints, rgb))
+    whint, wk = pj._native_winners(hints, weights, 5)
+    out = [
+        ("pattern.weights (adaptive, numpy)", _ms(lambda: pattern.weights(hints, rgb), runs)),
+        ("rank of the disparities (argsort)", _ms(lambda: pj._stable_rank(hints.disparity), runs)),
+        ("winners (compiled)", _ms(lambda: pj._native_winners(hints, weights, 5), runs)),
+        ("pattern.values (numpy rng)", _ms(lambda: pattern.values(hints, rgb, np.random.default_rng(0), whint, wk), runs)),
+        ("output planes (one zeroed block)", _ms(lambda: pj._output_planes(352, 1248, 3, 0.0), runs)),
+    ]
+    full = _ms(lambda: VirtualPatternProjector(backend="native").project(hints, pattern, rgb, np.random.default_rng(0)), runs)
+    out.append(("splat + rest (project - the above)", full - sum(v for _, v in out)))
+    out.append(("project, total", full))
+    return out
+
+
+def _scaling(rgb_a: np.ndarray, depth_a: np.ndarray, runs: int) -> list[tuple[str, float, float, float]]:
+    """Rows ``(series, x, native ms, numpy ms)``: hints 1k..50k on the KITTI frame; area x0.25..x4."""
+    pattern = AdaptivePattern()
+    rows = []
+    for n in (1000, 2000, 5000, 10000, 18000, 30000, 50000):
+        hints = bp._sample_hints(depth_a, n)
+        for backend in ("native", "numpy"):
+            pass
+        nat = _ms(lambda: VirtualPatternProjector(backend="native").project(hints, pattern, rgb_a, np.random.default_rng(0)), runs)
+        num = _ms(lambda: VirtualPatternProjector(backend="numpy").project(hints, pattern, rgb_a, np.random.default_rng(0)), runs)
+        rows.append(("hints", float(len(hints)), nat, num))
+    base = bp._sample_hints(depth_a, 5000)
+    h, w = depth_a.shape
+    for f in (1, 2, 3, 4):  # the same 5 000 hints in frames of f x f the area... (f x in each side)
+        rgb = np.ascontiguousarray(np.pad(rgb_a, ((0, (f - 1) * h), (0, (f - 1) * w), (0, 0)), mode="wrap"))
+        hints = Hints(y=base.y, x=base.x, disparity=base.disparity, shape=(f * h, f * w))
+        nat = _ms(lambda: VirtualPatternProjector(backend="native").project(hints, pattern, rgb, np.random.default_rng(0)), runs)
+        num = _ms(lambda: VirtualPatternProjector(backend="numpy").project(hints, pattern, rgb, np.random.default_rng(0)), runs)
+        rows.append(("area", float(f * f * h * w) / 1e6, nat, num))
+    return rows
+
+
+def _plot(rows: list[tuple[str, float, float, float]], path: Path) -> None:
+    """Two panels drawn with OpenCV (no plotting library needed): ms against hints and against area."""
+    import cv2
+
+    panels = []
+    for series, xlabel in (("hints", "hints"), ("area", "image area (Mpx), 5 000 hints")):
+        data = [(x, a, b) for s, x, a, b in rows if s == series]
+        W, H, m = 520, 360, 60
+        img = np.full((H, W, 3), 255, np.uint8)
+        xmax = max(d[0] for d in data) * 1.05
+        ymax = max(max(d[1], d[2]) for d in data) * 1.1
+        def pt(x: float, y: float) -> tuple[int, int]:
+            return int(m + (W - 1.5 * m) * x / xmax), int(H - m - (H - 1.7 * m) * y / ymax)
+        cv2.line(img, pt(0, 0), pt(xmax, 0), (0, 0, 0), 1)
+        cv2.line(img, pt(0, 0), pt(0, ymax), (0, 0, 0), 1)
+        for frac in (0.25, 0.5, 0.75, 1.0):
+            y = ymax * frac / 1.1
+            cv2.putText(img, f"{y:.0f}", (5, pt(0, y)[1] + 4), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 1)
+            x = xmax * frac / 1.05
+            cv2.putText(img, f"{x:g}", (pt(x, 0)[0] - 15, H - m + 18), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 1)
+        for col, (name, colour) in enumerate((("native", (200, 60, 0)), ("numpy", (0, 0, 200)))):
+            pts = [pt(d[0], d[1 + col]) for d in data]
+            for p0, p1 in zip(pts, pts[1:]):
+                cv2.line(img, p0, p1, colour, 2)
+            for p in pts:
+                cv2.circle(img, p, 3, colour, -1)
+            cv2.putText(img, name, (W - 110, 25 + 18 * col), cv2.FONT_HERSHEY_SIMPLEX, 0.5, colour, 1)
+        cv2.putText(img, f"ms per frame vs {xlabel}", (m, 25), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 1)
+        panels.append(img)
+    cv2.imwrite(str(path), np.hstack(panels))
+    with open(path.with_suffix(".csv"), "w") as fh:
+        fh.write("series,x,native_ms,numpy_ms\n")
+        for s, x, a, b in rows:
+            fh.write(f"{s},{x:g},{a:.3f},{b:.3f}\n")
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--runs", type=int, default=30)
+    p.add_argument("--plot", type=Path, default=None, help="write the scaling plot (PNG) and its CSV here")
+    p.add_argument("--no-reference", action="store_true", help="skip the (slow) plain implementation")
+    p.add_argument("--fresh-runs", type=int, default=3)
+    args = p.parse_args(argv)
+    import vpp4dc.projector as pj
+
+    print(f"load average at start: {' '.join(f'{v:.2f}' for v in os.getloadavg())}; "
+          f"compiled backend {'built' if pj._kernels is not None else 'NOT built'}")
+    rgb_a, depth_a, source = bp._kitti_frame()
+    hints_a = bp._sample_hints(depth_a, bp.N_HINTS)
+    rgb_c, hints_c = _middlebury_case(rgb_a)
+    pattern = AdaptivePattern()
+    copy_ms = _ms(lambda: np.copy(rgb_a), 50)
+    print(f"case 1 frame: {source}; baseline np.copy of the 1216x352x3 float32 frame = {copy_ms:.3f} ms")
+    print()
+    print(f"{'row':<44} {'native ms':>9} {'numpy ms':>9} {'plain ms':>9} {'x plain':>8} {'x numpy':>8} {'target':>8}")
+    for label, rgb, hints, target in (("1 KITTI-DC 1216x352, 18k hints", rgb_a, hints_a, "<= 5 ms"),
+                                      ("2 Middlebury 741x500, 500 hints", rgb_c, hints_c, "<= 0.5 ms")):
+        nat = _ms(lambda: VirtualPatternProjector(backend="native").project(hints, pattern, rgb, np.random.default_rng(0)), args.runs)
+        num = _ms(lambda: VirtualPatternProjector(backend="numpy").project(hints, pattern, rgb, np.random.default_rng(0)), args.runs)
+        ref = float("nan")
+        if not args.no_reference:
+            ref = _ms(lambda: ReferenceProjector().project(hints, pattern, rgb, np.random.default_rng(0)), 1, warmup=0)
+        print(f"{label:<44} {nat:9.2f} {num:9.2f} {ref:9.0f} {ref / nat:8.0f} {num / nat:8.2f} {target:>8}", flush=True)
+    fresh = {b: [_fresh(b) for _ in range(args.fresh_runs)] for b in ("native", "numpy")}
+    med = {b: [statistics.median(v[i] for v in fresh[b]) for i in range(4)] for b in fresh}
+    n, u = med["native"], med["numpy"]
+    print(f"{'3 fresh process -> first KITTI frame (SGM), s':<44} {n[0]:9.2f} {u[0]:9.2f} {'':>9} {'':>8} {u[0] / n[0]:8.2f} {'<= 1.5 s':>8}")
+    print(f"    of which: import {n[1]:.2f} s, first frame {n[2]:.2f} s (projection in it {n[3] * 1e3:.1f} ms; numpy "
+          f"backend {u[3] * 1e3:.1f} ms), interpreter start and the rest {n[0] - n[1] - n[2]:.2f} s")
+    try:
+        import torch
+
+        gpu = torch.cuda.is_available()
+    except ImportError:
+        gpu = False
+    if gpu:
+        from vpp4dc_torch.projection import bench_batch  # type: ignore[import-not-found]
+
+        print(f"{'4 GPU batch of 16 KITTI frames':<44} " + bench_batch(rgb_a, depth_a, hints_a))
+    else:
+        print(f"{'4 GPU batch of 16 KITTI frames':<44} not measured: no GPU visible to torch on this machine")
+    print()
+    print("stage breakdown of row 1 (compiled backend):")
+    for name, ms in _stages(hints_a, pattern, rgb_a, args.runs):
+        print(f"    {name:<40} {ms:7.2f} ms")
+    if args.plot:
+        rows = _scaling(rgb_a, depth_a, max(5, args.runs // 3))
+        _plot(rows, args.plot)
+        print(f"\nscaling data ({args.plot.with_suffix('.csv').name}):")
+        for s, x, a, b in rows:
+            print(f"    {s:<6} {x:>9g}  native {a:7.2f} ms  numpy {b:7.2f} ms")
+        print(f"plot written to {args.plot}")
+    print(f"load average at end: {' '.join(f'{v:.2f}' for v in os.getloadavg())}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
