@@ -20,6 +20,14 @@ class DataFileError(VPP4DCError, OSError):
     """A file could not be read or written, or holds something other than what was declared."""
 
 
+class OutputError(DataFileError):
+    """An output could not be written (folder not writable, disk full, locked by another run).
+
+    Raised by the atomic writers of :mod:`vpp4dc.io` and by :mod:`vpp4dc.runs`; a long run
+    stops on it instead of recording every following frame as failed.
+    """
+
+
 class PluginError(VPP4DCError, RuntimeError):
     """A plugin failed to load, registered a duplicate name, or broke the matcher contract."""
 

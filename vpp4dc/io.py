@@ -17,7 +17,9 @@ measurement); writing does the same for every format. Images are uint8 ``(H, W, 
 Errors: :class:`~vpp4dc.errors.MissingFileError` when a path does not exist,
 :class:`~vpp4dc.errors.DataFileError` when a file is empty, truncated, undecodable, of an
 unknown extension or of the wrong bit depth / layout (the message names the path), and
-:class:`~vpp4dc.errors.InputError` for bad arrays or arguments handed to the writers.
+:class:`~vpp4dc.errors.InputError` for bad arrays or arguments handed to the writers, and
+:class:`~vpp4dc.errors.OutputError` (a ``DataFileError``) when a file cannot be written
+(folder not writable, disk full: the temporary file is removed, the target is untouched).
 No function here modifies the caller's arrays. Writers are atomic: they write a temporary
 file in the target's directory and ``os.replace`` it onto the target, so a reader never sees
 a half-written file, and they create missing parent directories.
@@ -36,7 +38,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from .errors import DataFileError, InputError, MissingFileError
+from .errors import DataFileError, InputError, MissingFileError, OutputError
 
 __all__ = [
     "DEPTH_FORMATS",
@@ -80,12 +82,12 @@ def _atomic_write(path: str | os.PathLike[str], data: bytes) -> Path:
     """Write ``data`` to ``path`` through a temporary file in the same directory + os.replace."""
     p = Path(os.fspath(path))
     if p.is_dir():
-        raise DataFileError(f"{p}: is a directory, cannot write a file there")
+        raise OutputError(f"{p}: is a directory, cannot write a file there")
     try:
         p.parent.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         why = exc.strerror or exc
-        raise DataFileError(f"{p}: cannot create parent directory ({why})") from None
+        raise OutputError(f"{p}: cannot create parent directory ({why})") from None
     flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_BINARY", 0)
     for _ in range(100):
         tmp = p.with_name(f".{p.name}.{secrets.token_hex(6)}.tmp")
@@ -96,10 +98,10 @@ def _atomic_write(path: str | os.PathLike[str], data: bytes) -> Path:
             continue
         except OSError as exc:
             why = exc.strerror or exc
-            raise DataFileError(f"{p}: cannot create a file there ({why})") from None
+            raise OutputError(f"{p}: cannot create a file there ({why})") from None
         break
     else:  # pragma: no cover - 100 random-name collisions in a row
-        raise DataFileError(f"{p}: could not create a temporary file next to it")
+        raise OutputError(f"{p}: could not create a temporary file next to it")
     try:
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)
@@ -112,7 +114,7 @@ def _atomic_write(path: str | os.PathLike[str], data: bytes) -> Path:
         except OSError:
             pass
         if isinstance(exc, OSError):
-            raise DataFileError(f"{p}: cannot be written ({exc.strerror or exc})") from None
+            raise OutputError(f"{p}: cannot be written ({exc.strerror or exc})") from None
         raise
     return p
 
