@@ -32,7 +32,7 @@ import attrs
 import numpy as np
 from numpy.typing import NDArray
 
-from .errors import InputError
+from .errors import InputError, OutputError
 from .metrics import depth_metrics
 
 METRIC_KEYS: tuple[str, ...] = ("mae", "rmse", "imae", "irmse", "rel", "coverage")
@@ -316,6 +316,15 @@ def evaluate(
         total: number of samples, for the progress bar (``len(samples)`` when available).
         dataset_note: a line about the dataset for ``run.json`` and the report.
         on_frame: called with each frame name once it is finished (for tests and UIs).
+
+    Raises:
+        InputError: no method, or duplicate labels.
+        OutputError: ``out`` cannot be created or written, another run holds it (see
+            :mod:`vpp4dc.runs`), or a write fails mid-run (e.g. disk full): the run stops,
+            records already written stay, and a rerun resumes from them.
+
+    A frame that fails for any other reason (unreadable file, bad shapes, a matcher's error)
+    is recorded in ``failures`` and in ``OUT/frames/<frame>/error.json``; the run goes on.
     """
     labels = [m.label for m in methods]
     if len(set(labels)) != len(labels):
@@ -323,7 +332,32 @@ def evaluate(
     if not methods:
         raise InputError("no method to evaluate")
     out = Path(out)
-    (out / "frames").mkdir(parents=True, exist_ok=True)
+    from .runs import OutputLock
+
+    # One run per folder; taking the lock is also the "is it writable" check, before any work.
+    with OutputLock(out, what="vpp4dc evaluate"):
+        return _evaluate(samples, methods, out, labels, resume=resume, images=images, progress=progress,
+                         total=total, dataset_note=dataset_note, on_frame=on_frame)
+
+
+def _evaluate(
+    samples: Iterable[Any],
+    methods: Sequence[MethodSpec],
+    out: Path,
+    labels: list[str],
+    *,
+    resume: bool,
+    images: bool,
+    progress: bool,
+    total: int | None,
+    dataset_note: str,
+    on_frame: Callable[[str], None] | None,
+) -> EvalSummary:
+    """:func:`evaluate` once the output folder is locked."""
+    try:
+        (out / "frames").mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise OutputError(f"{out / 'frames'}: cannot be created ({exc.strerror or exc})") from None
     for stale in out.rglob(".*.tmp"):  # left by a run that was killed mid-write
         stale.unlink(missing_ok=True)
     _write_json(out / "run.json", {"methods": [m.as_dict() for m in methods], "dataset": dataset_note})
@@ -339,7 +373,10 @@ def evaluate(
         name = _safe(sample.name)
         frames.append(name)
         frame_dir = out / "frames" / name
-        frame_dir.mkdir(parents=True, exist_ok=True)
+        try:
+            frame_dir.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise OutputError(f"{frame_dir}: cannot be created ({exc.strerror or exc})") from None
         outputs: dict[str, NDArray] = {}
         pending: list[tuple[Path, dict[str, Any]]] = []
         completion = None
@@ -379,6 +416,8 @@ def evaluate(
                 _write_json(path, rec)
                 records.append(rec)
                 computed += 1
+        except OutputError:  # disk full, folder gone: every later frame would fail too
+            raise
         except Exception as exc:  # a failed frame is recorded and the run goes on
             failures[name] = f"{type(exc).__name__}: {exc}"
             _write_json(frame_dir / "error.json", {"frame": name, "error": failures[name]})
