@@ -41,6 +41,8 @@ class Completion:
         pair: the virtual pair the matcher saw (canonical orientation, padded).
         hints: the hints (canonical orientation).
         timings: seconds per stage: ``hints``, ``project``, ``match``, ``total``.
+        dropped_hints: hints not painted because their disparity exceeds the matcher's
+            ``max_disparity`` or the image width along the baseline (a warning says so).
     """
 
     depth: NDArray[np.float32]
@@ -49,6 +51,7 @@ class Completion:
     pair: VirtualPair | None
     hints: Hints
     timings: dict[str, float]
+    dropped_hints: int = 0
 
 
 def _seed(instance: object, attribute: attrs.Attribute, value: int) -> None:
@@ -87,6 +90,7 @@ class Pipeline:
         self, image: Any, sparse_depth: Any
     ) -> tuple[NDArray[np.float32] | None, NDArray[np.float32]]:
         depth = as_depth_map(sparse_depth, "sparse_depth")
+        self.rig.intrinsics.check_image(depth.shape, "rig.intrinsics")
         img = None
         if image is not None:
             img = as_image(image, "image")
@@ -127,29 +131,30 @@ class Pipeline:
 
         Returns:
             A :class:`Completion`. With no hints at all, every pixel is invalid (NaN depth,
-            ``valid`` all False) and a warning says so; the matcher is not run.
+            ``valid`` all False) and a warning says so; the matcher is not run. Hints whose
+            disparity exceeds the matcher's ``max_disparity`` (or the image width) are dropped
+            with a warning and counted in ``dropped_hints``.
+
+        Raises:
+            InputError: bad image or depth (shape, dtype, NaN/inf/negative depth), a principal
+                point outside the image, or a frame a fixed-size matcher does not accept.
+            PluginError: the matcher's output breaks the contract (names the matcher and its
+                distribution).
         """
         t_start = time.perf_counter()
         img, depth = self._inputs(image, sparse_depth)
         hints = self.hints_from_depth(depth)
-        t_hints = time.perf_counter()
         h, w = depth.shape
         info = self.matcher.info
+        hints, dropped = self._drop_unreachable(hints, info)
+        t_hints = time.perf_counter()
         if len(hints) == 0:
-            warnings.warn("sparse_depth has no valid hint (all zero): the completion is all invalid", RuntimeWarning, stacklevel=2)
+            why = "all zero" if not dropped else f"all {dropped} beyond the matcher's range"
+            warnings.warn(f"sparse_depth has no valid hint ({why}): the completion is all invalid",
+                          RuntimeWarning, stacklevel=2)
             nan = np.full((h, w), np.nan, dtype=np.float32)
             timings = {"hints": t_hints - t_start, "project": 0.0, "match": 0.0, "total": time.perf_counter() - t_start}
-            return Completion(nan, nan.copy(), np.zeros((h, w), bool), None, hints, timings)
-        if info.max_disparity is not None:
-            beyond = int((hints.disparity > info.max_disparity).sum())
-            if beyond:
-                warnings.warn(
-                    f"{beyond} of {len(hints)} hints have a disparity above matcher {info.name!r}'s "
-                    f"max_disparity {info.max_disparity:g} px (nearer than "
-                    f"{self.rig.bf / info.max_disparity:.3g} m): lower the baseline or raise the matcher's range",
-                    RuntimeWarning,
-                    stacklevel=2,
-                )
+            return Completion(nan, nan.copy(), np.zeros((h, w), bool), None, hints, timings, dropped)
         pair = self._project(img, hints)
         t_project = time.perf_counter()
         context = None
@@ -182,4 +187,26 @@ class Pipeline:
             "match": t_match - t_project,
             "total": t_end - t_start,
         }
-        return Completion(depth_out, disparity, valid, pair, hints, timings)
+        return Completion(depth_out, disparity, valid, pair, hints, timings, dropped)
+
+    def _drop_unreachable(self, hints: Hints, info: Any) -> tuple[Hints, int]:
+        """Drop hints the matcher cannot match: disparity above ``info.max_disparity`` or above
+        the canonical image width (a point so near that its target position lies left of the
+        whole target view; painting it would pad the pair by more than the image width)."""
+        width = float(hints.shape[1])
+        limit, what = width, f"the image width along the baseline ({width:g} px)"
+        if info.max_disparity is not None and float(info.max_disparity) < width:
+            limit, what = float(info.max_disparity), f"matcher {info.name!r}'s max_disparity {info.max_disparity:g} px"
+        far = hints.disparity > limit
+        dropped = int(far.sum())
+        if not dropped:
+            return hints, 0
+        warnings.warn(
+            f"{dropped} of {len(hints)} hints have a disparity above {what} (nearer than "
+            f"{self.rig.bf / limit:.3g} m, nearest {self.rig.bf / float(hints.disparity.max()):.3g} m): they are "
+            "dropped, not painted; lower the baseline or raise the matcher's range (or check the depth units)",
+            RuntimeWarning,
+            stacklevel=3,
+        )
+        keep = ~far
+        return Hints(y=hints.y[keep], x=hints.x[keep], disparity=hints.disparity[keep], shape=hints.shape), dropped

@@ -59,6 +59,11 @@ _WEIGHT_BITS = 20
 _RANK_BITS = 26
 _CHUNK = 1 << 16  # contributions per chunk of the per-contribution temporaries
 
+#: Largest virtual pair (``Hp * Wp`` pixels) :class:`VirtualPatternProjector` builds; a larger
+#: one (e.g. from a hint at 1 mm, i.e. a disparity of ~10^5 px) raises InputError instead of
+#: exhausting memory.
+MAX_PAIR_PIXELS: int = 1 << 27
+
 
 @attrs.frozen(eq=False)
 class VirtualPair:
@@ -442,6 +447,12 @@ class VirtualPatternProjector:
         pad_left = wp - w
         hp = _round_up(h, divisor)
         size = hp * wp
+        if size > MAX_PAIR_PIXELS:
+            raise InputError(
+                f"hints: disparities up to {float(np.max(pd)) if pd.size else 0.0:.6g} px need {pad_left} columns of left padding, "
+                f"a {hp}x{wp} virtual pair ({size} px, limit {MAX_PAIR_PIXELS}); depth in the wrong units, or "
+                "a far too large baseline? (Pipeline.complete drops hints beyond the matcher's range)"
+            )
         itype = np.int32 if size < 2**31 - 1 else np.int64  # flat pixel ids (int32: half the memory)
 
         # 3. target view: splat every painted reference pixel at t = x + P - d
