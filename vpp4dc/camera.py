@@ -65,6 +65,21 @@ class Intrinsics:
         """Square pixels with focal ``focal`` px and the principal point at the image centre."""
         return cls(fx=focal, fy=focal, cx=(width - 1) / 2.0, cy=(height - 1) / 2.0)
 
+    def check_image(self, shape: tuple[int, ...], name: str = "intrinsics") -> None:
+        """Raise :class:`InputError` unless the principal point lies inside an ``(H, W)`` image.
+
+        Pixel centres are at integer coordinates, so inside means ``-0.5 <= cx <= W - 0.5``
+        and ``-0.5 <= cy <= H - 0.5``. A principal point outside the image almost always
+        means intrinsics of another resolution or crop (whose focal length is wrong too).
+        """
+        h, w = int(shape[0]), int(shape[1])
+        if not (-0.5 <= self.cx <= w - 0.5 and -0.5 <= self.cy <= h - 0.5):
+            raise InputError(
+                f"{name}: principal point (cx, cy) = ({self.cx:g}, {self.cy:g}) px lies outside the {w}x{h} "
+                "image; are these the intrinsics of another resolution or crop? (scale them with "
+                "Intrinsics.scaled / .cropped)"
+            )
+
     @property
     def matrix(self) -> NDArray[np.float64]:
         """The 3×3 camera matrix K."""

@@ -129,6 +129,11 @@ def cmd_complete(args: argparse.Namespace) -> int:
         pts = read_points(path)
         extr = Extrinsics.from_matrix(np.loadtxt(args.extrinsics)) if args.extrinsics else None
         sparse = project_points(pts, intrinsics, (h, w), extr)
+        if not sparse.any():
+            from .geometry import describe_projection
+
+            raise InputError(f"--points {path}: no point lands in the image ({describe_projection(pts, intrinsics, (h, w), extr)}); "
+                             "check --extrinsics (camera-from-sensor) and --intrinsics")
         inputs = [Path(args.image), path]
     if args.filter_occluded:
         sparse = filter_occluded_points(sparse)
@@ -139,14 +144,18 @@ def cmd_complete(args: argparse.Namespace) -> int:
     for p in paths.values():
         if p.resolve() in resolved_inputs:
             raise InputError(f"output {p} would overwrite an input file; choose another -o")
-        if p.exists() and not args.overwrite:
-            raise InputError(f"output {p} exists; pass --overwrite to replace it")
-    pipe = _build_pipeline(args, intrinsics, args.baseline)
-    result = pipe.complete(image, sparse)
-    depth = np.nan_to_num(result.depth, nan=0.0)
-    write_depth(paths["png"], np.minimum(depth, 255.0), format="kitti")
-    write_depth(paths["npy"], depth, format="npy")
-    write_image(paths["preview"], colorize_depth(depth))
+    from .runs import OutputLock
+
+    with OutputLock(out, what="vpp4dc complete"):  # one run per folder; fails here if unwritable
+        for p in paths.values():
+            if p.exists() and not args.overwrite:
+                raise InputError(f"output {p} exists; pass --overwrite to replace it")
+        pipe = _build_pipeline(args, intrinsics, args.baseline)
+        result = pipe.complete(image, sparse)
+        depth = np.nan_to_num(result.depth, nan=0.0)
+        write_depth(paths["png"], np.minimum(depth, 255.0), format="kitti")
+        write_depth(paths["npy"], depth, format="npy")
+        write_image(paths["preview"], colorize_depth(depth))
     summary = {
         "outputs": {k: str(v) for k, v in paths.items()},
         "hints": len(result.hints),
@@ -205,8 +214,10 @@ def cmd_eval(args: argparse.Namespace) -> int:
 
     from .evaluation import MethodSpec, evaluate
     from .report import write_report
+    from .runs import check_output_outside_inputs
 
     methods = [MethodSpec.parse(m) for m in (args.method or DEFAULT_EVAL_METHODS)]
+    check_output_outside_inputs(args.output, [args.dataset])
     grid = _hint_grid(args)
     results = []
     for hint_options in grid:

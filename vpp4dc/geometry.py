@@ -79,6 +79,10 @@ def project_points(
         ``(H, W)`` float32 depth in metres (camera z), 0 where no point lands. Points behind
         the camera (z <= 0), non-finite points and points outside the image are dropped.
         Pixel ``(u, v)`` is ``round(fx X/Z + cx), round(fy Y/Z + cy)``.
+
+    Raises:
+        InputError: ``points`` is not ``(N, >=3)``, ``shape`` is not positive, or the
+            principal point lies outside the image (see :meth:`Intrinsics.check_image`).
     """
     pts = np.asarray(points, dtype=np.float64)
     if pts.ndim != 2 or pts.shape[1] < 3:
@@ -86,6 +90,7 @@ def project_points(
     h, w = int(shape[0]), int(shape[1])
     if h < 1 or w < 1:
         raise InputError(f"shape: must be positive (H, W), got {shape}")
+    intrinsics.check_image((h, w))
     xyz = pts[:, :3]
     if extrinsics is not None:
         xyz = xyz @ extrinsics.R.T + extrinsics.T
@@ -104,6 +109,35 @@ def project_points(
     np.minimum.at(flat, idx, zz)
     flat[~np.isfinite(flat)] = 0.0
     return flat.reshape(h, w)
+
+
+def describe_projection(
+    points: NDArray[np.floating],
+    intrinsics: Intrinsics,
+    shape: tuple[int, int],
+    extrinsics: Extrinsics | None = None,
+) -> str:
+    """Where :func:`project_points` puts ``points``: how many are non-finite, behind the camera,
+    outside the ``(H, W)`` image and inside it (one line, for error messages)."""
+    pts = np.asarray(points, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] < 3:
+        return f"points of shape {pts.shape}, expected (N, 3)"
+    xyz = pts[:, :3]
+    if extrinsics is not None:
+        xyz = xyz @ extrinsics.R.T + extrinsics.T
+    finite = np.isfinite(xyz).all(axis=1)
+    front = finite & (xyz[:, 2] > 0)
+    h, w = int(shape[0]), int(shape[1])
+    inside = 0
+    if front.any():
+        f = xyz[front]
+        u = np.floor(intrinsics.fx * f[:, 0] / f[:, 2] + intrinsics.cx + 0.5)
+        v = np.floor(intrinsics.fy * f[:, 1] / f[:, 2] + intrinsics.cy + 0.5)
+        inside = int(((u >= 0) & (u < w) & (v >= 0) & (v < h)).sum())
+    n = pts.shape[0]
+    behind = int((finite & ~front).sum())
+    return (f"{n} point(s): {n - int(finite.sum())} non-finite, {behind} behind the camera (z <= 0), "
+            f"{int(front.sum()) - inside} outside the {w}x{h} image, {inside} inside")
 
 
 def filter_occluded_points(
