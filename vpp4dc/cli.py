@@ -210,7 +210,6 @@ DEFAULT_EVAL_METHODS = ("vpp:sgm:random", "nearest", "linear", "ip_basic")
 
 
 def cmd_eval(args: argparse.Namespace) -> int:
-    import itertools
 
     from .evaluation import MethodSpec, evaluate
     from .report import write_report
@@ -227,7 +226,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
             (key, value), = hint_options.items()
             out = out / f"{key}-{value:g}"
         total = len(dataset) if args.limit is None else min(len(dataset), args.limit)
-        samples = itertools.islice(iter(dataset), total)
+        samples = dataset.loaders(total)  # frames are read one by one; a bad one fails alone
         note = f"{type(dataset).__name__} at {args.dataset} ({total} frames), options {json.dumps(options)}"
         summary = evaluate(samples, methods, out, resume=not args.no_resume, images=not args.no_images,
                            total=total, dataset_note=note)
@@ -249,7 +248,6 @@ def cmd_eval(args: argparse.Namespace) -> int:
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
-    import itertools
 
     from .sweep import run_sweep
 
@@ -258,7 +256,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         raise InputError("sweep: give one --density or --hints value")
     dataset, _ = _open_dataset(args, **grid[0])
     total = len(dataset) if args.limit is None else min(len(dataset), args.limit)
-    samples = itertools.islice(iter(dataset), total)
+    samples = dataset.loaders(total)
     baselines = [float(v) for v in args.baselines.split(",")]
     sizes = [int(v) for v in args.sizes.split(",")]
     result = run_sweep(args.sweep, samples, args.output, matcher=args.matcher,

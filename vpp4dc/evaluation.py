@@ -307,7 +307,9 @@ def evaluate(
     """Run every method on every sample and write records, tables and pictures under ``out``.
 
     Args:
-        samples: :class:`~vpp4dc.samples.Sample` objects (e.g. a dataset reader).
+        samples: :class:`~vpp4dc.samples.Sample` objects, a dataset reader, or its
+            :meth:`~vpp4dc.datasets.FrameDataset.loaders` (then a frame that cannot be read is
+            recorded as failed and the run goes on).
         methods: what to run; labels must be unique.
         out: output folder (created).
         resume: reuse records already on disk (a killed run loses nothing it finished).
@@ -362,6 +364,10 @@ def _evaluate(
         stale.unlink(missing_ok=True)
     _write_json(out / "run.json", {"methods": [m.as_dict() for m in methods], "dataset": dataset_note})
     runners: dict[str, _Runner] = {}
+    from .datasets._common import FrameLoader
+
+    if hasattr(samples, "loaders"):  # a dataset reader: load each frame inside its own try
+        samples = samples.loaders()  # type: ignore[union-attr]
     if total is None and hasattr(samples, "__len__"):
         total = len(samples)  # type: ignore[arg-type]
     bar = Progress(total) if progress else None
@@ -369,8 +375,8 @@ def _evaluate(
     records: list[dict[str, Any]] = []
     computed = skipped = 0
     failures: dict[str, str] = {}
-    for sample in samples:
-        name = _safe(sample.name)
+    for item in samples:
+        name = _safe(item.name)
         frames.append(name)
         frame_dir = out / "frames" / name
         try:
@@ -381,6 +387,7 @@ def _evaluate(
         pending: list[tuple[Path, dict[str, Any]]] = []
         completion = None
         try:
+            sample = item.load() if isinstance(item, FrameLoader) else item  # a bad file fails this frame only
             _check_sample(sample)
             for method in methods:
                 path = frame_dir / f"{_safe(method.label)}.json"

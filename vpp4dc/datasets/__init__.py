@@ -19,7 +19,7 @@ from typing import Any
 import attrs
 
 from ..errors import DataFileError, InputError, MissingFileError
-from ._common import HINT_METHODS, FrameDataset, listing, read_intrinsics_file
+from ._common import HINT_METHODS, FrameDataset, FrameLoader, listing, read_intrinsics_file
 from .ddad import DDAD
 from .folder import FolderDataset, looks_like_folder
 from .kitti_dc import KittiDC
@@ -37,6 +37,7 @@ __all__ = [
     "DatasetSample",
     "FolderDataset",
     "FrameDataset",
+    "FrameLoader",
     "KittiDC",
     "Middlebury",
     "NYUv2",

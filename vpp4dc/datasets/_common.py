@@ -199,6 +199,22 @@ def crop(array: NDArray[Any], left: int, top: int, width: int, height: int) -> N
     return np.ascontiguousarray(array[top : top + height, left : left + width])
 
 
+@attrs.frozen
+class FrameLoader:
+    """One frame of a dataset, not read yet: ``loader.name``, and ``loader.load()`` reads it.
+
+    :func:`vpp4dc.evaluation.evaluate` takes these (see :meth:`FrameDataset.loaders`) so a
+    frame whose files are missing or corrupt is recorded as failed while the run goes on.
+    """
+
+    name: str
+    dataset: FrameDataset = attrs.field(repr=False)
+
+    def load(self) -> DatasetSample:
+        """Read the frame (raises the reader's MissingFileError / DataFileError)."""
+        return self.dataset.load(self.name)
+
+
 @attrs.define
 class FrameDataset:
     """Base of the readers: a sequence of named frames, read lazily one :class:`DatasetSample` at a time.
@@ -253,6 +269,11 @@ class FrameDataset:
             more = ", ..." if len(self._frames) > 8 else ""
             raise InputError(f"{self.root}: no frame named {name!r}; frames are {shown}{more}")
         return self._load(name, self._frames[name])
+
+    def loaders(self, limit: int | None = None) -> list[FrameLoader]:
+        """One :class:`FrameLoader` per frame (the first ``limit`` ones), in reading order."""
+        names = self.names() if limit is None else self.names()[: max(int(limit), 0)]
+        return [FrameLoader(name, self) for name in names]
 
     def __len__(self) -> int:
         return len(self._frames)
