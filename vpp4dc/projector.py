@@ -137,7 +137,19 @@ class Projector(Protocol):
 
 
 def _round_up(value: int, divisor: int) -> int:
-    return int(math.ceil(value / divisor) * divisor)
+    return -(-int(value) // int(divisor)) * int(divisor)  # exact for Python ints of any size
+
+
+def _check_pair_size(h: int, w: int, divisor: int, disparity: NDArray[np.float64]) -> None:
+    """Raise InputError when an ``(h, w)`` pair padded to ``divisor`` exceeds :data:`MAX_PAIR_PIXELS`."""
+    hp, wp = _round_up(h, divisor), _round_up(w, divisor)
+    if hp * wp > MAX_PAIR_PIXELS:
+        dmax = float(np.max(disparity)) if disparity.size else 0.0
+        raise InputError(
+            f"hints: disparities up to {dmax:.6g} px need {wp} columns (with the left padding), a {hp}x{wp} "
+            f"virtual pair, more than MAX_PAIR_PIXELS = {MAX_PAIR_PIXELS}; depth in the wrong units, or a far too "
+            "large baseline? (Pipeline.complete drops hints beyond the matcher's range)"
+        )
 
 
 def _over(
@@ -441,18 +453,14 @@ class VirtualPatternProjector:
             need = (pd - px) if self.splat else np.rint(pd - px)
             pad_left = max(0, int(math.ceil(float(np.max(need)))))
             del need
+            _check_pair_size(h, w + pad_left + 1, divisor, pd)  # before px + pad_left can overflow int32
             if self.splat and float(np.min((px + pad_left) - pd)) < 0:  # rounding of d - x
                 pad_left += 1
         wp = _round_up(w + pad_left, divisor)
         pad_left = wp - w
         hp = _round_up(h, divisor)
         size = hp * wp
-        if size > MAX_PAIR_PIXELS:
-            raise InputError(
-                f"hints: disparities up to {float(np.max(pd)) if pd.size else 0.0:.6g} px need {pad_left} columns of left padding, "
-                f"a {hp}x{wp} virtual pair ({size} px, limit {MAX_PAIR_PIXELS}); depth in the wrong units, or "
-                "a far too large baseline? (Pipeline.complete drops hints beyond the matcher's range)"
-            )
+        _check_pair_size(hp, wp, 1, pd)
         itype = np.int32 if size < 2**31 - 1 else np.int64  # flat pixel ids (int32: half the memory)
 
         # 3. target view: splat every painted reference pixel at t = x + P - d
