@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import os
-import pickle
 from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -52,11 +51,10 @@ def load_state_dict(
     else:
         try:
             obj = torch.load(p, map_location="cpu", weights_only=True)
-        except (pickle.UnpicklingError, RuntimeError, EOFError, ValueError) as exc:
-            raise PluginError(
-                f"{network}: refused to load {p}: it is not a plain tensor checkpoint readable with "
-                f"weights_only=True ({type(exc).__name__}: {str(exc).splitlines()[0][:200]})"
-            ) from None
+        except Exception as exc:  # weights_only=True ran no code; whatever failed, the file is refused
+            first = (str(exc).strip().splitlines() or ["(no message)"])[0][:200]
+            kind = "truncated or empty" if isinstance(exc, EOFError) else "not a plain tensor checkpoint readable with weights_only=True"
+            raise PluginError(f"{network}: refused to load {p}: it is {kind} ({type(exc).__name__}: {first})") from None
     for wrapper in ("state_dict", "model", "model_state_dict"):
         if isinstance(obj, Mapping) and wrapper in obj and isinstance(obj[wrapper], Mapping):
             obj = obj[wrapper]
