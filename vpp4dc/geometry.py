@@ -17,11 +17,17 @@ def _reciprocal_scaled(values: Any, bf: float, dtype: DTypeLike, name: str) -> N
     arr = np.asarray(values)
     if arr.dtype.kind not in "fiu" or arr.dtype == np.bool_:
         raise InputError(f"{name}: dtype {arr.dtype} is not numeric")
+    kind = np.dtype(dtype)
+    if kind.kind != "f":
+        raise InputError(f"dtype: the output must be a float dtype, got {kind}")
     v = arr.astype(np.float64)
     valid = np.isfinite(v) & (v > 0)
     out = np.zeros(v.shape, dtype=np.float64)
-    np.divide(bf, v, out=out, where=valid)
-    return out.astype(dtype)
+    with np.errstate(over="ignore"):
+        np.divide(bf, v, out=out, where=valid)
+        res = out.astype(kind)
+    res[~np.isfinite(res)] = 0  # the reciprocal of a tiny value overflows the dtype: invalid, like 0
+    return res
 
 
 def depth_to_disparity(
@@ -29,11 +35,13 @@ def depth_to_disparity(
 ) -> NDArray[np.floating]:
     """``d = b·f / z`` for every valid depth; invalid depth (0, negative, NaN, inf) gives 0.
 
+    A depth so small that ``b·f / z`` overflows ``dtype`` gives 0 too (never inf).
+
     Args:
         depth: any shape, metres.
         focal: focal length in pixels along the baseline (> 0).
         baseline: virtual baseline in metres (> 0).
-        dtype: output dtype; computed in float64 either way.
+        dtype: output float dtype; computed in float64 either way.
 
     Returns:
         Disparity in pixels, same shape, 0 where the depth was invalid.
@@ -47,11 +55,13 @@ def disparity_to_depth(
 ) -> NDArray[np.floating]:
     """``z = b·f / d`` for every valid disparity; invalid disparity (0, negative, NaN, inf) gives 0.
 
+    A disparity so small that ``b·f / d`` overflows ``dtype`` gives 0 too (never inf).
+
     Args:
         disparity: any shape, pixels.
         focal: focal length in pixels along the baseline (> 0).
         baseline: virtual baseline in metres (> 0).
-        dtype: output dtype; computed in float64 either way.
+        dtype: output float dtype; computed in float64 either way.
 
     Returns:
         Depth in metres, same shape, 0 where the disparity was invalid.
