@@ -178,8 +178,10 @@ def read_points(path: Path) -> np.ndarray:
                     raise InputError(f"--points {path}: no 'data' array among {data.files}")
                 return np.asarray(data[key])
         return np.asarray(np.load(path, allow_pickle=False))
-    except (OSError, ValueError) as exc:
-        raise InputError(f"--points {path}: could not read points ({exc})") from None
+    except InputError:
+        raise
+    except Exception as exc:  # numpy's parsers raise many kinds on a corrupt file
+        raise InputError(f"--points {path}: could not read points ({type(exc).__name__}: {exc})") from None
 
 
 def _open_dataset(args: argparse.Namespace, **extra: Any) -> tuple[Any, dict[str, Any]]:

@@ -30,7 +30,6 @@ from __future__ import annotations
 import io as _pyio
 import os
 import secrets
-import zipfile
 from pathlib import Path
 from typing import Any, Literal, overload
 
@@ -448,16 +447,16 @@ def read_depth(path: str | os.PathLike[str], *, format: str | None = None) -> ND
     if fmt == "npy":
         try:
             arr = np.load(_pyio.BytesIO(data), allow_pickle=False)
-        except (ValueError, OSError, EOFError) as exc:
-            raise DataFileError(f"{p}: cannot be read as a .npy array ({exc})") from None
+        except Exception as exc:  # numpy's parsers raise many kinds (ValueError, TokenError, BadZipFile...)
+            raise DataFileError(f"{p}: cannot be read as a .npy array ({type(exc).__name__}: {exc})") from None
         if not isinstance(arr, np.ndarray):
             raise DataFileError(f"{p}: declared format 'npy' but the file is an .npz archive")
         return _clean_depth(arr, p, "the array")
     # npz
     try:
         loaded = np.load(_pyio.BytesIO(data), allow_pickle=False)
-    except (ValueError, OSError, EOFError, zipfile.BadZipFile) as exc:
-        raise DataFileError(f"{p}: cannot be read as an .npz archive ({exc})") from None
+    except Exception as exc:
+        raise DataFileError(f"{p}: cannot be read as an .npz archive ({type(exc).__name__}: {exc})") from None
     if isinstance(loaded, np.ndarray):
         raise DataFileError(f"{p}: declared format 'npz' but the file is a single .npy array")
     with loaded as npz:
@@ -473,7 +472,7 @@ def read_depth(path: str | os.PathLike[str], *, format: str | None = None) -> ND
             )
         try:
             arr = npz[key]
-        except (ValueError, OSError, EOFError, zipfile.BadZipFile) as exc:
+        except Exception as exc:  # a corrupt member: zlib.error, BadZipFile, TokenError, ValueError...
             why = f"array {key!r} in the archive is unreadable ({exc})"
             raise DataFileError(f"{p}: {why}") from None
     return _clean_depth(arr, p, f"array {key!r}")

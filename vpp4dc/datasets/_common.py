@@ -70,6 +70,15 @@ def frame_dirs(root: Path, is_frame: Callable[[Path], bool], what: str) -> list[
     return found
 
 
+def read_text_file(path: Path, what: str) -> str:
+    """The UTF-8 text of ``path``; MissingFileError / DataFileError (binary junk, unreadable) naming it."""
+    require_file(path, what)
+    try:
+        return path.read_text()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise DataFileError(f"{path}: {what} cannot be read as text ({exc})") from None
+
+
 _NUMBER = re.compile(r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?")
 
 
@@ -80,11 +89,7 @@ def read_intrinsics_file(path: Path) -> Intrinsics:
     brackets), 4 numbers ``fx fy cx cy``, or a VOID-style ``calibration.json`` (``camera`` with
     ``f_x, f_y, c_x, c_y``; distortion is ignored).
     """
-    require_file(path, "intrinsics")
-    try:
-        text = path.read_text()
-    except (OSError, UnicodeDecodeError) as exc:
-        raise DataFileError(f"{path}: cannot be read as text ({exc})") from None
+    text = read_text_file(path, "intrinsics")
     if text.lstrip().startswith("{"):
         try:
             cam = json.loads(text)["camera"]

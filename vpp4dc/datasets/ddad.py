@@ -26,7 +26,6 @@ Suggested baseline 0.30 m. The camera name is ``camera=`` (default ``"CAMERA_01"
 
 from __future__ import annotations
 
-import zipfile
 from pathlib import Path
 
 import attrs
@@ -61,15 +60,17 @@ def read_lidar_points(path: Path) -> NDArray[np.float64]:
     require_file(path, "LiDAR points")
     try:
         loaded = np.load(path, allow_pickle=False)
-    except (ValueError, OSError, EOFError, zipfile.BadZipFile) as exc:
-        raise DataFileError(f"{path}: cannot be read as .npz/.npy points ({exc})") from None
-    if isinstance(loaded, np.ndarray):
-        pts = loaded
-    else:
-        with loaded as npz:
-            if "data" not in npz.files:
-                raise DataFileError(f"{path}: no array 'data' in the archive (found {npz.files})")
-            pts = npz["data"]
+        if isinstance(loaded, np.ndarray):
+            pts = loaded
+        else:
+            with loaded as npz:
+                if "data" not in npz.files:
+                    raise DataFileError(f"{path}: no array 'data' in the archive (found {npz.files})")
+                pts = npz["data"]
+    except DataFileError:
+        raise
+    except Exception as exc:  # numpy's parsers raise many kinds (ValueError, BadZipFile, zlib.error...)
+        raise DataFileError(f"{path}: cannot be read as .npz/.npy points ({type(exc).__name__}: {exc})") from None
     if pts.ndim != 2 or pts.shape[1] < 3 or pts.dtype.kind != "f":
         raise DataFileError(
             f"{path}: expected float (N, >=3) points (x, y, z[, intensity]), found {pts.dtype} {pts.shape}"
@@ -133,10 +134,13 @@ class DDAD(FrameDataset):
         t_path = require_file(path / "T_cam_from_lidar.txt", "camera-from-LiDAR transform")
         try:
             T = Extrinsics.from_matrix(np.loadtxt(t_path, dtype=np.float64))
-        except (ValueError, InputError) as exc:
+        except (ValueError, InputError, UnicodeDecodeError) as exc:
             raise DataFileError(f"{t_path}: expected a 4x4 or 3x4 [R|T] matrix ({exc})") from None
         points = read_lidar_points(path / "lidar_points.npz")
-        projected = project_points(points, K, shape, T)
+        try:
+            projected = project_points(points, K, shape, T)
+        except InputError as exc:
+            raise DataFileError(f"{path / f'K_{self.camera}.txt'}: {exc}") from None
         info: dict[str, object] = {"gt": self.gt, "lidar_points": int(points.shape[0])}
         if self.filter_occlusions:
             projected = filter_occluded_points(

@@ -45,7 +45,7 @@ from ._common import (
     check_shape,
     frame_dirs,
     read_grey,
-    require_file,
+    read_text_file,
     )
 from .sample import DatasetSample
 
@@ -81,14 +81,16 @@ def middlebury_version(path: Path) -> str | None:
 
 def read_calib(path: Path) -> dict[str, object]:
     """Parse a Middlebury 2014 ``calib.txt`` (``cam0=[f 0 cx; 0 f cy; 0 0 1]``, ``baseline=`` mm, ...)."""
-    require_file(path, "Middlebury calibration")
     out: dict[str, object] = {}
-    for line in path.read_text().splitlines():
+    for line in read_text_file(path, "Middlebury calibration").splitlines():
         if "=" not in line:
             continue
         key, value = (s.strip() for s in line.split("=", 1))
         if value.startswith("["):
-            nums = [float(t) for t in re.split(r"[\s;\[\]]+", value) if t]
+            try:
+                nums = [float(t) for t in re.split(r"[\s;\[\]]+", value) if t]
+            except ValueError:
+                raise DataFileError(f"{path}: {key} should be a 3x3 matrix of numbers, found {value[:80]!r}") from None
             if len(nums) != 9:
                 raise DataFileError(f"{path}: {key} should be a 3x3 matrix, found {len(nums)} numbers")
             out[key] = np.array(nums).reshape(3, 3)
@@ -158,7 +160,7 @@ class Middlebury(FrameDataset):
             return float(self.disparity_scale)
         info = path / "info.txt"
         if info.is_file():
-            first = (info.read_text().split() or [""])[0]
+            first = (read_text_file(info, "Middlebury info").split() or [""])[0]
             try:
                 scale = float(first)
             except ValueError:
