@@ -66,13 +66,22 @@ def as_depth_map(depth: Any, name: str = "sparse_depth") -> NDArray[np.float32]:
             f"{name}: integer dtype {arr.dtype}; depth must be float metres "
             "(read KITTI PNGs with vpp4dc.io.read_depth, which divides by 256)"
         )
-    out = arr.astype(np.float32)
+    with np.errstate(over="ignore", under="ignore"):
+        out = arr.astype(np.float32)
     n_nan = int(np.isnan(out).sum())
     if n_nan:
         raise InputError(f"{name}: {n_nan} NaN value(s); use 0 for 'no measurement'")
     n_inf = int(np.isinf(out).sum())
     if n_inf:
-        raise InputError(f"{name}: {n_inf} infinite value(s); use 0 for 'no measurement'")
+        n_big = n_inf - int(np.isinf(arr).sum())
+        big = f" ({n_big} of them finite but beyond float32, > 3.4e38 m)" if n_big else ""
+        raise InputError(f"{name}: {n_inf} infinite value(s){big}; use 0 for 'no measurement'")
+    if arr.dtype != np.float32:
+        # positive depths below float32's range must stay hints (the pipeline then drops and
+        # counts them as out of range), not silently turn into 0 = "no measurement"
+        lost = (out == 0) & (arr > 0)
+        if lost.any():
+            out[lost] = np.nextafter(np.float32(0), np.float32(1))
     n_neg = int((out < 0).sum())
     if n_neg:
         raise InputError(f"{name}: {n_neg} negative depth value(s) (min {out.min():g} m)")
