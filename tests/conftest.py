@@ -20,3 +20,12 @@ def plane_scene() -> dict[str, np.ndarray]:
     xs = np.arange(w, dtype=np.float32)[None, :]
     depth = np.broadcast_to(2.5 + 2.5 * xs / (w - 1), (h, w)).astype(np.float32).copy()
     return {"image": image, "depth": depth}
+
+
+# Fuzzing profiles of tests/test_fuzz.py (selected there: VPP4DC_FUZZ=long picks the long one).
+# CI: few examples, derandomized so a run cannot flake; long: many random examples, for
+# benchmarks/fuzz_long.py.
+from hypothesis import settings  # noqa: E402
+
+settings.register_profile("vpp4dc-fuzz-ci", max_examples=25, deadline=None, derandomize=True)
+settings.register_profile("vpp4dc-fuzz-long", max_examples=1500, deadline=None, print_blob=True)
