@@ -493,6 +493,13 @@ def test_plugin_that_raises_at_import_is_skipped_and_reported(site, monkeypatch)
         plugins.list_matchers()
 
 
+def test_plugin_calling_sys_exit_at_import_is_skipped_not_fatal(site):
+    make_dist(site, "fake-exit", "fake_exit_plugin", "import sys\nsys.exit(3)\n")
+    with pytest.warns(RuntimeWarning, match=r"skipping plugin 'fake_exit_plugin' .*SystemExit: 3"):
+        assert "sgm" in {r.name for r in plugins.list_matchers()}
+    assert plugins.broken_plugins()[0].distribution == "fake-exit"
+
+
 def test_plugin_registering_a_duplicate_name_is_an_error_naming_both(site):
     make_dist(site, "fake-bm", "fake_bm_plugin", FAKE_MATCHER.format(name="bm", body="None"))
     with pytest.raises(PluginError, match=r"matcher name 'bm' is registered by two distributions: .*vpp4dc-opencv.*fake-bm|fake-bm.*vpp4dc-opencv"):

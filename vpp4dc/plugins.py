@@ -140,7 +140,7 @@ def _collect(reg: _Registry, kind: str, hook_name: str, table: dict[str, Registr
         register = _make_register(kind, staged, plugin, dist, version)
         try:
             impl.function(register=register)
-        except Exception as exc:  # a plugin's bug must not take the others down
+        except (Exception, SystemExit) as exc:  # a plugin's bug (or sys.exit) must not take the others down
             _report(reg, plugin, dist, version, exc, f"{hook_name} raised")
             continue
         for name, entry in staged.items():
@@ -174,7 +174,7 @@ def _load() -> _Registry:
         try:
             module = ep.load()
             pm.register(module, name=ep.name)
-        except Exception as exc:
+        except (Exception, SystemExit) as exc:  # SystemExit: a plugin calling sys.exit() at import
             _report(reg, ep.name, dist, version, exc, f"import of {ep.value!r} failed")
             continue
         info[ep.name] = (dist, version)
