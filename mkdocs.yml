@@ -15,6 +15,7 @@ nav:
   - Writing a plugin: plugins.md
   - Torch matchers: torch.md
   - Tuning: tuning.md
+  - Robustness: robustness.md
   - API reference: api.md
 plugins:
   - search

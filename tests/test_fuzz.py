@@ -41,7 +41,12 @@ from vpp4dc.projector import VirtualPatternProjector
 from vpp4dc.rig import VirtualRig
 
 PROFILE = "vpp4dc-fuzz-" + ("long" if os.environ.get("VPP4DC_FUZZ", "").strip().lower() == "long" else "ci")
-FUZZ = settings(settings.get_profile(PROFILE), suppress_health_check=[HealthCheck.function_scoped_fixture])
+_EXAMPLES = os.environ.get("VPP4DC_FUZZ_EXAMPLES")  # benchmarks/fuzz_long.py --examples N
+FUZZ = settings(
+    settings.get_profile(PROFILE),
+    suppress_health_check=[HealthCheck.function_scoped_fixture],
+    **({"max_examples": int(_EXAMPLES)} if _EXAMPLES else {}),
+)
 
 # Values that break naive code: NaN, inf, negative, zero, subnormal, tiny, huge.
 NASTY = st.one_of(
