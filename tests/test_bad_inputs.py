@@ -571,26 +571,35 @@ def test_two_runs_into_one_output_folder_the_second_refuses(tmp_path):
     assert evaluate(samples(1), METHODS, tmp_path / "out", progress=False, images=False).computed == 1
 
 
-def test_two_processes_completing_into_one_folder(tmp_path, capsys):
+def test_two_processes_completing_one_image_into_one_folder(tmp_path, capsys):
     image, sparse = scene()
-    png(tmp_path / "rgb.png", image)
+    for name in ("rgb", "other"):
+        png(tmp_path / f"{name}.png", image)
     write_depth(tmp_path / "sparse.png", sparse)
     out = tmp_path / "out"
+
+    def complete(name: str) -> list[str]:
+        return ["complete", "--image", str(tmp_path / f"{name}.png"), "--sparse", str(tmp_path / "sparse.png"),
+                "--focal", "100", "--baseline", "0.2", "--matcher", "bm", "-o", str(out)]
+
+    # another process is completing rgb.png into out/ (it holds that image's lock)
     holder = subprocess.Popen(
         [sys.executable, "-c", "import sys; from vpp4dc.runs import OutputLock\n"
-         f"with OutputLock({str(out)!r}, what='vpp4dc complete'):\n    print('held', flush=True); sys.stdin.read()"],
+         f"with OutputLock({str(out)!r}, what='vpp4dc complete rgb', name='.rgb.vpp4dc.lock'):\n"
+         "    print('held', flush=True); sys.stdin.read()"],
         stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
     )
     try:
         assert holder.stdout.readline().strip() == "held"
-        args = ["complete", "--image", str(tmp_path / "rgb.png"), "--sparse", str(tmp_path / "sparse.png"),
-                "--focal", "100", "--baseline", "0.2", "--matcher", "bm", "-o", str(out)]
-        assert main(args) == 1
-        assert f"pid {holder.pid}" in capsys.readouterr().err
+        assert main(complete("rgb")) == 1
+        assert f"vpp4dc complete rgb (pid {holder.pid}" in capsys.readouterr().err
         assert not (out / "rgb_depth.png").exists()
+        assert main(complete("other")) == 0  # another image may share the folder meanwhile
+        assert (out / "other_depth.png").is_file()
     finally:
         holder.communicate("")
-    assert main(args) == 0 and (out / "rgb_depth.png").is_file()
+    assert main(complete("rgb")) == 0 and (out / "rgb_depth.png").is_file()
+    assert not list(out.glob(".*.lock"))
 
 
 def test_output_folder_not_writable_fails_before_any_work(tmp_path, monkeypatch, capsys):

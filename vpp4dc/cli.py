@@ -146,7 +146,8 @@ def cmd_complete(args: argparse.Namespace) -> int:
             raise InputError(f"output {p} would overwrite an input file; choose another -o")
     from .runs import OutputLock
 
-    with OutputLock(out, what="vpp4dc complete"):  # one run per folder; fails here if unwritable
+    # one run per output stem (other images may share the folder); fails here if unwritable
+    with OutputLock(out, what=f"vpp4dc complete {stem}", name=f".{stem}.vpp4dc.lock"):
         for p in paths.values():
             if p.exists() and not args.overwrite:
                 raise InputError(f"output {p} exists; pass --overwrite to replace it")
@@ -256,6 +257,9 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     grid = _hint_grid(args)
     if len(grid) > 1:
         raise InputError("sweep: give one --density or --hints value")
+    from .runs import check_output_outside_inputs
+
+    check_output_outside_inputs(args.output, [args.dataset])
     dataset, _ = _open_dataset(args, **grid[0])
     total = len(dataset) if args.limit is None else min(len(dataset), args.limit)
     samples = dataset.loaders(total)

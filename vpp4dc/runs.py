@@ -7,7 +7,9 @@
   start time of the run) is created in it with ``O_EXCL``: this is also the check that the
   folder is writable, so an unwritable folder fails *before* any frame is computed;
 * a second run into the same folder refuses with :class:`~vpp4dc.errors.OutputError`
-  naming the PID that holds it, instead of interleaving its files with the first run's;
+  naming the PID that holds it, instead of interleaving its files with the first run's
+  (``vpp4dc complete`` locks only its own outputs, ``.<image stem>.vpp4dc.lock``, so
+  parallel runs on different images may share a folder);
 * a lock left by a run that was killed (its PID no longer exists on this host) is taken
   over, so a rerun resumes; a lock from another host (shared file system) is never
   guessed stale: the message says which file to delete once that run is gone;
@@ -56,14 +58,19 @@ class OutputLock:
     Args:
         folder: the output folder; created (with its parents) when missing.
         what: the command or function holding it, for messages (e.g. ``"vpp4dc eval"``).
+        name: the lock file's name in ``folder``: :data:`LOCK_NAME` locks the whole folder;
+            ``vpp4dc complete`` uses one name per output stem, so runs on different images
+            can share a folder while two runs on the same image cannot.
 
     Raises (on ``acquire`` / ``__enter__``):
         OutputError: the folder cannot be created or written, or another live run holds it.
     """
 
-    def __init__(self, folder: str | os.PathLike[str], *, what: str = "vpp4dc") -> None:
+    def __init__(self, folder: str | os.PathLike[str], *, what: str = "vpp4dc", name: str = LOCK_NAME) -> None:
+        if not name or "/" in name or "\\" in name or name in (".", ".."):
+            raise ValueError(f"name: a plain file name is needed for the lock, got {name!r}")
         self.folder = Path(os.fspath(folder))
-        self.path = self.folder / LOCK_NAME
+        self.path = self.folder / name
         self.what = what
         self._held = False
 
