@@ -213,7 +213,6 @@ DEFAULT_EVAL_METHODS = ("vpp:sgm:random", "nearest", "linear", "ip_basic")
 
 
 def cmd_eval(args: argparse.Namespace) -> int:
-
     from .evaluation import MethodSpec, evaluate
     from .report import write_report
     from .runs import check_output_outside_inputs
@@ -251,7 +250,6 @@ def cmd_eval(args: argparse.Namespace) -> int:
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
-
     from .sweep import run_sweep
 
     grid = _hint_grid(args)
