@@ -133,6 +133,11 @@ def cmd_complete(args: argparse.Namespace) -> int:
         pts = read_points(path)
         extr = Extrinsics.from_matrix(np.loadtxt(args.extrinsics)) if args.extrinsics else None
         sparse = project_points(pts, intrinsics, (h, w), extr)
+        if not sparse.any():
+            from .geometry import describe_projection
+
+            raise InputError(f"--points {path}: no point lands in the image ({describe_projection(pts, intrinsics, (h, w), extr)}); "
+                             "check --extrinsics (camera-from-sensor) and --intrinsics")
         inputs = [Path(args.image), path]
     if args.filter_occluded:
         sparse = filter_occluded_points(sparse)
@@ -143,14 +148,19 @@ def cmd_complete(args: argparse.Namespace) -> int:
     for p in paths.values():
         if p.resolve() in resolved_inputs:
             raise InputError(f"output {p} would overwrite an input file; choose another -o")
-        if p.exists() and not args.overwrite:
-            raise InputError(f"output {p} exists; pass --overwrite to replace it")
-    pipe = _build_pipeline(args, intrinsics, args.baseline)
-    result = pipe.complete(image, sparse)
-    depth = np.nan_to_num(result.depth, nan=0.0)
-    write_depth(paths["png"], np.minimum(depth, 255.0), format="kitti")
-    write_depth(paths["npy"], depth, format="npy")
-    write_image(paths["preview"], colorize_depth(depth))
+    from .runs import OutputLock
+
+    # one run per output stem (other images may share the folder); fails here if unwritable
+    with OutputLock(out, what=f"vpp4dc complete {stem}", name=f".{stem}.vpp4dc.lock"):
+        for p in paths.values():
+            if p.exists() and not args.overwrite:
+                raise InputError(f"output {p} exists; pass --overwrite to replace it")
+        pipe = _build_pipeline(args, intrinsics, args.baseline)
+        result = pipe.complete(image, sparse)
+        depth = np.nan_to_num(result.depth, nan=0.0)
+        write_depth(paths["png"], np.minimum(depth, 255.0), format="kitti")
+        write_depth(paths["npy"], depth, format="npy")
+        write_image(paths["preview"], colorize_depth(depth))
     summary = {
         "outputs": {k: str(v) for k, v in paths.items()},
         "hints": len(result.hints),
@@ -173,8 +183,10 @@ def read_points(path: Path) -> np.ndarray:
                     raise InputError(f"--points {path}: no 'data' array among {data.files}")
                 return np.asarray(data[key])
         return np.asarray(np.load(path, allow_pickle=False))
-    except (OSError, ValueError) as exc:
-        raise InputError(f"--points {path}: could not read points ({exc})") from None
+    except InputError:
+        raise
+    except Exception as exc:  # numpy's parsers raise many kinds on a corrupt file
+        raise InputError(f"--points {path}: could not read points ({type(exc).__name__}: {exc})") from None
 
 
 def _open_dataset(args: argparse.Namespace, **extra: Any) -> tuple[Any, dict[str, Any]]:
@@ -205,12 +217,12 @@ DEFAULT_EVAL_METHODS = ("vpp:sgm:random", "nearest", "linear", "ip_basic")
 
 
 def cmd_eval(args: argparse.Namespace) -> int:
-    import itertools
-
     from .evaluation import MethodSpec, evaluate
     from .report import write_report
+    from .runs import check_output_outside_inputs
 
     methods = [MethodSpec.parse(m) for m in (args.method or DEFAULT_EVAL_METHODS)]
+    check_output_outside_inputs(args.output, [args.dataset])
     grid = _hint_grid(args)
     results = []
     for hint_options in grid:
@@ -220,7 +232,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
             (key, value), = hint_options.items()
             out = out / f"{key}-{value:g}"
         total = len(dataset) if args.limit is None else min(len(dataset), args.limit)
-        samples = itertools.islice(iter(dataset), total)
+        samples = dataset.loaders(total)  # frames are read one by one; a bad one fails alone
         note = f"{type(dataset).__name__} at {args.dataset} ({total} frames), options {json.dumps(options)}"
         summary = evaluate(samples, methods, out, resume=not args.no_resume, images=not args.no_images,
                            total=total, dataset_note=note)
@@ -242,16 +254,17 @@ def cmd_eval(args: argparse.Namespace) -> int:
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
-    import itertools
-
     from .sweep import run_sweep
 
     grid = _hint_grid(args)
     if len(grid) > 1:
         raise InputError("sweep: give one --density or --hints value")
+    from .runs import check_output_outside_inputs
+
+    check_output_outside_inputs(args.output, [args.dataset])
     dataset, _ = _open_dataset(args, **grid[0])
     total = len(dataset) if args.limit is None else min(len(dataset), args.limit)
-    samples = itertools.islice(iter(dataset), total)
+    samples = dataset.loaders(total)
     baselines = [float(v) for v in args.baselines.split(",")]
     sizes = [int(v) for v in args.sizes.split(",")]
     result = run_sweep(args.sweep, samples, args.output, matcher=args.matcher,

@@ -17,11 +17,17 @@ def _reciprocal_scaled(values: Any, bf: float, dtype: DTypeLike, name: str) -> N
     arr = np.asarray(values)
     if arr.dtype.kind not in "fiu" or arr.dtype == np.bool_:
         raise InputError(f"{name}: dtype {arr.dtype} is not numeric")
+    kind = np.dtype(dtype)
+    if kind.kind != "f":
+        raise InputError(f"dtype: the output must be a float dtype, got {kind}")
     v = arr.astype(np.float64)
     valid = np.isfinite(v) & (v > 0)
     out = np.zeros(v.shape, dtype=np.float64)
-    np.divide(bf, v, out=out, where=valid)
-    return out.astype(dtype)
+    with np.errstate(over="ignore"):
+        np.divide(bf, v, out=out, where=valid)
+        res = out.astype(kind)
+    res[~np.isfinite(res)] = 0  # the reciprocal of a tiny value overflows the dtype: invalid, like 0
+    return res
 
 
 def depth_to_disparity(
@@ -29,11 +35,13 @@ def depth_to_disparity(
 ) -> NDArray[np.floating]:
     """``d = b·f / z`` for every valid depth; invalid depth (0, negative, NaN, inf) gives 0.
 
+    A depth so small that ``b·f / z`` overflows ``dtype`` gives 0 too (never inf).
+
     Args:
         depth: any shape, metres.
         focal: focal length in pixels along the baseline (> 0).
         baseline: virtual baseline in metres (> 0).
-        dtype: output dtype; computed in float64 either way.
+        dtype: output float dtype; computed in float64 either way.
 
     Returns:
         Disparity in pixels, same shape, 0 where the depth was invalid.
@@ -47,11 +55,13 @@ def disparity_to_depth(
 ) -> NDArray[np.floating]:
     """``z = b·f / d`` for every valid disparity; invalid disparity (0, negative, NaN, inf) gives 0.
 
+    A disparity so small that ``b·f / d`` overflows ``dtype`` gives 0 too (never inf).
+
     Args:
         disparity: any shape, pixels.
         focal: focal length in pixels along the baseline (> 0).
         baseline: virtual baseline in metres (> 0).
-        dtype: output dtype; computed in float64 either way.
+        dtype: output float dtype; computed in float64 either way.
 
     Returns:
         Depth in metres, same shape, 0 where the disparity was invalid.
@@ -79,6 +89,10 @@ def project_points(
         ``(H, W)`` float32 depth in metres (camera z), 0 where no point lands. Points behind
         the camera (z <= 0), non-finite points and points outside the image are dropped.
         Pixel ``(u, v)`` is ``round(fx X/Z + cx), round(fy Y/Z + cy)``.
+
+    Raises:
+        InputError: ``points`` is not ``(N, >=3)``, ``shape`` is not positive, or the
+            principal point lies outside the image (see :meth:`Intrinsics.check_image`).
     """
     pts = np.asarray(points, dtype=np.float64)
     if pts.ndim != 2 or pts.shape[1] < 3:
@@ -86,6 +100,7 @@ def project_points(
     h, w = int(shape[0]), int(shape[1])
     if h < 1 or w < 1:
         raise InputError(f"shape: must be positive (H, W), got {shape}")
+    intrinsics.check_image((h, w))
     xyz = pts[:, :3]
     if extrinsics is not None:
         xyz = xyz @ extrinsics.R.T + extrinsics.T
@@ -104,6 +119,35 @@ def project_points(
     np.minimum.at(flat, idx, zz)
     flat[~np.isfinite(flat)] = 0.0
     return flat.reshape(h, w)
+
+
+def describe_projection(
+    points: NDArray[np.floating],
+    intrinsics: Intrinsics,
+    shape: tuple[int, int],
+    extrinsics: Extrinsics | None = None,
+) -> str:
+    """Where :func:`project_points` puts ``points``: how many are non-finite, behind the camera,
+    outside the ``(H, W)`` image and inside it (one line, for error messages)."""
+    pts = np.asarray(points, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] < 3:
+        return f"points of shape {pts.shape}, expected (N, 3)"
+    xyz = pts[:, :3]
+    if extrinsics is not None:
+        xyz = xyz @ extrinsics.R.T + extrinsics.T
+    finite = np.isfinite(xyz).all(axis=1)
+    front = finite & (xyz[:, 2] > 0)
+    h, w = int(shape[0]), int(shape[1])
+    inside = 0
+    if front.any():
+        f = xyz[front]
+        u = np.floor(intrinsics.fx * f[:, 0] / f[:, 2] + intrinsics.cx + 0.5)
+        v = np.floor(intrinsics.fy * f[:, 1] / f[:, 2] + intrinsics.cy + 0.5)
+        inside = int(((u >= 0) & (u < w) & (v >= 0) & (v < h)).sum())
+    n = pts.shape[0]
+    behind = int((finite & ~front).sum())
+    return (f"{n} point(s): {n - int(finite.sum())} non-finite, {behind} behind the camera (z <= 0), "
+            f"{int(front.sum()) - inside} outside the {w}x{h} image, {inside} inside")
 
 
 def filter_occluded_points(

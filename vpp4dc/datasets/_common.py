@@ -70,6 +70,15 @@ def frame_dirs(root: Path, is_frame: Callable[[Path], bool], what: str) -> list[
     return found
 
 
+def read_text_file(path: Path, what: str) -> str:
+    """The UTF-8 text of ``path``; MissingFileError / DataFileError (binary junk, unreadable) naming it."""
+    require_file(path, what)
+    try:
+        return path.read_text()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise DataFileError(f"{path}: {what} cannot be read as text ({exc})") from None
+
+
 _NUMBER = re.compile(r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?")
 
 
@@ -80,11 +89,7 @@ def read_intrinsics_file(path: Path) -> Intrinsics:
     brackets), 4 numbers ``fx fy cx cy``, or a VOID-style ``calibration.json`` (``camera`` with
     ``f_x, f_y, c_x, c_y``; distortion is ignored).
     """
-    require_file(path, "intrinsics")
-    try:
-        text = path.read_text()
-    except (OSError, UnicodeDecodeError) as exc:
-        raise DataFileError(f"{path}: cannot be read as text ({exc})") from None
+    text = read_text_file(path, "intrinsics")
     if text.lstrip().startswith("{"):
         try:
             cam = json.loads(text)["camera"]
@@ -199,6 +204,22 @@ def crop(array: NDArray[Any], left: int, top: int, width: int, height: int) -> N
     return np.ascontiguousarray(array[top : top + height, left : left + width])
 
 
+@attrs.frozen
+class FrameLoader:
+    """One frame of a dataset, not read yet: ``loader.name``, and ``loader.load()`` reads it.
+
+    :func:`vpp4dc.evaluation.evaluate` takes these (see :meth:`FrameDataset.loaders`) so a
+    frame whose files are missing or corrupt is recorded as failed while the run goes on.
+    """
+
+    name: str
+    dataset: FrameDataset = attrs.field(repr=False)
+
+    def load(self) -> DatasetSample:
+        """Read the frame (raises the reader's MissingFileError / DataFileError)."""
+        return self.dataset.load(self.name)
+
+
 @attrs.define
 class FrameDataset:
     """Base of the readers: a sequence of named frames, read lazily one :class:`DatasetSample` at a time.
@@ -253,6 +274,11 @@ class FrameDataset:
             more = ", ..." if len(self._frames) > 8 else ""
             raise InputError(f"{self.root}: no frame named {name!r}; frames are {shown}{more}")
         return self._load(name, self._frames[name])
+
+    def loaders(self, limit: int | None = None) -> list[FrameLoader]:
+        """One :class:`FrameLoader` per frame (the first ``limit`` ones), in reading order."""
+        names = self.names() if limit is None else self.names()[: max(int(limit), 0)]
+        return [FrameLoader(name, self) for name in names]
 
     def __len__(self) -> int:
         return len(self._frames)
