@@ -725,9 +725,8 @@ def test_every_row_of_the_table_names_an_existing_test():
     assert len(numbers) >= 30
     for number, path, name in rows:
         source = ROOT / path
-        assert source.is_file() or path.startswith("plugins/vpp4dc-onnx/"), f"row {number}: {path} does not exist"
-        if source.is_file():
-            assert re.search(rf"^def {name}\(", source.read_text(), re.M), f"row {number}: no test {name} in {path}"
+        assert source.is_file(), f"row {number}: {path} does not exist"
+        assert re.search(rf"^def {name}\(", source.read_text(), re.M), f"row {number}: no test {name} in {path}"
 
 
 def test_every_test_here_is_in_the_table():
