@@ -37,6 +37,8 @@ static int64_t *g_t0 = NULL;       /* per contribution: flat floor-column id */
 static unsigned char *g_flags = NULL; /* per contribution: bit0 kept, bit1 spl, bit2 front0, bit3 front1 */
 static Py_ssize_t g_contrib_cap = 0;
 static int64_t *g_touched = NULL;  /* compact id -> flat target id */
+static int64_t *g_sort = NULL;     /* winners: counting-sort buffer */
+static Py_ssize_t g_sort_cap = 0;
 static Py_ssize_t g_touched_cap = 0;
 
 /* round half to even, as numpy's rint, without a libm call (x86-64 baseline has no SSE4.1
@@ -45,7 +47,7 @@ static Py_ssize_t g_touched_cap = 0;
 static inline int64_t round_even(double x)
 {
     if (x >= 0.0 && x < 4503599627370496.0) {
-        volatile double y = x + 4503599627370496.0; /* volatile: keep the two roundings apart */
+        const double y = x + 4503599627370496.0; /* two roundings: IEEE arithmetic keeps them apart */
         return (int64_t)(y - 4503599627370496.0);
     }
     return x != x ? 0 : (int64_t)rint(x);
@@ -54,7 +56,7 @@ static inline int64_t round_even(double x)
 static inline int64_t round_even_f(float x)
 {
     if (x >= 0.0f && x < 8388608.0f) {
-        volatile float y = x + 8388608.0f;
+        const float y = x + 8388608.0f;
         return (int64_t)(y - 8388608.0f);
     }
     return x != x ? 0 : (int64_t)rintf(x);
@@ -115,6 +117,10 @@ static PyObject *k_winners(PyObject *self, PyObject *args)
     if (!PyArg_ParseTuple(args, "OOOOiiinnOO", &o_hy, &o_hx, &o_rank, &o_w, &wbytes, &shared, &patch, &h, &w,
                           &o_oh, &o_ok))
         return NULL;
+    if (patch < 1 || patch > 9) {
+        PyErr_Format(PyExc_ValueError, "_kernels.winners: patch size must be 1..9, got %d", patch);
+        return NULL;
+    }
     Py_buffer bhy, bhx, brank, bw, boh, bok;
     if (get_buf(o_hy, &bhy, 4, -1, 0, "hy") < 0)
         return NULL;
@@ -138,45 +144,63 @@ static PyObject *k_winners(PyObject *self, PyObject *args)
         int64_t *oh = (int64_t *)boh.buf, *ok = (int64_t *)bok.buf;
         const int r = patch / 2;
         Py_ssize_t count = 0;
+        /* Hint-major sweeps (a hint's taps share a few cache lines, and hints come in raster
+         * order), then a counting sort by offset: the winners come out in the order (k, hint). */
+        int64_t qs[81];
+        int dys[81], dxs[81];
+        for (Py_ssize_t k = 0; k < p2; k++) {
+            dys[k] = (int)(k / patch) - r;
+            dxs[k] = (int)(k % patch) - r;
+            qs[k] = !shared ? 1 : wbytes == 4 ? round_even_f(((const float *)bw.buf)[k] * 1048576.0f)
+                                              : round_even(((const double *)bw.buf)[k] * 1048576.0);
+        }
+        Py_ssize_t per_k[81] = {0};
         for (int pass = 0; pass < 2; pass++) {
-            for (Py_ssize_t k = 0; k < p2; k++) {
-                const int dy = (int)(k / patch) - r, dx = (int)(k % patch) - r;
-                int64_t qs = 0;
-                if (shared) {
-                    qs = wbytes == 4 ? round_even_f(((const float *)bw.buf)[k] * 1048576.0f)
-                                     : round_even(((const double *)bw.buf)[k] * 1048576.0);
-                    if (qs <= 0)
+            for (Py_ssize_t i = 0; i < n; i++) {
+                const Py_ssize_t yi = hy[i], xi = hx[i];
+                const int64_t ri = rank[i];
+                for (Py_ssize_t k = 0; k < p2; k++) {
+                    const size_t y = (size_t)(yi + dys[k]), x = (size_t)(xi + dxs[k]);
+                    if (y >= (size_t)h || x >= (size_t)w)  /* negative wraps to huge */
                         continue;
-                }
-                for (Py_ssize_t i = 0; i < n; i++) {
-                    const Py_ssize_t y = (Py_ssize_t)hy[i] + dy, x = (Py_ssize_t)hx[i] + dx;
-                    if (y < 0 || y >= h || x < 0 || x >= w)
-                        continue;
-                    int64_t q = qs;
-                    if (!shared) {
+                    int64_t q = qs[k];
+                    if (!shared)
                         q = wbytes == 4 ? round_even_f(((const float *)bw.buf)[k * n + i] * 1048576.0f)
                                         : round_even(((const double *)bw.buf)[k * n + i] * 1048576.0);
-                        if (q <= 0)
-                            continue;
-                    }
-                    const int64_t key = (q << 26) | rank[i];
-                    int64_t *slot = &g_keys[y * w + x];
+                    if (q <= 0)
+                        continue;
+                    const int64_t key = (q << 26) | ri;
+                    int64_t *slot = &g_keys[y * (size_t)w + x];
                     if (pass == 0) {
-                        if (key > *slot)
-                            *slot = key;
-                    } else if (*slot == key) {
-                        oh[count] = i;
+                        const int64_t cur = *slot;
+                        *slot = key > cur ? key : cur;  /* branch-free: the outcome is unpredictable */
+                    } else {
+                        const Py_ssize_t win = *slot == key;
+                        oh[count] = i;  /* hint-major for now; written always, kept if it won */
                         ok[count] = k;
-                        count++;
+                        per_k[k] += win;
+                        count += win;
                     }
                 }
             }
         }
-        /* reset what this call touched */
-        for (Py_ssize_t j = 0; j < count; j++) {
-            const Py_ssize_t i = oh[j], k = ok[j];
-            g_keys[((Py_ssize_t)hy[i] + (k / patch) - r) * w + (Py_ssize_t)hx[i] + (k % patch) - r] = 0;
+        /* reset what this call touched (every written pixel has exactly one winner) */
+        for (Py_ssize_t j = 0; j < count; j++)
+            g_keys[((Py_ssize_t)hy[oh[j]] + dys[ok[j]]) * w + (Py_ssize_t)hx[oh[j]] + dxs[ok[j]]] = 0;
+        /* counting sort by k, stable: hints stay in index order within each offset */
+        if (grow_plain((void **)&g_sort, &g_sort_cap, count, sizeof(int64_t)) < 0)
+            goto fail5;
+        Py_ssize_t start_k[81], acc_k = 0;
+        for (Py_ssize_t k = 0; k < p2; k++) {
+            start_k[k] = acc_k;
+            acc_k += per_k[k];
         }
+        for (Py_ssize_t j = 0; j < count; j++)
+            g_sort[start_k[ok[j]]++] = oh[j];
+        memcpy(oh, g_sort, (size_t)count * sizeof(int64_t));
+        for (Py_ssize_t k = 0, j = 0; k < p2; k++)
+            for (Py_ssize_t e = 0; e < per_k[k]; e++)
+                ok[j++] = k;
         PyBuffer_Release(&bok);
         PyBuffer_Release(&boh);
         PyBuffer_Release(&bw);

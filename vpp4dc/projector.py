@@ -474,7 +474,7 @@ class VirtualPatternProjector:
 
         native = _kernels is not None and self.backend != "numpy"
         # 1. reference view: the painted taps (one per painted pixel), in the order (k, hint)
-        whint, wk = _native_winners(hints, weights, ps) if native else _reference_winners(hints, weights, ps)
+        whint, wk = _native_winners(hints, weights, ps) if native and ps <= 9 else _reference_winners(hints, weights, ps)
         del weights
         dy, dx = patch_offsets(ps)
         py = np.take(hints.y, whint)  # int32, like the hints
