@@ -38,6 +38,14 @@ static unsigned char *g_flags = NULL; /* per contribution: bit0 kept, bit1 spl, 
 static Py_ssize_t g_contrib_cap = 0;
 static int64_t *g_touched = NULL;  /* compact id -> flat target id */
 static int64_t *g_sort = NULL;     /* winners: counting-sort buffer */
+static int64_t *g_order = NULL;    /* splat: hint-major visiting order */
+static int64_t *g_start = NULL;    /* splat: counting-sort offsets per hint */
+static float *g_vpv = NULL;        /* splat: values in visiting order */
+static Py_ssize_t g_vpv_cap = 0;
+static double *g_vpd = NULL;       /* splat: disparities in visiting order */
+static Py_ssize_t g_vpd_cap = 0;
+static int64_t *g_vli = NULL;      /* splat: reference pixel ids in visiting order */
+static Py_ssize_t g_vli_cap = 0;
 static Py_ssize_t g_sort_cap = 0;
 static Py_ssize_t g_touched_cap = 0;
 
@@ -227,20 +235,29 @@ fail0:
 /* ------------------------------------------------------------------ splat */
 enum { KEPT = 1, SPL = 2, FRONT0 = 4, FRONT1 = 8 };
 
+/*
+ * Steps 3-5 of the projector. The painted pixels arrive in the order (k, hint); they are
+ * visited hint by hint (a counting sort by hint), so that the target pixels a sweep touches
+ * -- and their compact ids, given on first touch -- stay close together in memory. Per
+ * target pixel the contributions are therefore summed in the order (hint, k), where the
+ * numpy implementation sums floor columns then ceil columns in the order (k, hint): the
+ * float64 sums may differ in their last bit, the masks and the padding never do.
+ */
 static PyObject *k_splat(PyObject *self, PyObject *args)
 {
-    PyObject *o_py, *o_px, *o_pd, *o_pv, *o_left, *o_right, *o_cov, *o_lmask, *o_occ;
+    PyObject *o_py, *o_px, *o_pd, *o_pv, *o_wh, *o_left, *o_right, *o_cov, *o_lmask, *o_occ;
     int channels, do_splat, do_pad, do_occ;
-    Py_ssize_t pad_left, wp, hp;
+    Py_ssize_t n_hints, pad_left, wp, hp;
     double margin, fill;
-    if (!PyArg_ParseTuple(args, "OOOOinnniiiddOOOOO", &o_py, &o_px, &o_pd, &o_pv, &channels, &pad_left, &wp, &hp,
-                          &do_splat, &do_pad, &do_occ, &margin, &fill, &o_left, &o_right, &o_cov, &o_lmask, &o_occ))
+    if (!PyArg_ParseTuple(args, "OOOOOninnniiiddOOOOO", &o_py, &o_px, &o_pd, &o_pv, &o_wh, &n_hints, &channels,
+                          &pad_left, &wp, &hp, &do_splat, &do_pad, &do_occ, &margin, &fill, &o_left, &o_right,
+                          &o_cov, &o_lmask, &o_occ))
         return NULL;
-    if (channels < 1) {
-        PyErr_SetString(PyExc_ValueError, "_kernels: channels must be >= 1");
+    if (channels < 1 || n_hints < 0) {
+        PyErr_SetString(PyExc_ValueError, "_kernels.splat: channels must be >= 1 and n_hints >= 0");
         return NULL;
     }
-    Py_buffer bpy, bpx, bpd, bpv, bl, br, bc, bm, bo;
+    Py_buffer bpy, bpx, bpd, bpv, bwh, bl, br, bc, bm, bo;
     if (get_buf(o_py, &bpy, 4, -1, 0, "py") < 0)
         return NULL;
     const Py_ssize_t m = bpy.len / 4, size = hp * wp, C = channels;
@@ -251,46 +268,78 @@ static PyObject *k_splat(PyObject *self, PyObject *args)
         goto r1;
     if (get_buf(o_pv, &bpv, 4, m * C, 0, "pv") < 0)
         goto r2;
-    if (get_buf(o_left, &bl, 4, size * C, 1, "left") < 0)
+    if (get_buf(o_wh, &bwh, 8, m, 0, "hint") < 0)
         goto r3;
-    if (get_buf(o_right, &br, 4, size * C, 1, "right") < 0)
+    if (get_buf(o_left, &bl, 4, size * C, 1, "left") < 0)
         goto r4;
-    if (get_buf(o_cov, &bc, 4, size, 1, "coverage") < 0)
+    if (get_buf(o_right, &br, 4, size * C, 1, "right") < 0)
         goto r5;
-    if (get_buf(o_lmask, &bm, 1, size, 1, "left_mask") < 0)
+    if (get_buf(o_cov, &bc, 4, size, 1, "coverage") < 0)
         goto r6;
-    if (get_buf(o_occ, &bo, 1, size, 1, "occluded") < 0)
+    if (get_buf(o_lmask, &bm, 1, size, 1, "left_mask") < 0)
         goto r7;
-    if (grow_zeroed((void **)&g_map, &g_map_cap, size, sizeof(int32_t)) < 0 ||
-        grow_plain((void **)&g_ids, &g_contrib_cap, 2 * m, sizeof(int64_t)) < 0)
+    if (get_buf(o_occ, &bo, 1, size, 1, "occluded") < 0)
         goto r8;
     {
-        static Py_ssize_t cap_beta = 0, cap_t0 = 0, cap_flags = 0;
-        if (grow_plain((void **)&g_beta, &cap_beta, m, sizeof(double)) < 0 ||
+        static Py_ssize_t cap_beta = 0, cap_t0 = 0, cap_flags = 0, cap_order = 0, cap_start = 0;
+        if (grow_zeroed((void **)&g_map, &g_map_cap, size, sizeof(int32_t)) < 0 ||
+            grow_plain((void **)&g_ids, &g_contrib_cap, 2 * m, sizeof(int64_t)) < 0 ||
+            grow_plain((void **)&g_beta, &cap_beta, m, sizeof(double)) < 0 ||
             grow_plain((void **)&g_t0, &cap_t0, m, sizeof(int64_t)) < 0 ||
             grow_plain((void **)&g_flags, &cap_flags, m, 1) < 0 ||
+            grow_plain((void **)&g_order, &cap_order, m, sizeof(int64_t)) < 0 ||
+            grow_plain((void **)&g_start, &cap_start, n_hints + 1, sizeof(int64_t)) < 0 ||
             grow_plain((void **)&g_touched, &g_touched_cap, 2 * m, sizeof(int64_t)) < 0)
-            goto r8;
+            goto r9;
     }
     {
         const int32_t *py = (const int32_t *)bpy.buf, *px = (const int32_t *)bpx.buf;
         const double *pd = (const double *)bpd.buf;
         const float *pv = (const float *)bpv.buf;
+        const int64_t *wh = (const int64_t *)bwh.buf;
         float *left = (float *)bl.buf, *right = (float *)br.buf, *cov = (float *)bc.buf;
         unsigned char *lmask = (unsigned char *)bm.buf, *occm = (unsigned char *)bo.buf;
-        int64_t *id0 = g_ids, *id1 = g_ids + m;
-        Py_ssize_t nt = 0, n_spl = 0;
+        int64_t *id0 = g_ids, *id1 = g_ids + m, *order = g_order, *start = g_start;
+        Py_ssize_t nt = 0;
+
+        /* hint-major visiting order (stable: k ascending within a hint) */
+        memset(start, 0, (size_t)(n_hints + 1) * sizeof(int64_t));
+        for (Py_ssize_t i = 0; i < m; i++) {
+            if (wh[i] < 0 || wh[i] >= n_hints) {
+                PyErr_SetString(PyExc_ValueError, "_kernels.splat: hint index out of range");
+                goto r9;
+            }
+            start[wh[i] + 1]++;
+        }
+        for (Py_ssize_t j = 0; j < n_hints; j++)
+            start[j + 1] += start[j];
+        for (Py_ssize_t i = 0; i < m; i++)
+            order[start[wh[i]]++] = i;
+
+        /* accumulators per compact pixel: dmax, weight, value x C (zeroed on first touch) */
+        const Py_ssize_t stride = 2 + C;
+        if (grow_plain((void **)&g_acc, &g_acc_cap, 2 * m * stride, sizeof(double)) < 0 ||
+            grow_plain((void **)&g_vpv, &g_vpv_cap, m * C, sizeof(float)) < 0 ||
+            grow_plain((void **)&g_vpd, &g_vpd_cap, m, sizeof(double)) < 0 ||
+            grow_plain((void **)&g_vli, &g_vli_cap, m, sizeof(int64_t)) < 0)
+            goto r9;
+        double *acc = g_acc;
+        /* per painted pixel, in visiting order o: beta, floor id, compact ids, flags, d, value, left id */
+        double *vb = g_beta, *vpd = g_vpd;
+        int64_t *vt0 = g_t0, *vli = g_vli;
+        unsigned char *vf = g_flags;
+        float *vpv = g_vpv;
         int bad = 0;
 
-        /* 1. landing columns, compact ids of the touched target pixels */
-        for (Py_ssize_t i = 0; i < m; i++) {
-            const double t = (double)((int64_t)px[i] + pad_left) - pd[i];
-            unsigned char f = 0;
+        /* 1. landing columns, compact ids, largest disparity per target pixel */
+        for (Py_ssize_t o = 0; o < m; o++) {
+            const Py_ssize_t i = order[o];
+            const double d = pd[i];
+            const double t = (double)((int64_t)px[i] + pad_left) - d;
             if (!do_pad && !(t >= 0)) {
-                g_flags[i] = 0;
+                vf[o] = 0;
                 continue;
             }
-            f |= KEPT;
             const double c0 = do_splat ? floor_fast(t) : (double)round_even(t);
             const double beta = do_splat ? t - c0 : 0.0;
             const int64_t t0 = (int64_t)py[i] * wp + (int64_t)c0;
@@ -299,185 +348,153 @@ static PyObject *k_splat(PyObject *self, PyObject *args)
                 bad = 1;
                 break;
             }
-            if (spl) {
-                f |= SPL;
-                n_spl++;
-            }
-            g_beta[i] = beta;
-            g_t0[i] = t0;
-            g_flags[i] = f;
-            for (int s = 0; s <= spl; s++) {
-                int32_t *slot = &g_map[t0 + s];
+            vb[o] = beta;
+            vt0[o] = t0;
+            vpd[o] = d;
+            vli[o] = (int64_t)py[i] * wp + px[i] + pad_left;
+            memcpy(vpv + o * C, pv + i * C, (size_t)C * sizeof(float));
+            vf[o] = KEPT | (spl ? SPL : 0);
+            for (int sd = 0; sd <= spl; sd++) {
+                int32_t *slot = &g_map[t0 + sd];
+                double *a;
                 if (*slot == 0) {
-                    g_touched[nt] = t0 + s;
+                    g_touched[nt] = t0 + sd;
                     *slot = (int32_t)(++nt);
+                    a = acc + (nt - 1) * stride;
+                    a[0] = d;
+                    for (Py_ssize_t q = 1; q < stride; q++)
+                        a[q] = 0.0;
+                } else {
+                    a = acc + (*slot - 1) * stride;
+                    if (d > a[0])
+                        a[0] = d;
                 }
-                (s ? id1 : id0)[i] = *slot - 1;
+                (sd ? id1 : id0)[o] = *slot - 1;
             }
             if (!spl)
-                id1[i] = id0[i];
+                id1[o] = id0[o];
         }
         if (bad) {
             for (Py_ssize_t j = 0; j < nt; j++)
                 g_map[g_touched[j]] = 0;
-            PyErr_SetString(PyExc_ValueError, "_kernels: a target column falls outside the padded view");
-            goto r8;
-        }
-        /* accumulators per compact pixel: dmax, fg w floor/ceil, bg w floor/ceil, fg v floor/ceil x C, bg v floor/ceil x C */
-        const Py_ssize_t stride = 5 + 4 * C;
-        if (grow_plain((void **)&g_acc, &g_acc_cap, nt * stride, sizeof(double)) < 0) {
-            for (Py_ssize_t j = 0; j < nt; j++)
-                g_map[g_touched[j]] = 0;
-            goto r8;
-        }
-        double *acc = g_acc;
-        memset(acc, 0, (size_t)(nt * stride) * sizeof(double));
-#define DMAX(j) acc[(j) * stride]
-#define FW0(j) acc[(j) * stride + 1]
-#define FW1(j) acc[(j) * stride + 2]
-#define BW0(j) acc[(j) * stride + 3]
-#define BW1(j) acc[(j) * stride + 4]
-#define FV0(j, c) acc[(j) * stride + 5 + (c)]
-#define FV1(j, c) acc[(j) * stride + 5 + C + (c)]
-#define BV0(j, c) acc[(j) * stride + 5 + 2 * C + (c)]
-#define BV1(j, c) acc[(j) * stride + 5 + 3 * C + (c)]
-        const int ceil_side = n_spl > 0;
-
-        /* 2. occlusion: foreground = within the margin of the largest disparity */
-        int any_back = 0;
-        if (do_occ) {
-            for (Py_ssize_t j = 0; j < nt; j++)
-                DMAX(j) = -INFINITY;
-            for (Py_ssize_t i = 0; i < m; i++) {
-                if (!(g_flags[i] & KEPT))
-                    continue;
-                if (pd[i] > DMAX(id0[i]))
-                    DMAX(id0[i]) = pd[i];
-                if ((g_flags[i] & SPL) && pd[i] > DMAX(id1[i]))
-                    DMAX(id1[i]) = pd[i];
-            }
-            for (Py_ssize_t j = 0; j < nt; j++)
-                DMAX(j) -= margin;
-            for (Py_ssize_t i = 0; i < m; i++) {
-                if (!(g_flags[i] & KEPT))
-                    continue;
-                if (pd[i] >= DMAX(id0[i]))
-                    g_flags[i] |= FRONT0;
-                if (!(g_flags[i] & SPL) || pd[i] >= DMAX(id1[i]))
-                    g_flags[i] |= FRONT1;
-                if ((g_flags[i] & (FRONT0 | FRONT1)) != (FRONT0 | FRONT1))
-                    any_back = 1;
-            }
-        } else {
-            for (Py_ssize_t i = 0; i < m; i++)
-                if (g_flags[i] & KEPT)
-                    g_flags[i] |= FRONT0 | FRONT1;
+            PyErr_SetString(PyExc_ValueError, "_kernels.splat: a target column falls outside the padded view");
+            goto r9;
         }
 
-        /* 3. sums, floor side then ceil side, each in contribution order */
-        for (Py_ssize_t i = 0; i < m; i++) {
-            const unsigned char f = g_flags[i];
+        /* 2. foreground flags (within the margin of the largest disparity), foreground sums */
+        Py_ssize_t n_back = 0;
+        for (Py_ssize_t o = 0; o < m; o++) {
+            unsigned char f = vf[o];
             if (!(f & KEPT))
                 continue;
-            const double b = g_beta[i], a = 1.0 - b;
-            const int64_t j0 = id0[i], j1 = id1[i];
-            const double w0 = (f & FRONT0) ? a : 0.0 * a;
-            const double w1 = (f & FRONT1) ? b : 0.0 * b;
-            const float *v = pv + i * C;
-            FW0(j0) += w0;
-            for (Py_ssize_t c = 0; c < C; c++)
-                FV0(j0, c) += w0 * (double)v[c];
-            if (ceil_side) {
-                FW1(j1) += w1;
+            double *a0 = acc + id0[o] * stride, *a1 = acc + id1[o] * stride;
+            const double d = vpd[o];
+            if (!do_occ || d >= a0[0] - margin)
+                f |= FRONT0;
+            if (!(f & SPL) || !do_occ || d >= a1[0] - margin)
+                f |= FRONT1;
+            vf[o] = f;
+            const double b = vb[o];
+            const float *v = vpv + o * C;
+            if (f & FRONT0) {
+                const double w0 = 1.0 - b;
+                a0[1] += w0;
                 for (Py_ssize_t c = 0; c < C; c++)
-                    FV1(j1, c) += w1 * (double)v[c];
+                    a0[2 + c] += w0 * (double)v[c];
+            } else {
+                n_back++;
             }
-            if (any_back) {
-                if (!(f & FRONT0)) {
-                    BW0(j0) += a;
+            if (f & SPL) {
+                if (f & FRONT1) {
+                    a1[1] += b;
                     for (Py_ssize_t c = 0; c < C; c++)
-                        BV0(j0, c) += a * (double)v[c];
-                }
-                if (!(f & FRONT1)) {
-                    BW1(j1) += b;
-                    for (Py_ssize_t c = 0; c < C; c++)
-                        BV1(j1, c) += b * (double)v[c];
+                        a1[2 + c] += b * (double)v[c];
+                } else {
+                    n_back++;
                 }
             }
         }
 
-        /* 4. the target view: F / max(wF, 1) + (1 - min(wF, 1)) * B, B the occluded layer over the fill */
+        /* 3. target view: F / max(wF, 1) + (1 - min(wF, 1)) * B, B = the occluded layer over the fill */
         for (Py_ssize_t j = 0; j < nt; j++) {
+            const double *a = acc + j * stride;
             const int64_t p = g_touched[j];
-            const double wsum = ceil_side ? FW0(j) + FW1(j) : FW0(j);
+            const double wsum = a[1];
             const double norm = wsum > 1.0 ? wsum : 1.0;
-            const double uncovered = 1.0 - (wsum < 1.0 ? wsum : 1.0);
+            const double unc = 1.0 - (wsum < 1.0 ? wsum : 1.0);
             for (Py_ssize_t c = 0; c < C; c++) {
-                const double fsum = ceil_side ? FV0(j, c) + FV1(j, c) : FV0(j, c);
-                double o = fsum / norm;
+                double o = a[2 + c] / norm;
                 if (fill != 0)
-                    o += fill * uncovered;
+                    o += fill * unc;
                 right[p * C + c] = (float)o;
             }
             cov[p] = (float)(wsum < 1.0 ? wsum : 1.0);
-            DMAX(j) = wsum; /* keep the foreground weight for the occluded layer below */
         }
-        if (any_back) {
-            /* pixels an occluded contribution reached (floor side of !front0, ceil side of !front1) */
-            for (Py_ssize_t i = 0; i < m; i++) {
-                const unsigned char f = g_flags[i];
-                if (!(f & KEPT))
+        if (n_back) {
+            /* the occluded layer: small accumulators (weight, value x C) per pixel it reaches, found
+             * through the pixel map (negated there: minus the layer id + 1) */
+            const Py_ssize_t bstride = 1 + C;
+            double *bacc = (double *)calloc((size_t)(n_back * bstride), sizeof(double));
+            int64_t *bpix = (int64_t *)malloc((size_t)n_back * sizeof(int64_t));
+            if (!bacc || !bpix) {
+                free(bacc);
+                free(bpix);
+                for (Py_ssize_t j = 0; j < nt; j++)
+                    g_map[g_touched[j]] = 0;
+                PyErr_NoMemory();
+                goto r9;
+            }
+            Py_ssize_t nb = 0;
+            for (Py_ssize_t o = 0; o < m; o++) {
+                const unsigned char f = vf[o];
+                if (!(f & KEPT) || (f & (FRONT0 | FRONT1)) == (FRONT0 | FRONT1))
                     continue;
-                int64_t js[2];
-                int nj = 0;
-                if (!(f & FRONT0))
-                    js[nj++] = id0[i];
-                if (!(f & FRONT1))
-                    js[nj++] = id1[i];
-                for (int q = 0; q < nj; q++) {
-                    const int64_t j = js[q];
+                for (int sd = 0; sd < 2; sd++) {
+                    if (sd == 0 ? (f & FRONT0) : (f & FRONT1))
+                        continue;
+                    const int64_t j = sd ? id1[o] : id0[o];
                     int32_t *slot = &g_map[g_touched[j]];
-                    if (*slot < 0)
-                        continue; /* done already */
-                    *slot = -*slot;
-                    const int64_t p = g_touched[j];
-                    const double wsb = BW0(j) + BW1(j);
-                    const double normb = wsb > 1.0 ? wsb : 1.0;
-                    const double uncb = 1.0 - (wsb < 1.0 ? wsb : 1.0);
-                    const double wsum = DMAX(j);
-                    const double norm = wsum > 1.0 ? wsum : 1.0;
-                    const double unc = 1.0 - (wsum < 1.0 ? wsum : 1.0);
-                    for (Py_ssize_t c = 0; c < C; c++) {
-                        const double below = (BV0(j, c) + BV1(j, c)) / normb + fill * uncb;
-                        const double fsum = ceil_side ? FV0(j, c) + FV1(j, c) : FV0(j, c);
-                        right[p * C + c] = (float)(fsum / norm + below * unc);
+                    if (*slot > 0) {  /* first occluded contribution here: give it a layer id */
+                        bpix[nb] = j;
+                        *slot = (int32_t)(-(++nb));
                     }
-                    const double cv = wsum + wsb;
-                    cov[p] = (float)(cv < 1.0 ? cv : 1.0);
+                    double *ba = bacc + (-*slot - 1) * bstride;
+                    const double w = sd ? vb[o] : 1.0 - vb[o];
+                    ba[0] += w;
+                    for (Py_ssize_t c = 0; c < C; c++)
+                        ba[1 + c] += w * (double)vpv[o * C + c];
                 }
             }
+            for (Py_ssize_t e = 0; e < nb; e++) {
+                const int64_t j = bpix[e];
+                const double *a = acc + j * stride, *ba = bacc + e * bstride;
+                const int64_t p = g_touched[j];
+                const double wsum = a[1], wb = ba[0];
+                const double norm = wsum > 1.0 ? wsum : 1.0, unc = 1.0 - (wsum < 1.0 ? wsum : 1.0);
+                const double normb = wb > 1.0 ? wb : 1.0, uncb = 1.0 - (wb < 1.0 ? wb : 1.0);
+                for (Py_ssize_t c = 0; c < C; c++) {
+                    const double below = ba[1 + c] / normb + fill * uncb;
+                    right[p * C + c] = (float)(a[2 + c] / norm + below * unc);
+                }
+                const double cv = wsum + wb;
+                cov[p] = (float)(cv < 1.0 ? cv : 1.0);
+            }
+            free(bacc);
+            free(bpix);
         }
 
-        /* 5. the reference view; occluded painted pixels re-project what the target shows */
-        for (Py_ssize_t i = 0; i < m; i++) {
-            const unsigned char f = g_flags[i];
+        /* 4. the reference view; occluded painted pixels re-project what the target shows */
+        for (Py_ssize_t o = 0; o < m; o++) {
+            const unsigned char f = vf[o];
             if (!(f & KEPT))
                 continue;
-            const int64_t li = (int64_t)py[i] * wp + px[i] + pad_left;
-            memcpy(left + li * C, pv + i * C, (size_t)C * sizeof(float));
-            lmask[li] = 1;
-        }
-        if (any_back) {
-            for (Py_ssize_t i = 0; i < m; i++) {
-                const unsigned char f = g_flags[i];
-                if (!(f & KEPT))
-                    continue;
-                const int lower = g_beta[i] <= 0.5;
-                if (lower ? (f & FRONT0) : (f & FRONT1))
-                    continue;
-                const int64_t li = (int64_t)py[i] * wp + px[i] + pad_left;
-                const int64_t t0 = g_t0[i], t1 = t0 + 1 < size ? t0 + 1 : size - 1;
-                const float ob = (float)g_beta[i];
+            const int64_t li = vli[o];
+            const int lower = vb[o] <= 0.5;
+            if (!n_back || (lower ? (f & FRONT0) : (f & FRONT1))) {
+                memcpy(left + li * C, vpv + o * C, (size_t)C * sizeof(float));
+            } else {
+                const int64_t t0 = vt0[o], t1 = t0 + 1 < size ? t0 + 1 : size - 1;
+                const float ob = (float)vb[o];
                 for (Py_ssize_t c = 0; c < C; c++) {
                     const float x0 = (1.0f - ob) * right[t0 * C + c];
                     const float x1 = ob * right[t1 * C + c];
@@ -485,21 +502,24 @@ static PyObject *k_splat(PyObject *self, PyObject *args)
                 }
                 occm[li] = 1;
             }
+            lmask[li] = 1;
         }
         for (Py_ssize_t j = 0; j < nt; j++)
             g_map[g_touched[j]] = 0;
         ok = 1;
     }
-r8:
+r9:
     PyBuffer_Release(&bo);
-r7:
+r8:
     PyBuffer_Release(&bm);
-r6:
+r7:
     PyBuffer_Release(&bc);
-r5:
+r6:
     PyBuffer_Release(&br);
-r4:
+r5:
     PyBuffer_Release(&bl);
+r4:
+    PyBuffer_Release(&bwh);
 r3:
     PyBuffer_Release(&bpv);
 r2:

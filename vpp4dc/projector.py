@@ -37,9 +37,14 @@ Implementation: the cost follows the number of hints, not the image area. Every 
 on the list of painted taps (one per painted reference pixel) and on compact ids of the
 target pixels they reach; the scratch grids cover only the hints' bounding box or band of
 rows. What remains per pixel is zero-filling the output planes (one block) and, for the
-adaptive pattern, the grey levels of the rows the patches reach. The results are bit for
-bit those of the plain formulation above: the float64 sums add every target pixel's
-contributions in the same order. ``benchmarks/bench_projector.py`` measures the cost.
+adaptive pattern, the grey levels of the rows the patches reach. Two backends implement it: ``"numpy"`` (vectorised, in this module)
+and ``"native"`` (compiled loops in ``vpp4dc/_kernels.c``, built at install time when a C
+compiler is present; ``"auto"``, the default, uses it when built). They agree exactly on the
+padding, the masks and the winners; the native backend adds a target pixel's contributions
+hint by hint (for cache locality) where numpy adds floor columns, then ceil columns, offset
+by offset, so a float64 sum of three or more contributions may differ in its last bit and a
+float32 value by one ulp. Both agree with :class:`~vpp4dc.reference_projector.ReferenceProjector`
+within 1e-4. ``benchmarks/bench_projector.py`` and ``bench_projector_targets.py`` measure the cost.
 """
 
 from __future__ import annotations
@@ -485,7 +490,7 @@ class VirtualPatternProjector:
         pv = np.asarray(pattern.values(hints, image, rng, whint, wk), dtype=np.float32)
         if pv.shape != (whint.size, channels):
             raise InputError(f"pattern {pattern!r} returned values of shape {pv.shape}, expected {(whint.size, channels)}")
-        del whint, wk
+        del wk
 
         # 2. padding
         pad_left = 0
@@ -504,7 +509,8 @@ class VirtualPatternProjector:
         itype = np.int32 if size < 2**31 - 1 else np.int64  # flat pixel ids (int32: half the memory)
 
         if native:
-            return self._native_rest(py, px, pd, pv, channels, pad_left, wp, hp, h, w)
+            return self._native_rest(py, px, pd, pv, whint, n, channels, pad_left, wp, hp, h, w)
+        del whint
 
         # 3. target view: splat every painted reference pixel at t = x + P - d
         t = (px + pad_left) - pd
@@ -689,13 +695,14 @@ class VirtualPatternProjector:
             shape=(h, w),
         )
 
-    def _native_rest(self, py: NDArray, px: NDArray, pd: NDArray, pv: NDArray, channels: int, pad_left: int,
-                     wp: int, hp: int, h: int, w: int) -> VirtualPair:
-        """Steps 3-5 in the compiled loops: the same arithmetic, in the same order, as above."""
+    def _native_rest(self, py: NDArray, px: NDArray, pd: NDArray, pv: NDArray, whint: NDArray, n: int, channels: int,
+                     pad_left: int, wp: int, hp: int, h: int, w: int) -> VirtualPair:
+        """Steps 3-5 in the compiled loops (the same rules; sums in the order (hint, k), see _kernels.c)."""
         left, right, coverage, left_mask, occluded = _output_planes(hp, wp, channels, self.fill)
         _kernels.splat(
             np.ascontiguousarray(py, dtype=np.int32), np.ascontiguousarray(px, dtype=np.int32),
             np.ascontiguousarray(pd, dtype=np.float64), np.ascontiguousarray(pv, dtype=np.float32),
+            np.ascontiguousarray(whint, dtype=np.int64), int(n),
             channels, int(pad_left), int(wp), int(hp), int(self.splat), int(self.pad), int(self.occlusion),
             float(self.occlusion_margin), float(self.fill),
             left, right, coverage, left_mask.view(np.uint8), occluded.view(np.uint8),

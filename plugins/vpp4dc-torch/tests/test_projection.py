@@ -54,7 +54,7 @@ def _assert_same(batched, cpu, shift: int, exact: bool) -> None:
 @pytest.mark.parametrize("pattern", list(PATTERNS), ids=list(PATTERNS))
 def test_batch_of_one_is_bit_identical_to_the_cpu_projector(pattern, options):
     pat, opt = PATTERNS[pattern], OPTIONS[options]
-    cpu = VirtualPatternProjector(**opt)
+    cpu = VirtualPatternProjector(backend="numpy", **opt)  # the same order of the float64 sums
     tp = TorchProjector(projector=cpu)
     for seed in (0, 1):
         hints, image = _frame(seed)
@@ -69,7 +69,7 @@ def test_batch_of_one_is_bit_identical_to_the_cpu_projector(pattern, options):
 @pytest.mark.parametrize("pattern", ["random5", "adaptive5", "rgb5"])
 def test_batch_equals_each_frame_projected_alone(pattern):
     pat = PATTERNS[pattern]
-    cpu = VirtualPatternProjector()
+    cpu = VirtualPatternProjector(backend="numpy")
     frames = [_frame(s, density=dens, dmax=dm) for s, dens, dm in ((3, 0.15, 30), (4, 0.05, 12), (5, 0.25, 45), (6, 0.1, 30))]
     batch = TorchProjector(projector=cpu).project_batch(
         [f[0] for f in frames], pat, [f[1] for f in frames], [np.random.default_rng(10 + i) for i in range(4)],

@@ -5,7 +5,8 @@ pass of tensor operations: the taps of every hint, the highest-weight winner per
 (``scatter_reduce`` on integer keys), the values, the left padding, the splatting into the
 target view, the occlusion layers and the re-projection of occluded hints. It follows the
 rules of :mod:`vpp4dc.projector` step by step, and gives the same pairs as
-:class:`vpp4dc.projector.VirtualPatternProjector` with the same options and seeds:
+``VirtualPatternProjector(backend="numpy")`` with the same options and seeds (the compiled
+backend differs from that in the last bit of a few sums only):
 
 * bit for bit when the batch's common left padding equals the frame's own (always for a
   batch of one, and for frames whose hints need the same padding);
