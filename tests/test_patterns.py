@@ -128,3 +128,23 @@ def test_random_hint_sampling():
         sample_random_hints(gt)
     with pytest.raises(InputError, match="no valid pixel"):
         sample_random_hints(np.zeros((3, 3)), count=1)
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_adaptive_weights_from_taps_alone_equal_the_band_computation(seed, monkeypatch):
+    """Sparse hints take the grey levels of their taps only; the weights must not change."""
+    g = np.random.default_rng(seed)
+    h, w = int(g.integers(5, 120)), int(g.integers(5, 160))
+    img = g.uniform(-30, 300, (h, w, 3)).astype(np.float32) if seed % 3 == 0 else \
+        g.integers(0, 256, (h, w, 3)).astype(np.float32)
+    n = int(g.integers(1, max(2, h * w // 20)))
+    flat = g.choice(h * w, n, replace=False)
+    hints = Hints(y=flat // w, x=flat % w, disparity=np.ones(n), shape=(h, w))
+    for ps, sigma in ((3, 1.0), (5, 8.0), (9, 40.0)):
+        pattern = AdaptivePattern(patch_size=ps, sigma_i=sigma)
+        monkeypatch.setattr(AdaptivePattern, "_sparse", staticmethod(lambda taps, band: False))
+        band = pattern.weights(hints, img)
+        monkeypatch.setattr(AdaptivePattern, "_sparse", staticmethod(lambda taps, band: True))
+        taps = pattern.weights(hints, img)
+        assert taps.dtype == band.dtype == np.float32 and taps.shape == band.shape
+        np.testing.assert_array_equal(taps, band)

@@ -267,10 +267,12 @@ class AdaptivePattern:
         if n == 0:  # (the same (P², 0) array as a gather of no taps always gave)
             return table[np.arange(ps * ps)[:, None], np.zeros((ps * ps, 0), dtype=np.int16)]
         h, w = img.shape[:2]
-        # Rounded 0..255 grey of the rows the patches reach (luminance works row by row, so a
-        # band of whole rows gives the same values as the full image).
         hy, hx = hints.y.astype(np.int64), hints.x.astype(np.int64)
         y0, y1 = max(int(hy.min()) - r, 0), min(int(hy.max()) + r + 1, h)
+        if self._sparse(ps * ps * n, (y1 - y0) * w):
+            return self._weights_at_taps(img, hy, hx, table, dy, dx)
+        # Rounded 0..255 grey of the rows the patches reach (luminance works row by row, so a
+        # band of whole rows gives the same values as the full image).
         grey = _rounded_grey(img[y0:y1])
         # Grey on a grid padded by r (any value there: outside taps get weight 0 below). Tap k
         # of every hint is the grid shifted by k's offset, indexed at the hints' patch corners.
@@ -298,6 +300,33 @@ class AdaptivePattern:
             ob[outside] = 0.0  # table[k, 256]: never painted (the centre is always inside)
             out[:, border] = ob
         return out
+
+    @staticmethod
+    def _sparse(taps: int, band_pixels: int) -> bool:
+        """Grey levels at the taps only (cost per hint) rather than of the whole band of rows."""
+        return taps * 4 < band_pixels
+
+    @staticmethod
+    def _weights_at_taps(img: NDArray[np.float32], hy: NDArray[np.int64], hx: NDArray[np.int64],
+                         table: NDArray[np.float32], dy: NDArray[np.int32], dx: NDArray[np.int32]) -> NDArray[np.float32]:
+        """The same weights from the grey levels of the tap pixels alone (sparse hints).
+
+        The tap pixels are gathered into one row and converted with the same calls as the
+        band (OpenCV's grey conversion is per pixel), so every grey level, hence every weight,
+        is the same as the band's.
+        """
+        h, w = img.shape[:2]
+        p2, n = dy.size, hy.size
+        ty, tx = hy[None, :] + dy[:, None], hx[None, :] + dx[:, None]
+        outside = (ty < 0) | (ty >= h) | (tx < 0) | (tx >= w)
+        flat = (np.clip(ty, 0, h - 1) * w + np.clip(tx, 0, w - 1)).reshape(-1)
+        pixels = np.take(np.ascontiguousarray(img, dtype=np.float32).reshape(h * w, -1), flat, axis=0)
+        grey = _rounded_grey(pixels.reshape(1, p2 * n, -1)).reshape(p2, n)
+        centre = grey[(dy == 0) & (dx == 0)][0]
+        diff = np.abs(grey.astype(np.int16) - centre.astype(np.int16)[None, :])
+        out = table[np.arange(p2)[:, None], diff]
+        out[outside] = 0.0  # table[k, 256]: never painted (the centre is always inside)
+        return np.ascontiguousarray(out, dtype=np.float32)
 
     def values(
         self,
