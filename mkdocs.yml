@@ -15,6 +15,7 @@ nav:
   - Writing a plugin: plugins.md
   - Torch matchers: torch.md
   - ONNX export and runtime: onnx.md
+  - Performance: performance.md
   - Tuning: tuning.md
   - Robustness: robustness.md
   - API reference: api.md
