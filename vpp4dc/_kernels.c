@@ -38,6 +38,12 @@ static unsigned char *g_flags = NULL; /* per contribution: bit0 kept, bit1 spl, 
 static Py_ssize_t g_contrib_cap = 0;
 static int64_t *g_touched = NULL;  /* compact id -> flat target id */
 static int64_t *g_sort = NULL;     /* winners: counting-sort buffer */
+static int64_t *g_who = NULL;      /* winners: per pixel, hint << 7 | k of the best key */
+static Py_ssize_t g_who_cap = 0;
+static int64_t *g_wtouched = NULL; /* winners: pixels a call touched */
+static Py_ssize_t g_wtouched_cap = 0;
+static int64_t *g_count = NULL;    /* winners: counting-sort counts per hint */
+static Py_ssize_t g_count_cap = 0;
 static int64_t *g_order = NULL;    /* splat: hint-major visiting order */
 static int64_t *g_start = NULL;    /* splat: counting-sort offsets per hint */
 static float *g_vpv = NULL;        /* splat: values in visiting order */
@@ -151,7 +157,6 @@ static PyObject *k_winners(PyObject *self, PyObject *args)
         const int64_t *rank = (const int64_t *)brank.buf;
         int64_t *oh = (int64_t *)boh.buf, *ok = (int64_t *)bok.buf;
         const int r = patch / 2;
-        Py_ssize_t count = 0;
         /* Hint-major sweeps (a hint's taps share a few cache lines, and hints come in raster
          * order), then a counting sort by offset: the winners come out in the order (k, hint). */
         int64_t qs[81];
@@ -162,53 +167,62 @@ static PyObject *k_winners(PyObject *self, PyObject *args)
             qs[k] = !shared ? 1 : wbytes == 4 ? round_even_f(((const float *)bw.buf)[k] * 1048576.0f)
                                               : round_even(((const double *)bw.buf)[k] * 1048576.0);
         }
-        Py_ssize_t per_k[81] = {0};
-        for (int pass = 0; pass < 2; pass++) {
-            for (Py_ssize_t i = 0; i < n; i++) {
-                const Py_ssize_t yi = hy[i], xi = hx[i];
-                const int64_t ri = rank[i];
-                for (Py_ssize_t k = 0; k < p2; k++) {
-                    const size_t y = (size_t)(yi + dys[k]), x = (size_t)(xi + dxs[k]);
-                    if (y >= (size_t)h || x >= (size_t)w)  /* negative wraps to huge */
-                        continue;
-                    int64_t q = qs[k];
-                    if (!shared)
-                        q = wbytes == 4 ? round_even_f(((const float *)bw.buf)[k * n + i] * 1048576.0f)
-                                        : round_even(((const double *)bw.buf)[k * n + i] * 1048576.0);
-                    if (q <= 0)
-                        continue;
-                    const int64_t key = (q << 26) | ri;
-                    int64_t *slot = &g_keys[y * (size_t)w + x];
-                    if (pass == 0) {
-                        const int64_t cur = *slot;
-                        *slot = key > cur ? key : cur;  /* branch-free: the outcome is unpredictable */
-                    } else {
-                        const Py_ssize_t win = *slot == key;
-                        oh[count] = i;  /* hint-major for now; written always, kept if it won */
-                        ok[count] = k;
-                        per_k[k] += win;
-                        count += win;
-                    }
-                }
+        /* one hint-major sweep: per pixel the best key and who holds it (hint << 7 | k) */
+        if (grow_zeroed((void **)&g_who, &g_who_cap, h * w, sizeof(int64_t)) < 0 ||
+            grow_plain((void **)&g_wtouched, &g_wtouched_cap, p2 * n, sizeof(int64_t)) < 0 ||
+            grow_plain((void **)&g_sort, &g_sort_cap, p2 * n, sizeof(int64_t)) < 0 ||
+            grow_plain((void **)&g_count, &g_count_cap, n + 1, sizeof(int64_t)) < 0)
+            goto fail5;
+        Py_ssize_t nt = 0;
+        for (Py_ssize_t i = 0; i < n; i++) {
+            const Py_ssize_t yi = hy[i], xi = hx[i];
+            const int64_t ri = rank[i];
+            for (Py_ssize_t k = 0; k < p2; k++) {
+                const size_t y = (size_t)(yi + dys[k]), x = (size_t)(xi + dxs[k]);
+                if (y >= (size_t)h || x >= (size_t)w)  /* negative wraps to huge */
+                    continue;
+                int64_t q = qs[k];
+                if (!shared)
+                    q = wbytes == 4 ? round_even_f(((const float *)bw.buf)[k * n + i] * 1048576.0f)
+                                    : round_even(((const double *)bw.buf)[k * n + i] * 1048576.0);
+                if (q <= 0)
+                    continue;
+                const int64_t key = (q << 26) | ri;
+                const size_t pix = y * (size_t)w + x;
+                const int64_t cur = g_keys[pix];
+                if (cur == 0)
+                    g_wtouched[nt++] = (int64_t)pix;
+                const int better = key > cur;  /* branch-free: the outcome is unpredictable */
+                g_keys[pix] = better ? key : cur;
+                g_who[pix] = better ? ((int64_t)i << 7 | k) : g_who[pix];
             }
         }
-        /* reset what this call touched (every written pixel has exactly one winner) */
-        for (Py_ssize_t j = 0; j < count; j++)
-            g_keys[((Py_ssize_t)hy[oh[j]] + dys[ok[j]]) * w + (Py_ssize_t)hx[oh[j]] + dxs[ok[j]]] = 0;
-        /* counting sort by k, stable: hints stay in index order within each offset */
-        if (grow_plain((void **)&g_sort, &g_sort_cap, count, sizeof(int64_t)) < 0)
-            goto fail5;
-        Py_ssize_t start_k[81], acc_k = 0;
-        for (Py_ssize_t k = 0; k < p2; k++) {
-            start_k[k] = acc_k;
-            acc_k += per_k[k];
+        /* the winners sorted by (k, hint): a stable counting sort by hint, then one by offset */
+        int64_t *cnt = g_count;
+        memset(cnt, 0, (size_t)(n + 1) * sizeof(int64_t));
+        for (Py_ssize_t j = 0; j < nt; j++) {
+            const int64_t pix = g_wtouched[j];
+            g_keys[pix] = 0;  /* reset for the next call */
+            cnt[(g_who[pix] >> 7) + 1]++;
         }
-        for (Py_ssize_t j = 0; j < count; j++)
-            g_sort[start_k[ok[j]]++] = oh[j];
-        memcpy(oh, g_sort, (size_t)count * sizeof(int64_t));
-        for (Py_ssize_t k = 0, j = 0; k < p2; k++)
-            for (Py_ssize_t e = 0; e < per_k[k]; e++)
-                ok[j++] = k;
+        for (Py_ssize_t i = 0; i < n; i++)
+            cnt[i + 1] += cnt[i];
+        for (Py_ssize_t j = 0; j < nt; j++) {
+            const int64_t who = g_who[g_wtouched[j]];
+            g_sort[cnt[who >> 7]++] = who;
+        }
+        Py_ssize_t per_k[82] = {0};
+        for (Py_ssize_t j = 0; j < nt; j++)
+            per_k[(g_sort[j] & 127) + 1]++;
+        for (Py_ssize_t k = 0; k < p2; k++)
+            per_k[k + 1] += per_k[k];
+        for (Py_ssize_t j = 0; j < nt; j++) {
+            const int64_t who = g_sort[j];
+            const Py_ssize_t at = per_k[who & 127]++;
+            oh[at] = who >> 7;
+            ok[at] = who & 127;
+        }
+        const Py_ssize_t count = nt;
         PyBuffer_Release(&bok);
         PyBuffer_Release(&boh);
         PyBuffer_Release(&bw);
