@@ -44,7 +44,19 @@ CONFIGS: dict[str, dict[str, Any]] = {
                     n_downsample=2, context_norm="batch", slow_fast_gru=False, n_gru_layers=3),
     "realtime": dict(hidden_dims=(128, 128, 128), shared_backbone=True, corr_levels=4, corr_radius=4,
                      n_downsample=3, context_norm="batch", slow_fast_gru=True, n_gru_layers=2),
+    # for training from scratch (vpp4dc train): the default layout, narrower (encoder stages
+    # ``encoder_dims``, feature channels ``fnet_dim``, motion features ``motion_dim``, flow / mask
+    # head width ``head_dim``; absent keys take the published sizes 64/96/128, 256, 128, 256)
+    "small": dict(hidden_dims=(64, 64, 64), shared_backbone=False, corr_levels=4, corr_radius=4,
+                  n_downsample=2, context_norm="batch", slow_fast_gru=False, n_gru_layers=2,
+                  encoder_dims=(32, 48, 64), fnet_dim=128, motion_dim=128, head_dim=128),
+    "tiny": dict(hidden_dims=(32, 32, 32), shared_backbone=False, corr_levels=2, corr_radius=3,
+                 n_downsample=2, context_norm="batch", slow_fast_gru=False, n_gru_layers=2,
+                 encoder_dims=(16, 24, 32), fnet_dim=64, motion_dim=64, head_dim=64),
 }
+
+#: the published layer widths, used where a config does not name them
+_WIDTHS: dict[str, Any] = dict(encoder_dims=(64, 96, 128), fnet_dim=256, motion_dim=128, head_dim=256)
 
 
 def _norm(kind: str, channels: int) -> nn.Module:
@@ -89,15 +101,17 @@ def _stage(cin: int, cout: int, norm: str, stride: int) -> nn.Sequential:
 class BasicEncoder(nn.Module):
     """Feature encoder: 7x7 conv, three residual stages (64, 96, 128), 1x1 to ``out_dim``."""
 
-    def __init__(self, out_dim: int = 256, norm: str = "instance", downsample: int = 2) -> None:
+    def __init__(self, out_dim: int = 256, norm: str = "instance", downsample: int = 2,
+                 widths: Sequence[int] = (64, 96, 128)) -> None:
         super().__init__()
-        self.conv1 = nn.Conv2d(3, 64, 7, stride=1 + (downsample > 2), padding=3)
-        self.norm1 = _norm(norm, 64)
+        c1, c2, c3 = widths
+        self.conv1 = nn.Conv2d(3, c1, 7, stride=1 + (downsample > 2), padding=3)
+        self.norm1 = _norm(norm, c1)
         self.relu1 = nn.ReLU(inplace=True)
-        self.layer1 = _stage(64, 64, norm, 1)
-        self.layer2 = _stage(64, 96, norm, 1 + (downsample > 1))
-        self.layer3 = _stage(96, 128, norm, 1 + (downsample > 0))
-        self.conv2 = nn.Conv2d(128, out_dim, 1)
+        self.layer1 = _stage(c1, c1, norm, 1)
+        self.layer2 = _stage(c1, c2, norm, 1 + (downsample > 1))
+        self.layer3 = _stage(c2, c3, norm, 1 + (downsample > 0))
+        self.conv2 = nn.Conv2d(c3, out_dim, 1)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         x = self.relu1(self.norm1(self.conv1(x)))
@@ -109,22 +123,24 @@ class MultiBasicEncoder(nn.Module):
     """Context encoder: the same trunk plus two more strided stages, with a (hidden, context) head
     pair at each of the three scales (module names ``outputs08/16/32`` as in the checkpoints)."""
 
-    def __init__(self, dims: tuple[int, int, int], norm: str = "batch", downsample: int = 2) -> None:
+    def __init__(self, dims: tuple[int, int, int], norm: str = "batch", downsample: int = 2,
+                 widths: Sequence[int] = (64, 96, 128)) -> None:
         super().__init__()
-        self.conv1 = nn.Conv2d(3, 64, 7, stride=1 + (downsample > 2), padding=3)
-        self.norm1 = _norm(norm, 64)
+        c1, c2, c = widths
+        self.conv1 = nn.Conv2d(3, c1, 7, stride=1 + (downsample > 2), padding=3)
+        self.norm1 = _norm(norm, c1)
         self.relu1 = nn.ReLU(inplace=True)
-        self.layer1 = _stage(64, 64, norm, 1)
-        self.layer2 = _stage(64, 96, norm, 1 + (downsample > 1))
-        self.layer3 = _stage(96, 128, norm, 1 + (downsample > 0))
-        self.layer4 = _stage(128, 128, norm, 2)
-        self.layer5 = _stage(128, 128, norm, 2)
+        self.layer1 = _stage(c1, c1, norm, 1)
+        self.layer2 = _stage(c1, c2, norm, 1 + (downsample > 1))
+        self.layer3 = _stage(c2, c, norm, 1 + (downsample > 0))
+        self.layer4 = _stage(c, c, norm, 2)
+        self.layer5 = _stage(c, c, norm, 2)
         # two heads per scale: [0] hidden state (tanh), [1] context (relu)
         self.outputs08 = nn.ModuleList(
-            [nn.Sequential(ResidualBlock(128, 128, norm, 1), nn.Conv2d(128, dims[2], 3, padding=1)) for _ in range(2)])
+            [nn.Sequential(ResidualBlock(c, c, norm, 1), nn.Conv2d(c, dims[2], 3, padding=1)) for _ in range(2)])
         self.outputs16 = nn.ModuleList(
-            [nn.Sequential(ResidualBlock(128, 128, norm, 1), nn.Conv2d(128, dims[1], 3, padding=1)) for _ in range(2)])
-        self.outputs32 = nn.ModuleList([nn.Conv2d(128, dims[0], 3, padding=1) for _ in range(2)])
+            [nn.Sequential(ResidualBlock(c, c, norm, 1), nn.Conv2d(c, dims[1], 3, padding=1)) for _ in range(2)])
+        self.outputs32 = nn.ModuleList([nn.Conv2d(c, dims[0], 3, padding=1) for _ in range(2)])
 
     def trunk(self, x: torch.Tensor) -> torch.Tensor:
         x = self.relu1(self.norm1(self.conv1(x)))
@@ -163,13 +179,14 @@ class ConvGRU(nn.Module):
 class BasicMotionEncoder(nn.Module):
     """Encodes the correlation samples and the current flow into 128 channels (126 + the flow)."""
 
-    def __init__(self, corr_channels: int) -> None:
+    def __init__(self, corr_channels: int, dim: int = 128) -> None:
         super().__init__()
-        self.convc1 = nn.Conv2d(corr_channels, 64, 1)
-        self.convc2 = nn.Conv2d(64, 64, 3, padding=1)
-        self.convf1 = nn.Conv2d(2, 64, 7, padding=3)
-        self.convf2 = nn.Conv2d(64, 64, 3, padding=1)
-        self.conv = nn.Conv2d(128, 128 - 2, 3, padding=1)
+        half = dim // 2
+        self.convc1 = nn.Conv2d(corr_channels, half, 1)
+        self.convc2 = nn.Conv2d(half, half, 3, padding=1)
+        self.convf1 = nn.Conv2d(2, half, 7, padding=3)
+        self.convf2 = nn.Conv2d(half, half, 3, padding=1)
+        self.conv = nn.Conv2d(2 * half, dim - 2, 3, padding=1)
 
     def forward(self, flow: torch.Tensor, corr: torch.Tensor) -> torch.Tensor:
         c = F.relu(self.convc2(F.relu(self.convc1(corr))))
@@ -201,18 +218,18 @@ class BasicMultiUpdateBlock(nn.Module):
     """The multi-level GRU update: levels talk to their neighbours (pooled finer, resized coarser)."""
 
     def __init__(self, hidden_dims: tuple[int, int, int], n_gru_layers: int, corr_channels: int,
-                 n_downsample: int) -> None:
+                 n_downsample: int, motion_dim: int = 128, head_dim: int = 256) -> None:
         super().__init__()
         self.n_gru_layers = n_gru_layers
-        self.encoder = BasicMotionEncoder(corr_channels)
-        enc_dim = 128
+        self.encoder = BasicMotionEncoder(corr_channels, motion_dim)
+        enc_dim = motion_dim
         self.gru08 = ConvGRU(hidden_dims[2], enc_dim + hidden_dims[1] * (n_gru_layers > 1))
         self.gru16 = ConvGRU(hidden_dims[1], hidden_dims[0] * (n_gru_layers == 3) + hidden_dims[2])
         self.gru32 = ConvGRU(hidden_dims[0], hidden_dims[1])
-        self.flow_head = FlowHead(hidden_dims[2], 256, 2)
+        self.flow_head = FlowHead(hidden_dims[2], head_dim, 2)
         factor = 2 ** n_downsample
-        self.mask = nn.Sequential(nn.Conv2d(hidden_dims[2], 256, 3, padding=1), nn.ReLU(inplace=True),
-                                  nn.Conv2d(256, factor * factor * 9, 1))
+        self.mask = nn.Sequential(nn.Conv2d(hidden_dims[2], head_dim, 3, padding=1), nn.ReLU(inplace=True),
+                                  nn.Conv2d(head_dim, factor * factor * 9, 1))
 
     def forward(self, net: list[torch.Tensor], inp: list[list[torch.Tensor]], corr: torch.Tensor | None = None,
                 flow: torch.Tensor | None = None, iter08: bool = True, iter16: bool = True, iter32: bool = True,
@@ -335,14 +352,18 @@ class RAFTStereo(nn.Module):
         self.n_gru_layers = cfg["n_gru_layers"]
         self.n_downsample = cfg["n_downsample"]
         corr_channels = cfg["corr_levels"] * (2 * cfg["corr_radius"] + 1)
-        self.cnet = MultiBasicEncoder(hd, cfg["context_norm"], self.n_downsample)
-        self.update_block = BasicMultiUpdateBlock(hd, self.n_gru_layers, corr_channels, self.n_downsample)
+        width = {k: cfg.get(k, v) for k, v in _WIDTHS.items()}
+        enc = tuple(width["encoder_dims"])
+        self.cnet = MultiBasicEncoder(hd, cfg["context_norm"], self.n_downsample, enc)
+        self.update_block = BasicMultiUpdateBlock(hd, self.n_gru_layers, corr_channels, self.n_downsample,
+                                                  width["motion_dim"], width["head_dim"])
         self.context_zqr_convs = nn.ModuleList(
             [nn.Conv2d(hd[i], hd[i] * 3, 3, padding=1) for i in range(self.n_gru_layers)])
         if cfg["shared_backbone"]:
-            self.conv2 = nn.Sequential(ResidualBlock(128, 128, "instance", 1), nn.Conv2d(128, 256, 3, padding=1))
+            self.conv2 = nn.Sequential(ResidualBlock(enc[2], enc[2], "instance", 1),
+                                       nn.Conv2d(enc[2], width["fnet_dim"], 3, padding=1))
         else:
-            self.fnet = BasicEncoder(256, "instance", self.n_downsample)
+            self.fnet = BasicEncoder(width["fnet_dim"], "instance", self.n_downsample, enc)
 
     def _upsample(self, flow: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
         """Convex combination of each low-res pixel's 3x3 neighbourhood, weights = softmax(mask)."""
@@ -354,11 +375,18 @@ class RAFTStereo(nn.Module):
         return up.permute(0, 1, 4, 2, 5, 3).reshape(n, d, f * h, f * w)
 
     def forward(self, left: torch.Tensor, right: torch.Tensor, iters: int = 12, context: torch.Tensor | None = None,
-                record: dict[str, torch.Tensor] | None = None, corr: str | None = None
+                record: dict[str, torch.Tensor] | None = None, corr: str | None = None,
+                init_disparity: torch.Tensor | None = None, predictions: list[torch.Tensor] | None = None,
                 ) -> tuple[torch.Tensor, torch.Tensor]:
         """``record``, when given, receives the intermediates named as in the reference vectors
         (``fnet_left`` or ``conv2_left/right``, ``cnet_outputsXX_j`` pre-activation, ``corr_iter0``);
-        ``corr`` overrides the correlation implementation for this call."""
+        ``corr`` overrides the correlation implementation for this call.
+
+        ``init_disparity`` ``(B, 1, H, W)`` (positive px at input resolution, e.g. the interpolated
+        hints) starts the refinement there instead of at zero flow (averaged down to the GRU's
+        resolution). ``predictions``, when given, receives the upsampled flow ``(B, 1, H, W)`` of
+        every iteration (for a sequence loss); the flow is detached between iterations as in
+        the official training code, which changes no value."""
         corr_impl = self.corr_impl if corr is None else corr
         if corr_impl not in ("reg", "alt"):
             raise InputError(f"raft-stereo: corr must be 'reg' or 'alt', got {corr_impl!r}")
@@ -392,10 +420,16 @@ class RAFTStereo(nn.Module):
         b, _, h, w = net[0].shape
         coords0 = _coords_grid(b, h, w, net[0].device)
         coords1 = coords0.clone()
+        if init_disparity is not None:
+            coords1 = coords1 + _low_res_flow(init_disparity, 2 ** self.n_downsample, (h, w))
         three = self.n_gru_layers == 3
         two = self.n_gru_layers >= 2
+        mask = coords1.new_zeros(0)  # (the upsampling weights, set by every iteration)
         flow_up = coords1[:, :1]
         for itr in range(iters):
+            if predictions is not None and itr > 0:
+                predictions.append(self._upsample(coords1 - coords0, mask.float())[:, :1])
+            coords1 = coords1.detach()
             corr = corr_fn(coords1)
             if record is not None and itr == 0:
                 record["corr_iter0"] = corr
@@ -411,7 +445,20 @@ class RAFTStereo(nn.Module):
             coords1 = coords1 + delta
             if itr == iters - 1:
                 flow_up = self._upsample(coords1 - coords0, mask.float())[:, :1]
+        if predictions is not None:
+            predictions.append(flow_up)
         return coords1 - coords0, flow_up
+
+
+def _low_res_flow(disparity: torch.Tensor, factor: int, size: tuple[int, int]) -> torch.Tensor:
+    """``(B, 1, H, W)`` disparity -> ``(B, 2, H/f, W/f)`` initial flow ``(-d / f, 0)`` at the GRU resolution."""
+    if disparity.dim() != 4 or disparity.shape[1] != 1:
+        raise InputError(f"raft-stereo: init_disparity must be (B, 1, H, W), got {tuple(disparity.shape)}")
+    d = F.avg_pool2d(disparity.float(), factor, stride=factor) if factor > 1 else disparity.float()
+    if tuple(d.shape[2:]) != tuple(size):
+        raise InputError(f"raft-stereo: init_disparity of {tuple(disparity.shape[2:])} does not fit the "
+                         f"images (GRU resolution {size}, factor {factor})")
+    return torch.cat([-d / factor, torch.zeros_like(d)], dim=1)
 
 
 def _pad(x: torch.Tensor, divisor: int, mode: str) -> tuple[torch.Tensor, tuple[int, int, int, int]]:
@@ -449,8 +496,9 @@ class RAFTStereoMatcher:
                  device: str | None = None) -> None:
         if not isinstance(iters, (int, np.integer)) or iters < 1:
             raise InputError(f"raft-stereo: iters must be an integer >= 1, got {iters!r}")
-        if context_variant and config != "default":
-            raise InputError("raft-stereo: context_variant=True needs config='default' (the vppdc model)")
+        if context_variant and CONFIGS.get(config, {}).get("shared_backbone", False):
+            raise InputError("raft-stereo: context_variant=True needs a config with a separate feature encoder "
+                             "('default' as the vppdc model, or 'small' / 'tiny' from vpp4dc train)")
         self.device = resolve_device(device)
         self.model = RAFTStereo(config, corr=corr, mixed_precision=mixed_precision)
         state = load_state_dict(weights, network="raft-stereo", where=WEIGHTS_WHERE)
