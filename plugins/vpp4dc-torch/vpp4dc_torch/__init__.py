@@ -39,3 +39,11 @@ def register_matchers(register: Any) -> None:
     register("psmnet", _psmnet)
     register("raft-stereo", _raft_stereo)
     register("igev-stereo", _igev_stereo)
+
+
+@vpp4dc.hookimpl
+def register_commands(subparsers: Any) -> None:
+    """``vpp4dc train`` (torch is imported only when it runs)."""
+    from .cli_train import add_train_command
+
+    add_train_command(subparsers)

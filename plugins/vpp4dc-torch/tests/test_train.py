@@ -1,0 +1,178 @@
+"""``vpp4dc train``: a tiny run learns, a resumed run is the straight run bit for bit, the outputs load."""
+
+from __future__ import annotations
+
+import csv
+import json
+import sys
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+from vpp4dc_torch.common import load_state_dict  # noqa: E402
+from vpp4dc_torch.raft_stereo import RAFTStereo, RAFTStereoMatcher  # noqa: E402
+from vpp4dc_torch.train import TrainConfig, VPPTrainingSet, make_sources, sequence_loss, train  # noqa: E402
+
+from vpp4dc.augmentation import VPPAugmentation  # noqa: E402
+from vpp4dc.cli import main  # noqa: E402
+from vpp4dc.errors import InputError  # noqa: E402
+from vpp4dc.io import read_image  # noqa: E402
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+def _quiet(line: str) -> None:
+    pass
+
+
+def _rows(path):
+    with open(path, newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+def test_tiny_run_loss_decreases_and_exports_loadable_weights(tmp_path, monkeypatch):
+    monkeypatch.setitem(sys.modules, "safetensors.torch", None)  # the .pt fallback (safetensors: below)
+    cfg = TrainConfig(config="tiny", steps=30, batch_size=2, crop=(64, 96), iters=3, val_iters=3, lr=1e-3,
+                      seed=0, val_every=30, val_samples=4, checkpoint_every=10)
+    summary = train(cfg, tmp_path / "run", log=_quiet)
+    run = tmp_path / "run"
+    rows = _rows(run / "losses.csv")
+    assert [int(r["step"]) for r in rows] == list(range(1, 31))
+    loss = np.array([float(r["loss"]) for r in rows])
+    assert np.isfinite(loss).all()
+    first, last = loss[:6].mean(), loss[-6:].mean()
+    assert last < 0.75 * first, f"loss did not fall: first 6 steps {first:.3f}, last 6 {last:.3f}"
+    val = _rows(run / "val.csv")
+    assert [int(r["step"]) for r in val] == [0, 30]
+    assert float(val[1]["epe"]) < float(val[0]["epe"])
+    png = read_image(run / "losses.png")
+    assert png.shape == (500, 900, 3) and png.min() < 255
+    assert json.loads((run / "config.json").read_text())["config"] == "tiny"
+    assert [p.name for p in sorted((run / "checkpoints").iterdir())] == ["step_000010.pt", "step_000020.pt",
+                                                                         "step_000030.pt"]
+    # the export: float16 .pt state dict, read by the matchers' loader and runnable as a matcher
+    assert summary["weights"].endswith("model.pt")
+    state = load_state_dict(run / "model.pt", network="raft-stereo", where="-")
+    assert all(v.dtype == torch.float16 for v in state.values() if v.is_floating_point())
+    model_json = json.loads((run / "model.json").read_text())
+    matcher = RAFTStereoMatcher(weights=str(run / "model.pt"), **{k: v for k, v in model_json["options"].items()
+                                                                  if k != "init_from_hints"})
+    g = np.random.default_rng(0)
+    img = g.uniform(0, 255, (40, 50, 3)).astype(np.float32)
+    out = matcher.compute(img, img, context=img)
+    assert out.shape == (40, 50) and out.dtype == np.float32
+
+
+def _final_state(run):
+    ckpt = sorted((run / "checkpoints").glob("step_*.pt"))[-1]
+    return torch.load(ckpt, weights_only=True)
+
+
+def test_resume_continues_bit_for_bit(tmp_path):
+    cfg = TrainConfig(config="tiny", steps=6, batch_size=2, crop=(64, 64), iters=2, lr=1e-3, seed=3,
+                      checkpoint_every=3, keep=0)
+    train(cfg, tmp_path / "straight", log=_quiet)
+    half = train(cfg, tmp_path / "split", stop_after=3, log=_quiet)
+    assert half["step"] == 3 and "weights" not in half
+    assert [p.name for p in (tmp_path / "split" / "checkpoints").iterdir()] == ["step_000003.pt"]
+    with pytest.raises(InputError, match="--resume"):
+        train(cfg, tmp_path / "split", log=_quiet)
+    done = train(cfg, tmp_path / "split", resume=True, log=_quiet)
+    assert done["step"] == 6 and "weights" in done
+    a, b = _final_state(tmp_path / "straight"), _final_state(tmp_path / "split")
+    assert a["step"] == b["step"] == 6
+    for key, value in a["model"].items():
+        assert torch.equal(value, b["model"][key]), key
+    for pid, s in a["optimizer"]["state"].items():
+        for name in ("exp_avg", "exp_avg_sq"):
+            assert torch.equal(s[name], b["optimizer"]["state"][pid][name])
+    assert a["scheduler"] == b["scheduler"]
+    straight, split = _rows(tmp_path / "straight" / "losses.csv"), _rows(tmp_path / "split" / "losses.csv")
+    assert [r["loss"] for r in straight] == [r["loss"] for r in split] and len(split) == 6
+
+
+def test_safetensors_export(tmp_path):
+    pytest.importorskip("safetensors")
+    cfg = TrainConfig(config="tiny", steps=1, batch_size=1, crop=(32, 64), iters=1, seed=0)
+    summary = train(cfg, tmp_path / "run", log=_quiet)
+    assert summary["weights"].endswith("model.safetensors")
+    state = load_state_dict(summary["weights"], network="raft-stereo", where="-")
+    model = RAFTStereo("tiny")
+    assert set(state) == set(model.state_dict())
+
+
+def test_init_disparity_starts_the_refinement_there():
+    torch.manual_seed(0)
+    model = RAFTStereo("tiny").eval()
+    with torch.no_grad():  # no update: the flow stays at its initial value
+        model.update_block.flow_head.conv2.weight.zero_()
+        model.update_block.flow_head.conv2.bias.zero_()
+    x = torch.rand(1, 3, 32, 64)
+    init = torch.full((1, 1, 32, 64), 6.0)
+    preds: list[torch.Tensor] = []
+    with torch.no_grad():
+        low, up = model(x, x, iters=3, context=x, init_disparity=init, predictions=preds)
+        _, zero = model(x, x, iters=3, context=x)
+    assert torch.allclose(low[:, 0], torch.full_like(low[:, 0], -6.0 / 4)) and (low[:, 1] == 0).all()
+    inner = up[..., 4:-4, 4:-4]  # (the convex upsampling pads with zeros at the border, as the official code)
+    assert torch.allclose(inner, torch.full_like(inner, -6.0), atol=1e-5)
+    assert len(preds) == 3 and torch.equal(preds[-1], up)
+    assert torch.allclose(zero, torch.zeros_like(zero))
+    with pytest.raises(InputError, match="init_disparity"):
+        model(x, x, iters=1, context=x, init_disparity=torch.zeros(1, 1, 16, 16))
+
+
+def test_sequence_loss_weights_iterations():
+    gt = torch.full((1, 1, 2, 2), 4.0)
+    valid = torch.tensor([[[[True, True], [True, False]]]])
+    preds = [torch.full((1, 1, 2, 2), -2.0), torch.full((1, 1, 2, 2), -3.0)]  # flows: disparity 2, then 3
+    expect = 0.5 * 2.0 + 1.0 * 1.0
+    assert float(sequence_loss(preds, gt, valid, gamma=0.5)) == pytest.approx(expect)
+
+
+def test_samples_depend_only_on_their_index():
+    src, _, _ = make_sources("procedural", (32, 64))
+    aug = VPPAugmentation(crop=(32, 64))
+    a = VPPTrainingSet(src, aug, seed=1, stream=0, length=4)
+    b = VPPTrainingSet(src, aug, seed=1, stream=0, length=2, offset=2)
+    for k in ("left", "right", "context", "init", "disparity", "valid"):
+        assert torch.equal(a[3][k], b[1][k])
+    assert a[0]["left"].shape == (3, 32, 64) and a[0]["init"].shape == (1, 32, 64)
+    assert not torch.equal(a[0]["left"], a[1]["left"])
+
+
+def test_scene_cache_folder_trains_with_a_held_out_frame(tmp_path):
+    from vpp4dc.synthetic import write_cache
+
+    write_cache(tmp_path / "cache", 3, seed=0, height=48, width=80)
+    train_src, val_src, what = make_sources(str(tmp_path / "cache"), (32, 64))
+    assert "2 + 1 held out" in what
+    cfg = TrainConfig(config="tiny", data=str(tmp_path / "cache"), steps=2, batch_size=1, crop=(32, 64), iters=1,
+                      val_every=2, val_samples=1)
+    summary = train(cfg, tmp_path / "run", log=_quiet)
+    assert summary["step"] == 2 and np.isfinite(summary["val"]["epe"])
+
+
+def test_cli(tmp_path, capsys):
+    args = ["train", "--config", "tiny", "--steps", "2", "--batch-size", "1", "--crop", "32", "64", "--iters", "1",
+            "--out", str(tmp_path / "run"), "--threads", "1", "--init-from-hints", "--augmentation",
+            '{"density": [0.01, 0.02], "scanlines": 0.0}']
+    assert main(args) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["step"] == 2
+    cfg = json.loads((tmp_path / "run" / "config.json").read_text())
+    assert cfg["init_from_hints"] is True and cfg["augmentation"]["density"] == [0.01, 0.02]
+    assert main(args) == 1  # the run exists: --resume needed
+    assert "--resume" in capsys.readouterr().err
+    assert main(["train", "--crop", "50", "64", "--out", str(tmp_path / "x")]) == 1
+    assert "multiples of 32" in capsys.readouterr().err
+    assert main(["train", "--matcher", "psmnet", "--out", str(tmp_path / "y")]) == 1
+    assert "can train" in capsys.readouterr().err

@@ -1,0 +1,78 @@
+"""The ``vpp4dc train`` sub-command (registered by the torch plugin's ``register_commands`` hook).
+
+Importing this module does not import torch; the command does when it runs.
+
+    vpp4dc train --config small --init-from-hints --data procedural --steps 20000 \\
+        --batch-size 4 --crop 192 256 --out runs/design2 --val-every 500 --threads 4
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from typing import Any
+
+
+def add_train_command(subparsers: Any) -> None:
+    p = subparsers.add_parser("train", help="train a VPP matcher (RAFT-Stereo) with VPP augmentation on the fly",
+                              description="Train a torch matcher on virtual-pattern pairs made on the fly from "
+                                          "procedural scenes or a stereo set; see docs/training.md.")
+    p.add_argument("--matcher", default="raft-stereo", help="network to train (raft-stereo)")
+    p.add_argument("--config", default="small", help="network configuration: tiny, small (<= 3 M params), default")
+    p.add_argument("--init-from-hints", action="store_true",
+                   help="design 2: start the GRU refinement from the interpolated hints instead of zero flow")
+    p.add_argument("--data", default="procedural",
+                   help="'procedural' (random scenes on the fly), a scene cache folder (scene_*.npz) or a stereo "
+                        "set (SceneFlow, Middlebury, KITTI 2012/2015, left/ right/ disparity/)")
+    p.add_argument("--steps", type=int, default=1000, help="optimizer steps of the whole run")
+    p.add_argument("--batch-size", type=int, default=4)
+    p.add_argument("--crop", type=int, nargs=2, default=(192, 256), metavar=("H", "W"),
+                   help="training crop, multiples of 32")
+    p.add_argument("--lr", type=float, default=2e-4, help="peak learning rate (one-cycle schedule)")
+    p.add_argument("--weight-decay", type=float, default=1e-5)
+    p.add_argument("--iters", type=int, default=8, help="GRU iterations in training")
+    p.add_argument("--val-iters", type=int, default=12, help="GRU iterations in validation")
+    p.add_argument("--gamma", type=float, default=0.9, help="sequence-loss decay")
+    p.add_argument("--init", choices=["nearest", "linear"], default="nearest", help="interpolation of the hints")
+    p.add_argument("--augmentation", default=None,
+                   help="JSON object of VPPAugmentation options, e.g. '{\"density\": [0.01, 0.05]}'")
+    p.add_argument("--no-normalize", action="store_true", help="feed images in 0..1 instead of [-1, 1]")
+    p.add_argument("--out", required=True, help="run folder (checkpoints, losses.csv/png, config.json, weights)")
+    p.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
+    p.add_argument("--stop-after", type=int, default=None, help="stop (with a checkpoint) after this step")
+    p.add_argument("--val-every", type=int, default=0, help="validate every K steps (0: never)")
+    p.add_argument("--val-samples", type=int, default=16)
+    p.add_argument("--checkpoint-every", type=int, default=100)
+    p.add_argument("--keep", type=int, default=3, help="checkpoints kept (0: all)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--threads", type=int, default=None, help="torch CPU threads")
+    p.add_argument("--workers", type=int, default=0, help="DataLoader workers (batches do not depend on it)")
+    p.add_argument("--device", default=None, help="cpu or cuda (default: cuda when available)")
+    p.add_argument("--mixed-precision", action="store_true", help="float16 autocast on CUDA")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from vpp4dc.errors import InputError
+
+    from .train import TrainConfig, train
+
+    try:
+        augmentation = json.loads(args.augmentation) if args.augmentation else {}
+    except json.JSONDecodeError as exc:
+        raise InputError(f"--augmentation: not valid JSON ({exc})") from None
+    if not isinstance(augmentation, dict):
+        raise InputError("--augmentation: expected a JSON object")
+    augmentation.setdefault("init", args.init)
+    cfg = TrainConfig(matcher=args.matcher, config=args.config, init_from_hints=args.init_from_hints, data=args.data,
+                      steps=args.steps, batch_size=args.batch_size, crop=tuple(args.crop), lr=args.lr,
+                      weight_decay=args.weight_decay, iters=args.iters, val_iters=args.val_iters, gamma=args.gamma,
+                      seed=args.seed, val_every=args.val_every, val_samples=args.val_samples,
+                      checkpoint_every=args.checkpoint_every, keep=args.keep, normalize=not args.no_normalize,
+                      augmentation=augmentation, mixed_precision=args.mixed_precision)
+    summary = train(cfg, args.out, resume=args.resume, stop_after=args.stop_after, threads=args.threads,
+                    workers=args.workers, device=args.device)
+    json.dump(summary, sys.stdout, indent=2, default=float)
+    sys.stdout.write("\n")
+    return 0
