@@ -14,6 +14,7 @@ nav:
   - File formats: formats.md
   - Writing a plugin: plugins.md
   - Torch matchers: torch.md
+  - Training: training.md
   - Tuning: tuning.md
   - API reference: api.md
 plugins:
