@@ -180,7 +180,8 @@ def generate_scene(
     Args:
         rng: the seeded generator (every random choice comes from it, so the same state
             gives the same frame).
-        height, width: image size in pixels (>= 8).
+        height: image height in pixels (>= 8).
+        width: image width in pixels (>= 8).
         config: the ranges (default :class:`SceneConfig`).
         texture_size: side of each surface's texture in texels.
 

@@ -332,7 +332,8 @@ def render(
     Args:
         primitives: the surfaces; a pixel shows the nearest hit (ties: the earlier one).
         intrinsics: the camera, pixels.
-        height, width: image size, pixels.
+        height: image height, pixels.
+        width: image width, pixels.
         textures: RGB texture images ``(T, T, 3)`` float32 0..255, indexed by each
             primitive's ``texture`` (default: one mid-grey texture).
         texture_scale: texels per metre of surface, per texture (default 64).
