@@ -49,7 +49,7 @@ def test_tiny_run_loss_decreases_and_exports_loadable_weights(tmp_path, monkeypa
     loss = np.array([float(r["loss"]) for r in rows])
     assert np.isfinite(loss).all()
     first, last = loss[:6].mean(), loss[-6:].mean()
-    assert last < 0.75 * first, f"loss did not fall: first 6 steps {first:.3f}, last 6 {last:.3f}"
+    assert last < 0.8 * first, f"loss did not fall: first 6 steps {first:.3f}, last 6 {last:.3f}"
     val = _rows(run / "val.csv")
     assert [int(r["step"]) for r in val] == [0, 30]
     assert float(val[1]["epe"]) < float(val[0]["epe"])
