@@ -176,3 +176,11 @@ def test_cli(tmp_path, capsys):
     assert "multiples of 32" in capsys.readouterr().err
     assert main(["train", "--matcher", "psmnet", "--out", str(tmp_path / "y")]) == 1
     assert "can train" in capsys.readouterr().err
+
+
+def test_dataloader_workers_give_the_same_run(tmp_path):
+    cfg = TrainConfig(config="tiny", steps=2, batch_size=2, crop=(32, 64), iters=1, seed=5)
+    train(cfg, tmp_path / "w0", log=_quiet)
+    train(cfg, tmp_path / "w2", workers=2, log=_quiet)
+    a, b = _final_state(tmp_path / "w0"), _final_state(tmp_path / "w2")
+    assert all(torch.equal(v, b["model"][k]) for k, v in a["model"].items())
