@@ -184,3 +184,30 @@ def test_dataloader_workers_give_the_same_run(tmp_path):
     train(cfg, tmp_path / "w2", workers=2, log=_quiet)
     a, b = _final_state(tmp_path / "w0"), _final_state(tmp_path / "w2")
     assert all(torch.equal(v, b["model"][k]) for k, v in a["model"].items())
+
+
+def test_trained_completer_runs_both_designs(tmp_path):
+    from vpp4dc_torch.trained import TrainedCompleter
+
+    from vpp4dc.camera import Intrinsics
+
+    cfg = TrainConfig(config="tiny", steps=1, batch_size=1, crop=(32, 64), iters=1, seed=0, init_from_hints=True)
+    train(cfg, tmp_path / "run", log=_quiet)
+    g = np.random.default_rng(0)
+    image = g.integers(0, 256, (40, 70, 3), dtype=np.uint8)
+    sparse = np.zeros((40, 70), np.float32)
+    ys, xs = g.integers(0, 40, 60), g.integers(0, 70, 60)
+    sparse[ys, xs] = 5.0  # one plane at 5 m
+    k = Intrinsics(fx=70.0, fy=70.0, cx=34.5, cy=19.5)
+    for checkpoint in (None, "latest"):
+        c = TrainedCompleter.from_run(tmp_path / "run", checkpoint=checkpoint, iters=2)
+        depth = c.complete(image, sparse, k, baseline=0.5)
+        assert depth.shape == (40, 70) and depth.dtype == np.float32 and np.isfinite(depth).all()
+    # design 2 starts from the hints: a network that predicts no update returns them (a constant 5 m here)
+    with torch.no_grad():
+        c.model.update_block.flow_head.conv2.weight.zero_()
+        c.model.update_block.flow_head.conv2.bias.zero_()
+    depth = c.complete(image, sparse, k, baseline=0.5)
+    assert np.allclose(depth[8:-8, 8:-8], 5.0, rtol=1e-4)
+    with pytest.raises(InputError, match="no hint"):
+        c.complete(image, np.zeros_like(sparse), k, baseline=0.5)
