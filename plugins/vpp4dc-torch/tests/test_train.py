@@ -130,6 +130,25 @@ def test_init_disparity_starts_the_refinement_there():
         model(x, x, iters=1, context=x, init_disparity=torch.zeros(1, 1, 16, 16))
 
 
+def test_zero_init_head_starts_design_2_at_the_interpolated_hints():
+    from vpp4dc_torch.train import _prepare, build_model
+
+    cfg = TrainConfig(config="tiny", crop=(32, 64), iters=3, init_from_hints=True, zero_init_head=True)
+    model = build_model(cfg, torch.device("cpu")).eval()
+    g = torch.Generator().manual_seed(0)
+    init = torch.rand(1, 1, 32, 64, generator=g) * 10 + 1
+    pooled = torch.nn.functional.avg_pool2d(init, 4)
+    for _ in range(2):  # whatever the images, the untrained network stays at the hints (at 1/4 resolution)
+        left, right, ctx = (_prepare(torch.rand(1, 3, 32, 64, generator=g) * 255, True) for _ in range(3))
+        with torch.no_grad():
+            low, up = model(left, right, iters=3, context=ctx, init_disparity=init)
+        assert torch.allclose(-low[:, :1] * 4, pooled, atol=1e-5)
+    plain = build_model(TrainConfig(config="tiny", crop=(32, 64), init_from_hints=True), torch.device("cpu"))
+    with torch.no_grad():
+        low, _ = plain(left, right, iters=3, context=ctx, init_disparity=init)
+    assert not torch.allclose(-low[:, :1] * 4, pooled, atol=1e-3)
+
+
 def test_sequence_loss_weights_iterations():
     gt = torch.full((1, 1, 2, 2), 4.0)
     valid = torch.tensor([[[[True, True], [True, False]]]])

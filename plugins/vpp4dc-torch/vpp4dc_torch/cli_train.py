@@ -50,6 +50,9 @@ def add_train_command(subparsers: Any) -> None:
     p.add_argument("--workers", type=int, default=0, help="DataLoader workers (batches do not depend on it)")
     p.add_argument("--device", default=None, help="cpu or cuda (default: cuda when available)")
     p.add_argument("--mixed-precision", action="store_true", help="float16 autocast on CUDA")
+    p.add_argument("--zero-init-head", action="store_true",
+                   help="start the flow head's last layer at zero (with --init-from-hints: the untrained network "
+                        "returns the interpolated hints)")
     p.set_defaults(func=run)
 
 
@@ -70,7 +73,8 @@ def run(args: argparse.Namespace) -> int:
                       weight_decay=args.weight_decay, iters=args.iters, val_iters=args.val_iters, gamma=args.gamma,
                       seed=args.seed, val_every=args.val_every, val_samples=args.val_samples,
                       checkpoint_every=args.checkpoint_every, keep=args.keep, normalize=not args.no_normalize,
-                      augmentation=augmentation, mixed_precision=args.mixed_precision)
+                      augmentation=augmentation, mixed_precision=args.mixed_precision,
+                      zero_init_head=args.zero_init_head)
     summary = train(cfg, args.out, resume=args.resume, stop_after=args.stop_after, threads=args.threads,
                     workers=args.workers, device=args.device)
     json.dump(summary, sys.stdout, indent=2, default=float)

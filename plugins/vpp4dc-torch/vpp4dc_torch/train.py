@@ -90,6 +90,8 @@ class TrainConfig:
         normalize: images enter the network in [-1, 1] (else 0..1), as the matcher's ``normalize``.
         augmentation: :class:`vpp4dc.augmentation.VPPAugmentation` options (``crop`` is set from ``crop``).
         mixed_precision: autocast to float16 on CUDA (ignored on CPU).
+        zero_init_head: start the flow head's last convolution at zero, so the untrained
+            network predicts no update (with ``init_from_hints``: the interpolated hints).
     """
 
     matcher: str = "raft-stereo"
@@ -112,6 +114,7 @@ class TrainConfig:
     normalize: bool = True
     augmentation: dict[str, Any] = attrs.field(factory=dict)
     mixed_precision: bool = False
+    zero_init_head: bool = False
 
     def __attrs_post_init__(self) -> None:
         if self.matcher not in TRAINABLE:
@@ -240,6 +243,10 @@ def _worker_init(worker_id: int) -> None:  # samples are seeded by index; keep t
 def build_model(cfg: TrainConfig, device: torch.device) -> RAFTStereo:
     torch.manual_seed(cfg.seed)
     model = RAFTStereo(cfg.config, corr="reg", mixed_precision=cfg.mixed_precision and device.type == "cuda")
+    if cfg.zero_init_head:
+        with torch.no_grad():
+            model.update_block.flow_head.conv2.weight.zero_()
+            model.update_block.flow_head.conv2.bias.zero_()
     return model.to(device)
 
 
