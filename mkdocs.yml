@@ -16,6 +16,7 @@ nav:
   - Torch matchers: torch.md
   - ONNX export and runtime: onnx.md
   - Performance: performance.md
+  - Training: training.md
   - Tuning: tuning.md
   - Robustness: robustness.md
   - API reference: api.md
