@@ -52,9 +52,9 @@ def main() -> None:
     args = p.parse_args()
     import onnxruntime as ort
     import torch
+    from vpp4dc_torch.export import export_onnx
 
     from vpp4dc.plugins import create_matcher
-    from vpp4dc_torch.export import export_onnx
 
     torch.set_num_threads(args.threads)
     a = np.random.default_rng(0).standard_normal((1024, 1024)).astype(np.float32)
@@ -80,8 +80,8 @@ def main() -> None:
                 tm = create_matcher(name, weights=str(path), device="cpu", **options)
                 left = g.uniform(0, 255, (h, w, 3)).astype(np.float32)
                 right, ctx = np.roll(left, -8, axis=1), g.uniform(0, 255, (h, w, 3)).astype(np.float32)
-                t_torch = _time(lambda: tm.compute(left, right, context=ctx), args.repeat)
-                t_onnx = _time(lambda: on.compute(left, right, context=ctx), args.repeat)
+                t_torch = _time(lambda m=tm, a=left, b=right, c=ctx: m.compute(a, b, context=c), args.repeat)
+                t_onnx = _time(lambda m=on, a=left, b=right, c=ctx: m.compute(a, b, context=c), args.repeat)
                 da, db = on.compute(left, right, context=ctx), tm.compute(left, right, context=ctx)
                 both = np.isfinite(da) & np.isfinite(db)
                 diff = float(np.abs(da - db)[both].max()) if both.any() else float("nan")

@@ -57,6 +57,11 @@ def _ms(fn: Callable[[], object], runs: int, warmup: int = 3) -> float:
     return 1e3 * statistics.median(times)
 
 
+def _project_ms(backend: str, hints: Hints, pattern: object, rgb: np.ndarray, runs: int) -> float:
+    projector = VirtualPatternProjector(backend=backend)
+    return _ms(lambda: projector.project(hints, pattern, rgb, np.random.default_rng(0)), runs)
+
+
 def _middlebury_case(rgb_a: np.ndarray) -> tuple[np.ndarray, Hints]:
     import cv2
 
@@ -126,18 +131,16 @@ def _scaling(rgb_a: np.ndarray, depth_a: np.ndarray, runs: int) -> list[tuple[st
     rows = []
     for n in (1000, 2000, 5000, 10000, 18000, 30000, 50000):
         hints = bp._sample_hints(depth_a, n)
-        for backend in ("native", "numpy"):
-            pass
-        nat = _ms(lambda: VirtualPatternProjector(backend="native").project(hints, pattern, rgb_a, np.random.default_rng(0)), runs)
-        num = _ms(lambda: VirtualPatternProjector(backend="numpy").project(hints, pattern, rgb_a, np.random.default_rng(0)), runs)
+        nat = _project_ms("native", hints, pattern, rgb_a, runs)
+        num = _project_ms("numpy", hints, pattern, rgb_a, runs)
         rows.append(("hints", float(len(hints)), nat, num))
     base = bp._sample_hints(depth_a, 5000)
     h, w = depth_a.shape
     for f in (1, 2, 3, 4):  # the same 5 000 hints in frames of f x f the area... (f x in each side)
         rgb = np.ascontiguousarray(np.pad(rgb_a, ((0, (f - 1) * h), (0, (f - 1) * w), (0, 0)), mode="wrap"))
         hints = Hints(y=base.y, x=base.x, disparity=base.disparity, shape=(f * h, f * w))
-        nat = _ms(lambda: VirtualPatternProjector(backend="native").project(hints, pattern, rgb, np.random.default_rng(0)), runs)
-        num = _ms(lambda: VirtualPatternProjector(backend="numpy").project(hints, pattern, rgb, np.random.default_rng(0)), runs)
+        nat = _project_ms("native", hints, pattern, rgb, runs)
+        num = _project_ms("numpy", hints, pattern, rgb, runs)
         rows.append(("area", float(f * f * h * w) / 1e6, nat, num))
     return rows
 
@@ -153,7 +156,8 @@ def _plot(rows: list[tuple[str, float, float, float]], path: Path) -> None:
         img = np.full((H, W, 3), 255, np.uint8)
         xmax = max(d[0] for d in data) * 1.05
         ymax = max(max(d[1], d[2]) for d in data) * 1.1
-        def pt(x: float, y: float) -> tuple[int, int]:
+        def pt(x: float, y: float, xmax: float = xmax, ymax: float = ymax, W: int = W, H: int = H,
+               m: int = m) -> tuple[int, int]:
             return int(m + (W - 1.5 * m) * x / xmax), int(H - m - (H - 1.7 * m) * y / ymax)
         cv2.line(img, pt(0, 0), pt(xmax, 0), (0, 0, 0), 1)
         cv2.line(img, pt(0, 0), pt(0, ymax), (0, 0, 0), 1)
@@ -199,11 +203,12 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{'row':<44} {'native ms':>9} {'numpy ms':>9} {'plain ms':>9} {'x plain':>8} {'x numpy':>8} {'target':>8}")
     for label, rgb, hints, target in (("1 KITTI-DC 1216x352, 18k hints", rgb_a, hints_a, "<= 5 ms"),
                                       ("2 Middlebury 741x500, 500 hints", rgb_c, hints_c, "<= 0.5 ms")):
-        nat = _ms(lambda: VirtualPatternProjector(backend="native").project(hints, pattern, rgb, np.random.default_rng(0)), args.runs)
-        num = _ms(lambda: VirtualPatternProjector(backend="numpy").project(hints, pattern, rgb, np.random.default_rng(0)), args.runs)
+        nat = _project_ms("native", hints, pattern, rgb, args.runs)
+        num = _project_ms("numpy", hints, pattern, rgb, args.runs)
         ref = float("nan")
         if not args.no_reference:
-            ref = _ms(lambda: ReferenceProjector().project(hints, pattern, rgb, np.random.default_rng(0)), 1, warmup=0)
+            reference = ReferenceProjector()
+            ref = _ms(lambda h=hints, r=rgb: reference.project(h, pattern, r, np.random.default_rng(0)), 1, warmup=0)
         print(f"{label:<44} {nat:9.2f} {num:9.2f} {ref:9.0f} {ref / nat:8.0f} {num / nat:8.2f} {target:>8}", flush=True)
     fresh = {b: [_fresh(b) for _ in range(args.fresh_runs)] for b in ("native", "numpy")}
     med = {b: [statistics.median(v[i] for v in fresh[b]) for i in range(4)] for b in fresh}

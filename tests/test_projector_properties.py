@@ -20,10 +20,10 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from vpp4dc import projector as projector_module
 from vpp4dc.errors import InputError
 from vpp4dc.hints import Hints
 from vpp4dc.pattern import PATCH_SIZES, AdaptivePattern, RandomPattern, RGBPattern, patch_offsets
-from vpp4dc import projector as projector_module
 from vpp4dc.projector import VirtualPair, VirtualPatternProjector
 from vpp4dc.reference_projector import ReferenceProjector
 

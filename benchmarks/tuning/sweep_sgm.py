@@ -117,8 +117,9 @@ def main() -> None:
     samples = common.load_samples(args.regime, tuple(args.datasets.split(",")))
     if not samples:
         raise SystemExit(f"no frame found under {common.DATA}")
-    from vpp4dc.baselines import linear_interpolation, nearest_interpolation
     from vpp4dc_opencv import SGMMatcher
+
+    from vpp4dc.baselines import linear_interpolation, nearest_interpolation
 
     print("plugin defaults now:", SGMMatcher().options, file=sys.stderr)
     rows = []

@@ -18,8 +18,9 @@ The contract (see the project's ``docs/plugins.md`` and ``vpp4dc/matcher.py``):
 from __future__ import annotations
 
 import numpy as np
-import vpp4dc
 from numpy.typing import NDArray
+
+import vpp4dc
 from vpp4dc.matcher import MatcherInfo
 
 __all__ = ["MyMatcher", "register_matchers"]

@@ -24,8 +24,9 @@ from typing import Any
 
 import cv2
 import numpy as np
-import vpp4dc
 from numpy.typing import NDArray
+
+import vpp4dc
 from vpp4dc.matcher import MatcherInfo
 
 __all__ = ["CensusMatcher", "census_transform", "register_matchers"]

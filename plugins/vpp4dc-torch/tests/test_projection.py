@@ -4,12 +4,12 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from vpp4dc_torch.projection import TorchProjector
 
 from vpp4dc.errors import InputError
 from vpp4dc.hints import Hints
 from vpp4dc.pattern import AdaptivePattern, RandomPattern, RGBPattern
 from vpp4dc.projector import VirtualPatternProjector
-from vpp4dc_torch.projection import TorchProjector
 
 PATTERNS = {
     "random5": RandomPattern(),

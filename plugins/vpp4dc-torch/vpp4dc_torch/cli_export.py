@@ -31,7 +31,7 @@ def cmd_export(args: argparse.Namespace) -> int:
                          output=args.output, dynamic=args.dynamic, iters=args.iters, options=options,
                          overwrite=args.overwrite)
     d = result.description
-    size = "dynamic (multiples of %d)" % d.divisor if d.dynamic else f"{d.height}x{d.width}"
+    size = f"dynamic (multiples of {d.divisor})" if d.dynamic else f"{d.height}x{d.width}"
     print(f"wrote {result.model} ({result.model.stat().st_size / 2**20:.1f} MiB, {d.name}, size {size}, "
           f"{result.seconds:.1f} s) and its description {result.description_file}")
     print(f"run it with: vpp4dc complete --matcher onnx --model {result.model} ...")

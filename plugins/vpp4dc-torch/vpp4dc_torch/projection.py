@@ -37,7 +37,14 @@ from numpy.typing import NDArray
 
 from vpp4dc.errors import InputError
 from vpp4dc.hints import Hints
-from vpp4dc.pattern import AdaptivePattern, RandomPattern, RGBPattern, _rounded_grey, patch_offsets, spatial_weights
+from vpp4dc.pattern import (
+    AdaptivePattern,
+    RandomPattern,
+    RGBPattern,
+    _rounded_grey,
+    patch_offsets,
+    spatial_weights,
+)
 from vpp4dc.projector import VirtualPair, VirtualPatternProjector
 
 
