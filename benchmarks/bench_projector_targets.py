@@ -208,7 +208,7 @@ def main(argv: list[str] | None = None) -> int:
         ref = float("nan")
         if not args.no_reference:
             reference = ReferenceProjector()
-            ref = _ms(lambda h=hints, r=rgb: reference.project(h, pattern, r, np.random.default_rng(0)), 1, warmup=0)
+            ref = _ms(lambda p=reference, h=hints, r=rgb: p.project(h, pattern, r, np.random.default_rng(0)), 1, warmup=0)
         print(f"{label:<44} {nat:9.2f} {num:9.2f} {ref:9.0f} {ref / nat:8.0f} {num / nat:8.2f} {target:>8}", flush=True)
     fresh = {b: [_fresh(b) for _ in range(args.fresh_runs)] for b in ("native", "numpy")}
     med = {b: [statistics.median(v[i] for v in fresh[b]) for i in range(4)] for b in fresh}
