@@ -42,6 +42,9 @@ class MatcherInfo:
         needs_gpu: the matcher only runs on a GPU.
         fixed_size: ``(H, W)`` when the matcher accepts only inputs of exactly that size
             (e.g. an exported static-shape model); None = any size (a multiple of ``divisor``).
+        uses_hints: the matcher reads the hints' virtual disparities: ``compute`` then takes
+            ``hints=``, an ``(H, W)`` float32 map aligned with ``left`` (pixels, NaN where no
+            hint), e.g. to start a refinement from their interpolation.
     """
 
     name: str
@@ -53,6 +56,7 @@ class MatcherInfo:
     fixed_size: tuple[int, int] | None = attrs.field(
         default=None, converter=lambda v: None if v is None else (int(v[0]), int(v[1]))
     )
+    uses_hints: bool = False
 
 
 @runtime_checkable
@@ -77,6 +81,9 @@ class StereoMatcher(Protocol):
             left: ``(H, W, C)`` float32, 0..255, reference view.
             right: ``(H, W, C)`` float32, 0..255, target view (camera to the right).
             context: optional ``(H, W, 3)`` float32 0..255 real RGB aligned with ``left``.
+
+        A matcher whose ``info.uses_hints`` is True also takes ``hints=``: the ``(H, W)``
+        float32 virtual disparity of the hints aligned with ``left`` (NaN where none).
 
         Returns:
             ``(H, W)`` float32 disparity in pixels, >= 0, NaN where there is no estimate.

@@ -59,6 +59,15 @@ def _seed(instance: object, attribute: attrs.Attribute, value: int) -> None:
         raise InputError(f"seed: must be an integer >= 0, got {value!r}")
 
 
+def hint_map(pair: VirtualPair, hints: Hints) -> NDArray[np.float32]:
+    """``(Hp, Wp)`` float32 map of the hints' virtual disparities in the padded pair's
+    reference view (the columns shifted by ``pair.pad_left``), NaN where there is no hint:
+    what a matcher with ``info.uses_hints`` receives as ``hints=``."""
+    out = np.full(pair.padded_shape, np.nan, dtype=np.float32)
+    out[hints.y, hints.x.astype(np.int64) + pair.pad_left] = hints.disparity
+    return out
+
+
 @attrs.frozen
 class Pipeline:
     """Depth completion as virtual stereo.
@@ -167,7 +176,10 @@ class Pipeline:
                 f"matcher {info.name!r} only accepts inputs of size {tuple(info.fixed_size)} (H, W), but the "
                 f"padded virtual pair is {pair.padded_shape}: resize or crop the frame, or use a dynamic-shape matcher"
             )
-        raw = self.matcher.compute(pair.left, pair.right, context=context)
+        if getattr(info, "uses_hints", False):
+            raw = self.matcher.compute(pair.left, pair.right, context=context, hints=hint_map(pair, hints))
+        else:
+            raw = self.matcher.compute(pair.left, pair.right, context=context)
         from .plugins import matcher_origin
 
         disp_canon = check_disparity_output(raw, pair.padded_shape, info.name, matcher_origin(info.name))

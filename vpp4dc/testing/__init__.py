@@ -148,10 +148,27 @@ def _shifted_pair(
     return np.ascontiguousarray(t[:, :w]), np.ascontiguousarray(t[:, d : d + w])
 
 
-def _compute(matcher: Any, left: NDArray, right: NDArray, context: NDArray | None = None) -> NDArray:
-    if context is None:
-        return matcher.compute(left, right)
-    return matcher.compute(left, right, context=context)
+def _compute(matcher: Any, left: NDArray, right: NDArray, context: NDArray | None = None,
+             hints: NDArray | None = None) -> NDArray:
+    """``compute`` as the pipeline calls it: a matcher with ``info.uses_context`` always gets a
+    context (the left view itself when the check has no RGB image), one with
+    ``info.uses_hints`` gets ``hints`` (default: a map without any hint, all NaN)."""
+    info = getattr(matcher, "info", None)
+    if context is None and getattr(info, "uses_context", False):
+        context = np.array(left, dtype=np.float32, copy=True)
+    kwargs: dict[str, Any] = {} if context is None else {"context": context}
+    if getattr(info, "uses_hints", False):
+        kwargs["hints"] = hints if hints is not None else np.full(np.shape(left)[:2], np.nan, np.float32)
+    return matcher.compute(left, right, **kwargs)
+
+
+def _sparse_truth(disparity: NDArray, seed: int, density: float = 0.05) -> NDArray[np.float32]:
+    """A hint map: ``density`` of the pixels (seeded) carry the true disparity, NaN elsewhere."""
+    g = np.random.default_rng(seed)
+    out = np.full(np.shape(disparity), np.nan, dtype=np.float32)
+    pick = g.random(np.shape(disparity)) < density
+    out[pick] = np.asarray(disparity, dtype=np.float32)[pick]
+    return out
 
 
 def _lenient(out: Any, shape: tuple[int, int], who: str) -> NDArray[np.float64]:
@@ -319,7 +336,8 @@ def check_constant_shift(matcher: Any, *, size: tuple[int, int] = DEFAULT_SIZE, 
     """
     h, w = _nice_size(matcher, size)
     left, right = _shifted_pair(np.random.default_rng(5), h, w, SHIFT)
-    out = _lenient(_compute(matcher, left, right), (h, w), "constant_shift")
+    truth = np.full((h, w), float(SHIFT))
+    out = _lenient(_compute(matcher, left, right, hints=_sparse_truth(truth, 5)), (h, w), "constant_shift")
     m = 8
     inner = out[m : h - m, SHIFT + m : w - m]
     valid = np.isfinite(inner)
@@ -387,7 +405,11 @@ def check_virtual_pattern_plane(matcher: Any, *, size: tuple[int, int] = DEFAULT
     widths = ((0, extra_bottom), (extra_left, 0), (0, 0))
     left = np.pad(pair.left, widths, constant_values=0.0)  # the projector's default fill
     right = np.pad(pair.right, widths, constant_values=0.0)
-    out = _lenient(_compute(matcher, left, right), left.shape[:2], "virtual_pattern_plane")
+    from ..pipeline import hint_map
+
+    hints_pad = np.pad(hint_map(pair, Pipeline(rig=rig, matcher=matcher).hints_from_depth(depth)),
+                       ((0, extra_bottom), (extra_left, 0)), constant_values=np.nan)
+    out = _lenient(_compute(matcher, left, right, hints=hints_pad), left.shape[:2], "virtual_pattern_plane")
     out = pair.crop(out[:hp, extra_left:])
     painted = pair.crop(pair.left_mask)
     est = out[painted]

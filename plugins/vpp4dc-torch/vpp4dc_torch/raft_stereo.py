@@ -510,6 +510,12 @@ class RAFTStereoMatcher:
         corr: ``"reg"`` (full volume) or ``"alt"`` (memory-saving lookup, same result).
         mixed_precision: autocast to float16 on CUDA.
         device: ``"cpu"``, ``"cuda"`` or None (CUDA when available).
+        init_from_hints: start the refinement from the interpolation of the hints (design 2
+            of ``vpp4dc train``) instead of zero: ``info.uses_hints`` is then True and
+            ``compute`` takes ``hints=`` (an ``(H, W)`` map, NaN where none); without any
+            hint the start is zero.
+        init: ``"nearest"`` or ``"linear"`` interpolation of the hints for ``init_from_hints``
+            (use what the run was trained with: ``augmentation.init`` in its config.json).
 
     Inputs of any size are padded (split evenly, replicate; zeros for the vppdc variant, as
     its test script does) to multiples of 32 and the output cropped back. The output is
@@ -520,7 +526,9 @@ class RAFTStereoMatcher:
 
     def __init__(self, *, weights: str, config: str = "default", context_variant: bool = False,
                  normalize: bool = False, iters: int = 12, corr: str = "reg", mixed_precision: bool = False,
-                 device: str | None = None) -> None:
+                 device: str | None = None, init_from_hints: bool = False, init: str = "nearest") -> None:
+        if init not in ("nearest", "linear"):
+            raise InputError(f"raft-stereo: init must be 'nearest' or 'linear', got {init!r}")
         if not isinstance(iters, (int, np.integer)) or iters < 1:
             raise InputError(f"raft-stereo: iters must be an integer >= 1, got {iters!r}")
         if context_variant and CONFIGS.get(config, {}).get("shared_backbone", False):
@@ -536,10 +544,14 @@ class RAFTStereoMatcher:
         self.context_variant = bool(context_variant)
         self.normalize = bool(normalize)
         self.iters = int(iters)
+        self.init_from_hints = bool(init_from_hints)
+        self.init = init
+        extra = (", vppdc context" if context_variant else "") + (f", init from {init} hints" if init_from_hints else "")
         self._info = MatcherInfo(
             name="raft-stereo",
-            description=f"RAFT-Stereo ({config}{', vppdc context' if context_variant else ''}, {iters} iters)",
+            description=f"RAFT-Stereo ({config}{extra}, {iters} iters)",
             max_disparity=None, divisor=self.divisor, uses_context=self.context_variant,
+            uses_hints=self.init_from_hints,
         )
 
     @property
@@ -564,23 +576,41 @@ class RAFTStereoMatcher:
 
     @torch.no_grad()
     def run(self, left: torch.Tensor, right: torch.Tensor, context: torch.Tensor | None = None,
-            iters: int | None = None, record: dict[str, torch.Tensor] | None = None, corr: str | None = None
-            ) -> tuple[torch.Tensor, torch.Tensor]:
+            iters: int | None = None, record: dict[str, torch.Tensor] | None = None, corr: str | None = None,
+            init_disparity: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """Raw network on 1x3xHxW 0..255 tensors (sizes multiple of 32): ``(flow_low, flow_up)``."""
         ctx = None
         if self.context_variant:
             if context is None:
                 raise InputError("raft-stereo: context_variant=True needs the RGB context image")
             ctx = self._prepare(context.to(self.device))
+        init = None if init_disparity is None else init_disparity.to(self.device)
         return self.model(self._prepare(left.to(self.device)), self._prepare(right.to(self.device)),
-                          iters=self.iters if iters is None else iters, context=ctx, record=record, corr=corr)
+                          iters=self.iters if iters is None else iters, context=ctx, record=record, corr=corr,
+                          init_disparity=init)
 
     def compute(self, left: NDArray[np.float32], right: NDArray[np.float32], *,
-                context: NDArray[np.float32] | None = None) -> NDArray[np.float32]:
-        return self.compute_batch([left], [right], None if context is None else [context])[0]
+                context: NDArray[np.float32] | None = None, hints: NDArray[np.float32] | None = None
+                ) -> NDArray[np.float32]:
+        return self.compute_batch([left], [right], None if context is None else [context],
+                                  None if hints is None else [hints])[0]
+
+    def _init_map(self, hints: NDArray[np.float32], shape: tuple[int, int]) -> NDArray[np.float32]:
+        """The interpolated hints ``(H, W)`` px (zero without any hint)."""
+        from vpp4dc.baselines import linear_interpolation, nearest_interpolation
+
+        arr = np.asarray(hints, dtype=np.float32)
+        if arr.shape != tuple(shape):
+            raise InputError(f"raft-stereo: hints of shape {arr.shape} do not match the images {tuple(shape)}")
+        valid = np.isfinite(arr) & (arr > 0)
+        if not valid.any():
+            return np.zeros(shape, dtype=np.float32)
+        interp = linear_interpolation if self.init == "linear" else nearest_interpolation
+        return interp(np.where(valid, arr, 0.0).astype(np.float32))
 
     def compute_batch(self, lefts: Sequence[NDArray[np.float32]], rights: Sequence[NDArray[np.float32]],
-                      contexts: Sequence[NDArray[np.float32]] | None = None) -> list[NDArray[np.float32]]:
+                      contexts: Sequence[NDArray[np.float32]] | None = None,
+                      hints: Sequence[NDArray[np.float32]] | None = None) -> list[NDArray[np.float32]]:
         """:meth:`compute` for several frames of one size in one forward pass (``N`` frames in, ``N`` out)."""
         h, w = check_batch("raft-stereo", lefts, rights, contexts)
         mode = "zeros" if self.context_variant else "replicate"
@@ -594,7 +624,13 @@ class RAFTStereoMatcher:
             if contexts is None:
                 raise InputError("raft-stereo: context_variant=True needs the RGB context (info.uses_context)")
             ct, _ = _pad(torch.cat([image_to_tensor(c) for c in contexts]), self.divisor, mode, min_w)
-        _, flow_up = self.run(lt, rt, ct)
+        it = None
+        if self.init_from_hints:
+            if hints is None or len(hints) != len(lefts):
+                raise InputError("raft-stereo: init_from_hints=True needs the hints map of every frame (info.uses_hints)")
+            maps = [torch.from_numpy(self._init_map(m, (h, w)))[None, None] for m in hints]
+            it, _ = _pad(torch.cat(maps), self.divisor, "replicate", min_w)
+        _, flow_up = self.run(lt, rt, ct, init_disparity=it)
         out = []
         for i in range(len(lefts)):
             disp = -flow_up[i, 0, pad[2]: pad[2] + h, pad[0]: pad[0] + w].float().cpu().numpy()

@@ -1,0 +1,87 @@
+"""RAFT-Stereo started from the interpolated hints (design 2) through the pipeline and the kit."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from vpp4dc.baselines import nearest_interpolation
+from vpp4dc.camera import Intrinsics
+from vpp4dc.errors import InputError
+from vpp4dc.pattern import RandomPattern
+from vpp4dc.pipeline import Pipeline, hint_map
+from vpp4dc.plugins import create_matcher
+from vpp4dc.rig import VirtualRig
+from vpp4dc.testing import check_matcher, virtual_plane_scene
+from vpp4dc_torch.raft_stereo import RAFTStereo
+
+
+@pytest.fixture(scope="module")
+def still_weights(tmp_path_factory) -> str:
+    """A tiny context-variant network whose flow head is zero: it returns its start unchanged
+    (up to the convex upsampling), so the output shows what the matcher started from."""
+    torch.manual_seed(0)
+    net = RAFTStereo("tiny")
+    with torch.no_grad():
+        net.update_block.flow_head.conv2.weight.zero_()
+        net.update_block.flow_head.conv2.bias.zero_()
+    path = tmp_path_factory.mktemp("w") / "tiny_still.pt"
+    torch.save(net.state_dict(), path)
+    return str(path)
+
+
+def _matcher(weights: str, **options):
+    return create_matcher("raft-stereo", weights=weights, config="tiny", context_variant=True, iters=2,
+                          device="cpu", **options)
+
+
+def test_pipeline_hands_the_hints_to_a_matcher_that_uses_them(still_weights):
+    h, w = 64, 96
+    depth, disp = virtual_plane_scene((h, w), seed=3)
+    rig = VirtualRig(Intrinsics.from_focal(100.0, w, h), baseline=1.0)  # bf = 100
+    image = np.random.default_rng(0).integers(0, 256, (h, w, 3)).astype(np.uint8)
+    m = _matcher(still_weights, init_from_hints=True)
+    assert m.info.uses_hints and not _matcher(still_weights).info.uses_hints
+    out = Pipeline(rig=rig, matcher=m, pattern=RandomPattern(), fill_holes=False).complete(image, depth)
+    start = nearest_interpolation(np.where(depth > 0, 100.0 / np.maximum(depth, 1e-6), 0).astype(np.float32))
+    inner = (slice(8, -8), slice(8, -8))
+    assert np.nanmedian(np.abs(out.disparity[inner] - start[inner])) < 0.5
+    assert np.nanmedian(np.abs(out.disparity[inner] - disp[inner])) < 1.0
+    # without the hints the same network stays at zero (no positive disparity anywhere)
+    zero = Pipeline(rig=rig, matcher=_matcher(still_weights), pattern=RandomPattern(), fill_holes=False)
+    assert not (zero.complete(image, depth).disparity > 0.5).any()
+
+
+def test_hint_map_is_aligned_with_the_padded_reference_view():
+    depth, _ = virtual_plane_scene((40, 60), seed=1)
+    rig = VirtualRig(Intrinsics.from_focal(100.0, 60, 40), baseline=1.0)
+    pipe = Pipeline(rig=rig, matcher=create_matcher("sgm", num_disparities=32), pattern=RandomPattern(patch_size=1))
+    pair = pipe.project(None, depth)
+    hints = pipe.hints_from_depth(depth)
+    m = hint_map(pair, hints)
+    assert m.shape == pair.padded_shape
+    assert np.array_equal(np.isfinite(m), pair.left_mask)  # 1x1 patches: exactly the painted pixels
+    np.testing.assert_allclose(pair.crop(m)[depth > 0], 100.0 / depth[depth > 0], rtol=1e-6)
+
+
+def test_missing_hints_and_bad_options_are_errors(still_weights):
+    m = _matcher(still_weights, init_from_hints=True)
+    img = np.zeros((32, 64, 3), np.float32)
+    with pytest.raises(InputError, match="needs the hints"):
+        m.compute(img, img, context=img)
+    with pytest.raises(InputError, match="do not match the images"):
+        m.compute(img, img, context=img, hints=np.zeros((10, 10), np.float32))
+    with pytest.raises(InputError, match="init must be 'nearest' or 'linear'"):
+        _matcher(still_weights, init_from_hints=True, init="cubic")
+    empty = m.compute(img, img, context=img, hints=np.full((32, 64), np.nan, np.float32))
+    assert not (empty > 0.5).any()  # no hint: the start is zero
+
+
+def test_the_kit_passes_with_hints(still_weights):
+    results = check_matcher("raft-stereo", options={"weights": still_weights, "config": "tiny", "context_variant": True,
+                                                    "iters": 2, "device": "cpu", "init_from_hints": True},
+                            on_fail="return")
+    failed = {r.check: r.message for r in results if r.status == "fail"}
+    assert not failed, failed
+    assert {r.check for r in results if r.status == "pass"} >= {"constant_shift", "virtual_pattern_plane"}
