@@ -525,6 +525,8 @@ def train(cfg: TrainConfig, run_dir: str | os.PathLike[str], *, resume: bool = F
         weights = export_weights(model, run)
         options = {"config": cfg.config, "context_variant": True, "normalize": cfg.normalize,
                    "iters": cfg.val_iters, "init_from_hints": cfg.init_from_hints}
+        if cfg.init_from_hints:
+            options["init"] = "linear" if cfg.augmentation.get("init") == "linear" else "nearest"
         (run / "model.json").write_text(json.dumps({"matcher": cfg.matcher, "weights": weights.name,
                                                     "options": options}, indent=2) + "\n")
         summary["weights"] = str(weights)

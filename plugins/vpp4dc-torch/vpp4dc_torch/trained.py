@@ -1,8 +1,10 @@
 """Depth completion with a network trained by ``vpp4dc train`` (both designs, init from hints included).
 
-The matcher protocol does not hand the hints to a matcher, so a design-2 model (refinement
-started from the interpolated hints) cannot run through :class:`vpp4dc.pipeline.Pipeline` yet.
-:class:`TrainedCompleter` runs either design end to end the way training saw its samples: hints
+Through the pipeline, a trained model is a ``raft-stereo`` matcher (``config`` and
+``normalize`` from the run's config.json, ``context_variant=True``, and for design 2
+``init_from_hints=True``: the pipeline then hands it the hints, ``info.uses_hints``), e.g.
+``vpp4dc eval --method vpp:raft-stereo:adaptive`` with those matcher options.
+:class:`TrainedCompleter` runs either design end to end exactly the way training saw its samples: hints
 ``d = b·f / z``, the virtual pair from :class:`~vpp4dc.projector.VirtualPatternProjector`
 (``pad=False``, width and height padded on the left / bottom to multiples of 32), the RGB as
 context, the nearest interpolation of the hints as the initial disparity, ``z = b·f / d`` back.
