@@ -92,6 +92,20 @@ def _add_pipeline_options(p: argparse.ArgumentParser, *, baseline_required: bool
                    help="with --fusion: also hand pixels farther than this many px from every hint to the interpolation")
 
 
+def _add_executor_options(p: argparse.ArgumentParser) -> None:
+    """``--executor``, ``--workers``, ``--address`` of dataset-scale runs (see docs/scale.md)."""
+    p.add_argument("--executor", default="local", choices=["local", "processes", "ray"],
+                   help="run frames in this process (local), a pool of worker processes, or Ray actors")
+    p.add_argument("--workers", type=int, default=None,
+                   help="parallel workers (processes: default all CPUs; ray: default what the cluster holds)")
+    p.add_argument("--address", default=None,
+                   help="--executor ray: 'auto' or ray://HOST:PORT of an existing cluster (default: a local Ray)")
+
+
+def _executor_options(args: argparse.Namespace) -> dict[str, Any]:
+    return {"executor": args.executor, "workers": args.workers, "address": args.address}
+
+
 def cmd_plugins(args: argparse.Namespace) -> int:
     from .plugins import report
 
@@ -107,7 +121,51 @@ def _output_paths(out: Path, stem: str) -> dict[str, Path]:
     }
 
 
+def _complete_method(args: argparse.Namespace) -> Any:
+    """The ``complete`` pipeline options as a :class:`~vpp4dc.evaluation.MethodSpec` (folder mode)."""
+    from .evaluation import MethodSpec
+
+    options = _json_options(args.matcher_options, "matcher")
+    if args.weights:
+        options["weights"] = args.weights
+    if args.model:
+        options["model"] = args.model
+    fusion = {"method": args.fusion, "radius": args.fusion_radius} if args.fusion else None
+    return MethodSpec(label="complete", kind="vpp", name=args.matcher, options=options, pattern=args.pattern,
+                      pattern_options=_json_options(args.pattern_options, "pattern"), baseline_m=args.baseline,
+                      seed=args.seed, projector_options={"fill": args.fill, "pad": not args.no_padding},
+                      fusion=fusion, direction=args.direction)
+
+
+def cmd_complete_folder(args: argparse.Namespace) -> int:
+    """``complete --input-folder DIR``: every frame of a dataset, resumable, through an executor."""
+    from .batch import complete_folder
+    from .runs import check_output_outside_inputs
+
+    single = [f"--{k.replace('_', '-')}" for k in ("image", "sparse", "points", "extrinsics", "intrinsics", "focal")
+              if getattr(args, k) is not None]
+    if single:
+        raise InputError(f"--input-folder reads images, hints and intrinsics from the dataset; {', '.join(single)} "
+                         "apply to a single --image only")
+    check_output_outside_inputs(args.output, [args.input_folder])
+    method = _complete_method(args)  # option errors before the dataset is scanned
+    dataset, _ = _open_dataset(argparse.Namespace(dataset=args.input_folder, kind=args.kind,
+                                                  dataset_options=args.dataset_options))
+    summary = complete_folder(dataset.loaders(args.limit), method, args.output, overwrite=args.overwrite,
+                              **_executor_options(args))
+    print(json.dumps(summary.as_dict(), indent=2))
+    return 1 if summary.failures and len(summary.failures) == len(summary.frames) else 0
+
+
 def cmd_complete(args: argparse.Namespace) -> int:
+    if args.input_folder is not None:
+        return cmd_complete_folder(args)
+    if args.image is None:
+        raise InputError("give --image (one frame) or --input-folder (a dataset folder)")
+    if args.baseline is None:
+        raise InputError("--baseline: the virtual baseline in metres is needed for a single --image")
+    if args.executor != "local" or args.workers is not None or args.address is not None:
+        raise InputError("--executor, --workers and --address apply to --input-folder runs")
     from .camera import Extrinsics
     from .geometry import filter_occluded_points, project_points
     from .io import read_depth, read_image, write_depth, write_image
@@ -235,7 +293,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
         samples = dataset.loaders(total)  # frames are read one by one; a bad one fails alone
         note = f"{type(dataset).__name__} at {args.dataset} ({total} frames), options {json.dumps(options)}"
         summary = evaluate(samples, methods, out, resume=not args.no_resume, images=not args.no_images,
-                           total=total, dataset_note=note)
+                           total=total, dataset_note=note, save_depth=args.save_depth, **_executor_options(args))
         if not args.no_report:
             write_report(out, title=f"vpp4dc eval: {Path(args.dataset).name} {json.dumps(hint_options)}")
         results.append({
@@ -288,8 +346,13 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("plugins", help="list installed plugins, matchers, patterns and broken plugins (JSON)")
     p.set_defaults(func=cmd_plugins)
 
-    p = sub.add_parser("complete", help="complete one frame: RGB + sparse depth -> dense depth")
-    p.add_argument("--image", required=True, help="RGB image (PNG/JPG)")
+    p = sub.add_parser("complete", help="complete one frame (or a dataset folder): RGB + sparse depth -> dense depth")
+    p.add_argument("--image", default=None, help="RGB image (PNG/JPG)")
+    p.add_argument("--input-folder", default=None,
+                   help="complete every frame of this dataset folder instead (writes OUT/<frame>_depth.*; resumable)")
+    p.add_argument("--kind", default=None, help="--input-folder: kitti_dc, nyu, void, middlebury, ddad or folder")
+    p.add_argument("--dataset-options", default=None, help="--input-folder: JSON object of reader options")
+    p.add_argument("--limit", type=int, default=None, help="--input-folder: only the first N frames")
     p.add_argument("--sparse", help="sparse depth map (.png KITTI uint16/256, .npy, .npz, .pfm)")
     p.add_argument("--sparse-format", default=None, choices=["kitti", "mm", "npy", "npz", "pfm"],
                    help="format of --sparse (default: by extension; mm = uint16 millimetres)")
@@ -300,7 +363,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--intrinsics", help="3x3 K file or fx,fy,cx,cy")
     p.add_argument("-o", "--output", required=True, help="output folder")
     p.add_argument("--overwrite", action="store_true", help="replace existing outputs (inputs are never replaced)")
-    _add_pipeline_options(p, baseline_required=True)
+    _add_pipeline_options(p, baseline_required=False)
+    _add_executor_options(p)
     p.set_defaults(func=cmd_complete)
 
     p = sub.add_parser("demo", help="run the pipeline on the embedded Motorcycle sample and compare with interpolation")
@@ -328,6 +392,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-resume", action="store_true", help="recompute records that already exist")
     p.add_argument("--no-images", action="store_true", help="write no per-frame pictures")
     p.add_argument("--no-report", action="store_true", help="write no HTML report")
+    p.add_argument("--save-depth", action="store_true",
+                   help="also write OUT/depth/<method>/<frame>.png (KITTI uint16) and .npy (float32 m)")
+    _add_executor_options(p)
     p.set_defaults(func=cmd_eval)
 
     p = sub.add_parser("sweep", help="the paper's sweeps: virtual baseline (Fig. 6) or patch size x adaptive x padding (Tab. 1)")

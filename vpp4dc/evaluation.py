@@ -60,6 +60,8 @@ class MethodSpec:
             (e.g. ``{"pad": false}``; vpp only).
         fusion: options of :class:`~vpp4dc.fusion.Fusion` (e.g. ``{"radius": 2}``), or None for
             no fusion (vpp only).
+        direction: where the virtual target camera sits: ``right`` (default), ``left``,
+            ``below`` or ``above`` (vpp only).
     """
 
     label: str
@@ -72,6 +74,7 @@ class MethodSpec:
     seed: int = 0
     projector_options: dict[str, Any] = attrs.field(factory=dict)
     fusion: dict[str, Any] | None = None
+    direction: str = "right"
 
     def __attrs_post_init__(self) -> None:
         if self.kind not in ("vpp", "baseline"):
@@ -147,7 +150,7 @@ class _Runner:
 
         b = self.method.baseline_m if self.method.baseline_m is not None else sample.baseline
         pipe = Pipeline(
-            rig=VirtualRig(sample.intrinsics, baseline=b),
+            rig=VirtualRig(sample.intrinsics, baseline=b, direction=self.method.direction),
             matcher=self.matcher,
             pattern=self.pattern,
             projector=self.projector,
@@ -303,102 +306,137 @@ def evaluate(
     total: int | None = None,
     dataset_note: str = "",
     on_frame: Callable[[str], None] | None = None,
+    executor: str | Any = "local",
+    workers: int | None = None,
+    address: str | None = None,
+    save_depth: bool = False,
 ) -> EvalSummary:
     """Run every method on every sample and write records, tables and pictures under ``out``.
 
     Args:
         samples: :class:`~vpp4dc.samples.Sample` objects, a dataset reader, or its
             :meth:`~vpp4dc.datasets.FrameDataset.loaders` (then a frame that cannot be read is
-            recorded as failed and the run goes on).
+            recorded as failed and the run goes on; with a parallel executor the workers read
+            the frames, so pass loaders rather than samples).
         methods: what to run; labels must be unique.
         out: output folder (created).
-        resume: reuse records already on disk (a killed run loses nothing it finished).
+        resume: reuse records already on disk (a killed run loses nothing it finished); a frame
+            whose every record exists is not even read again.
         images: write the per-frame pictures for the report.
-        progress: print a progress line on standard error.
+        progress: print a progress line on standard error (frames/s, ETA) and a throughput line.
         total: number of samples, for the progress bar (``len(samples)`` when available).
         dataset_note: a line about the dataset for ``run.json`` and the report.
-        on_frame: called with each frame name once it is finished (for tests and UIs).
+        on_frame: called in this process with each frame name once it is finished (for tests
+            and UIs), in the order frames finish.
+        executor: ``"local"`` (default), ``"processes"``, ``"ray"`` or an
+            :class:`~vpp4dc.executors.Executor` (see :mod:`vpp4dc.executors`). Records,
+            tables and pictures are the same whichever runs them (only ``seconds`` differs).
+        workers: parallel workers of ``processes`` / ``ray``.
+        address: ``ray`` only: None (a local instance), ``"auto"`` or ``"ray://HOST:PORT"``.
+        save_depth: also write each method's depth as ``OUT/depth/<method>/<frame>.png``
+            (KITTI uint16, m x 256, 0 = none) and ``.npy`` (float32 m, 0 = none).
 
     Raises:
-        InputError: no method, or duplicate labels.
+        InputError: no method, or duplicate labels, or a bad executor option.
         OutputError: ``out`` cannot be created or written, another run holds it (see
             :mod:`vpp4dc.runs`), or a write fails mid-run (e.g. disk full): the run stops,
             records already written stay, and a rerun resumes from them.
 
-    A frame that fails for any other reason (unreadable file, bad shapes, a matcher's error)
-    is recorded in ``failures`` and in ``OUT/frames/<frame>/error.json``; the run goes on.
+    A frame that fails for any other reason (unreadable file, bad shapes, a matcher's error,
+    a worker process that died) is recorded in ``failures`` and in
+    ``OUT/frames/<frame>/error.json``; the run goes on.
     """
     labels = [m.label for m in methods]
     if len(set(labels)) != len(labels):
         raise InputError(f"method labels must be unique, got {labels}")
     if not methods:
         raise InputError("no method to evaluate")
+    from .executors import make_executor
+
+    runner = make_executor(executor, workers=workers, address=address, num_gpus=_gpus_per_worker(methods))
     out = Path(out)
     from .runs import OutputLock
 
     # One run per folder; taking the lock is also the "is it writable" check, before any work.
     with OutputLock(out, what="vpp4dc evaluate"):
         return _evaluate(samples, methods, out, labels, resume=resume, images=images, progress=progress,
-                         total=total, dataset_note=dataset_note, on_frame=on_frame)
+                         total=total, dataset_note=dataset_note, on_frame=on_frame, executor=runner,
+                         save_depth=save_depth)
 
 
-def _evaluate(
-    samples: Iterable[Any],
-    methods: Sequence[MethodSpec],
-    out: Path,
-    labels: list[str],
-    *,
-    resume: bool,
-    images: bool,
-    progress: bool,
-    total: int | None,
-    dataset_note: str,
-    on_frame: Callable[[str], None] | None,
-) -> EvalSummary:
-    """:func:`evaluate` once the output folder is locked."""
-    try:
-        (out / "frames").mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise OutputError(f"{out / 'frames'}: cannot be created ({exc.strerror or exc})") from None
-    for stale in out.rglob(".*.tmp"):  # left by a run that was killed mid-write
-        stale.unlink(missing_ok=True)
-    _write_json(out / "run.json", {"methods": [m.as_dict() for m in methods], "dataset": dataset_note})
-    runners: dict[str, _Runner] = {}
-    from .datasets._common import FrameLoader
+def _gpus_per_worker(methods: Sequence[MethodSpec]) -> float:
+    """1 when a method runs its matcher on CUDA (``"device": "cuda..."``), else 0."""
+    for m in methods:
+        device = str(m.options.get("device", "")) if m.kind == "vpp" else ""
+        if device.startswith("cuda"):
+            return 1.0
+    return 0.0
 
-    if hasattr(samples, "loaders"):  # a dataset reader: load each frame inside its own try
-        samples = samples.loaders()  # type: ignore[union-attr]
-    if total is None and hasattr(samples, "__len__"):
-        total = len(samples)  # type: ignore[arg-type]
-    bar = Progress(total) if progress else None
-    frames: list[str] = []
-    records: list[dict[str, Any]] = []
-    computed = skipped = 0
-    failures: dict[str, str] = {}
-    for item in samples:
+
+def _read_records(frame_dir: Path, methods: Sequence[MethodSpec]) -> list[dict[str, Any]] | None:
+    """Every method's record of a frame, or None when one is missing or unreadable."""
+    records = []
+    for method in methods:
+        try:
+            records.append(json.loads((frame_dir / f"{_safe(method.label)}.json").read_text()))
+        except (OSError, json.JSONDecodeError):
+            return None
+    return records
+
+
+@attrs.frozen
+class EvalTask:
+    """One frame of :func:`evaluate`, run by an executor's worker (picklable).
+
+    The worker reads the frame, runs the methods it has no record of, writes pictures, depth
+    maps and records (records last: a record on disk means its frame is complete) and returns
+    ``{"frame", "records", "computed", "skipped", "failure"}``: metrics only, no pixels.
+    """
+
+    methods: tuple[MethodSpec, ...]
+    out: Path
+    resume: bool = True
+    images: bool = True
+    save_depth: bool = False
+
+    def setup(self) -> Callable[[Any], dict[str, Any]]:
+        """The per-worker function; matchers are built once, on first use."""
+        return _EvalWorker(self)
+
+
+class _EvalWorker:
+    def __init__(self, task: EvalTask) -> None:
+        self.task = task
+        self.runners: dict[str, _Runner] = {}
+
+    def __call__(self, item: Any) -> dict[str, Any]:
+        from .datasets._common import FrameLoader
+
+        task = self.task
         name = _safe(item.name)
-        frames.append(name)
-        frame_dir = out / "frames" / name
+        frame_dir = task.out / "frames" / name
         try:
             frame_dir.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
             raise OutputError(f"{frame_dir}: cannot be created ({exc.strerror or exc})") from None
         outputs: dict[str, NDArray] = {}
         pending: list[tuple[Path, dict[str, Any]]] = []
+        records: list[dict[str, Any]] = []
         completion = None
+        skipped = 0
         try:
             sample = item.load() if isinstance(item, FrameLoader) else item  # a bad file fails this frame only
             _check_sample(sample)
-            for method in methods:
+            for method in task.methods:
                 path = frame_dir / f"{_safe(method.label)}.json"
-                if resume and path.exists():
+                if task.resume and path.exists():
                     try:
                         records.append(json.loads(path.read_text()))
                         skipped += 1
                         continue
                     except (OSError, json.JSONDecodeError):
                         pass  # an unreadable record is recomputed
-                runner = runners.get(method.label) or runners.setdefault(method.label, _Runner(method))
+                runner = self.runners.get(method.label) or self.runners.setdefault(method.label, _Runner(method))
                 t0 = time.perf_counter()
                 depth, comp = runner.run(sample)
                 seconds = time.perf_counter() - t0
@@ -416,27 +454,101 @@ def _evaluate(
                     "metrics": _metrics(depth, sample),
                 }
                 pending.append((path, rec))
-            # pictures first, records last: a record on disk means its frame is complete
-            if images and outputs:
+            # pictures and depth maps first, records last: a record on disk means its frame is complete
+            if task.images and outputs:
                 _frame_images(frame_dir, sample, outputs, completion)
+            if task.save_depth:
+                _save_depths(task.out, name, outputs)
             for path, rec in pending:
                 _write_json(path, rec)
                 records.append(rec)
-                computed += 1
+            (frame_dir / "error.json").unlink(missing_ok=True)  # a frame that failed before and now works
         except OutputError:  # disk full, folder gone: every later frame would fail too
             raise
         except Exception as exc:  # a failed frame is recorded and the run goes on
-            failures[name] = f"{type(exc).__name__}: {exc}"
-            _write_json(frame_dir / "error.json", {"frame": name, "error": failures[name]})
+            failure = f"{type(exc).__name__}: {exc}"
+            _write_json(frame_dir / "error.json", {"frame": name, "error": failure})
+            return {"frame": name, "records": records, "computed": 0, "skipped": skipped, "failure": failure}
+        return {"frame": name, "records": records, "computed": len(pending), "skipped": skipped, "failure": None}
+
+
+def _save_depths(out: Path, frame: str, outputs: dict[str, NDArray]) -> None:
+    """``OUT/depth/<method>/<frame>.png`` (KITTI uint16) and ``.npy`` (float32 m); 0 = no estimate."""
+    from .io import write_depth
+
+    for label, depth in outputs.items():
+        d = np.nan_to_num(np.asarray(depth, dtype=np.float32), nan=0.0, posinf=0.0, neginf=0.0)
+        folder = out / "depth" / _safe(label)
+        write_depth(folder / f"{frame}.npy", d, format="npy")
+        write_depth(folder / f"{frame}.png", np.minimum(d, 255.0), format="kitti")
+
+
+def _evaluate(
+    samples: Iterable[Any],
+    methods: Sequence[MethodSpec],
+    out: Path,
+    labels: list[str],
+    *,
+    resume: bool,
+    images: bool,
+    progress: bool,
+    total: int | None,
+    dataset_note: str,
+    on_frame: Callable[[str], None] | None,
+    executor: Any,
+    save_depth: bool,
+) -> EvalSummary:
+    """:func:`evaluate` once the output folder is locked."""
+    try:
+        (out / "frames").mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise OutputError(f"{out / 'frames'}: cannot be created ({exc.strerror or exc})") from None
+    for stale in out.rglob(".*.tmp"):  # left by a run that was killed mid-write
+        stale.unlink(missing_ok=True)
+    _write_json(out / "run.json", {"methods": [m.as_dict() for m in methods], "dataset": dataset_note})
+    if hasattr(samples, "loaders"):  # a dataset reader: load each frame inside its own try
+        samples = samples.loaders()  # type: ignore[union-attr]
+    items = list(samples)
+    frames = [_safe(item.name) for item in items]
+    if len(set(frames)) != len(frames):
+        dup = sorted({f for f in frames if frames.count(f) > 1})
+        raise InputError(f"frame names must be unique (after making them file-safe), got duplicates {dup[:5]}")
+    by_frame: dict[int, list[dict[str, Any]]] = {}
+    computed = skipped = 0
+    failures: dict[int, str] = {}
+    todo: list[int] = []
+    for i, name in enumerate(frames):  # a frame with every record on disk is not read again
+        found = _read_records(out / "frames" / name, methods) if resume else None
+        if found is None:
+            todo.append(i)
+        else:
+            by_frame[i] = found
+            skipped += len(found)
+    bar = Progress(len(todo), label=f"eval ({executor.describe()})") if progress else None
+    from .executors import WorkerFailure
+
+    task = EvalTask(tuple(methods), out, resume=resume, images=images, save_depth=save_depth)
+    for k, result in executor.map(task, [items[i] for i in todo]):
+        i = todo[k]
+        if isinstance(result, WorkerFailure):
+            failures[i] = result.error
+            _write_json(out / "frames" / frames[i] / "error.json", {"frame": frames[i], "error": result.error})
+        else:
+            by_frame[i] = result["records"]
+            computed += result["computed"]
+            skipped += result["skipped"]
+            if result["failure"] is not None:
+                failures[i] = result["failure"]
         if bar:
-            bar.step(name)
+            bar.step(frames[i])
         if on_frame:
-            on_frame(name)
+            on_frame(frames[i])
     if bar:
         bar.close()
+    records = [rec for i in sorted(by_frame) for rec in by_frame[i]]  # frame order, not completion order
     aggregate = _aggregate(records, labels)
     _write_tables(out, records, aggregate)
-    return EvalSummary(out, frames, computed, skipped, failures, aggregate)
+    return EvalSummary(out, frames, computed, skipped, {frames[i]: failures[i] for i in sorted(failures)}, aggregate)
 
 
 def _aggregate(records: list[dict[str, Any]], labels: Sequence[str]) -> dict[str, dict[str, dict[str, float]]]:
