@@ -437,9 +437,9 @@ class _EvalWorker:
                     except (OSError, json.JSONDecodeError):
                         pass  # an unreadable record is recomputed
                 runner = self.runners.get(method.label) or self.runners.setdefault(method.label, _Runner(method))
-                t0 = time.perf_counter()
+                t0, c0 = time.perf_counter(), time.process_time()
                 depth, comp = runner.run(sample)
-                seconds = time.perf_counter() - t0
+                seconds, cpu_seconds = time.perf_counter() - t0, time.process_time() - c0
                 if comp is not None and completion is None:
                     completion = comp
                 outputs[method.label] = depth
@@ -447,6 +447,7 @@ class _EvalWorker:
                     "frame": name,
                     "method": method.label,
                     "seconds": seconds,
+                    "cpu_seconds": cpu_seconds,
                     "hints": int((sample.sparse_depth > 0).sum()),
                     "sampling": attrs.asdict(sample.sampling) if sample.sampling is not None else None,
                     "metric": bool(getattr(sample, "metric", True)),

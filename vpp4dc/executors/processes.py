@@ -99,7 +99,7 @@ class ProcessExecutor(Executor):
                         continue
                     yield i, result
                 if broken:  # every item in flight is lost with the pool: fail them, start a new pool
-                    for fut, i in sorted(running.items(), key=lambda kv: kv[1]):
+                    for i in sorted(running.values()):
                         yield i, WorkerFailure("BrokenProcessPool: a worker process died while this frame was in flight")
                     running.clear()
                     pool.shutdown(wait=False, cancel_futures=True)

@@ -115,6 +115,7 @@ class RayExecutor(Executor):
             return
         ray = import_ray()
         started = self._connect(ray)
+        actors: list[Any] = []
         try:
             self.workers = self._actor_count(ray)
             actor_cls = ray.remote(_FrameActor).options(
@@ -147,8 +148,8 @@ class RayExecutor(Executor):
                     results = [(i, WorkerFailure(describe_error(exc))) for i, _ in batch]
                 yield from results
                 submit(actor)
+        finally:  # also when the caller stops early (Ctrl-C): no actor keeps writing after the run
             for actor in actors:
                 ray.kill(actor)
-        finally:
             if started:
                 ray.shutdown()
