@@ -21,7 +21,7 @@ $(CORE_STAMP): $(BIN)/python pyproject.toml plugins/vpp4dc-opencv/pyproject.toml
 	touch $(CORE_STAMP)
 
 $(DEV_STAMP): $(CORE_STAMP) plugins/vpp4dc-torch/pyproject.toml plugins/vpp4dc-onnx/pyproject.toml contrib/vpp4dc-census/pyproject.toml
-	$(PIP) install --quiet "$(TORCH)" -e "plugins/vpp4dc-torch[export]" -e "plugins/vpp4dc-onnx[testing]" -e contrib/vpp4dc-census
+	$(PIP) install --quiet "$(TORCH)" -e ".[ray]" -e "plugins/vpp4dc-torch[export]" -e "plugins/vpp4dc-onnx[testing]" -e contrib/vpp4dc-census
 	touch $(DEV_STAMP)
 
 install: $(DEV_STAMP)
