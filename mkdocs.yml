@@ -11,6 +11,7 @@ nav:
   - The method: method.md
   - Command line: cli.md
   - Datasets: datasets.md
+  - Dataset-scale runs: scale.md
   - File formats: formats.md
   - Writing a plugin: plugins.md
   - Torch matchers: torch.md

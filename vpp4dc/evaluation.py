@@ -324,7 +324,8 @@ def evaluate(
             whose every record exists is not even read again.
         images: write the per-frame pictures for the report.
         progress: print a progress line on standard error (frames/s, ETA) and a throughput line.
-        total: number of samples, for the progress bar (``len(samples)`` when available).
+        total: kept for compatibility; the progress bar counts the frames left to compute
+            (the samples are listed first, so any iterable works).
         dataset_note: a line about the dataset for ``run.json`` and the report.
         on_frame: called in this process with each frame name once it is finished (for tests
             and UIs), in the order frames finish.
