@@ -146,7 +146,10 @@ def complete_folder(
             frame's suggested baseline.
         out: output folder (created, locked for the run).
         overwrite: recompute frames whose outputs exist (default: skip them: resume).
-        executor, workers, address: see :func:`vpp4dc.executors.make_executor`.
+        executor: ``"local"``, ``"processes"``, ``"ray"`` or an executor object
+            (see :func:`vpp4dc.executors.make_executor`).
+        workers: parallel workers of ``processes`` / ``ray``.
+        address: ``ray`` only: None (a local instance), ``"auto"`` or ``"ray://HOST:PORT"``.
         progress: print a progress line (frames/s, ETA) and a throughput line on stderr.
         on_frame: called in this process with each frame name as it finishes.
 
