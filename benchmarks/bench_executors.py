@@ -1,6 +1,6 @@
 """Throughput of ``vpp4dc eval`` (VPP + OpenCV SGM) with each executor, and whether their outputs agree.
 
-    python benchmarks/bench_executors.py [--frames 40] [--workers 2] [--only local,processes,ray]
+    python benchmarks/bench_executors.py [--frames 40] [--workers 2] [--only local,processes,ray-warm] [--repeat 3]
 
 Makes ``--frames`` KITTI-DC frames from the two real ones in ``../shared/data/kitti_dc``
 (the benchmark's 1216x352 crop at 10 horizontal offsets, each also mirrored: 40 distinct
@@ -21,7 +21,10 @@ For each it prints wall time, frames/s, the ratio to ``local``, and a small prof
 mean compute time per frame (from the records: matcher + pipeline, without reading and
 writing) and the CPU time the worker spent on it (``cpu_seconds``: when it is far below the
 compute time, the worker was waiting for a core other processes held), the busy share (sum of per-frame compute / (workers x wall)), and the time to the
-first finished frame (pool / Ray start-up + the first frame). Then it checks that every
+first finished frame (pool / Ray start-up + the first frame), and how busy the whole
+machine was during the run (``/proc/stat``: all CPUs, the share at positive niceness, and
+the share our matchers' CPU time accounts for; the rest is reading/writing frames and
+every other process on the machine). Then it checks that every
 executor wrote byte-identical pictures and depth maps (``--save-depth``) and the same
 records (all but ``seconds``). The load average is printed at the start and the end.
 Nothing asserts on time.
@@ -79,6 +82,17 @@ def make_frames(dest: Path, count: int) -> int:
     return made
 
 
+def cpu_jiffies() -> tuple[int, int, int] | None:
+    """(busy at nice 0, busy niced, total) jiffies of the whole machine from /proc/stat (Linux)."""
+    try:
+        fields = [int(v) for v in Path("/proc/stat").read_text().split("\n", 1)[0].split()[1:]]
+    except (OSError, ValueError):
+        return None
+    user, nice, system, idle, iowait, irq, softirq = fields[:7]
+    steal = fields[7] if len(fields) > 7 else 0
+    return user + system + irq + softirq + steal, nice, sum(fields[:8])
+
+
 def compare(a: Path, b: Path) -> list[str]:
     """Files under ``a`` that differ in ``b`` (records compared without ``seconds``)."""
     diffs = []
@@ -107,6 +121,8 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--only", default="local,local-1t,processes,processes-dt,ray-cold,ray-warm",
                     help="comma-separated configurations to run")
+    ap.add_argument("--repeat", type=int, default=1,
+                    help="run the configurations this many times, interleaved, and report each one's best run")
     ap.add_argument("--keep", default=None, help="keep the data and outputs in this (new) folder")
     args = ap.parse_args()
 
@@ -119,6 +135,14 @@ def main() -> None:
     print(f"load average at start: {' '.join(f'{v:.2f}' for v in os.getloadavg())} "
           f"({os.cpu_count()} CPUs); python {sys.version.split()[0]}, OpenCV {cv2.__version__}, "
           f"cv2 default threads {cv2.getNumThreads()}")
+    try:
+        autogroup = Path("/proc/sys/kernel/sched_autogroup_enabled").read_text().strip() == "1"
+        group = Path("/proc/self/autogroup").read_text().split()[0]
+    except OSError:
+        autogroup, group = False, ""
+    if autogroup:
+        print(f"sched_autogroup is on (this run: {group}): the kernel shares the CPUs between sessions first, "
+              "so a busy other session (at any niceness) caps this run's share whatever the number of workers")
     work = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="vpp4dc-bench-executors-"))
     work.mkdir(parents=True, exist_ok=True)
     n = make_frames(work / "data", args.frames)
@@ -126,7 +150,7 @@ def main() -> None:
     configs = [c.strip() for c in args.only.split(",") if c.strip()]
     rows: list[dict[str, object]] = []
     default_threads = cv2.getNumThreads()
-    for config in configs:
+    for config in [c for _ in range(args.repeat) for c in configs]:  # interleaved repeats
         dataset = open_dataset(work / "data", "folder", baseline=0.54)
         out = work / f"out-{config}"
         shutil.rmtree(out, ignore_errors=True)
@@ -152,11 +176,15 @@ def main() -> None:
                          logging_level="ERROR")
         else:
             raise SystemExit(f"unknown configuration {config!r}")
+        j0 = cpu_jiffies()
         t0 = time.perf_counter()
         summary = evaluate(dataset.loaders(), [method], out, progress=False, save_depth=True,
                            on_frame=lambda _name, first=first, t0=t0: first or first.append(time.perf_counter() - t0),
                            **kwargs)
         wall = time.perf_counter() - t0
+        j1 = cpu_jiffies()
+        machine = ((j1[0] - j0[0]) / max(j1[2] - j0[2], 1), (j1[1] - j0[1]) / max(j1[2] - j0[2], 1)) \
+            if j0 and j1 else (float("nan"), float("nan"))
         cv2.setNumThreads(default_threads)
         if ray is not None and ray.is_initialized():
             ray.shutdown()
@@ -166,16 +194,23 @@ def main() -> None:
         workers = 1 if config.startswith("local") else args.workers
         rows.append({"config": config, "wall": wall, "fps": n / wall, "compute": float(np.mean(secs)), "cpu": float(np.mean(cpu)),
                      "busy": sum(secs) / (workers * wall), "first": first[0] if first else float("nan"),
+                     "ours": sum(cpu) / (wall * (os.cpu_count() or 1)), "machine": machine[0], "niced": machine[1],
                      "failures": len(summary.failures)})
         print(f"{config:13s} {n} frames in {wall:6.2f} s = {n / wall:5.2f} frames/s", flush=True)
+    if args.repeat > 1:  # keep each configuration's best run (the least disturbed by other processes)
+        every = {c: [f"{r['fps']:.2f}" for r in rows if r["config"] == c] for c in configs}
+        print("frames/s of every run: " + "; ".join(f"{c} {', '.join(v)}" for c, v in every.items() if v))
+        rows = [max((r for r in rows if r["config"] == c), key=lambda r: r["fps"]) for c in configs
+                if any(r["config"] == c for r in rows)]
     base = next((r for r in rows if r["config"] == "local"), None)
     print(f"\n{n} frames 1216x352, vpp:sgm:random (num_disparities 192), {args.workers} workers\n")
-    print("| executor | wall s | frames/s | x local | compute s/frame | CPU s/frame | busy | first frame s | failures |")
-    print("|---|---|---|---|---|---|---|---|---|")
+    print("| executor | wall s | frames/s | x local | compute s/frame | CPU s/frame | busy | first frame s | machine busy | of it niced | our matchers | failures |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         ratio = r["fps"] / base["fps"] if base else float("nan")  # type: ignore[operator]
         print(f"| {r['config']} | {r['wall']:.2f} | {r['fps']:.2f} | {ratio:.2f} | {r['compute']:.3f} | {r['cpu']:.3f} | "
-              f"{r['busy']:.0%} | {r['first']:.2f} | {r['failures']} |")
+              f"{r['busy']:.0%} | {r['first']:.2f} | {r['machine'] + r['niced']:.0%} | {r['niced']:.0%} | "
+              f"{r['ours']:.0%} | {r['failures']} |")
     ref = work / f"out-{rows[0]['config']}" if rows else None
     for r in rows[1:]:
         diffs = compare(ref, work / f"out-{r['config']}")  # type: ignore[arg-type]
