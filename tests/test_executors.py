@@ -307,6 +307,9 @@ def test_complete_cli_refuses_mixed_or_missing_inputs(reference, tmp_path, capsy
     assert main(["complete", "--image", str(root / "image" / "frame0.png"), "--sparse", "s.png", "--focal", "100",
                  "--baseline", "0.1", "--executor", "processes", "-o", str(tmp_path / "d")]) == 1
     assert "apply to --input-folder runs" in capsys.readouterr().err
+    assert main(["complete", "--image", str(root / "image" / "frame0.png"), "--sparse", "s.png", "--focal", "100",
+                 "--baseline", "0.1", "--limit", "3", "-o", str(tmp_path / "e")]) == 1
+    assert "--limit apply to --input-folder runs" in capsys.readouterr().err
     assert main(["complete", "--input-folder", str(root), "--kind", "folder", "-o", str(root / "out")]) == 1
     assert "inside the input" in capsys.readouterr().err
 

@@ -166,6 +166,8 @@ def cmd_complete(args: argparse.Namespace) -> int:
         raise InputError("--baseline: the virtual baseline in metres is needed for a single --image")
     if args.executor != "local" or args.workers is not None or args.address is not None:
         raise InputError("--executor, --workers and --address apply to --input-folder runs")
+    if args.kind is not None or args.dataset_options is not None or args.limit is not None:
+        raise InputError("--kind, --dataset-options and --limit apply to --input-folder runs")
     from .camera import Extrinsics
     from .geometry import filter_occluded_points, project_points
     from .io import read_depth, read_image, write_depth, write_image

@@ -89,10 +89,9 @@ class RayExecutor(Executor):
         options: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False,
                                    "logging_level": "ERROR", "configure_logging": True}
         options.update(self.init_options)
-        if self.address is None:
-            options.setdefault("num_cpus", math.ceil((self.requested or 1) * self.num_cpus) if self.requested else None)
-            if options["num_cpus"] is None:
-                del options["num_cpus"]
+        if self.address is None:  # a local instance sized for the run (all CPUs when workers is None)
+            if self.requested:
+                options.setdefault("num_cpus", math.ceil(self.requested * self.num_cpus))
             ray.init(**options)
         else:
             ray.init(address=self.address, **options)
