@@ -165,7 +165,7 @@ def _plot(rows: list[tuple[str, float, float, float]], path: Path) -> None:
             y = ymax * frac / 1.1
             cv2.putText(img, f"{y:.0f}", (5, pt(0, y)[1] + 4), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 1)
             x = xmax * frac / 1.05
-            cv2.putText(img, f"{x:g}", (pt(x, 0)[0] - 15, H - m + 18), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 1)
+            cv2.putText(img, f"{x:.3g}", (pt(x, 0)[0] - 15, H - m + 18), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 1)
         for col, (name, colour) in enumerate((("native", (200, 60, 0)), ("numpy", (0, 0, 200)))):
             pts = [pt(d[0], d[1 + col]) for d in data]
             for p0, p1 in zip(pts, pts[1:]):
