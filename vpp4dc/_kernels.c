@@ -31,12 +31,12 @@ static int32_t *g_map = NULL;      /* per target pixel: compact id + 1, 0 = not 
 static Py_ssize_t g_map_cap = 0;
 static double *g_acc = NULL;       /* per compact pixel: accumulators */
 static Py_ssize_t g_acc_cap = 0;
-static int64_t *g_ids = NULL;      /* per contribution: compact ids of the floor, then the ceil columns */
+static int32_t *g_ids = NULL;      /* per contribution: compact ids of the floor, then the ceil columns */
 static double *g_beta = NULL;      /* per contribution: beta */
-static int64_t *g_t0 = NULL;       /* per contribution: flat floor-column id */
+static int32_t *g_t0 = NULL;       /* per contribution: flat floor-column id */
 static unsigned char *g_flags = NULL; /* per contribution: bit0 kept, bit1 spl, bit2 front0, bit3 front1 */
 static Py_ssize_t g_contrib_cap = 0;
-static int64_t *g_touched = NULL;  /* compact id -> flat target id */
+static int32_t *g_touched = NULL;  /* compact id -> flat target id */
 static int64_t *g_sort = NULL;     /* winners: counting-sort buffer */
 static int64_t *g_who = NULL;      /* winners: per pixel, hint << 7 | k of the best key */
 static Py_ssize_t g_who_cap = 0;
@@ -44,13 +44,13 @@ static int64_t *g_wtouched = NULL; /* winners: pixels a call touched */
 static Py_ssize_t g_wtouched_cap = 0;
 static int64_t *g_count = NULL;    /* winners: counting-sort counts per hint */
 static Py_ssize_t g_count_cap = 0;
-static int64_t *g_order = NULL;    /* splat: hint-major visiting order */
+static int32_t *g_order = NULL;    /* splat: hint-major visiting order */
 static int64_t *g_start = NULL;    /* splat: counting-sort offsets per hint */
 static float *g_vpv = NULL;        /* splat: values in visiting order */
 static Py_ssize_t g_vpv_cap = 0;
 static double *g_vpd = NULL;       /* splat: disparities in visiting order */
 static Py_ssize_t g_vpd_cap = 0;
-static int64_t *g_vli = NULL;      /* splat: reference pixel ids in visiting order */
+static int32_t *g_vli = NULL;      /* splat: reference pixel ids in visiting order */
 static Py_ssize_t g_vli_cap = 0;
 static Py_ssize_t g_sort_cap = 0;
 static Py_ssize_t g_touched_cap = 0;
@@ -272,6 +272,10 @@ static PyObject *k_splat(PyObject *self, PyObject *args)
         return NULL;
     }
     Py_buffer bpy, bpx, bpd, bpv, bwh, bl, br, bc, bm, bo;
+    if (hp < 0 || wp < 0 || hp * wp >= ((Py_ssize_t)1 << 31)) {
+        PyErr_SetString(PyExc_ValueError, "_kernels.splat: the padded view must have fewer than 2**31 pixels");
+        return NULL;
+    }
     if (get_buf(o_py, &bpy, 4, -1, 0, "py") < 0)
         return NULL;
     const Py_ssize_t m = bpy.len / 4, size = hp * wp, C = channels;
@@ -297,13 +301,13 @@ static PyObject *k_splat(PyObject *self, PyObject *args)
     {
         static Py_ssize_t cap_beta = 0, cap_t0 = 0, cap_flags = 0, cap_order = 0, cap_start = 0;
         if (grow_zeroed((void **)&g_map, &g_map_cap, size, sizeof(int32_t)) < 0 ||
-            grow_plain((void **)&g_ids, &g_contrib_cap, 2 * m, sizeof(int64_t)) < 0 ||
+            grow_plain((void **)&g_ids, &g_contrib_cap, 2 * m, sizeof(int32_t)) < 0 ||
             grow_plain((void **)&g_beta, &cap_beta, m, sizeof(double)) < 0 ||
-            grow_plain((void **)&g_t0, &cap_t0, m, sizeof(int64_t)) < 0 ||
+            grow_plain((void **)&g_t0, &cap_t0, m, sizeof(int32_t)) < 0 ||
             grow_plain((void **)&g_flags, &cap_flags, m, 1) < 0 ||
-            grow_plain((void **)&g_order, &cap_order, m, sizeof(int64_t)) < 0 ||
+            grow_plain((void **)&g_order, &cap_order, m, sizeof(int32_t)) < 0 ||
             grow_plain((void **)&g_start, &cap_start, n_hints + 1, sizeof(int64_t)) < 0 ||
-            grow_plain((void **)&g_touched, &g_touched_cap, 2 * m, sizeof(int64_t)) < 0)
+            grow_plain((void **)&g_touched, &g_touched_cap, 2 * m, sizeof(int32_t)) < 0)
             goto r9;
     }
     {
@@ -313,7 +317,8 @@ static PyObject *k_splat(PyObject *self, PyObject *args)
         const int64_t *wh = (const int64_t *)bwh.buf;
         float *left = (float *)bl.buf, *right = (float *)br.buf, *cov = (float *)bc.buf;
         unsigned char *lmask = (unsigned char *)bm.buf, *occm = (unsigned char *)bo.buf;
-        int64_t *id0 = g_ids, *id1 = g_ids + m, *order = g_order, *start = g_start;
+        int32_t *id0 = g_ids, *id1 = g_ids + m, *order = g_order;
+        int64_t *start = g_start;
         Py_ssize_t nt = 0;
 
         /* hint-major visiting order (stable: k ascending within a hint) */
@@ -328,19 +333,19 @@ static PyObject *k_splat(PyObject *self, PyObject *args)
         for (Py_ssize_t j = 0; j < n_hints; j++)
             start[j + 1] += start[j];
         for (Py_ssize_t i = 0; i < m; i++)
-            order[start[wh[i]]++] = i;
+            order[start[wh[i]]++] = (int32_t)i;
 
         /* accumulators per compact pixel: dmax, weight, value x C (zeroed on first touch) */
         const Py_ssize_t stride = 2 + C;
         if (grow_plain((void **)&g_acc, &g_acc_cap, 2 * m * stride, sizeof(double)) < 0 ||
             grow_plain((void **)&g_vpv, &g_vpv_cap, m * C, sizeof(float)) < 0 ||
             grow_plain((void **)&g_vpd, &g_vpd_cap, m, sizeof(double)) < 0 ||
-            grow_plain((void **)&g_vli, &g_vli_cap, m, sizeof(int64_t)) < 0)
+            grow_plain((void **)&g_vli, &g_vli_cap, m, sizeof(int32_t)) < 0)
             goto r9;
         double *acc = g_acc;
         /* per painted pixel, in visiting order o: beta, floor id, compact ids, flags, d, value, left id */
         double *vb = g_beta, *vpd = g_vpd;
-        int64_t *vt0 = g_t0, *vli = g_vli;
+        int32_t *vt0 = g_t0, *vli = g_vli;
         unsigned char *vf = g_flags;
         float *vpv = g_vpv;
         int bad = 0;
@@ -363,16 +368,16 @@ static PyObject *k_splat(PyObject *self, PyObject *args)
                 break;
             }
             vb[o] = beta;
-            vt0[o] = t0;
+            vt0[o] = (int32_t)t0;
             vpd[o] = d;
-            vli[o] = (int64_t)py[i] * wp + px[i] + pad_left;
+            vli[o] = (int32_t)((int64_t)py[i] * wp + px[i] + pad_left);
             memcpy(vpv + o * C, pv + i * C, (size_t)C * sizeof(float));
             vf[o] = KEPT | (spl ? SPL : 0);
             for (int sd = 0; sd <= spl; sd++) {
                 int32_t *slot = &g_map[t0 + sd];
                 double *a;
                 if (*slot == 0) {
-                    g_touched[nt] = t0 + sd;
+                    g_touched[nt] = (int32_t)(t0 + sd);
                     *slot = (int32_t)(++nt);
                     a = acc + (nt - 1) * stride;
                     a[0] = d;
