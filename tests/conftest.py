@@ -5,6 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from vpp4dc import plugins
+
 
 @pytest.fixture
 def rng() -> np.random.Generator:
@@ -29,3 +31,15 @@ from hypothesis import settings  # noqa: E402
 
 settings.register_profile("vpp4dc-fuzz-ci", max_examples=25, deadline=None, derandomize=True)
 settings.register_profile("vpp4dc-fuzz-long", max_examples=1500, deadline=None, print_blob=True)
+
+
+@pytest.fixture
+def site(tmp_path, monkeypatch):
+    """An empty site-packages folder on sys.path, with the plugin registry reset around the test."""
+    site = tmp_path / "site"
+    site.mkdir()
+    monkeypatch.syspath_prepend(str(site))
+    monkeypatch.delenv(plugins.STRICT_ENV, raising=False)
+    plugins.reset()
+    yield site
+    plugins.reset()

@@ -13,12 +13,12 @@ import os
 import re
 import subprocess
 import sys
-import textwrap
 from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
+from fake_dists import make_dist
 
 from vpp4dc import plugins
 from vpp4dc.camera import Extrinsics, Intrinsics
@@ -459,24 +459,6 @@ def register_matchers(register):
 '''
 
 
-def make_dist(site: Path, dist: str, module: str, source: str) -> None:
-    """An installed distribution (module + .dist-info with a ``vpp4dc`` entry point) in ``site``."""
-    (site / f"{module}.py").write_text(textwrap.dedent(source))
-    info = site / f"{dist.replace('-', '_')}-0.1.dist-info"
-    info.mkdir()
-    (info / "METADATA").write_text(f"Metadata-Version: 2.1\nName: {dist}\nVersion: 0.1\n")
-    (info / "entry_points.txt").write_text(f"[vpp4dc]\n{module} = {module}\n")
-
-
-@pytest.fixture
-def site(tmp_path, monkeypatch):
-    site = tmp_path / "site"
-    site.mkdir()
-    monkeypatch.syspath_prepend(str(site))
-    monkeypatch.delenv(plugins.STRICT_ENV, raising=False)
-    plugins.reset()
-    yield site
-    plugins.reset()
 
 
 def test_plugin_that_raises_at_import_is_skipped_and_reported(site, monkeypatch):

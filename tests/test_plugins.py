@@ -2,11 +2,10 @@
 
 from __future__ import annotations
 
-import textwrap
 import warnings
-from pathlib import Path
 
 import pytest
+from fake_dists import make_dist
 
 from vpp4dc import plugins
 from vpp4dc.errors import PluginError, UnknownNameError
@@ -34,25 +33,6 @@ def register_matchers(register):
 '''
 
 
-def make_dist(site: Path, dist: str, module: str, source: str, ep_name: str | None = None) -> None:
-    """Write an installed distribution (module + .dist-info with an entry point) into ``site``."""
-    site.mkdir(parents=True, exist_ok=True)
-    (site / f"{module}.py").write_text(textwrap.dedent(source))
-    info = site / f"{dist.replace('-', '_')}-1.2.3.dist-info"  # wheel naming: no dash in the name
-    info.mkdir()
-    (info / "METADATA").write_text(f"Metadata-Version: 2.1\nName: {dist}\nVersion: 1.2.3\n")
-    (info / "entry_points.txt").write_text(f"[vpp4dc]\n{ep_name or module} = {module}\n")
-
-
-@pytest.fixture
-def site(tmp_path, monkeypatch):
-    site = tmp_path / "site"
-    site.mkdir()
-    monkeypatch.syspath_prepend(str(site))
-    monkeypatch.delenv(plugins.STRICT_ENV, raising=False)
-    plugins.reset()
-    yield site
-    plugins.reset()
 
 
 def test_third_party_matcher_is_discovered_through_its_entry_point(site):

@@ -11,12 +11,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import build_sad_model, onnx, shifted_pair
 
-from vpp4dc.errors import InputError, MissingFileError, PluginError
-from vpp4dc.model_description import METADATA_KEY, ModelDescription
-from vpp4dc.plugins import create_matcher, list_matchers
-from vpp4dc.testing import check_matcher
+pytest.importorskip("onnx", reason="the onnx package (vpp4dc-onnx[testing]) builds the test models")
+from sad_models import build_sad_model, onnx, shifted_pair  # noqa: E402
+
+from vpp4dc.errors import InputError, MissingFileError, PluginError  # noqa: E402
+from vpp4dc.model_description import METADATA_KEY, ModelDescription  # noqa: E402
+from vpp4dc.plugins import create_matcher, list_matchers  # noqa: E402
+from vpp4dc.testing import check_matcher  # noqa: E402
 
 SHIFT = 6
 
