@@ -16,10 +16,15 @@ import os
 from pathlib import Path
 from typing import Any
 
-import attrs
-
-from ..errors import DataFileError, InputError, MissingFileError
-from ._common import HINT_METHODS, FrameDataset, FrameLoader, listing, read_intrinsics_file
+from ..errors import DataFileError, MissingFileError
+from ._common import (
+    HINT_METHODS,
+    FrameDataset,
+    FrameLoader,
+    listing,
+    open_reader,
+    read_intrinsics_file,
+)
 from .ddad import DDAD
 from .folder import FolderDataset, looks_like_folder
 from .kitti_dc import KittiDC
@@ -120,11 +125,4 @@ def open_dataset(path: str | os.PathLike[str], kind: str | None = None, **option
     """
     if kind is None:
         kind = detect_kind(path)
-    if kind not in READERS:
-        raise InputError(f"kind: expected one of {DATASET_KINDS}, got {kind!r}")
-    cls = READERS[kind]
-    accepted = [a.name for a in attrs.fields(cls) if a.init and a.name != "root"]
-    unknown = sorted(set(options) - set(accepted))
-    if unknown:
-        raise InputError(f"{kind}: unknown option(s) {unknown}; the reader takes {accepted}")
-    return cls(Path(os.fspath(path)), **options)
+    return open_reader(READERS, DATASET_KINDS, kind, path, options)  # type: ignore[return-value]

@@ -296,3 +296,16 @@ class FrameDataset:
         except IndexError:
             raise IndexError(f"frame index {key} out of range for {len(names)} frame(s)") from None
         return self.load(name)
+
+
+def open_reader(readers: dict[str, type], kinds: tuple[str, ...] | list[str], kind: str,
+                path: str | os.PathLike[str], options: dict[str, object]) -> object:
+    """``readers[kind](Path(path), **options)``, with errors naming an unknown ``kind`` or option."""
+    if kind not in readers:
+        raise InputError(f"kind: expected one of {kinds}, got {kind!r}")
+    cls = readers[kind]
+    accepted = [a.name for a in attrs.fields(cls) if a.init and a.name != "root"]
+    unknown = sorted(set(options) - set(accepted))
+    if unknown:
+        raise InputError(f"{kind}: unknown option(s) {unknown}; the reader takes {accepted}")
+    return cls(Path(os.fspath(path)), **options)

@@ -29,7 +29,7 @@ from numpy.typing import NDArray
 
 from ..errors import DataFileError, InputError, MissingFileError
 from ..io import read_depth, read_image
-from ._common import listing, require_dir, require_file
+from ._common import listing, open_reader, require_dir, require_file
 
 __all__ = [
     "STEREO_KINDS",
@@ -304,11 +304,4 @@ def open_stereo_dataset(path: str | os.PathLike[str], kind: str | None = None, *
     """Open a stereo training set with the reader for ``kind`` (detected when None)."""
     if kind is None:
         kind = detect_stereo_kind(path)
-    if kind not in _READERS:
-        raise InputError(f"kind: expected one of {STEREO_KINDS}, got {kind!r}")
-    cls = _READERS[kind]
-    accepted = [a.name for a in attrs.fields(cls) if a.init and a.name != "root"]
-    unknown = sorted(set(options) - set(accepted))
-    if unknown:
-        raise InputError(f"{kind}: unknown option(s) {unknown}; the reader takes {accepted}")
-    return cls(Path(os.fspath(path)), **options)  # type: ignore[arg-type]
+    return open_reader(_READERS, STEREO_KINDS, kind, path, options)  # type: ignore[return-value]

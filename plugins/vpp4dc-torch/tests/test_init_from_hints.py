@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+from vpp4dc_torch.raft_stereo import RAFTStereo
 
 from vpp4dc.baselines import nearest_interpolation
 from vpp4dc.camera import Intrinsics
@@ -14,7 +15,6 @@ from vpp4dc.pipeline import Pipeline, hint_map
 from vpp4dc.plugins import create_matcher
 from vpp4dc.rig import VirtualRig
 from vpp4dc.testing import check_matcher, virtual_plane_scene
-from vpp4dc_torch.raft_stereo import RAFTStereo
 
 
 @pytest.fixture(scope="module")
