@@ -185,14 +185,14 @@ static PyObject *k_winners(PyObject *self, PyObject *args)
                 if (!shared)
                     q = wbytes == 4 ? round_even_f(((const float *)bw.buf)[k * n + i] * 1048576.0f)
                                     : round_even(((const double *)bw.buf)[k * n + i] * 1048576.0);
-                if (q <= 0)
-                    continue;
-                const int64_t key = (q << 26) | ri;
+                /* branch-free from here: whether a tap paints, is new here or wins is unpredictable */
+                const int paints = q > 0;
+                const int64_t key = paints ? ((q << 26) | ri) : 0;  /* key 0 never beats anything */
                 const size_t pix = y * (size_t)w + x;
                 const int64_t cur = g_keys[pix];
-                if (cur == 0)
-                    g_wtouched[nt++] = (int64_t)pix;
-                const int better = key > cur;  /* branch-free: the outcome is unpredictable */
+                g_wtouched[nt] = (int64_t)pix;
+                nt += paints & (cur == 0);
+                const int better = key > cur;
                 g_keys[pix] = better ? key : cur;
                 g_who[pix] = better ? ((int64_t)i << 7 | k) : g_who[pix];
             }
