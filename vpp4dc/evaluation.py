@@ -165,16 +165,12 @@ def _weights_record(path: Any) -> dict[str, Any] | None:
     """File name, size and sha256 of a learned matcher's weights, recorded with its results."""
     if not path:
         return None
-    import hashlib
+    from .io import file_sha256
 
     p = Path(str(path))
     if not p.is_file():
         return {"file": p.name, "missing": True}
-    digest = hashlib.sha256()
-    with p.open("rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            digest.update(block)
-    return {"file": p.name, "bytes": p.stat().st_size, "sha256": digest.hexdigest()}
+    return {"file": p.name, "bytes": p.stat().st_size, "sha256": file_sha256(p)}
 
 
 def _metrics(depth: NDArray, sample: Any) -> dict[str, dict[str, float]]:

@@ -544,6 +544,17 @@ def write_depth(
     return _atomic_write(p, buf.getvalue())
 
 
+def file_sha256(path: str | os.PathLike[str]) -> str:
+    """Hex sha256 of a file's bytes, read in 1 MiB blocks (for weights and model records)."""
+    import hashlib
+
+    digest = hashlib.sha256()
+    with open(os.fspath(path), "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
 def write_text(path: str | os.PathLike[str], text: str) -> Path:
     """Write UTF-8 ``text`` to ``path`` atomically (temporary file + ``os.replace``)."""
     return _atomic_write(path, text.encode("utf-8"))

@@ -15,13 +15,14 @@ Contract (checked by the pipeline on every call, and in full by ``vpp4dc.testing
 
 from __future__ import annotations
 
-from typing import Protocol, runtime_checkable
+from collections.abc import Sequence
+from typing import Any, Protocol, runtime_checkable
 
 import attrs
 import numpy as np
 from numpy.typing import NDArray
 
-from .errors import PluginError
+from .errors import InputError, PluginError
 
 
 def _positive_int(instance: object, attribute: attrs.Attribute, value: int) -> None:
@@ -118,3 +119,21 @@ def check_disparity_output(
     if (disparity[finite] < 0).any():
         raise PluginError(f"{who} returned negative disparities (min {np.nanmin(disparity):g}); the contract is >= 0")
     return disparity
+
+
+def check_batch(network: str, lefts: Sequence[Any], rights: Sequence[Any],
+                contexts: Sequence[Any] | None = None) -> tuple[int, int]:
+    """Validate a matcher's ``compute_batch`` call: as many views (and contexts), all of one
+    shape, contexts of the views' ``(H, W)``; returns ``(H, W)``. ``network`` names the matcher
+    in the messages."""
+    if len(lefts) != len(rights) or not lefts or (contexts is not None and len(contexts) != len(lefts)):
+        raise InputError(f"{network}: compute_batch needs as many left and right (and context) images, at least one")
+    shape = np.shape(lefts[0])
+    for left, right in zip(lefts, rights):
+        if np.shape(left) != shape or np.shape(right) != shape:
+            raise InputError(f"{network}: left {np.shape(left)} and right {np.shape(right)} differ in shape "
+                             f"(every image of a batch must have shape {shape})")
+    for context in contexts or ():
+        if np.shape(context)[:2] != shape[:2]:
+            raise InputError(f"{network}: context {np.shape(context)} does not match left {shape}")
+    return int(shape[0]), int(shape[1])

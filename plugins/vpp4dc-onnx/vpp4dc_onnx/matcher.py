@@ -20,13 +20,14 @@ import numpy as np
 from numpy.typing import NDArray
 
 from vpp4dc.errors import InputError, MissingFileError, PluginError
-from vpp4dc.matcher import MatcherInfo
+from vpp4dc.matcher import MatcherInfo, check_batch
 from vpp4dc.model_description import (
     METADATA_KEY,
     ModelDescription,
     read_description,
     sidecar_path,
 )
+from vpp4dc.pattern import luminance
 
 #: Short provider names accepted by ``providers=`` (ONNX Runtime's full names work too).
 PROVIDERS = {
@@ -37,8 +38,6 @@ PROVIDERS = {
     "coreml": "CoreMLExecutionProvider",
     "dml": "DmlExecutionProvider",
 }
-
-_GREY = np.array([0.299, 0.587, 0.114], dtype=np.float32)  # ITU-R BT.601 luma, as OpenCV
 
 
 def _resolve_providers(providers: str | Sequence[str], available: Sequence[str]) -> list[str]:
@@ -212,7 +211,7 @@ class ONNXMatcher:
         if arr.ndim != 3 or arr.shape[2] not in (1, 3):
             raise InputError(f"onnx: {what} must be (H, W), (H, W, 1) or (H, W, 3), got shape {np.shape(image)}")
         if d.color == "grey":
-            arr = arr if arr.shape[2] == 1 else (arr @ _GREY)[:, :, None]
+            arr = luminance(arr)[:, :, None]  # BT.601, as the core's patterns
         else:
             arr = np.repeat(arr, 3, axis=2) if arr.shape[2] == 1 else arr
             if d.color == "bgr":
@@ -239,22 +238,9 @@ class ONNXMatcher:
                       contexts: Sequence[NDArray[np.float32]] | None = None) -> list[NDArray[np.float32]]:
         """:meth:`compute` for several frames of one size (one run when the graph's batch is dynamic)."""
         d = self.description
-        if len(lefts) != len(rights) or not lefts or (contexts is not None and len(contexts) != len(lefts)):
-            raise InputError("onnx: compute_batch needs as many left and right (and context) images, at least one")
-        shape = np.shape(lefts[0])
-        for left, right in zip(lefts, rights):
-            if np.shape(left) != shape or np.shape(right) != shape:
-                raise InputError(f"onnx: left {np.shape(left)} and right {np.shape(right)} differ in shape "
-                                 f"(every image of a batch must have shape {shape})")
-        if len(shape) not in (2, 3):
-            raise InputError(f"onnx: images must be (H, W) or (H, W, C), got shape {shape}")
-        if d.context is not None:
-            if contexts is None:
-                raise InputError(f"onnx: {d.name} reads the RGB context image (info.uses_context); pass context=")
-            for c in contexts:
-                if np.shape(c)[:2] != shape[:2]:
-                    raise InputError(f"onnx: context {np.shape(c)} does not match left {shape}")
-        h, w = int(shape[0]), int(shape[1])
+        h, w = check_batch("onnx", lefts, rights, contexts)
+        if d.context is not None and contexts is None:
+            raise InputError(f"onnx: {d.name} reads the RGB context image (info.uses_context); pass context=")
         size = self._target_size(h, w)
         feeds: dict[str, list[NDArray[np.float32]]] = {d.left: [], d.right: []}
         if d.context is not None:

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import os
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -115,19 +115,3 @@ def resolve_device(device: str | None) -> torch.device:
     if dev.type == "cuda" and not torch.cuda.is_available():
         raise InputError(f"device={device!r}: no CUDA device is available here")
     return dev
-
-
-def check_batch(network: str, lefts: Sequence[Any], rights: Sequence[Any],
-                contexts: Sequence[Any] | None = None) -> tuple[int, int]:
-    """Validate a ``compute_batch`` call: as many views (and contexts), all of one shape; returns ``(H, W)``."""
-    if len(lefts) != len(rights) or not lefts or (contexts is not None and len(contexts) != len(lefts)):
-        raise InputError(f"{network}: compute_batch needs as many left and right (and context) images, at least one")
-    shape = np.shape(lefts[0])
-    for left, right in zip(lefts, rights):
-        if np.shape(left) != shape or np.shape(right) != shape:
-            raise InputError(f"{network}: left {np.shape(left)} and right {np.shape(right)} differ in shape "
-                             f"(every image of a batch must have shape {shape})")
-    for context in contexts or ():
-        if np.shape(context)[:2] != shape[:2]:
-            raise InputError(f"{network}: context {np.shape(context)} does not match left {shape}")
-    return int(shape[0]), int(shape[1])

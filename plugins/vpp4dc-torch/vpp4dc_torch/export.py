@@ -13,7 +13,6 @@ model's metadata and checks the graph.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import tempfile
@@ -26,6 +25,7 @@ import numpy as np
 import torch
 
 from vpp4dc.errors import DataFileError, InputError, PluginError
+from vpp4dc.io import file_sha256, write_text
 from vpp4dc.model_description import METADATA_KEY, ModelDescription, sidecar_path
 
 #: Registry names of the matchers that can be exported.
@@ -42,25 +42,6 @@ class ExportResult:
     description_file: Path
     description: ModelDescription
     seconds: float
-
-
-def _sha256(path: str | os.PathLike[str]) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
-
-
-def _atomic_bytes(path: Path, data: bytes) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".part", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def export_onnx(
@@ -148,7 +129,7 @@ def export_onnx(
             disparity_sign=1, disparity_scale=1.0, divisor=divisor, dynamic=dynamic, height=height, width=width,
             pad_mode=info["pad_mode"], max_disparity=m.info.max_disparity,
             source=(f"vpp4dc export {matcher} {json.dumps(opts, sort_keys=True)}; weights sha256 "
-                    f"{_sha256(weights)}; torch {torch.__version__}; opset {OPSET}"),
+                    f"{file_sha256(weights)}; torch {torch.__version__}; opset {OPSET}"),
         )
         try:
             import onnx
@@ -167,6 +148,6 @@ def export_onnx(
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
-    _atomic_bytes(desc_path, desc.to_json().encode())
+    write_text(desc_path, desc.to_json())
     return ExportResult(model=out, description_file=desc_path, description=desc,
                         seconds=time.perf_counter() - t0)

@@ -29,10 +29,10 @@ from numpy.typing import NDArray
 from torch import nn
 
 from vpp4dc.errors import InputError
-from vpp4dc.matcher import MatcherInfo
+from vpp4dc.matcher import MatcherInfo, check_batch
 
-from .common import check_batch, image_to_tensor, load_into, load_state_dict, resolve_device
-from .raft_stereo import ConvGRU, ResidualBlock, _pad, _pool2x, _resize_to, _stage
+from .common import image_to_tensor, load_into, load_state_dict, resolve_device
+from .raft_stereo import ConvGRU, FlowHead, ResidualBlock, _pad, _pool2x, _resize_to, _stage
 
 WEIGHTS_WHERE = "https://github.com/gangweiX/IGEV (IGEV-Stereo sceneflow.pth / kitti15.pth / middlebury.pth)"
 
@@ -349,17 +349,6 @@ class BasicMotionEncoder(nn.Module):
         return torch.cat([F.relu(self.conv(torch.cat([c, d], dim=1))), disp], dim=1)
 
 
-class DispHead(nn.Module):
-    def __init__(self, cin: int = 128, hidden: int = 256, cout: int = 1) -> None:
-        super().__init__()
-        self.conv1 = nn.Conv2d(cin, hidden, 3, padding=1)
-        self.conv2 = nn.Conv2d(hidden, cout, 3, padding=1)
-        self.relu = nn.ReLU(inplace=True)
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.conv2(self.relu(self.conv1(x)))
-
-
 class BasicMultiUpdateBlock(nn.Module):
     """Three ConvGRUs (1/4, 1/8, 1/16 of the input), updated coarse to fine, each fed its
     neighbours (finer pooled 2x, coarser resized); the finest also gets the motion features."""
@@ -370,7 +359,7 @@ class BasicMultiUpdateBlock(nn.Module):
         self.gru04 = ConvGRU(hidden_dims[2], 128 + hidden_dims[1])
         self.gru08 = ConvGRU(hidden_dims[1], hidden_dims[0] + hidden_dims[2])
         self.gru16 = ConvGRU(hidden_dims[0], hidden_dims[1])
-        self.disp_head = DispHead(hidden_dims[2], 256, 1)
+        self.disp_head = FlowHead(hidden_dims[2], 256, 1)  # the same head, one output channel
         self.mask_feat_4 = nn.Sequential(nn.Conv2d(hidden_dims[2], 32, 3, padding=1), nn.ReLU(inplace=True))
 
     def forward(self, net: list[torch.Tensor], inp: list[list[torch.Tensor]], geo: torch.Tensor,

@@ -33,9 +33,9 @@ from numpy.typing import NDArray
 from torch import nn
 
 from vpp4dc.errors import InputError
-from vpp4dc.matcher import MatcherInfo
+from vpp4dc.matcher import MatcherInfo, check_batch
 
-from .common import check_batch, image_to_tensor, load_into, load_state_dict, resolve_device
+from .common import image_to_tensor, load_into, load_state_dict, resolve_device
 
 WEIGHTS_WHERE = "https://github.com/princeton-vl/RAFT-Stereo (raftstereo-*.pth) and https://github.com/bartn8/vppdc"
 
