@@ -16,14 +16,11 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
+from pipeline_smoke import complete_small_frame  # noqa: E402
 from vpp4dc_torch.igev_stereo import IGEVStereo, IGEVStereoMatcher, groupwise_volume  # noqa: E402
 
-from vpp4dc.camera import Intrinsics  # noqa: E402
 from vpp4dc.errors import InputError, MissingFileError, PluginError  # noqa: E402
-from vpp4dc.pipeline import Pipeline  # noqa: E402
-from vpp4dc.plugins import create_matcher, list_matchers  # noqa: E402
-from vpp4dc.rig import VirtualRig  # noqa: E402
-from vpp4dc.sampling import sample_random_hints  # noqa: E402
+from vpp4dc.plugins import create_matcher  # noqa: E402
 
 REF = Path(__file__).resolve().parents[3].parent / "shared" / "reference"
 W_IGEV = REF / "igev-stereo.random.pth"
@@ -49,13 +46,6 @@ def _reference_names() -> list[str]:
         return []
     with np.load(REF / NPZ) as z:
         return [k for k in z.files if k not in ("left", "right")]
-
-
-def _registered_names() -> list[str]:
-    try:
-        return [r.name for r in list_matchers()]
-    except Exception:  # pragma: no cover - a broken registry fails elsewhere
-        return []
 
 
 @pytest.fixture(scope="module")
@@ -194,21 +184,8 @@ def test_weight_loading_errors_are_clear(tmp_path):
         IGEVStereoMatcher(weights=str(W_IGEV), iters=0)
 
 
-@pytest.mark.skipif("igev-stereo" not in _registered_names(),
-                    reason="igev-stereo is not registered in vpp4dc_torch/__init__.py yet")
 def test_registered_and_runs_in_the_pipeline():
     m = create_matcher("igev-stereo", weights=str(W_IGEV), iters=1, device="cpu")
     assert isinstance(m, IGEVStereoMatcher)
     assert m.info.name == "igev-stereo" and m.info.divisor == 32 and not m.info.uses_context
-    g = np.random.default_rng(3)
-    h, w = 50, 70
-    image = g.integers(0, 256, size=(h, w, 3), dtype=np.uint8)
-    depth = np.full((h, w), 4.0, np.float32)
-    sparse, _ = sample_random_hints(depth, density=0.05, seed=1)
-    rig = VirtualRig(Intrinsics(100.0, 100.0, w / 2, h / 2), baseline=0.2)
-    out = Pipeline(rig=rig, matcher=m).complete(image, sparse)
-    assert out.depth.shape == (h, w) and out.disparity.shape == (h, w)
-    assert out.disparity.dtype == np.float32
-    finite = np.isfinite(out.disparity)
-    assert (out.disparity[finite] >= 0).all()
-    assert out.pair.left.shape[0] % 32 == 0 and out.pair.left.shape[1] % 32 == 0
+    complete_small_frame(m)

@@ -15,14 +15,11 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
+from pipeline_smoke import complete_small_frame  # noqa: E402
 from vpp4dc_torch.raft_stereo import RAFTStereoMatcher  # noqa: E402
 
-from vpp4dc.camera import Intrinsics  # noqa: E402
 from vpp4dc.errors import InputError, MissingFileError, PluginError  # noqa: E402
-from vpp4dc.pipeline import Pipeline  # noqa: E402
 from vpp4dc.plugins import create_matcher  # noqa: E402
-from vpp4dc.rig import VirtualRig  # noqa: E402
-from vpp4dc.sampling import sample_random_hints  # noqa: E402
 
 REF = Path(__file__).resolve().parents[3].parent / "shared" / "reference"
 W_DEFAULT = REF / "raftstereo-default.random.pth"
@@ -246,23 +243,11 @@ def test_registered_and_runs_in_the_pipeline():
     m = create_matcher("raft-stereo", weights=str(W_DEFAULT), iters=1, device="cpu")
     assert isinstance(m, RAFTStereoMatcher)
     assert m.info.name == "raft-stereo" and m.info.divisor == 32 and not m.info.uses_context
-    g = np.random.default_rng(3)
-    h, w = 50, 70
-    image = g.integers(0, 256, size=(h, w, 3), dtype=np.uint8)
-    depth = np.full((h, w), 4.0, np.float32)
-    sparse, _ = sample_random_hints(depth, density=0.05, seed=1)
-    rig = VirtualRig(Intrinsics(100.0, 100.0, w / 2, h / 2), baseline=0.2)
-    out = Pipeline(rig=rig, matcher=m).complete(image, sparse)
-    assert out.depth.shape == (h, w) and out.disparity.shape == (h, w)
-    assert out.disparity.dtype == np.float32
-    finite = np.isfinite(out.disparity)
-    assert (out.disparity[finite] >= 0).all()
-    assert out.pair.left.shape[0] % 32 == 0 and out.pair.left.shape[1] % 32 == 0
+    complete_small_frame(m)
 
     ctx = create_matcher("raft-stereo", weights=str(W_DEFAULT), context_variant=True, iters=1, device="cpu")
     assert ctx.info.uses_context
-    out2 = Pipeline(rig=rig, matcher=ctx).complete(image, sparse)
-    assert out2.depth.shape == (h, w)
+    complete_small_frame(ctx)
 
 
 def test_narrow_frames_where_a_pyramid_level_is_one_column_wide(realtime_matcher):

@@ -301,11 +301,12 @@ class TorchProjector:
             counts_t = torch.tensor(counts, device=dev)
             idx = local[wh] if inner.uniform else wk * counts_t[frame[wh]] + local[wh]
             return table[torch.from_numpy(starts).to(dev)[frame[wh]] + idx].float()
-        imgs = torch.from_numpy(np.stack([np.asarray(im, np.float32) for im in images])).to(dev)  # (B, H, W, 3)
-        if inner.grey:
-            from vpp4dc.pattern import luminance
+        from vpp4dc.pattern import luminance
 
-            imgs = torch.from_numpy(np.stack([luminance(np.asarray(im, np.float32)) for im in images])).to(dev)[..., None]
+        planes = [np.asarray(im, np.float32) for im in images]
+        if inner.grey:
+            planes = [luminance(im)[..., None] for im in planes]
+        imgs = torch.from_numpy(np.stack(planes)).to(dev)  # (B, H, W, C)
         f = frame[wh]
         if inner.uniform:
             return imgs[f, hy[wh], hx[wh]].contiguous()
