@@ -21,10 +21,12 @@ def _psmnet(**options: Any) -> Any:
 
 
 def _raft_stereo(**options: Any) -> Any:
-    """RAFT-Stereo (Lipson et al. 2021), default / realtime configs, optional RGB context; needs weights=FILE."""
+    """RAFT-Stereo (Lipson et al. 2021), default / realtime / small configs, optional RGB context;
+    needs weights=FILE or a shipped name (weights="vpp-synth": trained by vpp4dc on procedural scenes)."""
+    from .pretrained import resolve_options
     from .raft_stereo import RAFTStereoMatcher
 
-    return RAFTStereoMatcher(**options)
+    return RAFTStereoMatcher(**resolve_options("raft-stereo", options))
 
 
 def _igev_stereo(**options: Any) -> Any:

@@ -18,7 +18,12 @@ def add_train_command(subparsers: Any) -> None:
     p = subparsers.add_parser("train", help="train a VPP matcher (RAFT-Stereo) with VPP augmentation on the fly",
                               description="Train a torch matcher on virtual-pattern pairs made on the fly from "
                                           "procedural scenes or a stereo set; see docs/training.md.")
-    p.add_argument("--matcher", default="raft-stereo", help="network to train (raft-stereo)")
+    p.add_argument("--matcher", default="raft-stereo", choices=["raft-stereo", "psmnet"],
+                   help="network to train: raft-stereo (RGB-context form) or psmnet (design 3, fine-tuned "
+                        "from --init-weights)")
+    p.add_argument("--init-weights", default=None, metavar="FILE",
+                   help="start from these weights (a local checkpoint: PSMNet's KITTI 2015 .tar, a run's step_*.pt "
+                        "or model.safetensors); the optimizer and schedule start fresh")
     p.add_argument("--config", default="small", help="network configuration: tiny, small (<= 3 M params), default")
     p.add_argument("--init-from-hints", action="store_true",
                    help="design 2: start the GRU refinement from the interpolated hints instead of zero flow")
@@ -68,7 +73,8 @@ def run(args: argparse.Namespace) -> int:
     if not isinstance(augmentation, dict):
         raise InputError("--augmentation: expected a JSON object")
     augmentation.setdefault("init", args.init)
-    cfg = TrainConfig(matcher=args.matcher, config=args.config, init_from_hints=args.init_from_hints, data=args.data,
+    cfg = TrainConfig(matcher=args.matcher, config=args.config, init_from_hints=args.init_from_hints,
+                      init_weights=args.init_weights, data=args.data,
                       steps=args.steps, batch_size=args.batch_size, crop=tuple(args.crop), lr=args.lr,
                       weight_decay=args.weight_decay, iters=args.iters, val_iters=args.val_iters, gamma=args.gamma,
                       seed=args.seed, val_every=args.val_every, val_samples=args.val_samples,

@@ -241,8 +241,13 @@ class PSMNet(nn.Module):
                 cost[:, c:, i, :, i:] = right[:, :, :, :-i]
         return cost
 
-    def forward(self, left: torch.Tensor, right: torch.Tensor) -> torch.Tensor:
-        """``(B, 3, H, W)`` normalised, padded views -> ``(B, H, W)`` disparity (soft argmin)."""
+    def forward(self, left: torch.Tensor, right: torch.Tensor,
+                predictions: list[torch.Tensor] | None = None) -> torch.Tensor:
+        """``(B, 3, H, W)`` normalised, padded views -> ``(B, H, W)`` disparity (soft argmin).
+
+        In training mode with a ``predictions`` list, the disparities of the three stacked
+        hourglasses (each ``(B, H, W)``) are appended to it, for the official 0.5 / 0.7 / 1.0 loss.
+        """
         f_left = self.feature_extraction(left)       # (B, 32, H/4, W/4)
         f_right = self.feature_extraction(right)
         cost = self.cost_volume(f_left, f_right, self.max_disparity // 4)   # (B, 64, D/4, H/4, W/4)
@@ -259,13 +264,16 @@ class PSMNet(nn.Module):
         cost1 = self.classif1(out1)                  # (B, 1, D/4, H/4, W/4)
         cost2 = self.classif2(out2) + cost1
         cost3 = self.classif3(out3) + cost2
-        if self.training:  # pragma: no cover - training is not supported by this port
-            raise NotImplementedError("psmnet: this port implements inference only")
+        if self.training and predictions is not None:   # training: all three outputs, as the official code
+            predictions.extend(self.regress(c, left.shape[2], left.shape[3]) for c in (cost1, cost2, cost3))
+            return predictions[-1]
+        return self.regress(cost3, left.shape[2], left.shape[3])
 
-        h, w = left.shape[2], left.shape[3]
-        cost3 = F.interpolate(cost3, size=(self.max_disparity, h, w), mode="trilinear",
-                              align_corners=True)   # (B, 1, D, H, W)
-        prob = F.softmax(cost3.squeeze(1), dim=1)    # (B, D, H, W)
+    def regress(self, cost: torch.Tensor, h: int, w: int) -> torch.Tensor:
+        """``(B, 1, D/4, H/4, W/4)`` cost -> ``(B, H, W)`` disparity: trilinear upsampling, soft argmin."""
+        cost = F.interpolate(cost, size=(self.max_disparity, h, w), mode="trilinear",
+                             align_corners=True)    # (B, 1, D, H, W)
+        prob = F.softmax(cost.squeeze(1), dim=1)     # (B, D, H, W)
         values = torch.arange(self.max_disparity, dtype=prob.dtype, device=prob.device).view(1, -1, 1, 1)
         return torch.sum(prob * values, dim=1)       # (B, H, W)
 

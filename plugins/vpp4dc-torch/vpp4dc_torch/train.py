@@ -45,9 +45,11 @@ from vpp4dc.errors import InputError
 
 from .raft_stereo import CONFIGS, RAFTStereo
 
-__all__ = ["TrainConfig", "VPPTrainingSet", "export_weights", "sequence_loss", "train"]
+__all__ = ["TrainConfig", "VPPTrainingSet", "export_weights", "psmnet_loss", "sequence_loss", "train", "training_loss"]
 
-TRAINABLE = ("raft-stereo",)
+TRAINABLE = ("raft-stereo", "psmnet")
+PSMNET_LOSS_WEIGHTS = (0.5, 0.7, 1.0)   # the official PSMNet training weights of its three outputs
+PSMNET_MAX_DISPARITY = 192
 CSV_FIELDS = ("step", "loss", "epe", "init_epe", "lr", "seconds")
 VAL_FIELDS = ("step", "epe", "bad3", "init_epe", "init_bad3", "frames")
 
@@ -69,9 +71,12 @@ class TrainConfig:
     """Everything a run depends on (written to ``config.json``).
 
     Attributes:
-        matcher: the registry name of the network (``raft-stereo``).
-        config: the network's configuration (``tiny``, ``small``, ``realtime``, ``default``).
-        init_from_hints: design 2: start the refinement from the interpolated hints.
+        matcher: the registry name of the network: ``raft-stereo`` (RGB-context form) or
+            ``psmnet`` (design 3: fine-tune, typically from its KITTI 2015 weights, ``init_weights``).
+        config: RAFT-Stereo's configuration (``tiny``, ``small``, ``default``; ignored for PSMNet).
+        init_from_hints: design 2: start the refinement from the interpolated hints (RAFT-Stereo only).
+        init_weights: local checkpoint the network starts from (weights only: the optimizer and
+            schedule start fresh), e.g. PSMNet's KITTI 2015 ``.tar`` or a run's ``step_*.pt``.
         data: ``"procedural"`` (random scenes on the fly) or a folder: a scene cache
             (``scene_*.npz``) or a stereo set (SceneFlow, Middlebury, KITTI, left/right/disparity).
         steps: optimizer steps of the whole run (the schedule spans them).
@@ -97,6 +102,7 @@ class TrainConfig:
     matcher: str = "raft-stereo"
     config: str = "small"
     init_from_hints: bool = False
+    init_weights: str | None = None
     data: str = "procedural"
     steps: int = attrs.field(default=1000, validator=_positive_int)
     batch_size: int = attrs.field(default=4, validator=_positive_int)
@@ -118,11 +124,16 @@ class TrainConfig:
 
     def __attrs_post_init__(self) -> None:
         if self.matcher not in TRAINABLE:
-            raise InputError(f"matcher: vpp4dc train can train {list(TRAINABLE)}, got {self.matcher!r} "
-                             "(PSMNet fine-tuning: see docs/training.md)")
-        if self.config not in CONFIGS:
+            raise InputError(f"matcher: vpp4dc train can train {list(TRAINABLE)}, got {self.matcher!r}")
+        if self.matcher == "psmnet":
+            if self.init_from_hints:
+                raise InputError("init_from_hints: PSMNet has no initial-disparity input (RAFT-Stereo only)")
+            if min(self.crop) < 256 or self.crop[0] % 16 or self.crop[1] % 16:
+                raise InputError(f"crop: PSMNet needs crops of at least 256 x 256 (its spatial pyramid pools "
+                                 f"64 x 64 cells at 1/4 resolution), got {self.crop[0]} x {self.crop[1]}")
+        elif self.config not in CONFIGS:
             raise InputError(f"config: one of {sorted(CONFIGS)}, got {self.config!r}")
-        if CONFIGS[self.config]["shared_backbone"]:
+        elif CONFIGS[self.config]["shared_backbone"]:
             raise InputError(f"config {self.config!r} shares the backbone, so it cannot read the RGB context; "
                              "train 'tiny', 'small' or 'default'")
         if not (self.lr > 0 and math.isfinite(self.lr)):
@@ -240,10 +251,25 @@ def _worker_init(worker_id: int) -> None:  # samples are seeded by index; keep t
 # --------------------------------------------------------------------------- model and loss
 
 
-def build_model(cfg: TrainConfig, device: torch.device) -> RAFTStereo:
+def build_model(cfg: TrainConfig, device: torch.device) -> nn.Module:
+    """The network of ``cfg``: seeded initial weights, or those of ``cfg.init_weights``."""
+    from .common import load_into, load_state_dict
+
     torch.manual_seed(cfg.seed)
+    model: nn.Module
+    if cfg.matcher == "psmnet":
+        from .psmnet import WEIGHTS_WHERE, PSMNet, _add_bn_counters
+
+        model = PSMNet(PSMNET_MAX_DISPARITY)
+        if cfg.init_weights:
+            state = _add_bn_counters(model, load_state_dict(cfg.init_weights, network="psmnet", where=WEIGHTS_WHERE))
+            load_into(model, state, network="psmnet", source=cfg.init_weights)
+        return model.to(device)
     model = RAFTStereo(cfg.config, corr="reg", mixed_precision=cfg.mixed_precision and device.type == "cuda")
-    if cfg.zero_init_head:
+    if cfg.init_weights:
+        state = load_state_dict(cfg.init_weights, network="raft-stereo", where="a vpp4dc train run")
+        load_into(model, state, network="raft-stereo", source=cfg.init_weights)
+    elif cfg.zero_init_head:
         with torch.no_grad():
             model.update_block.flow_head.conv2.weight.zero_()
             model.update_block.flow_head.conv2.bias.zero_()
@@ -262,9 +288,25 @@ def _prepare(x: torch.Tensor, normalize: bool) -> torch.Tensor:
     return 2 * x - 1 if normalize else x
 
 
-def run_model(model: RAFTStereo, batch: dict[str, torch.Tensor], cfg: TrainConfig, iters: int,
+def _prepare_imagenet(x: torch.Tensor) -> torch.Tensor:
+    """0..255 ``(B, 3, H, W)`` -> PSMNet's input, as :func:`vpp4dc_torch.psmnet.normalize_and_pad`."""
+    from .psmnet import IMAGENET_MEAN, IMAGENET_STD
+
+    mean = torch.tensor(IMAGENET_MEAN, dtype=x.dtype, device=x.device).view(1, 3, 1, 1)
+    std = torch.tensor(IMAGENET_STD, dtype=x.dtype, device=x.device).view(1, 3, 1, 1)
+    return (x / 255.0 - mean) / std
+
+
+def run_model(model: nn.Module, batch: dict[str, torch.Tensor], cfg: TrainConfig, iters: int,
               predictions: list[torch.Tensor] | None = None) -> torch.Tensor:
-    """The network's final disparity ``(B, 1, H, W)`` (positive px) for a batch."""
+    """The network's final disparity ``(B, 1, H, W)`` (positive px) for a batch.
+
+    ``predictions`` collects what the loss reads: RAFT-Stereo's flow (negative disparity) after
+    every iteration, PSMNet's three disparities ``(B, H, W)``.
+    """
+    if cfg.matcher == "psmnet":
+        return model(_prepare_imagenet(batch["left"]), _prepare_imagenet(batch["right"]),
+                     predictions=predictions)[:, None]
     init = batch["init"] if cfg.init_from_hints else None
     _, flow_up = model(_prepare(batch["left"], cfg.normalize), _prepare(batch["right"], cfg.normalize),
                        iters=iters, context=_prepare(batch["context"], cfg.normalize),
@@ -288,6 +330,29 @@ def sequence_loss(predictions: Sequence[torch.Tensor], disparity: torch.Tensor, 
         err = (-flow.float() - disparity).abs()
         loss = loss + gamma ** (n - 1 - i) * (err * v).sum() / count
     return loss
+
+
+def psmnet_loss(predictions: Sequence[torch.Tensor], disparity: torch.Tensor, valid: torch.Tensor,
+                max_disparity: int = 192) -> torch.Tensor:
+    """PSMNet's training loss: smooth-L1 of its three outputs weighted 0.5 / 0.7 / 1.0.
+
+    ``predictions``: three ``(B, H, W)`` disparities; ``disparity``, ``valid``: ``(B, 1, H, W)``;
+    pixels at or beyond ``max_disparity`` are ignored, as in the official code.
+    """
+    if len(predictions) != len(PSMNET_LOSS_WEIGHTS):
+        raise InputError(f"psmnet_loss: expected {len(PSMNET_LOSS_WEIGHTS)} predictions, got {len(predictions)}")
+    gt = disparity[:, 0]
+    v = valid[:, 0].bool() & (gt < max_disparity)
+    if not bool(v.any()):
+        return disparity.new_zeros(()) * sum(p.sum() for p in predictions)
+    return sum(w * nn.functional.smooth_l1_loss(p[v], gt[v]) for w, p in zip(PSMNET_LOSS_WEIGHTS, predictions))
+
+
+def training_loss(cfg: TrainConfig, predictions: Sequence[torch.Tensor], batch: dict[str, torch.Tensor]) -> torch.Tensor:
+    """The loss of ``cfg.matcher``: :func:`sequence_loss` (RAFT-Stereo) or :func:`psmnet_loss`."""
+    if cfg.matcher == "psmnet":
+        return psmnet_loss(predictions, batch["disparity"], batch["valid"], PSMNET_MAX_DISPARITY)
+    return sequence_loss(predictions, batch["disparity"], batch["valid"], cfg.gamma)
 
 
 def _epe(pred: torch.Tensor, gt: torch.Tensor, valid: torch.Tensor) -> tuple[float, float, int]:
@@ -357,7 +422,7 @@ def export_weights(model: nn.Module, run: Path) -> Path:
 # --------------------------------------------------------------------------- the loop
 
 
-def _validate(model: RAFTStereo, cfg: TrainConfig, loader: Any, device: torch.device) -> dict[str, float]:
+def _validate(model: nn.Module, cfg: TrainConfig, loader: Any, device: torch.device) -> dict[str, float]:
     model.eval()
     sums = np.zeros(4)
     total = 0
@@ -438,7 +503,9 @@ def train(cfg: TrainConfig, run_dir: str | os.PathLike[str], *, resume: bool = F
     rows = _read_csv(run / "losses.csv", step)
     val_rows = _read_csv(run / "val.csv", step)
     params = sum(p.numel() for p in model.parameters())
-    say(f"training {cfg.matcher}/{cfg.config} ({params / 1e6:.2f} M parameters, "
+    network = "psmnet" if cfg.matcher == "psmnet" else f"{cfg.matcher}/{cfg.config}"
+    start = f"from {Path(cfg.init_weights).name}" if cfg.init_weights else "from scratch"
+    say(f"training {network} ({params / 1e6:.2f} M parameters, {start}, "
         f"{'init from hints' if cfg.init_from_hints else 'zero init'}) on {described}, "
         f"{cfg.steps} steps of {cfg.batch_size} x {cfg.crop[0]}x{cfg.crop[1]}, device {dev}")
 
@@ -483,7 +550,7 @@ def train(cfg: TrainConfig, run_dir: str | os.PathLike[str], *, resume: bool = F
             preds: list[torch.Tensor] = []
             opt.zero_grad(set_to_none=True)
             final = run_model(model, batch, cfg, cfg.iters, preds)
-            loss = sequence_loss(preds, batch["disparity"], batch["valid"], cfg.gamma)
+            loss = training_loss(cfg, preds, batch)
             if not torch.isfinite(loss):
                 raise InputError(f"step {step + 1}: the loss is {float(loss)}; lower --lr")
             scaler.scale(loss).backward()
@@ -523,9 +590,11 @@ def train(cfg: TrainConfig, run_dir: str | os.PathLike[str], *, resume: bool = F
         summary["val"] = val_rows[-1]
     if step >= cfg.steps:
         weights = export_weights(model, run)
-        options = {"config": cfg.config, "context_variant": True, "normalize": cfg.normalize,
-                   "iters": cfg.val_iters, "init_from_hints": cfg.init_from_hints}
-        if cfg.init_from_hints:
+        options: dict[str, Any] = {"config": cfg.config, "context_variant": True, "normalize": cfg.normalize,
+                                   "iters": cfg.val_iters, "init_from_hints": cfg.init_from_hints}
+        if cfg.matcher == "psmnet":
+            options = {"max_disparity": PSMNET_MAX_DISPARITY}
+        elif cfg.init_from_hints:
             options["init"] = "linear" if cfg.augmentation.get("init") == "linear" else "nearest"
         (run / "model.json").write_text(json.dumps({"matcher": cfg.matcher, "weights": weights.name,
                                                     "options": options}, indent=2) + "\n")
@@ -547,5 +616,6 @@ def plot(run: Path, rows: Sequence[dict[str, Any]], val_rows: Sequence[dict[str,
     if val_rows:
         series["val EPE"] = ([r["step"] for r in val_rows], [r["epe"] for r in val_rows])
         series["val EPE interpolation"] = ([r["step"] for r in val_rows], [r["init_epe"] for r in val_rows])
-    plot_curves(run / "losses.png", series, title=f"{cfg.matcher}/{cfg.config}"
+    name = "psmnet" if cfg.matcher == "psmnet" else f"{cfg.matcher}/{cfg.config}"
+    plot_curves(run / "losses.png", series, title=f"{name}"
                 f"{' init from hints' if cfg.init_from_hints else ''}: {run.name}")

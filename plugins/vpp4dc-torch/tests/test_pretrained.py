@@ -1,0 +1,111 @@
+"""The shipped weights: ``create_matcher("raft-stereo", weights="vpp-synth")`` loads offline, is
+checked, and is a trained network (better than the interpolated hints it starts from)."""
+
+from __future__ import annotations
+
+import shutil
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+pytest.importorskip("safetensors")
+
+from safetensors import safe_open  # noqa: E402
+from vpp4dc_torch import pretrained  # noqa: E402
+
+from vpp4dc.augmentation import ProceduralSource, VPPAugmentation, sample_rng  # noqa: E402
+from vpp4dc.errors import InputError, PluginError  # noqa: E402
+from vpp4dc.io import file_sha256  # noqa: E402
+from vpp4dc.plugins import create_matcher  # noqa: E402
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+def test_every_shipped_file_is_float16_safetensors_under_20_mb_with_a_card():
+    entries = pretrained.list_weights()
+    assert [w.name for w in pretrained.list_weights("raft-stereo")] == ["vpp-synth"]
+    for w in entries:
+        assert w.path.is_file(), w.path
+        assert w.path.stat().st_size <= 20 * 1024 * 1024
+        assert file_sha256(w.path) == w.sha256
+        with safe_open(str(w.path), framework="pt") as f:
+            dtypes = {f.get_tensor(k).dtype for k in f.keys()}
+            assert "vpp4dc_config" in f.metadata()
+        assert torch.float32 not in dtypes and torch.float16 in dtypes
+        card = w.card.read_text()
+        assert w.sha256 in card and f'weights="{w.name}"' in card and "Validation curve" in card
+        assert set(w.fixed) <= set(w.options)
+
+
+def test_the_name_fills_in_the_options_the_weights_were_trained_with():
+    m = create_matcher("raft-stereo", weights="vpp-synth", device="cpu")
+    assert m.config == "small" and m.context_variant and m.normalize and m.init_from_hints
+    assert m.info.uses_context and m.info.uses_hints
+    assert m.iters == 12
+    assert create_matcher("raft-stereo", weights="vpp-synth", iters=3, device="cpu").iters == 3  # a default
+
+
+@pytest.mark.parametrize("option", [{"config": "default"}, {"context_variant": False}, {"normalize": False},
+                                    {"init_from_hints": False}, {"init": "linear"}])
+def test_options_that_contradict_the_weights_are_refused(option):
+    key = next(iter(option))
+    with pytest.raises(InputError, match=f"trained with {key}="):
+        create_matcher("raft-stereo", weights="vpp-synth", **option)
+
+
+def test_an_unknown_name_lists_the_shipped_ones():
+    with pytest.raises(InputError, match="neither a file nor a shipped name; shipped: vpp-synth"):
+        create_matcher("raft-stereo", weights="vpp-synthetic")
+
+
+def test_a_damaged_file_is_refused(tmp_path, monkeypatch):
+    entry = pretrained.get_weights("raft-stereo", "vpp-synth")
+    copy = tmp_path / entry.file
+    shutil.copyfile(entry.path, copy)
+    data = bytearray(copy.read_bytes())
+    data[-100] ^= 0xFF
+    copy.write_bytes(bytes(data))
+    monkeypatch.setattr(pretrained, "WEIGHTS_DIR", tmp_path)
+    with pytest.raises(PluginError, match="sha256 .* damaged or replaced"):
+        create_matcher("raft-stereo", weights="vpp-synth")
+    copy.unlink()
+    with pytest.raises(PluginError, match="missing from the installed vpp4dc-torch"):
+        create_matcher("raft-stereo", weights="vpp-synth")
+
+
+def test_a_local_file_named_like_a_tag_wins(tmp_path, monkeypatch):
+    from safetensors.torch import load_file
+
+    entry = pretrained.get_weights("raft-stereo", "vpp-synth")
+    torch.save(load_file(str(entry.path)), tmp_path / "vpp-synth")
+    monkeypatch.chdir(tmp_path)
+    m = create_matcher("raft-stereo", weights="vpp-synth", config="small", context_variant=True, device="cpu")
+    assert not m.init_from_hints and not m.normalize  # the file as given: nothing filled in
+
+
+def test_the_shipped_network_beats_the_hints_it_starts_from_on_held_out_procedural_scenes():
+    """Held-out samples (stream 1, as the run's validation): a trained network, not a copy of its input."""
+    m = create_matcher("raft-stereo", weights="vpp-synth", device="cpu")
+    aug = VPPAugmentation(crop=(128, 160), init="nearest")
+    src = ProceduralSource(128, 160)
+    net, interp = [], []
+    for k in range(12):
+        rng = sample_rng(0, k, 1)
+        image, disparity = src.frame(rng, k)
+        s = aug(rng, image, disparity)
+        hints = np.where(s.hints > 0, s.hints, np.nan).astype(np.float32)
+        d = m.compute(s.left, s.right, context=s.context, hints=hints)
+        assert d.shape == s.disparity.shape and d.dtype == np.float32
+        v = s.valid
+        net.append(np.abs(np.nan_to_num(d[v], nan=0.0) - s.disparity[v]))
+        interp.append(np.abs(s.init[v] - s.disparity[v]))
+    net_epe, interp_epe = np.concatenate(net).mean(), np.concatenate(interp).mean()
+    print(f"network EPE {net_epe:.3f} px, interpolated hints {interp_epe:.3f} px")
+    assert net_epe < 0.95 * interp_epe, f"network EPE {net_epe:.3f} px vs interpolated hints {interp_epe:.3f} px"
