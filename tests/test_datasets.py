@@ -423,6 +423,25 @@ def test_ddad_holdout_split(tmp_path: Path):
     assert filt.info["occlusion_filter"] == (7, 1.0)
 
 
+def test_ddad_holdout_by_count_or_density_as_eval_sets_them(tmp_path: Path):
+    make_ddad_frame(tmp_path / "ddad", "f0")
+    s = DDAD(tmp_path / "ddad", count=50, seed=1)["f0"]
+    hints, gt = s.sparse_depth > 0, s.gt_depth > 0
+    assert hints.sum() == 50 and not (hints & gt).any()
+    assert hints.sum() + gt.sum() == s.info["projected_pixels"]
+    assert s.sampling.count == 50
+    by_density = DDAD(tmp_path / "ddad", density=0.2, seed=5)["f0"]
+    assert np.array_equal(by_density.sparse_depth, DDAD(tmp_path / "ddad", hint_fraction=0.2, seed=5)["f0"].sparse_depth)
+    n = s.info["projected_pixels"]
+    with pytest.raises(DataFileError, match=f"count={n} hints, but only {n} LiDAR pixels"):
+        DDAD(tmp_path / "ddad", count=n)["f0"]
+    for bad, match in (({"count": 0}, "count: an integer"), ({"count": 2.5}, "count: an integer"),
+                       ({"density": 1.0}, "density: must lie"), ({"density": 0.1, "count": 5}, "not both"),
+                       ({"gt": "accumulated", "count": 5}, "uses every LiDAR pixel")):
+        with pytest.raises(InputError, match=match):
+            DDAD(tmp_path / "ddad", **bad)
+
+
 def test_ddad_accumulated_and_errors(tmp_path: Path):
     make_ddad_frame(tmp_path / "ddad", "f0")
     make_ddad_frame(tmp_path / "ddad", "f1", accumulated=True)

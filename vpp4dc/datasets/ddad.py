@@ -86,6 +86,9 @@ class DDAD(FrameDataset):
         root: a frame folder or a folder of frame folders (see the module docs).
         gt: ``"holdout"`` (default) or ``"accumulated"``.
         hint_fraction: for ``"holdout"``, the fraction (0, 1) of projected pixels used as hints.
+        density: the same as ``hint_fraction`` (what ``vpp4dc eval --density`` sets).
+        count: for ``"holdout"``, use exactly this many projected pixels as hints instead
+            (``vpp4dc eval --hints N``); the other projected pixels are the ground truth.
         seed: seed of the hold-out split.
         filter_occlusions: drop see-through LiDAR points before anything else (off by default).
         occlusion_window, occlusion_threshold: parameters of that filter (7 px, 1 m).
@@ -96,6 +99,8 @@ class DDAD(FrameDataset):
 
     gt: str = "holdout"
     hint_fraction: float = 0.05
+    density: float | None = None
+    count: int | None = None
     seed: int = 0
     filter_occlusions: bool = False
     occlusion_window: int = 7
@@ -110,6 +115,15 @@ class DDAD(FrameDataset):
         check_choice(self.gt, DDAD_GT, "gt")
         if not (0 < self.hint_fraction < 1):
             raise InputError(f"hint_fraction: must lie in (0, 1), got {self.hint_fraction!r}")
+        if self.density is not None and not (0 < self.density < 1):
+            raise InputError(f"density: must lie in (0, 1), got {self.density!r}")
+        if self.count is not None and (isinstance(self.count, bool) or not isinstance(self.count, int)
+                                       or self.count < 1):
+            raise InputError(f"count: an integer >= 1, got {self.count!r}")
+        if self.density is not None and self.count is not None:
+            raise InputError("give density or count, not both")
+        if self.gt != "holdout" and (self.density is not None or self.count is not None):
+            raise InputError(f"density / count choose the hints of gt='holdout'; gt={self.gt!r} uses every LiDAR pixel")
 
     def _is_frame(self, path: Path) -> bool:
         return (path / "lidar_points.npz").is_file() and (path / f"rgb_{self.camera}.jpg").is_file()
@@ -153,7 +167,14 @@ class DDAD(FrameDataset):
         if self.gt == "holdout":
             if n_proj < 2:
                 raise DataFileError(f"{path}: only {n_proj} LiDAR pixel(s) land in the image; cannot split")
-            sparse, rec = sample_random_hints(projected, density=self.hint_fraction, seed=self.seed)
+            if self.count is not None:
+                if self.count >= n_proj:
+                    raise DataFileError(f"{path}: count={self.count} hints, but only {n_proj} LiDAR pixels land in "
+                                        "the image (some must remain as ground truth)")
+                sparse, rec = sample_random_hints(projected, count=self.count, seed=self.seed)
+            else:
+                fraction = self.hint_fraction if self.density is None else self.density
+                sparse, rec = sample_random_hints(projected, density=fraction, seed=self.seed)
             gt = np.where(sparse > 0, np.float32(0.0), projected).astype(np.float32)
             sampling = HintSampling("holdout", rec.count, rec.density, rec.seed)
             info.update({"hint_pixels": rec.count, "gt_pixels": int((gt > 0).sum())})
