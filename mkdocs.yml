@@ -18,6 +18,7 @@ nav:
   - ONNX export and runtime: onnx.md
   - Performance: performance.md
   - Training: training.md
+  - Shipped weights: weights.md
   - Tuning: tuning.md
   - Robustness: robustness.md
   - API reference: api.md

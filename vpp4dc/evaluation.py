@@ -131,6 +131,9 @@ class _Runner:
         self.weights = _weights_record(method.options.get("weights"))
         if method.kind == "vpp":
             self.matcher = create_matcher(method.name, **method.options)
+            resolved = getattr(self.matcher, "weights_file", None)  # e.g. a shipped name -> its file
+            if resolved is not None and self.weights is not None and self.weights.get("missing"):
+                self.weights = {"name": str(method.options["weights"]), **(_weights_record(resolved) or {})}
             self.pattern = create_pattern(method.pattern, **method.pattern_options)
             from .projector import VirtualPatternProjector
 

@@ -3,6 +3,7 @@ checked, and is a trained network (better than the interpolated hints it starts 
 
 from __future__ import annotations
 
+import json
 import shutil
 
 import numpy as np
@@ -37,7 +38,8 @@ def test_every_shipped_file_is_float16_safetensors_under_20_mb_with_a_card():
         assert file_sha256(w.path) == w.sha256
         with safe_open(str(w.path), framework="pt") as f:
             dtypes = {f.get_tensor(k).dtype for k in f.keys()}
-            assert "vpp4dc_config" in f.metadata()
+            meta = json.loads(f.metadata()["vpp4dc"])
+            assert meta["config"]["matcher"] == w.matcher and meta["step"] > 0
         assert torch.float32 not in dtypes and torch.float16 in dtypes
         card = w.card.read_text()
         assert w.sha256 in card and f'weights="{w.name}"' in card and "Validation curve" in card
@@ -109,3 +111,22 @@ def test_the_shipped_network_beats_the_hints_it_starts_from_on_held_out_procedur
     net_epe, interp_epe = np.concatenate(net).mean(), np.concatenate(interp).mean()
     print(f"network EPE {net_epe:.3f} px, interpolated hints {interp_epe:.3f} px")
     assert net_epe < 0.95 * interp_epe, f"network EPE {net_epe:.3f} px vs interpolated hints {interp_epe:.3f} px"
+
+
+def test_eval_records_the_shipped_file_behind_the_name():
+    from vpp4dc.evaluation import MethodSpec, _Runner
+
+    entry = pretrained.get_weights("raft-stereo", "vpp-synth")
+    spec = MethodSpec.parse('{"label": "s", "kind": "vpp", "name": "raft-stereo", "options": {"weights": "vpp-synth"}}')
+    rec = _Runner(spec).weights
+    assert rec == {"name": "vpp-synth", "file": entry.file, "bytes": entry.path.stat().st_size, "sha256": entry.sha256}
+
+
+def test_the_docs_site_shows_the_card_of_the_shipped_file():
+    from pathlib import Path
+
+    docs = Path(__file__).resolve().parents[3] / "docs" / "weights.md"
+    if not docs.is_file():
+        pytest.skip(f"not a checkout of the repository ({docs} is not here)")
+    entry = pretrained.get_weights("raft-stereo", "vpp-synth")
+    assert docs.read_text() == entry.card.read_text(), "rerun tools/ship_weights.py (docs/weights.md is stale)"

@@ -6,9 +6,11 @@
 Writes, inside ``vpp4dc_torch/weights/``:
 
 - ``raft-stereo-small-vpp-synth.safetensors``: the model's state dict in float16 (safetensors,
-  metadata: run config, step, source checkpoint sha256);
+  metadata ``vpp4dc``: JSON of the run config, step and source checkpoint sha256; the file is
+  byte-reproducible from the checkpoint);
 - ``raft-stereo-small-vpp-synth.md``: the weights card (data, steps, hyper-parameters,
-  validation curve from ``val.csv``, the file's sha256, then ``--evaluation`` / ``--notes``);
+  validation curve from ``val.csv``, the file's sha256, then ``--evaluation`` / ``--notes``),
+  also written to ``docs/weights.md`` in a checkout;
 
 and puts the file's sha256 into ``vpp4dc_torch/pretrained.py``. The checkpoint is read with
 ``torch.load(weights_only=True)``; nothing in the run folder is changed.
@@ -52,8 +54,9 @@ def main(argv: list[str] | None = None) -> int:
     out_dir.mkdir(exist_ok=True)
     target = out_dir / f"{NAME}.safetensors"
     tmp = out_dir / f"{NAME}.tmp.safetensors"
-    save_file(model, str(tmp), metadata={"vpp4dc_config": json.dumps(cfg), "step": str(step),
-                                         "source_sha256": file_sha256(ckpt)})
+    # one metadata key: safetensors writes several in a random order, and the file must be reproducible
+    meta = {"config": cfg, "step": step, "source_sha256": file_sha256(ckpt)}
+    save_file(model, str(tmp), metadata={"vpp4dc": json.dumps(meta, sort_keys=True)})
     tmp.chmod(0o644)
     tmp.replace(target)
     digest = file_sha256(target)
@@ -120,6 +123,9 @@ def main(argv: list[str] | None = None) -> int:
             lines += ["", extra.read_text().rstrip()]
     card = out_dir / f"{NAME}.md"
     card.write_text("\n".join(lines) + "\n")
+    docs = HERE.parent.parent.parent / "docs" / "weights.md"   # the same card on the documentation site
+    if docs.parent.is_dir():
+        docs.write_text(card.read_text())
     print(json.dumps({"weights": str(target), "sha256": digest, "step": step, "card": str(card)}, indent=2))
     return 0
 

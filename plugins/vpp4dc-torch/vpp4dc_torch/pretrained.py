@@ -68,7 +68,7 @@ _REGISTRY: tuple[PretrainedWeights, ...] = (
         name="vpp-synth",
         matcher="raft-stereo",
         file="raft-stereo-small-vpp-synth.safetensors",
-        sha256="01d7aad0cf9ef4866c87a187bb426a100bb35ffa4c1198675fa332c930110695",
+        sha256="034873ced936198ddfb4a2dada6e217effda35cd6e4d20717d87262168a1e70e",
         options={"config": "small", "context_variant": True, "normalize": True, "init_from_hints": True,
                  "init": "nearest", "iters": 12},
         fixed=("config", "context_variant", "normalize", "init_from_hints", "init"),

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -540,6 +541,7 @@ class RAFTStereoMatcher:
         state = {k: (v.float() if v.is_floating_point() else v) for k, v in state.items()}
         load_into(self.model, state, network="raft-stereo", source=f"{weights} (config={config!r})")
         self.model.eval().to(self.device)
+        self.weights_file = Path(weights)   # the file read (a shipped name resolves to its packaged file)
         self.config = config
         self.context_variant = bool(context_variant)
         self.normalize = bool(normalize)
