@@ -67,6 +67,10 @@ def main(argv: list[str] | None = None) -> int:
                       rf'\1"{digest}",', text)
     if n != 1:
         raise SystemExit("pretrained.py: the vpp-synth entry was not found")
+    init = cfg.get("augmentation", {}).get("init", "nearest")
+    text, n = re.subn(r'("init_from_hints": True,\n\s+"init": )"[a-z]+"', rf'\1"{init}"', text)
+    if n != 1:
+        raise SystemExit("pretrained.py: the vpp-synth options were not found")
     pre.write_text(text)
 
     with open(args.run / "val.csv", newline="") as f:
@@ -94,7 +98,10 @@ def main(argv: list[str] | None = None) -> int:
         f"init_from_hints={cfg['init_from_hints']}, init={aug.get('init', 'nearest')!r}, iters={cfg['val_iters']}` |",
         "| training data | procedural scenes only (`vpp4dc.synthetic`, generated on the fly, seed "
         f"{cfg['seed']}); nothing downloaded, no real images |",
-        f"| steps | {step} of a {cfg['steps']}-step one-cycle schedule (an unfinished run: see below) |",
+        f"| steps | {step} of a {cfg['steps']}-step one-cycle schedule"
+        + (" (an unfinished run) |" if step < cfg["steps"] else " |"),
+        *([f"| started from | `{Path(cfg['init_weights']).name}` (weights only; fresh optimizer and schedule; "
+           "see the notes below) |"] if cfg.get("init_weights") else []),
         f"| batch, crop | {cfg['batch_size']} x {cfg['crop'][0]}x{cfg['crop'][1]} |",
         f"| iterations | {cfg['iters']} in training, {cfg['val_iters']} at inference |",
         f"| optimizer | AdamW, peak lr {cfg['lr']}, weight decay {cfg['weight_decay']}, gradient clip 1, "
@@ -105,8 +112,11 @@ def main(argv: list[str] | None = None) -> int:
         f"| command | `vpp4dc train --config {cfg['config']}{' --init-from-hints' if cfg['init_from_hints'] else ''} "
         f"--data {cfg['data']} --steps {cfg['steps']} --batch-size {cfg['batch_size']} --crop {cfg['crop'][0]} "
         f"{cfg['crop'][1]} --iters {cfg['iters']} --val-iters {cfg['val_iters']} --lr {cfg['lr']} --val-every "
-        f"{cfg['val_every']} --val-samples {cfg['val_samples']} --seed {cfg['seed']} --threads 1 --out runs/design2` "
-        f"(stopped at step {step}) |",
+        f"{cfg['val_every']} --val-samples {cfg['val_samples']} --seed {cfg['seed']}"
+        + (f" --init {aug['init']}" if aug.get("init", "nearest") != "nearest" else "")
+        + (f" --init-weights {Path(cfg['init_weights']).name}" if cfg.get("init_weights") else "")
+        + f" --threads 1 --out runs/{args.run.name}`" + (f" (stopped at step {step})" if step < cfg["steps"] else "")
+        + " |",
         "| licence | MIT, as the code (trained from scratch by this project; no third-party weights involved) |",
         "",
         f"## Validation curve (held-out procedural samples, {cfg['val_samples']} frames, {cfg['val_iters']} "
