@@ -130,3 +130,24 @@ def test_the_docs_site_shows_the_card_of_the_shipped_file():
         pytest.skip(f"not a checkout of the repository ({docs} is not here)")
     entry = pretrained.get_weights("raft-stereo", "vpp-synth")
     assert docs.read_text() == entry.card.read_text(), "rerun tools/ship_weights.py (docs/weights.md is stale)"
+
+
+def test_weights_command_lists_and_checks_without_importing_torch(tmp_path, monkeypatch, capsys):
+    import subprocess
+    import sys
+
+    code = ("import sys; from vpp4dc.cli import main; rc = main(['weights', '--check']); "
+            "assert 'torch' not in sys.modules, 'torch was imported'; sys.exit(rc)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=False)
+    assert out.returncode == 0, out.stderr
+    rows = json.loads(out.stdout)
+    assert [(r["name"], r["matcher"], r["ok"]) for r in rows] == [("vpp-synth", "raft-stereo", True)]
+
+    from vpp4dc.cli import main
+
+    entry = pretrained.get_weights("raft-stereo", "vpp-synth")
+    (tmp_path / entry.file).write_bytes(b"not the weights")
+    monkeypatch.setattr(pretrained, "WEIGHTS_DIR", tmp_path)
+    assert main(["weights", "--check"]) == 1
+    captured = capsys.readouterr()
+    assert json.loads(captured.out)[0]["ok"] is False and "missing or damaged" in captured.err

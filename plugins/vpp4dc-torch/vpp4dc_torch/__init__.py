@@ -45,9 +45,11 @@ def register_matchers(register: Any) -> None:
 
 @vpp4dc.hookimpl
 def register_commands(subparsers: Any) -> None:
-    """``vpp4dc export`` and ``vpp4dc train`` (torch is imported only when they run)."""
+    """``vpp4dc export``, ``vpp4dc train`` and ``vpp4dc weights`` (torch is imported only when they run)."""
     from .cli_export import add_command
     from .cli_train import add_train_command
+    from .cli_weights import add_weights_command
 
     add_command(subparsers)
     add_train_command(subparsers)
+    add_weights_command(subparsers)
