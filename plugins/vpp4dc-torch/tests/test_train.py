@@ -194,7 +194,7 @@ def test_cli(tmp_path, capsys):
     assert main(["train", "--crop", "50", "64", "--out", str(tmp_path / "x")]) == 1
     assert "multiples of 32" in capsys.readouterr().err
     assert main(["train", "--matcher", "psmnet", "--out", str(tmp_path / "y")]) == 1
-    assert "can train" in capsys.readouterr().err
+    assert "at least 256 x 256" in capsys.readouterr().err  # PSMNet trains (design 3), on larger crops
 
 
 def test_dataloader_workers_give_the_same_run(tmp_path):
