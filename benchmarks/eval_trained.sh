@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # The issue-10 comparison on every real dataset in ../shared/data (not copied into the repo):
 # VPP + the shipped weights (raft-stereo, weights="vpp-synth") beside the equal-budget designs,
-# VPP + PSMNet with its KITTI 2015 weights, VPP + tuned SGM, nearest, linear and IP-Basic,
+# VPP + PSMNet with its KITTI 2015 weights, VPP + tuned SGM (alone and with fusion), nearest,
+# linear and IP-Basic,
 # at 5 % of the ground-truth pixels and at 500 hints (DDAD-like: 5 % of its LiDAR as hints).
 #
 #   bash benchmarks/eval_trained.sh [OUT]          (default OUT: eval_trained_out/)
@@ -26,7 +27,8 @@ METHODS=(--method "$(raft vpp-synth vpp-synth '')")
 [ -n "${DESIGN2:-}" ] && METHODS+=(--method "$(raft design2-init-hints "$DESIGN2" "$SMALL, \"init_from_hints\": true")")
 [ -n "${DESIGN3:-}" ] && METHODS+=(--method "{\"label\": \"design3-psmnet-ft\", \"kind\": \"vpp\", \"name\": \"psmnet\", \"pattern\": \"adaptive\", \"options\": {\"weights\": \"$DESIGN3\", \"device\": \"cpu\"}}")
 [ -f "$PSMNET" ] && METHODS+=(--method "{\"label\": \"vpp-psmnet-kitti\", \"kind\": \"vpp\", \"name\": \"psmnet\", \"options\": {\"weights\": \"$PSMNET\", \"device\": \"cpu\"}}")
-METHODS+=(--method vpp:sgm:random --method nearest --method linear --method ip_basic)
+METHODS+=(--method vpp:sgm:random --method '{"label": "vpp-sgm-fusion", "matcher": "sgm", "fusion": {}}')
+METHODS+=(--method nearest --method linear --method ip_basic)
 for ds in kitti_dc nyu_v2 middlebury; do
   "$VPP4DC" eval "$DATA/$ds" --density 0.05 "${METHODS[@]}" --no-images -o "$OUT/$ds-5pct"
   "$VPP4DC" eval "$DATA/$ds" --hints 500 "${METHODS[@]}" --no-images -o "$OUT/$ds-500"
