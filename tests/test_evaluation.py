@@ -206,3 +206,35 @@ def test_weights_of_learned_matchers_are_recorded(tmp_path):
     assert _weights_record(str(tmp_path / "gone.pth")) == {"file": "gone.pth", "missing": True}
     evaluate(make_samples(1), METHODS[:1], tmp_path / "o", progress=False)
     assert json.loads((tmp_path / "o" / "frames" / "frame0" / "nearest.json").read_text())["weights"] is None
+
+
+def test_a_rerun_recomputes_records_made_with_other_options_or_another_weights_file(tmp_path):
+    import attrs
+
+    from vpp4dc.evaluation import _reusable
+
+    samples = make_samples(2)
+    sgm = METHODS[2]
+    evaluate(samples, [sgm], tmp_path, progress=False)
+    same = evaluate(samples, [sgm], tmp_path, progress=False)
+    assert same.computed == 0 and same.skipped == 2
+    changed = attrs.evolve(sgm, options={**sgm.options, "block_size": 7})   # same label, other options
+    rerun = evaluate(samples, [changed], tmp_path, progress=False)
+    assert rerun.computed == 2 and rerun.skipped == 0
+    rec = json.loads((tmp_path / "frames" / "frame0" / f"{sgm.label}.json").read_text())
+    assert rec["spec"]["options"]["block_size"] == 7
+    # a record of an older version (no spec) is trusted
+    del rec["spec"]
+    (tmp_path / "frames" / "frame0" / f"{sgm.label}.json").write_text(json.dumps(rec))
+    assert _reusable(tmp_path / "frames" / "frame0" / f"{sgm.label}.json", sgm) is not None
+    # weights: the record names the file's sha256; a changed file makes it stale
+    w = tmp_path / "net.pth"
+    w.write_bytes(b"first")
+    learned = attrs.evolve(sgm, options={**sgm.options, "weights": str(w)})
+    path = tmp_path / "rec.json"
+    from vpp4dc.evaluation import _spec_json, _weights_record
+
+    path.write_text(json.dumps({"spec": _spec_json(learned), "weights": _weights_record(str(w))}))
+    assert _reusable(path, learned) is not None
+    w.write_bytes(b"second version")
+    assert _reusable(path, learned) is None

@@ -173,7 +173,14 @@ def _weights_record(path: Any) -> dict[str, Any] | None:
     p = Path(str(path))
     if not p.is_file():
         return {"file": p.name, "missing": True}
-    return {"file": p.name, "bytes": p.stat().st_size, "sha256": file_sha256(p)}
+    st = p.stat()
+    key = (str(p.resolve()), st.st_size, st.st_mtime_ns)
+    if key not in _SHA_CACHE:  # hashed once per process and file version (resume checks every record)
+        _SHA_CACHE[key] = file_sha256(p)
+    return {"file": p.name, "bytes": st.st_size, "sha256": _SHA_CACHE[key]}
+
+
+_SHA_CACHE: dict[tuple[str, int, int], str] = {}
 
 
 def _metrics(depth: NDArray, sample: Any) -> dict[str, dict[str, float]]:
@@ -373,14 +380,39 @@ def _gpus_per_worker(methods: Sequence[MethodSpec]) -> float:
     return 0.0
 
 
+def _spec_json(method: MethodSpec) -> dict[str, Any]:
+    """The method's options as its records store them (JSON round trip: tuples become lists)."""
+    return json.loads(json.dumps(attrs.asdict(method), sort_keys=True, default=str))
+
+
+def _reusable(path: Path, method: MethodSpec) -> dict[str, Any] | None:
+    """The record at ``path`` when it can stand for ``method``: readable, made with the same
+    options (records of older versions carry none and are trusted) and, for a weights file,
+    the same file (sha256). Otherwise None: the method runs again."""
+    try:
+        rec = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError):
+        return None
+    if not isinstance(rec, dict):
+        return None
+    if "spec" in rec and rec["spec"] != _spec_json(method):
+        return None
+    weights = method.options.get("weights")
+    old = rec.get("weights")
+    if weights and isinstance(old, dict) and "sha256" in old and Path(str(weights)).is_file():
+        if _weights_record(weights) != {k: old.get(k) for k in ("file", "bytes", "sha256")}:
+            return None
+    return rec
+
+
 def _read_records(frame_dir: Path, methods: Sequence[MethodSpec]) -> list[dict[str, Any]] | None:
-    """Every method's record of a frame, or None when one is missing or unreadable."""
+    """Every method's reusable record of a frame, or None when one is missing, unreadable or stale."""
     records = []
     for method in methods:
-        try:
-            records.append(json.loads((frame_dir / f"{_safe(method.label)}.json").read_text()))
-        except (OSError, json.JSONDecodeError):
+        rec = _reusable(frame_dir / f"{_safe(method.label)}.json", method)
+        if rec is None:
             return None
+        records.append(rec)
     return records
 
 
@@ -430,12 +462,11 @@ class _EvalWorker:
             for method in task.methods:
                 path = frame_dir / f"{_safe(method.label)}.json"
                 if task.resume and path.exists():
-                    try:
-                        records.append(json.loads(path.read_text()))
+                    old = _reusable(path, method)  # unreadable or made otherwise: recomputed
+                    if old is not None:
+                        records.append(old)
                         skipped += 1
                         continue
-                    except (OSError, json.JSONDecodeError):
-                        pass  # an unreadable record is recomputed
                 runner = self.runners.get(method.label) or self.runners.setdefault(method.label, _Runner(method))
                 t0, c0 = time.perf_counter(), time.process_time()
                 depth, comp = runner.run(sample)
@@ -452,6 +483,7 @@ class _EvalWorker:
                     "sampling": attrs.asdict(sample.sampling) if sample.sampling is not None else None,
                     "metric": bool(getattr(sample, "metric", True)),
                     "weights": runner.weights,
+                    "spec": _spec_json(method),
                     "metrics": _metrics(depth, sample),
                 }
                 pending.append((path, rec))
