@@ -22,7 +22,8 @@ raft() {  # label weights [extra options]
   echo "{\"label\": \"$1\", \"kind\": \"vpp\", \"name\": \"raft-stereo\", \"pattern\": \"adaptive\", \"options\": {\"weights\": \"$2\", \"device\": \"cpu\"$3}}"
 }
 SMALL=', "config": "small", "context_variant": true, "normalize": true, "iters": 12'
-METHODS=(--method "$(raft vpp-synth vpp-synth '')")
+METHODS=()
+[ "${SHIPPED:-1}" = 1 ] && METHODS+=(--method "$(raft vpp-synth vpp-synth '')")   # SHIPPED=0: leave it out
 [ -n "${DESIGN1:-}" ] && METHODS+=(--method "$(raft design1-scratch "$DESIGN1" "$SMALL")")
 [ -n "${DESIGN2:-}" ] && METHODS+=(--method "$(raft design2-init-hints "$DESIGN2" "$SMALL, \"init_from_hints\": true")")
 [ -n "${DESIGN3:-}" ] && METHODS+=(--method "{\"label\": \"design3-psmnet-ft\", \"kind\": \"vpp\", \"name\": \"psmnet\", \"pattern\": \"adaptive\", \"options\": {\"weights\": \"$DESIGN3\", \"device\": \"cpu\"}}")
