@@ -37,13 +37,13 @@ def main(argv: list[str] | None = None) -> int:
         import json
 
         saved = TrainConfig.from_json(json.loads((run / "config.json").read_text()))
-        cfg = attrs.evolve(saved, crop=tuple(args.crop), seed=0, val_samples=args.samples, init_weights=None)
         if ckpt_text:
             ckpt = Path(ckpt_text) if Path(ckpt_text).is_file() else run / "checkpoints" / ckpt_text
         else:
             ckpt = sorted((run / "checkpoints").glob("step_*.pt"))[-1]
+        # the weights load as a warm start would (run checkpoints, exported files, PSMNet's .tar)
+        cfg = attrs.evolve(saved, crop=tuple(args.crop), seed=0, val_samples=args.samples, init_weights=str(ckpt))
         model = build_model(cfg, torch.device("cpu"))
-        model.load_state_dict(torch.load(ckpt, map_location="cpu", weights_only=True)["model"])
         _, val_src, _ = make_sources("procedural", cfg.crop)
         data = VPPTrainingSet(val_src, cfg.make_augmentation(), seed=0, stream=1, length=args.samples)
         loader = torch.utils.data.DataLoader(data, batch_size=1, shuffle=False)
