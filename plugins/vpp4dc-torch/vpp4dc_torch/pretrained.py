@@ -68,7 +68,7 @@ _REGISTRY: tuple[PretrainedWeights, ...] = (
         name="vpp-synth",
         matcher="raft-stereo",
         file="raft-stereo-small-vpp-synth.safetensors",
-        sha256="034873ced936198ddfb4a2dada6e217effda35cd6e4d20717d87262168a1e70e",
+        sha256="23b6b882e2a0e60d3dc69e7d8b167c735bc7aa2e4ad88c3808533a07a6ed1553",
         options={"config": "small", "context_variant": True, "normalize": True, "init_from_hints": True,
                  "init": "nearest", "iters": 12},
         fixed=("config", "context_variant", "normalize", "init_from_hints", "init"),
