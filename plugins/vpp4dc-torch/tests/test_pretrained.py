@@ -40,6 +40,8 @@ def test_every_shipped_file_is_float16_safetensors_under_20_mb_with_a_card():
             dtypes = {f.get_tensor(k).dtype for k in f.keys()}
             meta = json.loads(f.metadata()["vpp4dc"])
             assert meta["config"]["matcher"] == w.matcher and meta["step"] > 0
+            # no path of the machine that trained them: file names only
+            assert not [v for v in meta["config"].values() if isinstance(v, str) and ("/" in v or "\\" in v)]
         assert torch.float32 not in dtypes and torch.float16 in dtypes
         card = w.card.read_text()
         assert w.sha256 in card and f'weights="{w.name}"' in card and "Validation curve" in card

@@ -44,6 +44,10 @@ def main(argv: list[str] | None = None) -> int:
     from vpp4dc.io import file_sha256
 
     cfg = json.loads((args.run / "config.json").read_text())
+    # local paths (warm-start checkpoint, data folder) stay on the machine that trained: file names only
+    for key in ("init_weights", "data"):
+        if cfg.get(key) and cfg[key] != "procedural":
+            cfg[key] = Path(cfg[key]).name
     ckpts = sorted((args.run / "checkpoints").glob("step_*.pt"))
     ckpt = args.run / "checkpoints" / args.checkpoint if args.checkpoint else ckpts[-1]
     state = torch.load(ckpt, map_location="cpu", weights_only=True)
