@@ -16,6 +16,8 @@ from pathlib import Path
 
 
 def main(argv: list[str] | None = None) -> int:
+    import json
+
     import attrs
     import torch
     from vpp4dc_torch.train import TrainConfig, VPPTrainingSet, _validate, build_model, make_sources
@@ -34,8 +36,6 @@ def main(argv: list[str] | None = None) -> int:
         label, _, rest = spec.partition("=")
         run_text, _, ckpt_text = rest.partition(":")
         run = Path(run_text)
-        import json
-
         saved = TrainConfig.from_json(json.loads((run / "config.json").read_text()))
         if ckpt_text:
             ckpt = Path(ckpt_text) if Path(ckpt_text).is_file() else run / "checkpoints" / ckpt_text

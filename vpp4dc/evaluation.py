@@ -173,14 +173,7 @@ def _weights_record(path: Any) -> dict[str, Any] | None:
     p = Path(str(path))
     if not p.is_file():
         return {"file": p.name, "missing": True}
-    st = p.stat()
-    key = (str(p.resolve()), st.st_size, st.st_mtime_ns)
-    if key not in _SHA_CACHE:  # hashed once per process and file version (resume checks every record)
-        _SHA_CACHE[key] = file_sha256(p)
-    return {"file": p.name, "bytes": st.st_size, "sha256": _SHA_CACHE[key]}
-
-
-_SHA_CACHE: dict[tuple[str, int, int], str] = {}
+    return {"file": p.name, "bytes": p.stat().st_size, "sha256": file_sha256(p)}
 
 
 def _metrics(depth: NDArray, sample: Any) -> dict[str, dict[str, float]]:

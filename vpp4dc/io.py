@@ -545,14 +545,25 @@ def write_depth(
 
 
 def file_sha256(path: str | os.PathLike[str]) -> str:
-    """Hex sha256 of a file's bytes, read in 1 MiB blocks (for weights and model records)."""
+    """Hex sha256 of a file's bytes, read in 1 MiB blocks (for weights and model records).
+
+    Each version of a file (path, size, modification time in ns) is hashed once per process:
+    checking a weights file on every load or every resumed record costs a ``stat``.
+    """
     import hashlib
 
-    digest = hashlib.sha256()
-    with open(os.fspath(path), "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
+    st = os.stat(os.fspath(path))
+    key = (os.path.realpath(os.fspath(path)), st.st_size, st.st_mtime_ns)
+    if key not in _SHA256_CACHE:
+        digest = hashlib.sha256()
+        with open(os.fspath(path), "rb") as fh:
+            for block in iter(lambda: fh.read(1 << 20), b""):
+                digest.update(block)
+        _SHA256_CACHE[key] = digest.hexdigest()
+    return _SHA256_CACHE[key]
+
+
+_SHA256_CACHE: dict[tuple[str, int, int], str] = {}
 
 
 def write_text(path: str | os.PathLike[str], text: str) -> Path:

@@ -20,13 +20,7 @@ from vpp4dc.errors import InputError, PluginError  # noqa: E402
 from vpp4dc.io import file_sha256  # noqa: E402
 from vpp4dc.plugins import create_matcher  # noqa: E402
 
-
-@pytest.fixture(autouse=True)
-def _one_thread():
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 def test_every_shipped_file_is_float16_safetensors_under_20_mb_with_a_card():

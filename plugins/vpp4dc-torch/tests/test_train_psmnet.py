@@ -14,13 +14,7 @@ from vpp4dc_torch.train import TrainConfig, build_model, psmnet_loss, train  # n
 
 from vpp4dc.errors import InputError  # noqa: E402
 
-
-@pytest.fixture(autouse=True)
-def _one_thread():
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 def _quiet(line: str) -> None:

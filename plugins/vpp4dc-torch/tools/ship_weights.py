@@ -22,14 +22,12 @@ import argparse
 import csv
 import json
 import re
-import sys
 from pathlib import Path
 
 import torch
 from safetensors.torch import save_file
 
-HERE = Path(__file__).resolve().parent.parent / "vpp4dc_torch"
-NAME = "raft-stereo-small-vpp-synth"
+REPO = Path(__file__).resolve().parents[3]
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -40,8 +38,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--notes", type=Path, default=None, help="markdown appended at the end of the card")
     args = ap.parse_args(argv)
 
-    sys.path.insert(0, str(HERE.parent))
+    from vpp4dc_torch import pretrained
+
     from vpp4dc.io import file_sha256
+
+    entry = pretrained.get_weights("raft-stereo", "vpp-synth")
+    name = Path(entry.file).stem
 
     cfg = json.loads((args.run / "config.json").read_text())
     # local paths (warm-start checkpoint, data folder) stay on the machine that trained: file names only
@@ -54,10 +56,10 @@ def main(argv: list[str] | None = None) -> int:
     step = int(state["step"])
     model = {k: (v.half() if v.is_floating_point() else v).clone().contiguous() for k, v in state["model"].items()}
     params = sum(v.numel() for k, v in state["model"].items() if v.is_floating_point() and "running" not in k)
-    out_dir = HERE / "weights"
+    out_dir = pretrained.WEIGHTS_DIR
     out_dir.mkdir(exist_ok=True)
-    target = out_dir / f"{NAME}.safetensors"
-    tmp = out_dir / f"{NAME}.tmp.safetensors"
+    target = out_dir / f"{name}.safetensors"
+    tmp = out_dir / f"{name}.tmp.safetensors"
     # one metadata key: safetensors writes several in a random order, and the file must be reproducible
     meta = {"config": cfg, "step": step, "source_sha256": file_sha256(ckpt)}
     save_file(model, str(tmp), metadata={"vpp4dc": json.dumps(meta, sort_keys=True)})
@@ -65,7 +67,7 @@ def main(argv: list[str] | None = None) -> int:
     tmp.replace(target)
     digest = file_sha256(target)
 
-    pre = HERE / "pretrained.py"
+    pre = Path(pretrained.__file__)
     text = pre.read_text()
     text, n = re.subn(r'(file="raft-stereo-small-vpp-synth\.safetensors",\n\s+sha256=)"[^"]*",[^\n]*',
                       rf'\1"{digest}",', text)
@@ -135,9 +137,9 @@ def main(argv: list[str] | None = None) -> int:
     for extra in (args.evaluation, args.notes):
         if extra is not None:
             lines += ["", extra.read_text().rstrip()]
-    card = out_dir / f"{NAME}.md"
+    card = out_dir / f"{name}.md"
     card.write_text("\n".join(lines) + "\n")
-    docs = HERE.parent.parent.parent / "docs" / "weights.md"   # the same card on the documentation site
+    docs = REPO / "docs" / "weights.md"   # the same card on the documentation site
     if docs.parent.is_dir():
         docs.write_text(card.read_text())
     print(json.dumps({"weights": str(target), "sha256": digest, "step": step, "card": str(card)}, indent=2))

@@ -21,18 +21,21 @@ def add_weights_command(subparsers: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from vpp4dc.io import file_sha256
+    from vpp4dc.errors import PluginError
 
-    from .pretrained import list_weights
+    from .pretrained import check_file, list_weights
 
     rows, bad = [], 0
     for w in list_weights():
         row: dict[str, Any] = {"name": w.name, "matcher": w.matcher, "file": str(w.path), "sha256": w.sha256,
                                "options": dict(w.options), "card": str(w.card), "summary": w.summary}
         if args.check:
-            ok = w.path.is_file() and file_sha256(w.path) == w.sha256
-            row["ok"] = ok
-            bad += not ok
+            try:
+                check_file(w)
+                row["ok"] = True
+            except PluginError as exc:
+                row["ok"], row["error"] = False, str(exc)
+                bad += 1
         rows.append(row)
     json.dump(rows, sys.stdout, indent=2)
     sys.stdout.write("\n")

@@ -24,7 +24,7 @@ import attrs
 
 from vpp4dc.errors import InputError, PluginError
 
-__all__ = ["PretrainedWeights", "get_weights", "list_weights", "resolve_options"]
+__all__ = ["PretrainedWeights", "check_file", "get_weights", "list_weights", "resolve_options"]
 
 WEIGHTS_DIR = Path(__file__).parent / "weights"
 
@@ -77,9 +77,6 @@ _REGISTRY: tuple[PretrainedWeights, ...] = (
     ),
 )
 
-_VERIFIED: set[tuple[str, int, float]] = set()
-
-
 def list_weights(matcher: str | None = None) -> list[PretrainedWeights]:
     """The shipped weights (of ``matcher``, or all)."""
     return [w for w in _REGISTRY if matcher is None or w.matcher == matcher]
@@ -93,21 +90,18 @@ def get_weights(matcher: str, name: str) -> PretrainedWeights | None:
     return None
 
 
-def _check_file(entry: PretrainedWeights) -> Path:
+def check_file(entry: PretrainedWeights) -> Path:
+    """The entry's file, after checking it exists and has its sha256 (else :class:`PluginError`)."""
     from vpp4dc.io import file_sha256
 
     p = entry.path
     if not p.is_file():
         raise PluginError(f"{entry.matcher}: the shipped weights {entry.name!r} ({p.name}) are missing from the "
                           "installed vpp4dc-torch; reinstall it")
-    st = p.stat()
-    key = (str(p), st.st_size, st.st_mtime)
-    if key not in _VERIFIED:
-        digest = file_sha256(p)
-        if digest != entry.sha256:
-            raise PluginError(f"{entry.matcher}: the shipped weights {entry.name!r} ({p}) have sha256 {digest}, "
-                              f"expected {entry.sha256}: the file is damaged or replaced; reinstall vpp4dc-torch")
-        _VERIFIED.add(key)
+    digest = file_sha256(p)   # hashed once per file version and process
+    if digest != entry.sha256:
+        raise PluginError(f"{entry.matcher}: the shipped weights {entry.name!r} ({p}) have sha256 {digest}, "
+                          f"expected {entry.sha256}: the file is damaged or replaced; reinstall vpp4dc-torch")
     return p
 
 
@@ -138,5 +132,5 @@ def resolve_options(matcher: str, options: Mapping[str, Any]) -> dict[str, Any]:
             raise InputError(f"{matcher}: weights={entry.name!r} were trained with {key}={entry.options[key]!r}; "
                              f"{key}={out[key]!r} cannot run them (leave {key} out)")
     merged = {**entry.options, **out}
-    merged["weights"] = str(_check_file(entry))
+    merged["weights"] = str(check_file(entry))
     return merged
