@@ -129,7 +129,8 @@ class VPPAugmentation:
         uniform: probability of one value per patch (else one per pixel).
         noise: range of the relative standard deviation of the hint noise.
         outliers: range of the fraction of hints made outliers.
-        init: ``"nearest"`` or ``"linear"`` interpolation of the hints for ``init``.
+        init: ``"nearest"`` or ``"linear"`` interpolation of the hints for ``init``, or
+            ``"mixed"``: either, with probability ½ each, per sample.
         max_disparity: ground truth above this fraction of the crop width is not used by
             the loss (unmatchable in the crop).
     """
@@ -156,8 +157,8 @@ class VPPAugmentation:
             raise InputError(f"lines: expected (low, high) with 1 <= low <= high, got {self.lines!r}")
         if not self.patch_sizes or any(p not in (1, 3, 5, 7, 9) for p in self.patch_sizes):
             raise InputError(f"patch_sizes: values among 1, 3, 5, 7, 9, got {self.patch_sizes!r}")
-        if self.init not in ("nearest", "linear"):
-            raise InputError(f"init: 'nearest' or 'linear', got {self.init!r}")
+        if self.init not in ("nearest", "linear", "mixed"):
+            raise InputError(f"init: 'nearest', 'linear' or 'mixed', got {self.init!r}")
         if not self.max_disparity > 0:
             raise InputError(f"max_disparity: a fraction of the width > 0, got {self.max_disparity!r}")
 
@@ -239,8 +240,10 @@ class VPPAugmentation:
         left, right = pair.left, pair.right
         if left.shape[2] == 1:
             left, right = np.repeat(left, 3, axis=2), np.repeat(right, 3, axis=2)
-        interp = nearest_interpolation if self.init == "nearest" else linear_interpolation
+        kind = self.init if self.init != "mixed" else ("nearest" if rng.random() < 0.5 else "linear")
+        interp = nearest_interpolation if kind == "nearest" else linear_interpolation
         init = interp(sparse)
+        info["init"] = kind
         valid = ok & (gt < self.max_disparity * cw)
         info.update(scale=scale, crop=(y0, x0))
         return TrainingSample(

@@ -39,7 +39,8 @@ def add_train_command(subparsers: Any) -> None:
     p.add_argument("--iters", type=int, default=8, help="GRU iterations in training")
     p.add_argument("--val-iters", type=int, default=12, help="GRU iterations in validation")
     p.add_argument("--gamma", type=float, default=0.9, help="sequence-loss decay")
-    p.add_argument("--init", choices=["nearest", "linear"], default="nearest", help="interpolation of the hints")
+    p.add_argument("--init", choices=["nearest", "linear", "mixed"], default="nearest",
+                   help="interpolation of the hints (mixed: either, per sample)")
     p.add_argument("--augmentation", default=None,
                    help="JSON object of VPPAugmentation options, e.g. '{\"density\": [0.01, 0.05]}'")
     p.add_argument("--no-normalize", action="store_true", help="feed images in 0..1 instead of [-1, 1]")
@@ -58,6 +59,11 @@ def add_train_command(subparsers: Any) -> None:
     p.add_argument("--zero-init-head", action="store_true",
                    help="start the flow head's last layer at zero (with --init-from-hints: the untrained network "
                         "returns the interpolated hints)")
+    p.add_argument("--init-partial", action="store_true",
+                   help="with --init-weights: take the tensors that fit the model, start the others fresh "
+                        "(e.g. a warm start at another resolution)")
+    p.add_argument("--relative-weight", type=float, default=0.0,
+                   help="weight of the relative error |d - gt| / max(gt, 1) in the loss (far pixels count more)")
     p.set_defaults(func=run)
 
 
@@ -80,7 +86,8 @@ def run(args: argparse.Namespace) -> int:
                       seed=args.seed, val_every=args.val_every, val_samples=args.val_samples,
                       checkpoint_every=args.checkpoint_every, keep=args.keep, normalize=not args.no_normalize,
                       augmentation=augmentation, mixed_precision=args.mixed_precision,
-                      zero_init_head=args.zero_init_head)
+                      zero_init_head=args.zero_init_head, init_partial=args.init_partial,
+                      relative_weight=args.relative_weight)
     summary = train(cfg, args.out, resume=args.resume, stop_after=args.stop_after, threads=args.threads,
                     workers=args.workers, device=args.device)
     json.dump(summary, sys.stdout, indent=2, default=float)

@@ -51,6 +51,14 @@ CONFIGS: dict[str, dict[str, Any]] = {
     "small": dict(hidden_dims=(64, 64, 64), shared_backbone=False, corr_levels=4, corr_radius=4,
                   n_downsample=2, context_norm="batch", slow_fast_gru=False, n_gru_layers=2,
                   encoder_dims=(32, 48, 64), fnet_dim=128, motion_dim=128, head_dim=128),
+    # vpp-synth v2 candidates: "small" at 1/8 resolution (GRU, correlation and upsampling on
+    # 4x fewer cells; the encoders' first stage strides), and the same with narrower encoders
+    "fast": dict(hidden_dims=(64, 64, 64), shared_backbone=False, corr_levels=4, corr_radius=4,
+                 n_downsample=3, context_norm="batch", slow_fast_gru=False, n_gru_layers=2,
+                 encoder_dims=(32, 48, 64), fnet_dim=128, motion_dim=128, head_dim=128),
+    "faster": dict(hidden_dims=(48, 48, 48), shared_backbone=False, corr_levels=4, corr_radius=4,
+                   n_downsample=3, context_norm="batch", slow_fast_gru=False, n_gru_layers=2,
+                   encoder_dims=(24, 32, 48), fnet_dim=96, motion_dim=96, head_dim=96),
     "tiny": dict(hidden_dims=(32, 32, 32), shared_backbone=False, corr_levels=2, corr_radius=3,
                  n_downsample=2, context_norm="batch", slow_fast_gru=False, n_gru_layers=2,
                  encoder_dims=(16, 24, 32), fnet_dim=64, motion_dim=64, head_dim=64),

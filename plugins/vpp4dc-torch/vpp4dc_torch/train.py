@@ -97,6 +97,12 @@ class TrainConfig:
         mixed_precision: autocast to float16 on CUDA (ignored on CPU).
         zero_init_head: start the flow head's last convolution at zero, so the untrained
             network predicts no update (with ``init_from_hints``: the interpolated hints).
+        init_partial: with ``init_weights``, take only the tensors whose name and shape fit the
+            model; the others keep their seeded initial values (e.g. a warm start of a config
+            at another resolution, whose upsampling mask head differs). Listed in the log.
+        relative_weight: weight of a relative term ``|d - gt| / max(gt, 1)`` added to every
+            iteration's L1 in the sequence loss: it weighs far pixels (small disparities,
+            where a pixel of error is metres of depth) more than plain L1 does.
     """
 
     matcher: str = "raft-stereo"
@@ -121,6 +127,8 @@ class TrainConfig:
     augmentation: dict[str, Any] = attrs.field(factory=dict)
     mixed_precision: bool = False
     zero_init_head: bool = False
+    init_partial: bool = False
+    relative_weight: float = 0.0
 
     def __attrs_post_init__(self) -> None:
         if self.matcher not in TRAINABLE:
@@ -138,6 +146,10 @@ class TrainConfig:
                              "train 'tiny', 'small' or 'default'")
         if not (self.lr > 0 and math.isfinite(self.lr)):
             raise InputError(f"lr: a number > 0, got {self.lr!r}")
+        if self.init_partial and not self.init_weights:
+            raise InputError("init_partial: needs init_weights")
+        if not (self.relative_weight >= 0 and math.isfinite(self.relative_weight)):
+            raise InputError(f"relative_weight: a number >= 0, got {self.relative_weight!r}")
         if not (0 < self.gamma <= 1):
             raise InputError(f"gamma: in (0, 1], got {self.gamma!r}")
         if self.val_every < 0 or self.checkpoint_every < 1 or self.keep < 0 or self.val_samples < 1:
@@ -268,6 +280,13 @@ def build_model(cfg: TrainConfig, device: torch.device) -> nn.Module:
     model = RAFTStereo(cfg.config, corr="reg", mixed_precision=cfg.mixed_precision and device.type == "cuda")
     if cfg.init_weights:
         state = load_state_dict(cfg.init_weights, network="raft-stereo", where="a vpp4dc train run")
+        if cfg.init_partial:
+            own = model.state_dict()
+            fits = {k: v for k, v in state.items() if k in own and tuple(v.shape) == tuple(own[k].shape)}
+            fresh = sorted(k for k in own if k not in fits)
+            print(f"init_partial: {len(fits)} tensors from {Path(cfg.init_weights).name}, "
+                  f"{len(fresh)} fresh: {fresh}", flush=True)
+            state = {**own, **fits}
         load_into(model, state, network="raft-stereo", source=cfg.init_weights)
     elif cfg.zero_init_head:
         with torch.no_grad():
@@ -315,10 +334,11 @@ def run_model(model: nn.Module, batch: dict[str, torch.Tensor], cfg: TrainConfig
 
 
 def sequence_loss(predictions: Sequence[torch.Tensor], disparity: torch.Tensor, valid: torch.Tensor,
-                  gamma: float = 0.9) -> torch.Tensor:
+                  gamma: float = 0.9, relative_weight: float = 0.0) -> torch.Tensor:
     """RAFT's sequence loss: ``sum_i gamma^(n-1-i) · mean |d_i - gt|`` over valid pixels.
 
-    ``predictions`` are flows (negative disparity) ``(B, 1, H, W)`` per iteration.
+    ``predictions`` are flows (negative disparity) ``(B, 1, H, W)`` per iteration. With
+    ``relative_weight`` w > 0 each pixel's error is ``|d_i - gt| · (1 + w / max(gt, 1))``.
     """
     n = len(predictions)
     if n == 0:
@@ -328,6 +348,8 @@ def sequence_loss(predictions: Sequence[torch.Tensor], disparity: torch.Tensor, 
     loss = disparity.new_zeros(())
     for i, flow in enumerate(predictions):
         err = (-flow.float() - disparity).abs()
+        if relative_weight:
+            err = err * (1.0 + relative_weight / disparity.clamp(min=1.0))
         loss = loss + gamma ** (n - 1 - i) * (err * v).sum() / count
     return loss
 
@@ -352,7 +374,7 @@ def training_loss(cfg: TrainConfig, predictions: Sequence[torch.Tensor], batch: 
     """The loss of ``cfg.matcher``: :func:`sequence_loss` (RAFT-Stereo) or :func:`psmnet_loss`."""
     if cfg.matcher == "psmnet":
         return psmnet_loss(predictions, batch["disparity"], batch["valid"], PSMNET_MAX_DISPARITY)
-    return sequence_loss(predictions, batch["disparity"], batch["valid"], cfg.gamma)
+    return sequence_loss(predictions, batch["disparity"], batch["valid"], cfg.gamma, cfg.relative_weight)
 
 
 def _epe(pred: torch.Tensor, gt: torch.Tensor, valid: torch.Tensor) -> tuple[float, float, int]:
