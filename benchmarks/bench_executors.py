@@ -5,7 +5,7 @@
 Makes ``--frames`` KITTI-DC frames from the two real ones in ``../shared/data/kitti_dc``
 (the benchmark's 1216x352 crop at 10 horizontal offsets, each also mirrored: 40 distinct
 frames; ground truth cropped alike, intrinsics shifted / mirrored with it; hints: 5 % of
-the ground truth, seed 0) in a temporary folder, then runs :func:`vpp4dc.evaluation.evaluate`
+the ground truth, seed 0) in a temporary folder, then runs :func:`vpp4dc.evaluation.runner.evaluate`
 with ``vpp:sgm:random`` (``num_disparities`` 192, baseline 0.54 m, per-frame pictures on, as
 ``vpp4dc eval`` does) once per configuration, each into a fresh output folder:
 
@@ -129,8 +129,8 @@ def main() -> None:
     import cv2
 
     from vpp4dc.datasets import open_dataset
-    from vpp4dc.evaluation import MethodSpec, evaluate
-    from vpp4dc.executors import ProcessExecutor
+    from vpp4dc.evaluation.runner import MethodSpec, evaluate
+    from vpp4dc.runs.executors import ProcessExecutor
 
     print(f"load average at start: {' '.join(f'{v:.2f}' for v in os.getloadavg())} "
           f"({os.cpu_count()} CPUs); python {sys.version.split()[0]}, OpenCV {cv2.__version__}, "

@@ -43,7 +43,7 @@ def main() -> None:
     args = p.parse_args()
     import torch
 
-    from vpp4dc.plugins import create_matcher, list_matchers
+    from vpp4dc.matching.registry import create_matcher, list_matchers
 
     torch.set_num_threads(args.threads)
     a = torch.randn(1024, 1024)

@@ -54,7 +54,7 @@ def main() -> None:
     import torch
     from vpp4dc_torch.export import export_onnx
 
-    from vpp4dc.plugins import create_matcher
+    from vpp4dc.matching.registry import create_matcher
 
     torch.set_num_threads(args.threads)
     a = np.random.default_rng(0).standard_normal((1024, 1024)).astype(np.float32)

@@ -38,7 +38,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from vpp4dc.hints import Hints  # noqa: E402
+from vpp4dc.geometry.hints import Hints  # noqa: E402
 
 KITTI_DIR = ROOT / ".." / "shared" / "data" / "kitti_dc" / "metric3d_kitti_demo_0000000005"
 BASELINE_M = 0.54

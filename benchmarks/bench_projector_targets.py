@@ -40,10 +40,10 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 
 import bench_projector as bp  # noqa: E402
 
-from vpp4dc.hints import Hints  # noqa: E402
-from vpp4dc.pattern import AdaptivePattern  # noqa: E402
-from vpp4dc.projector import VirtualPatternProjector  # noqa: E402
-from vpp4dc.reference_projector import ReferenceProjector  # noqa: E402
+from vpp4dc.geometry.hints import Hints  # noqa: E402
+from vpp4dc.projection.pattern import AdaptivePattern  # noqa: E402
+from vpp4dc.projection.projector import VirtualPatternProjector  # noqa: E402
+from vpp4dc.projection.reference_projector import ReferenceProjector  # noqa: E402
 
 
 def _ms(fn: Callable[[], object], runs: int, warmup: int = 3) -> float:
@@ -76,12 +76,12 @@ FRESH = textwrap.dedent("""
     import time, sys
     t0 = time.perf_counter()
     import numpy as np
-    from vpp4dc.camera import Intrinsics
-    from vpp4dc.pipeline import Pipeline
-    from vpp4dc.pattern import AdaptivePattern
-    from vpp4dc.plugins import create_matcher
-    from vpp4dc.projector import VirtualPatternProjector
-    from vpp4dc.rig import VirtualRig
+    from vpp4dc.geometry.camera import Intrinsics
+    from vpp4dc.completion.pipeline import Pipeline
+    from vpp4dc.projection.pattern import AdaptivePattern
+    from vpp4dc.matching.registry import create_matcher
+    from vpp4dc.projection.projector import VirtualPatternProjector
+    from vpp4dc.geometry.rig import VirtualRig
     sys.path.insert(0, {bench!r})
     import bench_projector as bp
     t_import = time.perf_counter() - t0
@@ -108,7 +108,7 @@ def _fresh(backend: str, wall0: float | None = None) -> tuple[float, float, floa
 
 
 def _stages(hints: Hints, pattern: AdaptivePattern, rgb: np.ndarray, runs: int) -> list[tuple[str, float]]:
-    import vpp4dc.projector as pj
+    import vpp4dc.projection.projector as pj
 
     weights = np.asarray(pattern.weights(hints, rgb))
     whint, wk = pj._native_winners(hints, weights, 5)
@@ -189,7 +189,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--no-reference", action="store_true", help="skip the (slow) plain implementation")
     p.add_argument("--fresh-runs", type=int, default=3)
     args = p.parse_args(argv)
-    import vpp4dc.projector as pj
+    import vpp4dc.projection.projector as pj
 
     print(f"load average at start: {' '.join(f'{v:.2f}' for v in os.getloadavg())}; "
           f"compiled backend {'built' if pj._kernels is not None else 'NOT built'}")

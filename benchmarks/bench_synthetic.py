@@ -14,8 +14,8 @@ import time
 
 import numpy as np
 
-from vpp4dc.augmentation import ProceduralSource, VPPAugmentation, sample_rng
-from vpp4dc.synthetic import generate_scene
+from vpp4dc.training.augmentation import ProceduralSource, VPPAugmentation, sample_rng
+from vpp4dc.training.synthetic import generate_scene
 
 
 def main() -> None:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from vpp4dc import plugins
+from vpp4dc.matching import registry as plugins
 
 
 @pytest.fixture

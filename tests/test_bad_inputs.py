@@ -20,22 +20,22 @@ import numpy as np
 import pytest
 from fake_dists import make_dist
 
-from vpp4dc import plugins
-from vpp4dc.camera import Extrinsics, Intrinsics
+from vpp4dc.matching import registry as plugins
+from vpp4dc.geometry.camera import Extrinsics, Intrinsics
 from vpp4dc.cli import main
 from vpp4dc.errors import DataFileError, InputError, MissingFileError, OutputError, PluginError
-from vpp4dc.evaluation import MethodSpec, evaluate
-from vpp4dc.geometry import project_points
-from vpp4dc.hints import Hints
+from vpp4dc.evaluation.runner import MethodSpec, evaluate
+from vpp4dc.geometry.conversions import project_points
+from vpp4dc.geometry.hints import Hints
 from vpp4dc.io import read_depth, read_image, write_depth, write_text
-from vpp4dc.matcher import MatcherInfo
-from vpp4dc.pattern import RandomPattern, RGBPattern
-from vpp4dc.pipeline import Pipeline
-from vpp4dc.projector import VirtualPatternProjector
-from vpp4dc.rig import VirtualRig
-from vpp4dc.runs import LOCK_NAME, OutputLock
-from vpp4dc.samples import Sample
-from vpp4dc.sampling import sample_random_hints
+from vpp4dc.matching.matcher import MatcherInfo
+from vpp4dc.projection.pattern import RandomPattern, RGBPattern
+from vpp4dc.completion.pipeline import Pipeline
+from vpp4dc.projection.projector import VirtualPatternProjector
+from vpp4dc.geometry.rig import VirtualRig
+from vpp4dc.runs.locks import LOCK_NAME, OutputLock
+from vpp4dc.datasets.embedded import Sample
+from vpp4dc.datasets.hint_sampling import sample_random_hints
 
 ROOT = Path(__file__).resolve().parents[1]
 H, W, F, B = 48, 64, 100.0, 0.2  # image size, focal (px), baseline (m): d = 20 / z px
@@ -440,7 +440,7 @@ def test_depth_too_large_for_a_png_format_is_an_error(tmp_path):
 FAKE_MATCHER = '''
 import numpy as np
 import vpp4dc
-from vpp4dc.matcher import MatcherInfo
+from vpp4dc.matching.matcher import MatcherInfo
 
 
 class FakeMatcher:
@@ -566,7 +566,7 @@ def test_two_processes_completing_one_image_into_one_folder(tmp_path, capsys):
 
     # another process is completing rgb.png into out/ (it holds that image's lock)
     holder = subprocess.Popen(
-        [sys.executable, "-c", "import sys; from vpp4dc.runs import OutputLock\n"
+        [sys.executable, "-c", "import sys; from vpp4dc.runs.locks import OutputLock\n"
          f"with OutputLock({str(out)!r}, what='vpp4dc complete rgb', name='.rgb.vpp4dc.lock'):\n"
          "    print('held', flush=True); sys.stdin.read()"],
         stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,

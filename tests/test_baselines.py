@@ -1,4 +1,4 @@
-"""Tests of vpp4dc.baselines: nearest and Delaunay-linear interpolation of sparse maps."""
+"""Tests of vpp4dc.completion.baselines: nearest and Delaunay-linear interpolation of sparse maps."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
-from vpp4dc.baselines import linear_interpolation, nearest_interpolation
+from vpp4dc.completion.baselines import linear_interpolation, nearest_interpolation
 from vpp4dc.errors import InputError
 
 

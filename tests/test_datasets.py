@@ -11,7 +11,7 @@ import cv2
 import numpy as np
 import pytest
 
-from vpp4dc.camera import Intrinsics
+from vpp4dc.geometry.camera import Intrinsics
 from vpp4dc.datasets import (
     DATASET_KINDS,
     DDAD,
@@ -28,8 +28,8 @@ from vpp4dc.datasets import (
 from vpp4dc.datasets.kitti_dc import crop_window
 from vpp4dc.errors import DataFileError, InputError, MissingFileError
 from vpp4dc.io import read_depth, write_depth, write_image, write_pfm
-from vpp4dc.samples import Sample
-from vpp4dc.sampling import HintSampling, sample_random_hints, sample_scanline_hints
+from vpp4dc.datasets.embedded import Sample
+from vpp4dc.datasets.hint_sampling import HintSampling, sample_random_hints, sample_scanline_hints
 
 SHARED_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from vpp4dc import hookspecs
+from vpp4dc.matching import hookspecs
 
 DOCS = Path(__file__).resolve().parents[1] / "docs"
 HOOKS = [name for name, fn in inspect.getmembers(hookspecs, inspect.isfunction) if name.startswith("register_")]

@@ -5,12 +5,12 @@ import json
 import numpy as np
 import pytest
 
-from vpp4dc.camera import Intrinsics
+from vpp4dc.geometry.camera import Intrinsics
 from vpp4dc.errors import InputError
-from vpp4dc.evaluation import MethodSpec, evaluate
-from vpp4dc.report import write_report
-from vpp4dc.samples import Sample
-from vpp4dc.sampling import sample_random_hints
+from vpp4dc.evaluation.runner import MethodSpec, evaluate
+from vpp4dc.evaluation.report import write_report
+from vpp4dc.datasets.embedded import Sample
+from vpp4dc.datasets.hint_sampling import sample_random_hints
 
 
 def make_samples(n: int, broken: int | None = None) -> list[Sample]:
@@ -120,7 +120,7 @@ def test_eval_command_on_a_user_folder(tmp_path, capsys):
 
 
 def test_sweeps_write_tables_and_a_curve(tmp_path):
-    from vpp4dc.sweep import run_sweep
+    from vpp4dc.evaluation.sweep import run_sweep
 
     res = run_sweep("baseline", make_samples(1), tmp_path / "b", options={"num_disparities": 32},
                     baselines=(0.1, 0.2, 0.4), progress=False)
@@ -195,7 +195,7 @@ def test_eval_runs_a_grid_of_hint_densities(tmp_path, capsys):
 
 
 def test_weights_of_learned_matchers_are_recorded(tmp_path):
-    from vpp4dc.evaluation import _weights_record
+    from vpp4dc.evaluation.runner import _weights_record
 
     w = tmp_path / "net.pth"
     w.write_bytes(b"0123456789")
@@ -211,7 +211,7 @@ def test_weights_of_learned_matchers_are_recorded(tmp_path):
 def test_a_rerun_recomputes_records_made_with_other_options_or_another_weights_file(tmp_path):
     import attrs
 
-    from vpp4dc.evaluation import _reusable
+    from vpp4dc.evaluation.runner import _reusable
 
     samples = make_samples(2)
     sgm = METHODS[2]
@@ -232,7 +232,7 @@ def test_a_rerun_recomputes_records_made_with_other_options_or_another_weights_f
     w.write_bytes(b"first")
     learned = attrs.evolve(sgm, options={**sgm.options, "weights": str(w)})
     path = tmp_path / "rec.json"
-    from vpp4dc.evaluation import _spec_json, _weights_record
+    from vpp4dc.evaluation.runner import _spec_json, _weights_record
 
     path.write_text(json.dumps({"spec": _spec_json(learned), "weights": _weights_record(str(w))}))
     assert _reusable(path, learned) is not None

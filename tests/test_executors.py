@@ -15,12 +15,12 @@ import attrs
 import numpy as np
 import pytest
 
-from vpp4dc.batch import complete_folder
+from vpp4dc.runs.folder import complete_folder
 from vpp4dc.cli import main
 from vpp4dc.datasets import open_dataset
 from vpp4dc.errors import InputError, PluginError
-from vpp4dc.evaluation import MethodSpec, evaluate
-from vpp4dc.executors import LocalExecutor, ProcessExecutor, WorkerFailure, make_executor
+from vpp4dc.evaluation.runner import MethodSpec, evaluate
+from vpp4dc.runs.executors import LocalExecutor, ProcessExecutor, WorkerFailure, make_executor
 from vpp4dc.io import read_depth, write_depth, write_image
 
 SGM = '{"label": "sgm", "matcher": "sgm", "options": {"num_disparities": 16}}'
@@ -174,7 +174,7 @@ def test_ray_executor_writes_byte_identical_outputs(local_ray, reference, tmp_pa
 
 
 def test_ray_executor_batches_and_resumes(local_ray, reference, tmp_path):
-    from vpp4dc.executors.ray_executor import RayExecutor
+    from vpp4dc.runs.executors.ray_executor import RayExecutor
 
     method = MethodSpec.parse(SGM)
     loaders = open_dataset(reference["root"], "folder").loaders()
@@ -286,7 +286,7 @@ def test_executor_options_are_checked():
 
 
 def test_ray_executor_without_ray_says_how_to_install_it(monkeypatch):
-    from vpp4dc.executors.ray_executor import RayExecutor
+    from vpp4dc.runs.executors.ray_executor import RayExecutor
 
     monkeypatch.setitem(sys.modules, "ray", None)  # `import ray` raises ImportError
     with pytest.raises(PluginError, match=r"pip install 'vpp4dc\[ray\]'"):
@@ -315,7 +315,7 @@ def test_complete_cli_refuses_mixed_or_missing_inputs(reference, tmp_path, capsy
 
 
 def test_the_core_imports_neither_ray_nor_torch():
-    code = ("import sys, vpp4dc.executors, vpp4dc.batch, vpp4dc.cli, vpp4dc.evaluation; "
+    code = ("import sys, vpp4dc.runs.executors, vpp4dc.runs.folder, vpp4dc.cli, vpp4dc.evaluation.runner; "
             "print(sorted(m for m in ('ray', 'torch', 'onnxruntime') if m in sys.modules))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "[]"

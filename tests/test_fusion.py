@@ -1,4 +1,4 @@
-"""Tests of vpp4dc.fusion: confidence-aware fusion of matcher depth with interpolated hints."""
+"""Tests of vpp4dc.completion.fusion: confidence-aware fusion of matcher depth with interpolated hints."""
 
 from __future__ import annotations
 
@@ -7,9 +7,9 @@ import math
 import numpy as np
 import pytest
 
-from vpp4dc.baselines import linear_interpolation, nearest_interpolation
+from vpp4dc.completion.baselines import linear_interpolation, nearest_interpolation
 from vpp4dc.errors import InputError
-from vpp4dc.fusion import Fusion, confidence, distance_to_hints, fuse
+from vpp4dc.completion.fusion import Fusion, confidence, distance_to_hints, fuse
 
 H, W = 40, 50
 

@@ -24,21 +24,21 @@ from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
-from vpp4dc.camera import Extrinsics, Intrinsics
+from vpp4dc.geometry.camera import Extrinsics, Intrinsics
 from vpp4dc.errors import DataFileError, InputError, VPP4DCError
-from vpp4dc.geometry import (
+from vpp4dc.geometry.conversions import (
     depth_to_disparity,
     disparity_to_depth,
     filter_occluded_points,
     project_points,
 )
-from vpp4dc.hints import Hints
+from vpp4dc.geometry.hints import Hints
 from vpp4dc.io import read_depth, read_image, read_pfm, write_depth, write_image, write_pfm
-from vpp4dc.matcher import MatcherInfo
-from vpp4dc.pattern import AdaptivePattern, RandomPattern, RGBPattern
-from vpp4dc.pipeline import Pipeline
-from vpp4dc.projector import VirtualPatternProjector
-from vpp4dc.rig import VirtualRig
+from vpp4dc.matching.matcher import MatcherInfo
+from vpp4dc.projection.pattern import AdaptivePattern, RandomPattern, RGBPattern
+from vpp4dc.completion.pipeline import Pipeline
+from vpp4dc.projection.projector import VirtualPatternProjector
+from vpp4dc.geometry.rig import VirtualRig
 
 PROFILE = "vpp4dc-fuzz-" + ("long" if os.environ.get("VPP4DC_FUZZ", "").strip().lower() == "long" else "ci")
 _EXAMPLES = os.environ.get("VPP4DC_FUZZ_EXAMPLES")  # benchmarks/fuzz_long.py --examples N

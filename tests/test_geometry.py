@@ -6,9 +6,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
-from vpp4dc.camera import Extrinsics, Intrinsics
+from vpp4dc.geometry.camera import Extrinsics, Intrinsics
 from vpp4dc.errors import InputError
-from vpp4dc.geometry import (
+from vpp4dc.geometry.conversions import (
     depth_to_disparity,
     disparity_to_depth,
     filter_occluded_points,

@@ -3,9 +3,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from vpp4dc import plugins
+from vpp4dc.matching import registry as plugins
 from vpp4dc.errors import InputError
-from vpp4dc.ip_basic import ip_basic
+from vpp4dc.completion.ip_basic import ip_basic
 
 
 def test_constant_depth_stays_constant_and_fills_everything():

@@ -1,4 +1,4 @@
-"""Tests of vpp4dc.metrics: hand-computed values, masks, caps, coverage and errors."""
+"""Tests of vpp4dc.evaluation.metrics: hand-computed values, masks, caps, coverage and errors."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from vpp4dc.errors import InputError
-from vpp4dc.metrics import DepthMetrics, DisparityMetrics, depth_metrics, disparity_metrics
+from vpp4dc.evaluation.metrics import DepthMetrics, DisparityMetrics, depth_metrics, disparity_metrics
 
 NAN = np.nan
 

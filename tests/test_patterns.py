@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 
 from vpp4dc.errors import InputError
-from vpp4dc.hints import Hints
-from vpp4dc.pattern import AdaptivePattern, RandomPattern, RGBPattern, luminance, patch_offsets
-from vpp4dc.sampling import sample_random_hints
+from vpp4dc.geometry.hints import Hints
+from vpp4dc.projection.pattern import AdaptivePattern, RandomPattern, RGBPattern, luminance, patch_offsets
+from vpp4dc.datasets.hint_sampling import sample_random_hints
 
 
 def hints_at(points, shape, d=4.0):

@@ -6,14 +6,14 @@ import attrs
 import numpy as np
 import pytest
 
-from vpp4dc.camera import Intrinsics
+from vpp4dc.geometry.camera import Intrinsics
 from vpp4dc.errors import InputError, PluginError
-from vpp4dc.matcher import MatcherInfo
-from vpp4dc.pattern import AdaptivePattern, RandomPattern, RGBPattern
-from vpp4dc.pipeline import Pipeline
-from vpp4dc.plugins import create_matcher
-from vpp4dc.rig import VirtualRig
-from vpp4dc.sampling import sample_random_hints
+from vpp4dc.matching.matcher import MatcherInfo
+from vpp4dc.projection.pattern import AdaptivePattern, RandomPattern, RGBPattern
+from vpp4dc.completion.pipeline import Pipeline
+from vpp4dc.matching.registry import create_matcher
+from vpp4dc.geometry.rig import VirtualRig
+from vpp4dc.datasets.hint_sampling import sample_random_hints
 
 FOCAL = 200.0
 BASELINE = 0.2
@@ -211,8 +211,8 @@ def test_grey_and_rgba_and_16bit_images_are_accepted(plane_scene):
 
 
 def test_fusion_fills_the_matchers_holes_from_the_interpolated_hints(plane_scene):
-    from vpp4dc.baselines import linear_interpolation
-    from vpp4dc.fusion import Fusion
+    from vpp4dc.completion.baselines import linear_interpolation
+    from vpp4dc.completion.fusion import Fusion
 
     def half(left):
         out = np.full(left.shape[:2], 10.0, np.float32)

@@ -7,13 +7,13 @@ import warnings
 import pytest
 from fake_dists import make_dist
 
-from vpp4dc import plugins
+from vpp4dc.matching import registry as plugins
 from vpp4dc.errors import PluginError, UnknownNameError
 
 FAKE_MATCHER = '''
 import numpy as np
 import vpp4dc
-from vpp4dc.matcher import MatcherInfo
+from vpp4dc.matching.matcher import MatcherInfo
 
 
 class ConstantMatcher:
@@ -131,7 +131,7 @@ def test_core_does_not_import_plugins_or_heavy_frameworks():
     import sys
 
     code = (
-        "import sys, vpp4dc, vpp4dc.pipeline, vpp4dc.plugins\n"
+        "import sys, vpp4dc, vpp4dc.completion.pipeline, vpp4dc.matching.registry\n"
         "bad = [m for m in ('torch', 'onnxruntime', 'vpp4dc_opencv', 'skimage') if m in sys.modules]\n"
         "assert not bad, bad\n"
     )
@@ -146,8 +146,8 @@ def test_core_imports_with_torch_and_onnxruntime_blocked(tmp_path):
     blocker.mkdir()
     for name in ("torch", "onnxruntime"):
         (blocker / f"{name}.py").write_text(f"raise ImportError('{name} is blocked in this test')\n")
-    code = "import vpp4dc, vpp4dc.cli, vpp4dc.pipeline; vpp4dc.plugins.list_matchers()\n"
+    code = "import vpp4dc, vpp4dc.cli, vpp4dc.completion.pipeline; vpp4dc.matching.registry.list_matchers()\n"
     env = {"PYTHONPATH": str(blocker)}
     import os
 
-    subprocess.run([sys.executable, "-c", "import vpp4dc.plugins;" + code], check=True, env={**os.environ, **env})
+    subprocess.run([sys.executable, "-c", "import vpp4dc.matching.registry;" + code], check=True, env={**os.environ, **env})

@@ -3,7 +3,7 @@
 The fast :class:`VirtualPatternProjector` (both backends: the compiled loops and numpy, which
 agree up to the last bit of a few sums) is checked against the slow, loop-by-loop
 :class:`ReferenceProjector` on random small scenes, and all against properties that follow
-from the rules in :mod:`vpp4dc.projector` without re-implementing them: exact reprojection
+from the rules in :mod:`vpp4dc.projection.projector` without re-implementing them: exact reprojection
 with integer disparities, the documented splat weights, occlusion (a nearer hint is never
 overwritten), padding (no painted pixel is lost), determinism and that inputs stay untouched.
 """
@@ -20,12 +20,12 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from vpp4dc import projector as projector_module
+from vpp4dc.projection import projector as projector_module
 from vpp4dc.errors import InputError
-from vpp4dc.hints import Hints
-from vpp4dc.pattern import PATCH_SIZES, AdaptivePattern, RandomPattern, RGBPattern, patch_offsets
-from vpp4dc.projector import VirtualPair, VirtualPatternProjector
-from vpp4dc.reference_projector import ReferenceProjector
+from vpp4dc.geometry.hints import Hints
+from vpp4dc.projection.pattern import PATCH_SIZES, AdaptivePattern, RandomPattern, RGBPattern, patch_offsets
+from vpp4dc.projection.projector import VirtualPair, VirtualPatternProjector
+from vpp4dc.projection.reference_projector import ReferenceProjector
 
 SETTINGS = dict(deadline=None, suppress_health_check=[HealthCheck.too_slow])
 NATIVE = functools.partial(VirtualPatternProjector, backend="auto")  # the compiled loops where built
@@ -144,13 +144,13 @@ def test_fast_projector_equals_reference(scene, pattern, options, divisor):
 
 
 needs_native = pytest.mark.skipif(projector_module._kernels is None,
-                                  reason="vpp4dc._kernels is not built (no C compiler at install time)")
+                                  reason="vpp4dc.projection._kernels is not built (no C compiler at install time)")
 
 
 def test_the_compiled_loops_are_built_where_a_compiler_is():
     if shutil.which("cc") is None and shutil.which("gcc") is None:
         pytest.skip("no C compiler here: vpp4dc uses its numpy projector")
-    assert projector_module._kernels is not None, "vpp4dc._kernels was not built although a C compiler is installed"
+    assert projector_module._kernels is not None, "vpp4dc.projection._kernels was not built although a C compiler is installed"
 
 
 def _assert_native_equals_numpy(a: VirtualPair, b: VirtualPair) -> None:

@@ -5,17 +5,17 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from vpp4dc.camera import Intrinsics
+from vpp4dc.geometry.camera import Intrinsics
 from vpp4dc.errors import InputError
-from vpp4dc.pattern import RandomPattern
-from vpp4dc.pipeline import Pipeline
-from vpp4dc.rig import VirtualRig
+from vpp4dc.projection.pattern import RandomPattern
+from vpp4dc.completion.pipeline import Pipeline
+from vpp4dc.geometry.rig import VirtualRig
 
 
 class EchoMatcher:
     """Returns the hint disparities it can read back from nothing: used only to build pipelines."""
 
-    from vpp4dc.matcher import MatcherInfo
+    from vpp4dc.matching.matcher import MatcherInfo
 
     info = MatcherInfo(name="echo")
 
@@ -54,7 +54,7 @@ def test_point_appears_displaced_along_the_baseline(direction, dy, dx):
     y, x, d = 20, 25, 5
     depth[y, x] = rig.bf / d
     pipe = Pipeline(rig=rig, matcher=EchoMatcher(), pattern=RandomPattern(patch_size=1),
-                    projector=__import__("vpp4dc.projector", fromlist=["x"]).VirtualPatternProjector(pad=False))
+                    projector=__import__("vpp4dc.projection.projector", fromlist=["x"]).VirtualPatternProjector(pad=False))
     pair = pipe.project(None, depth)
     left = rig.from_canonical(pair.crop(pair.left))
     right = rig.from_canonical(pair.crop(pair.right))

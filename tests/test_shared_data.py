@@ -7,8 +7,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from vpp4dc.camera import Extrinsics, Intrinsics
-from vpp4dc.geometry import project_points
+from vpp4dc.geometry.camera import Extrinsics, Intrinsics
+from vpp4dc.geometry.conversions import project_points
 from vpp4dc.io import read_depth
 
 REPO = Path(__file__).resolve().parents[1]

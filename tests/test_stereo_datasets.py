@@ -1,4 +1,4 @@
-"""Stereo training-set readers (vpp4dc.datasets.stereo) on small files the tests write."""
+"""Stereo training-set readers (vpp4dc.training.stereo_datasets) on small files the tests write."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from vpp4dc.datasets.stereo import (
+from vpp4dc.training.stereo_datasets import (
     FolderStereo,
     KittiStereo,
     MiddleburyStereo,

@@ -1,4 +1,4 @@
-"""The procedural scene generator and its z-buffer renderer (vpp4dc.synthetic)."""
+"""The procedural scene generator and its z-buffer renderer (vpp4dc.training.synthetic)."""
 
 from __future__ import annotations
 
@@ -9,9 +9,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from vpp4dc.camera import Intrinsics
+from vpp4dc.geometry.camera import Intrinsics
 from vpp4dc.errors import DataFileError, InputError, MissingFileError
-from vpp4dc.synthetic import (
+from vpp4dc.training.synthetic import (
     Box,
     Plane,
     Rectangle,
@@ -29,10 +29,10 @@ H, W = 48, 64
 
 
 def test_no_torch_import():
-    assert "vpp4dc.synthetic" in sys.modules or generate_scene  # imported above
+    assert "vpp4dc.training.synthetic" in sys.modules or generate_scene  # imported above
     import subprocess
 
-    code = "import sys, vpp4dc.synthetic; assert 'torch' not in sys.modules"
+    code = "import sys, vpp4dc.training.synthetic; assert 'torch' not in sys.modules"
     subprocess.run([sys.executable, "-c", code], check=True)
 
 

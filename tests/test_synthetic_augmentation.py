@@ -1,4 +1,4 @@
-"""VPP augmentation (vpp4dc.augmentation): what it draws, and that it is a function of the seed."""
+"""VPP augmentation (vpp4dc.training.augmentation): what it draws, and that it is a function of the seed."""
 
 from __future__ import annotations
 
@@ -7,9 +7,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from vpp4dc.augmentation import ProceduralSource, StereoSource, VPPAugmentation, sample_rng
-from vpp4dc.baselines import nearest_interpolation
-from vpp4dc.datasets.stereo import StereoFrame
+from vpp4dc.training.augmentation import ProceduralSource, StereoSource, VPPAugmentation, sample_rng
+from vpp4dc.completion.baselines import nearest_interpolation
+from vpp4dc.training.stereo_datasets import StereoFrame
 from vpp4dc.errors import InputError
 
 SRC = ProceduralSource(40, 56)

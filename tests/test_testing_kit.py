@@ -11,7 +11,7 @@ import attrs
 import numpy as np
 import pytest
 
-from vpp4dc.matcher import MatcherInfo
+from vpp4dc.matching.matcher import MatcherInfo
 from vpp4dc.testing import CHECKS, CheckResult, check_matcher, parametrize_with_checks
 from vpp4dc.testing.cli import add_command
 
@@ -218,7 +218,7 @@ def test_needs_gpu_without_gpu_skips_heavy_checks(monkeypatch: pytest.MonkeyPatc
 def test_kit_imports_without_pytest_and_hypothesis() -> None:
     code = (
         "import sys; sys.modules['pytest'] = None; sys.modules['hypothesis'] = None\n"
-        "import vpp4dc, vpp4dc.plugins, vpp4dc.pipeline\n"
+        "import vpp4dc, vpp4dc.matching.registry, vpp4dc.completion.pipeline\n"
         "assert 'vpp4dc.testing' not in sys.modules\n"
         "import vpp4dc.testing, vpp4dc.testing.cli\n"
         "print('ok')\n"
@@ -303,7 +303,7 @@ def test_strategies_draw_valid_inputs() -> None:
     from hypothesis import given, settings
     from hypothesis import strategies as st
 
-    from vpp4dc.pipeline import Pipeline
+    from vpp4dc.completion.pipeline import Pipeline
     from vpp4dc.testing.strategies import patterns, rigs, sparse_depths, stereo_pairs
 
     sgm = vpp4dc_opencv.SGMMatcher(**FAST)
@@ -354,10 +354,10 @@ def test_fixed_size_matchers_are_checked_at_their_size_and_skip_odd_sizes() -> N
 
 
 def test_pipeline_refuses_a_frame_that_does_not_fit_a_fixed_size_matcher() -> None:
-    from vpp4dc.camera import Intrinsics
+    from vpp4dc.geometry.camera import Intrinsics
     from vpp4dc.errors import InputError
-    from vpp4dc.pipeline import Pipeline
-    from vpp4dc.rig import VirtualRig
+    from vpp4dc.completion.pipeline import Pipeline
+    from vpp4dc.geometry.rig import VirtualRig
 
     depth = np.zeros((40, 50), np.float32)
     depth[20, 30] = 3.0

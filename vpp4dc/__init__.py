@@ -1,9 +1,90 @@
-"""vpp4dc: depth completion as virtual stereo (VPP4DC, Bartolomei et al., 3DV 2024)."""
+"""vpp4dc: depth completion as virtual stereo (VPP4DC, Bartolomei et al., 3DV 2024).
+
+The public API, one import away::
+
+    from vpp4dc import Pipeline, VirtualRig, Intrinsics, AdaptivePattern, create_matcher
+
+The subpackages follow the data, one way: ``geometry`` (cameras, rig, hints, conversions) ->
+``projection`` (patterns, projector) -> ``matching`` (protocol, registry) -> ``completion``
+(pipeline, fusion, baselines) -> ``evaluation`` and ``runs``; ``datasets`` and ``io`` read
+inputs, ``training`` makes training samples, ``testing`` is the matchers' conformance kit.
+See ``docs/architecture.md``.
+"""
 
 from __future__ import annotations
 
-from .hookspecs import hookimpl
-
 __version__ = "0.1.0"
 
-__all__ = ["hookimpl", "__version__"]
+from vpp4dc import compat as _compat
+
+_compat.install()
+
+from vpp4dc.completion.baselines import linear_interpolation, nearest_interpolation  # noqa: E402
+from vpp4dc.completion.fusion import Fusion  # noqa: E402
+from vpp4dc.completion.pipeline import Completion, Pipeline  # noqa: E402
+from vpp4dc.errors import (  # noqa: E402
+    DataFileError,
+    InputError,
+    MissingFileError,
+    OutputError,
+    PluginError,
+    UnknownNameError,
+    VPP4DCError,
+)
+from vpp4dc.geometry.camera import Extrinsics, Intrinsics  # noqa: E402
+from vpp4dc.geometry.conversions import depth_to_disparity, disparity_to_depth  # noqa: E402
+from vpp4dc.geometry.hints import Hints  # noqa: E402
+from vpp4dc.geometry.rig import VirtualRig  # noqa: E402
+from vpp4dc.io import read_depth, read_image, write_depth  # noqa: E402
+from vpp4dc.matching.hookspecs import hookimpl  # noqa: E402
+from vpp4dc.matching.matcher import MatcherInfo, StereoMatcher  # noqa: E402
+from vpp4dc.matching.registry import (  # noqa: E402
+    create_baseline,
+    create_matcher,
+    create_pattern,
+    list_baselines,
+    list_matchers,
+    list_patterns,
+)
+from vpp4dc.projection.pattern import AdaptivePattern, Pattern, RandomPattern, RGBPattern  # noqa: E402
+from vpp4dc.projection.projector import VirtualPair, VirtualPatternProjector  # noqa: E402
+
+__all__ = [
+    "AdaptivePattern",
+    "Completion",
+    "DataFileError",
+    "Extrinsics",
+    "Fusion",
+    "Hints",
+    "InputError",
+    "Intrinsics",
+    "MatcherInfo",
+    "MissingFileError",
+    "OutputError",
+    "Pattern",
+    "Pipeline",
+    "PluginError",
+    "RGBPattern",
+    "RandomPattern",
+    "StereoMatcher",
+    "UnknownNameError",
+    "VPP4DCError",
+    "VirtualPair",
+    "VirtualPatternProjector",
+    "VirtualRig",
+    "__version__",
+    "create_baseline",
+    "create_matcher",
+    "create_pattern",
+    "depth_to_disparity",
+    "disparity_to_depth",
+    "hookimpl",
+    "linear_interpolation",
+    "list_baselines",
+    "list_matchers",
+    "list_patterns",
+    "nearest_interpolation",
+    "read_depth",
+    "read_image",
+    "write_depth",
+]

@@ -1,5 +1,5 @@
 """``python -m vpp4dc`` runs the CLI."""
 
-from .cli import main
+from vpp4dc.cli import main
 
 raise SystemExit(main())

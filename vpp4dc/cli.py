@@ -11,8 +11,8 @@ from typing import Any
 
 import numpy as np
 
-from . import __version__
-from .errors import InputError, MissingFileError, VPP4DCError
+from vpp4dc import __version__
+from vpp4dc.errors import InputError, MissingFileError, VPP4DCError
 
 
 def _json_options(text: str | None, what: str) -> dict[str, Any]:
@@ -29,7 +29,7 @@ def _json_options(text: str | None, what: str) -> dict[str, Any]:
 
 def read_intrinsics(spec: str) -> Any:
     """Intrinsics from a file holding a 3×3 K (whitespace/comma separated) or from ``fx,fy,cx,cy``."""
-    from .camera import Intrinsics
+    from vpp4dc.geometry.camera import Intrinsics
 
     path = Path(spec)
     if path.exists():
@@ -49,10 +49,10 @@ def read_intrinsics(spec: str) -> Any:
 
 
 def _build_pipeline(args: argparse.Namespace, intrinsics: Any, baseline: float) -> Any:
-    from .pipeline import Pipeline
-    from .plugins import create_matcher, create_pattern
-    from .projector import VirtualPatternProjector
-    from .rig import VirtualRig
+    from vpp4dc.completion.pipeline import Pipeline
+    from vpp4dc.matching.registry import create_matcher, create_pattern
+    from vpp4dc.projection.projector import VirtualPatternProjector
+    from vpp4dc.geometry.rig import VirtualRig
 
     matcher_options = _json_options(args.matcher_options, "matcher")
     if getattr(args, "weights", None):
@@ -65,7 +65,7 @@ def _build_pipeline(args: argparse.Namespace, intrinsics: Any, baseline: float) 
     projector = VirtualPatternProjector(fill=args.fill, pad=not args.no_padding)
     fusion = None
     if args.fusion:
-        from .fusion import Fusion
+        from vpp4dc.completion.fusion import Fusion
 
         fusion = Fusion(method=args.fusion, radius=args.fusion_radius)
     return Pipeline(rig=rig, matcher=matcher, pattern=pattern, projector=projector, seed=args.seed, fusion=fusion)
@@ -107,7 +107,7 @@ def _executor_options(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def cmd_plugins(args: argparse.Namespace) -> int:
-    from .plugins import report
+    from vpp4dc.matching.registry import report
 
     print(json.dumps(report(), indent=2))
     return 0
@@ -122,8 +122,8 @@ def _output_paths(out: Path, stem: str) -> dict[str, Path]:
 
 
 def _complete_method(args: argparse.Namespace) -> Any:
-    """The ``complete`` pipeline options as a :class:`~vpp4dc.evaluation.MethodSpec` (folder mode)."""
-    from .evaluation import MethodSpec
+    """The ``complete`` pipeline options as a :class:`~vpp4dc.evaluation.runner.MethodSpec` (folder mode)."""
+    from vpp4dc.evaluation.runner import MethodSpec
 
     options = _json_options(args.matcher_options, "matcher")
     if args.weights:
@@ -139,8 +139,8 @@ def _complete_method(args: argparse.Namespace) -> Any:
 
 def cmd_complete_folder(args: argparse.Namespace) -> int:
     """``complete --input-folder DIR``: every frame of a dataset, resumable, through an executor."""
-    from .batch import complete_folder
-    from .runs import check_output_outside_inputs
+    from vpp4dc.runs.folder import complete_folder
+    from vpp4dc.runs.locks import check_output_outside_inputs
 
     single = [f"--{k.replace('_', '-')}" for k in ("image", "sparse", "points", "extrinsics", "intrinsics", "focal")
               if getattr(args, k) is not None]
@@ -168,17 +168,17 @@ def cmd_complete(args: argparse.Namespace) -> int:
         raise InputError("--executor, --workers and --address apply to --input-folder runs")
     if args.kind is not None or args.dataset_options is not None or args.limit is not None:
         raise InputError("--kind, --dataset-options and --limit apply to --input-folder runs")
-    from .camera import Extrinsics
-    from .geometry import filter_occluded_points, project_points
-    from .io import read_depth, read_image, write_depth, write_image
-    from .visualize import colorize_depth
+    from vpp4dc.geometry.camera import Extrinsics
+    from vpp4dc.geometry.conversions import filter_occluded_points, project_points
+    from vpp4dc.io import read_depth, read_image, write_depth, write_image
+    from vpp4dc.evaluation.visualize import colorize_depth
 
     image = read_image(args.image)
     h, w = image.shape[:2]
     if args.intrinsics:
         intrinsics = read_intrinsics(args.intrinsics)
     elif args.focal:
-        from .camera import Intrinsics
+        from vpp4dc.geometry.camera import Intrinsics
 
         intrinsics = Intrinsics.from_focal(args.focal, w, h)
     else:
@@ -194,7 +194,7 @@ def cmd_complete(args: argparse.Namespace) -> int:
         extr = Extrinsics.from_matrix(np.loadtxt(args.extrinsics)) if args.extrinsics else None
         sparse = project_points(pts, intrinsics, (h, w), extr)
         if not sparse.any():
-            from .geometry import describe_projection
+            from vpp4dc.geometry.conversions import describe_projection
 
             raise InputError(f"--points {path}: no point lands in the image ({describe_projection(pts, intrinsics, (h, w), extr)}); "
                              "check --extrinsics (camera-from-sensor) and --intrinsics")
@@ -208,7 +208,7 @@ def cmd_complete(args: argparse.Namespace) -> int:
     for p in paths.values():
         if p.resolve() in resolved_inputs:
             raise InputError(f"output {p} would overwrite an input file; choose another -o")
-    from .runs import OutputLock
+    from vpp4dc.runs.locks import OutputLock
 
     # one run per output stem (other images may share the folder); fails here if unwritable
     with OutputLock(out, what=f"vpp4dc complete {stem}", name=f".{stem}.vpp4dc.lock"):
@@ -251,7 +251,7 @@ def read_points(path: Path) -> np.ndarray:
 
 def _open_dataset(args: argparse.Namespace, **extra: Any) -> tuple[Any, dict[str, Any]]:
     """The dataset named by ``eval`` / ``sweep`` arguments, with the hint options ``extra``."""
-    from .datasets import open_dataset
+    from vpp4dc.datasets import open_dataset
 
     options = _json_options(args.dataset_options, "dataset")
     options.update(extra)
@@ -277,9 +277,9 @@ DEFAULT_EVAL_METHODS = ("vpp:sgm:random", "nearest", "linear", "ip_basic")
 
 
 def cmd_eval(args: argparse.Namespace) -> int:
-    from .evaluation import MethodSpec, evaluate
-    from .report import write_report
-    from .runs import check_output_outside_inputs
+    from vpp4dc.evaluation.runner import MethodSpec, evaluate
+    from vpp4dc.evaluation.report import write_report
+    from vpp4dc.runs.locks import check_output_outside_inputs
 
     methods = [MethodSpec.parse(m) for m in (args.method or DEFAULT_EVAL_METHODS)]
     check_output_outside_inputs(args.output, [args.dataset])
@@ -314,12 +314,12 @@ def cmd_eval(args: argparse.Namespace) -> int:
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
-    from .sweep import run_sweep
+    from vpp4dc.evaluation.sweep import run_sweep
 
     grid = _hint_grid(args)
     if len(grid) > 1:
         raise InputError("sweep: give one --density or --hints value")
-    from .runs import check_output_outside_inputs
+    from vpp4dc.runs.locks import check_output_outside_inputs
 
     check_output_outside_inputs(args.output, [args.dataset])
     dataset, _ = _open_dataset(args, **grid[0])
@@ -335,7 +335,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
-    from .demo import run_demo
+    from vpp4dc.demo import run_demo
 
     return run_demo(args)
 
@@ -415,12 +415,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-o", "--output", required=True)
     p.set_defaults(func=cmd_sweep)
 
-    from .testing.cli import add_command as add_test_matcher
+    from vpp4dc.testing.cli import add_command as add_test_matcher
 
     add_test_matcher(sub)
 
     try:
-        from .plugins import get_plugin_manager
+        from vpp4dc.matching.registry import get_plugin_manager
 
         get_plugin_manager().hook.register_commands(subparsers=sub)
     except VPP4DCError as exc:  # a broken plugin must not make the CLI unusable

@@ -10,9 +10,9 @@ from typing import Any
 
 import numpy as np
 
-from .baselines import linear_interpolation, nearest_interpolation
-from .metrics import depth_metrics, disparity_metrics
-from .samples import MOTORCYCLE_BASELINE, MOTORCYCLE_DOFFS, MOTORCYCLE_FOCAL, motorcycle
+from vpp4dc.completion.baselines import linear_interpolation, nearest_interpolation
+from vpp4dc.evaluation.metrics import depth_metrics, disparity_metrics
+from vpp4dc.datasets.embedded import MOTORCYCLE_BASELINE, MOTORCYCLE_DOFFS, MOTORCYCLE_FOCAL, motorcycle
 
 
 def _middlebury_disparity(depth: np.ndarray) -> np.ndarray:
@@ -32,7 +32,7 @@ def _row(name: str, m_all: Any, m_holes: Any, epe: Any) -> str:
 
 def run_demo(args: argparse.Namespace) -> int:
     """Run the demo for parsed CLI ``args`` (see ``vpp4dc demo --help``); returns the exit code."""
-    from .cli import _build_pipeline
+    from vpp4dc.cli import _build_pipeline
 
     sample = motorcycle(density=args.density, count=args.hints, seed=args.hint_seed)
     baseline = args.baseline if args.baseline is not None else sample.baseline
@@ -81,8 +81,8 @@ def run_demo(args: argparse.Namespace) -> int:
               f"total {t['total'] * 1e3:.1f} ms")
         print("'hole' = ground-truth pixels that are not hints; EPE in the Motorcycle pair's own disparity (px)")
     if args.output:
-        from .io import write_depth, write_image
-        from .visualize import colorize_depth, colorize_error, side_by_side
+        from vpp4dc.io import write_depth, write_image
+        from vpp4dc.evaluation.visualize import colorize_depth, colorize_error, side_by_side
 
         out = Path(args.output)
         out.mkdir(parents=True, exist_ok=True)

@@ -23,7 +23,7 @@ class DataFileError(VPP4DCError, OSError):
 class OutputError(DataFileError):
     """An output could not be written (folder not writable, disk full, locked by another run).
 
-    Raised by the atomic writers of :mod:`vpp4dc.io` and by :mod:`vpp4dc.runs`; a long run
+    Raised by the atomic writers of :mod:`vpp4dc.io` and by :mod:`vpp4dc.runs.locks`; a long run
     stops on it instead of recording every following frame as failed.
     """
 

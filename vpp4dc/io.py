@@ -37,7 +37,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from .errors import DataFileError, InputError, MissingFileError, OutputError
+from vpp4dc.errors import DataFileError, InputError, MissingFileError, OutputError
 
 __all__ = [
     "DEPTH_FORMATS",

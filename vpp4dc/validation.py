@@ -7,7 +7,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from .errors import InputError
+from vpp4dc.errors import InputError
 
 
 def as_image(image: Any, name: str = "image") -> NDArray[np.float32]:
@@ -103,3 +103,10 @@ def same_shape(a_shape: tuple[int, ...], b_shape: tuple[int, ...], a: str, b: st
     """Raise :class:`InputError` unless the first two dimensions agree."""
     if tuple(a_shape[:2]) != tuple(b_shape[:2]):
         raise InputError(f"{a} has shape {tuple(a_shape[:2])} but {b} has shape {tuple(b_shape[:2])}; they must match")
+
+
+def round_up(value: int, divisor: int) -> int:
+    """The smallest multiple of ``divisor`` (>= 1) that is >= ``value`` (e.g. a padded size in px)."""
+    if divisor < 1:
+        raise InputError(f"divisor: an integer >= 1, got {divisor!r}")
+    return -(-int(value) // int(divisor)) * int(divisor)

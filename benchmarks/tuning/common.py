@@ -12,7 +12,7 @@ Regimes:
 * ``500``: 500 hints per frame (DDAD-like: the hold-out fraction that gives 500 hints).
 
 Sizes: KITTI DC benchmark crop 1216x352; NYU paper protocol 304x228; Middlebury as read;
-Motorcycle quarter size (741x500, ``vpp4dc.samples.motorcycle``); DDAD-like frames 0 and 1
+Motorcycle quarter size (741x500, ``vpp4dc.datasets.embedded.motorcycle``); DDAD-like frames 0 and 1
 downscaled 2x to 968x608 (hints and ground truth pooled 2x2 keeping the nearest depth, K
 scaled), to keep each run short.
 """
@@ -75,7 +75,7 @@ def load_samples(regime: str, which: tuple[str, ...] = ("kitti_dc", "nyu", "midd
     out: list[tuple[str, Any]] = []
     for key in which:
         if key == "motorcycle":
-            from vpp4dc.samples import motorcycle
+            from vpp4dc.datasets.embedded import motorcycle
 
             try:
                 out.append(("motorcycle", motorcycle(**({"count": 500} if regime == "500" else {"density": 0.05}))))
@@ -109,7 +109,7 @@ def load_samples(regime: str, which: tuple[str, ...] = ("kitti_dc", "nyu", "midd
 
 def metrics(depth: np.ndarray, sample: Any) -> dict[str, float]:
     """MAE / RMSE (m) on valid-GT pixels that are not hints (NaN / 0 predictions count as missing)."""
-    from vpp4dc.metrics import depth_metrics
+    from vpp4dc.evaluation.metrics import depth_metrics
 
     m = depth_metrics(np.nan_to_num(depth, nan=0.0), sample.gt_depth, mask=sample.sparse_depth == 0)
     return {"mae": float(m.mae), "rmse": float(m.rmse), "coverage": float(m.coverage)}
@@ -120,7 +120,7 @@ class _WideSGM:
 
 
 def make_matcher(options: dict[str, Any]) -> Any:
-    from vpp4dc.plugins import create_matcher
+    from vpp4dc.matching.registry import create_matcher
 
     opts = dict(options)
     bs = opts.get("block_size")
@@ -134,9 +134,9 @@ def make_matcher(options: dict[str, Any]) -> Any:
 
 def run_vpp(sample: Any, matcher: Any, pattern: str = "random", pattern_options: dict[str, Any] | None = None, seed: int = 0) -> tuple[Any, float]:
     """The pipeline's Completion (nearest hole filling on) and its seconds."""
-    from vpp4dc.pipeline import Pipeline
-    from vpp4dc.plugins import create_pattern
-    from vpp4dc.rig import VirtualRig
+    from vpp4dc.completion.pipeline import Pipeline
+    from vpp4dc.matching.registry import create_pattern
+    from vpp4dc.geometry.rig import VirtualRig
 
     pipe = Pipeline(
         rig=VirtualRig(sample.intrinsics, baseline=sample.baseline),

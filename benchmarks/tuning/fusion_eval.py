@@ -1,4 +1,4 @@
-"""Measure :func:`vpp4dc.fusion.fuse` rules against nearest / linear interpolation.
+"""Measure :func:`vpp4dc.completion.fusion.fuse` rules against nearest / linear interpolation.
 
     python benchmarks/tuning/fusion_eval.py --regime 5pct [--matchers JSON] [--out DIR]
 
@@ -54,8 +54,8 @@ def main() -> None:
     samples = common.load_samples(args.regime, tuple(args.datasets.split(",")))
     if not samples:
         raise SystemExit(f"no frame found under {common.DATA}")
-    from vpp4dc.baselines import linear_interpolation, nearest_interpolation
-    from vpp4dc.fusion import fuse
+    from vpp4dc.completion.baselines import linear_interpolation, nearest_interpolation
+    from vpp4dc.completion.fusion import fuse
 
     rows = []
 

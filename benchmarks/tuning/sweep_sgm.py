@@ -119,7 +119,7 @@ def main() -> None:
         raise SystemExit(f"no frame found under {common.DATA}")
     from vpp4dc_opencv import SGMMatcher
 
-    from vpp4dc.baselines import linear_interpolation, nearest_interpolation
+    from vpp4dc.completion.baselines import linear_interpolation, nearest_interpolation
 
     print("plugin defaults now:", SGMMatcher().options, file=sys.stderr)
     rows = []

@@ -17,12 +17,12 @@ from pathlib import Path
 import numpy as np
 from vpp4dc_torch.trained import TrainedCompleter
 
-from vpp4dc.baselines import linear_interpolation, nearest_interpolation
-from vpp4dc.camera import Intrinsics
+from vpp4dc.completion.baselines import linear_interpolation, nearest_interpolation
+from vpp4dc.geometry.camera import Intrinsics
 from vpp4dc.io import read_depth, read_image
-from vpp4dc.metrics import depth_metrics
-from vpp4dc.plugins import create_pattern
-from vpp4dc.sampling import sample_random_hints
+from vpp4dc.evaluation.metrics import depth_metrics
+from vpp4dc.matching.registry import create_pattern
+from vpp4dc.datasets.hint_sampling import sample_random_hints
 
 
 def main() -> None:

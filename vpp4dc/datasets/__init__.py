@@ -2,7 +2,7 @@
 
 Every reader is a small class with ``__iter__`` (samples, read lazily), ``__len__``,
 ``names()``, ``load(name)`` and ``ds[i]`` / ``ds["name"]``. Samples are
-:class:`~vpp4dc.samples.Sample` subclasses: uint8 RGB, float32 metres (0 = none), intrinsics
+:class:`~vpp4dc.datasets.embedded.Sample` subclasses: uint8 RGB, float32 metres (0 = none), intrinsics
 of the returned (cropped / resized) image, a suggested virtual baseline, and the record of
 how hints were drawn when the dataset has no real sparse input. See ``docs/datasets.md``.
 
@@ -16,8 +16,8 @@ import os
 from pathlib import Path
 from typing import Any
 
-from ..errors import DataFileError, MissingFileError
-from ._common import (
+from vpp4dc.errors import DataFileError, MissingFileError
+from vpp4dc.datasets.base import (
     HINT_METHODS,
     FrameDataset,
     FrameLoader,
@@ -25,14 +25,14 @@ from ._common import (
     open_reader,
     read_intrinsics_file,
 )
-from .ddad import DDAD
-from .folder import FolderDataset, looks_like_folder
-from .kitti_dc import KittiDC
-from .middlebury import Middlebury, middlebury_version
-from .nyu import NYUv2
-from .nyu import _is_frame as _is_nyu_frame
-from .sample import DatasetSample
-from .void import VOID, looks_like_void
+from vpp4dc.datasets.ddad import DDAD
+from vpp4dc.datasets.folder import FolderDataset, looks_like_folder
+from vpp4dc.datasets.kitti_dc import KittiDC
+from vpp4dc.datasets.middlebury import Middlebury, middlebury_version
+from vpp4dc.datasets.nyu import NYUv2
+from vpp4dc.datasets.nyu import _is_frame as _is_nyu_frame
+from vpp4dc.datasets.sample import DatasetSample
+from vpp4dc.datasets.void import VOID, looks_like_void
 
 __all__ = [
     "DATASET_KINDS",

@@ -9,8 +9,8 @@ Layout (a frame folder, or a folder of frame folders)::
     FRAME/projected_lidar_depth.png       uint16 / 256 (not read: recomputed from the points)
     FRAME/accumulated_3sweeps_depth.png   optional, uint16 / 256: three sweeps in this frame
 
-The sparse input is the raw sweep projected with :func:`vpp4dc.geometry.project_points`
-(nearest point per pixel), optionally cleaned with :func:`~vpp4dc.geometry.filter_occluded_points`
+The sparse input is the raw sweep projected with :func:`vpp4dc.geometry.conversions.project_points`
+(nearest point per pixel), optionally cleaned with :func:`~vpp4dc.geometry.conversions.filter_occluded_points`
 (``filter_occlusions=True``). Input and ground truth come from the same sensor, so ``gt=``:
 
 * ``"holdout"`` (default): a seeded random ``hint_fraction`` (5 %) of the projected pixels are
@@ -32,12 +32,12 @@ import attrs
 import numpy as np
 from numpy.typing import NDArray
 
-from ..camera import Extrinsics
-from ..errors import DataFileError, InputError
-from ..geometry import filter_occluded_points, project_points
-from ..io import read_depth, read_image
-from ..sampling import HintSampling, sample_random_hints
-from ._common import (
+from vpp4dc.geometry.camera import Extrinsics
+from vpp4dc.errors import DataFileError, InputError
+from vpp4dc.geometry.conversions import filter_occluded_points, project_points
+from vpp4dc.io import read_depth, read_image
+from vpp4dc.datasets.hint_sampling import HintSampling, sample_random_hints
+from vpp4dc.datasets.base import (
     FrameDataset,
     check_choice,
     check_shape,
@@ -46,7 +46,7 @@ from ._common import (
     read_intrinsics_file,
     require_file,
 )
-from .sample import DatasetSample
+from vpp4dc.datasets.sample import DatasetSample
 
 __all__ = ["DDAD", "DDAD_BASELINE", "DDAD_GT", "read_lidar_points"]
 

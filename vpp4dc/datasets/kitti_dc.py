@@ -28,10 +28,10 @@ from pathlib import Path
 import attrs
 import numpy as np
 
-from ..camera import Intrinsics
-from ..errors import DataFileError
-from ..io import read_depth, read_image
-from ._common import (
+from vpp4dc.geometry.camera import Intrinsics
+from vpp4dc.errors import DataFileError
+from vpp4dc.io import read_depth, read_image
+from vpp4dc.datasets.base import (
     FrameDataset,
     check_choice,
     check_hint_options,
@@ -41,7 +41,7 @@ from ._common import (
     read_intrinsics_file,
     require_file,
     )
-from .sample import DatasetSample
+from vpp4dc.datasets.sample import DatasetSample
 
 __all__ = ["KITTI_BASELINE", "KITTI_CROPS", "KittiDC", "crop_window"]
 

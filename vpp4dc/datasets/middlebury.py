@@ -35,10 +35,10 @@ import attrs
 import numpy as np
 from numpy.typing import NDArray
 
-from ..camera import Intrinsics
-from ..errors import DataFileError, InputError
-from ..io import read_image, read_pfm
-from ._common import (
+from vpp4dc.geometry.camera import Intrinsics
+from vpp4dc.errors import DataFileError, InputError
+from vpp4dc.io import read_image, read_pfm
+from vpp4dc.datasets.base import (
     FrameDataset,
     check_choice,
     check_hint_options,
@@ -47,7 +47,7 @@ from ._common import (
     read_grey,
     read_text_file,
     )
-from .sample import DatasetSample
+from vpp4dc.datasets.sample import DatasetSample
 
 __all__ = [
     "GT_MASKS",

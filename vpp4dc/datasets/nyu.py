@@ -22,10 +22,10 @@ import attrs
 import cv2
 import numpy as np
 
-from ..camera import Intrinsics
-from ..errors import DataFileError
-from ..io import read_depth, read_image
-from ._common import (
+from vpp4dc.geometry.camera import Intrinsics
+from vpp4dc.errors import DataFileError
+from vpp4dc.io import read_depth, read_image
+from vpp4dc.datasets.base import (
     FrameDataset,
     check_choice,
     check_hint_options,
@@ -35,7 +35,7 @@ from ._common import (
     read_intrinsics_file,
     sample_hints,
 )
-from .sample import DatasetSample
+from vpp4dc.datasets.sample import DatasetSample
 
 __all__ = ["NYU_BASELINE", "NYU_PROTOCOLS", "NYUv2"]
 

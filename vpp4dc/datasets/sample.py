@@ -1,4 +1,4 @@
-"""The sample type yielded by every dataset reader: a :class:`~vpp4dc.samples.Sample` plus provenance."""
+"""The sample type yielded by every dataset reader: a :class:`~vpp4dc.datasets.embedded.Sample` plus provenance."""
 
 from __future__ import annotations
 
@@ -8,14 +8,14 @@ import attrs
 import numpy as np
 from numpy.typing import NDArray
 
-from ..samples import Sample
+from vpp4dc.datasets.embedded import Sample
 
 __all__ = ["DatasetSample"]
 
 
 @attrs.frozen(eq=False)
 class DatasetSample(Sample):
-    """A :class:`~vpp4dc.samples.Sample` read from a dataset folder (usable wherever a Sample is).
+    """A :class:`~vpp4dc.datasets.embedded.Sample` read from a dataset folder (usable wherever a Sample is).
 
     The inherited fields keep their meaning: ``image`` uint8 ``(H, W, 3)`` RGB, ``sparse_depth``
     and ``gt_depth`` float32 metres (0 = none), ``intrinsics`` of the (cropped / resized) image,

@@ -26,10 +26,10 @@ from pathlib import Path
 import attrs
 import numpy as np
 
-from ..camera import Intrinsics
-from ..errors import DataFileError, MissingFileError
-from ..io import read_depth, read_image
-from ._common import (
+from vpp4dc.geometry.camera import Intrinsics
+from vpp4dc.errors import DataFileError, MissingFileError
+from vpp4dc.io import read_depth, read_image
+from vpp4dc.datasets.base import (
     FrameDataset,
     check_choice,
     check_shape,
@@ -38,7 +38,7 @@ from ._common import (
     read_intrinsics_file,
     require_dir,
 )
-from .sample import DatasetSample
+from vpp4dc.datasets.sample import DatasetSample
 
 __all__ = ["VOID", "VOID_BASELINE", "VOID_VARIANTS"]
 

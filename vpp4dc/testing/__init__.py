@@ -47,7 +47,7 @@ import attrs
 import numpy as np
 from numpy.typing import NDArray
 
-from ..matcher import MatcherInfo
+from vpp4dc.matching.matcher import MatcherInfo
 
 __all__ = [
     "CHECKS",
@@ -379,16 +379,16 @@ def check_virtual_pattern_plane(matcher: Any, *, size: tuple[int, int] = DEFAULT
     """A virtual-pattern pair of a random plane, made by the core projector, is recovered.
 
     Scene: a plane with disparity in 4..20 px (seeded), hints at 5 % of the pixels, the
-    default :class:`~vpp4dc.pattern.RandomPattern` painted by the core projector through
-    :meth:`vpp4dc.pipeline.Pipeline.project` (seed 0). The pair is padded further on the left and
+    default :class:`~vpp4dc.projection.pattern.RandomPattern` painted by the core projector through
+    :meth:`vpp4dc.completion.pipeline.Pipeline.project` (seed 0). The pair is padded further on the left and
     bottom with the fill colour to a multiple of ``lcm(info.divisor, 16)`` (shape handling is
     ``odd_sizes``' job). Tolerance: on the pixels painted in the left view, at least 50 % have
     an estimate and the median absolute error of those is < 1 px.
     """
-    from ..camera import Intrinsics
-    from ..pattern import RandomPattern
-    from ..pipeline import Pipeline
-    from ..rig import VirtualRig
+    from vpp4dc.geometry.camera import Intrinsics
+    from vpp4dc.projection.pattern import RandomPattern
+    from vpp4dc.completion.pipeline import Pipeline
+    from vpp4dc.geometry.rig import VirtualRig
 
     h, w = _nice_size(matcher, size)
     fixed = _fixed_size(matcher)
@@ -405,7 +405,7 @@ def check_virtual_pattern_plane(matcher: Any, *, size: tuple[int, int] = DEFAULT
     widths = ((0, extra_bottom), (extra_left, 0), (0, 0))
     left = np.pad(pair.left, widths, constant_values=0.0)  # the projector's default fill
     right = np.pad(pair.right, widths, constant_values=0.0)
-    from ..pipeline import hint_map
+    from vpp4dc.completion.pipeline import hint_map
 
     hints_pad = np.pad(hint_map(pair, Pipeline(rig=rig, matcher=matcher).hints_from_depth(depth)),
                        ((0, extra_bottom), (extra_left, 0)), constant_values=np.nan)
@@ -479,7 +479,7 @@ def check_recreatable_from_name(
     """
     if name is None:
         raise AssertionError("recreatable_from_name: no registry name given (check_matcher skips this check then)")
-    from ..plugins import create_matcher
+    from vpp4dc.matching.registry import create_matcher
 
     try:
         again = create_matcher(name, **dict(options or {}))
@@ -498,7 +498,7 @@ def check_recreatable_from_name(
 
 
 def check_info_honest(matcher: Any, *, size: tuple[int, int] = DEFAULT_SIZE, **_: Any) -> None:
-    """``info`` is a :class:`~vpp4dc.matcher.MatcherInfo` and the matcher behaves as it declares.
+    """``info`` is a :class:`~vpp4dc.matching.matcher.MatcherInfo` and the matcher behaves as it declares.
 
     * ``max_disparity`` (when not None): no finite output exceeds it by more than 0.5 px, on
       a 6 px shifted pair and on a pair of two unrelated random images (which invites
@@ -510,7 +510,7 @@ def check_info_honest(matcher: Any, *, size: tuple[int, int] = DEFAULT_SIZE, **_
     """
     info = matcher.info
     if not isinstance(info, MatcherInfo):
-        raise AssertionError(f"info_honest: info is {type(info).__name__}, expected vpp4dc.matcher.MatcherInfo")
+        raise AssertionError(f"info_honest: info is {type(info).__name__}, expected vpp4dc.matching.matcher.MatcherInfo")
     if not _can_compute(matcher)[0]:
         return
     h, w = _nice_size(matcher, size)
@@ -558,7 +558,7 @@ _HEAVY = {"output_contract", "inputs_not_modified", "odd_sizes", "constant_shift
 
 def _resolve(matcher_or_name: Any, options: Mapping[str, Any] | None) -> tuple[Any, str | None]:
     if isinstance(matcher_or_name, str):
-        from ..plugins import create_matcher
+        from vpp4dc.matching.registry import create_matcher
 
         return create_matcher(matcher_or_name, **dict(options or {})), matcher_or_name
     if options:

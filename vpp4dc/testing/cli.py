@@ -15,7 +15,7 @@ from typing import Any
 
 
 def _parse_expected(items: list[str]) -> dict[str, str]:
-    from . import CHECKS
+    from vpp4dc.testing import CHECKS
 
     out: dict[str, str] = {}
     for item in items:
@@ -31,7 +31,7 @@ def _parse_expected(items: list[str]) -> dict[str, str]:
 
 def run(args: argparse.Namespace, *, stdout: Any = None) -> int:
     """Run the kit as ``args`` says, print the table to ``stdout``; return the exit code."""
-    from . import check_matcher, format_results
+    from vpp4dc.testing import check_matcher, format_results
 
     stdout = stdout if stdout is not None else sys.stdout
     try:

@@ -16,7 +16,7 @@ from typing import Any
 
 import pytest
 
-from . import _HEAVY, CHECKS, _can_compute, _resolve, check_matcher
+from vpp4dc.testing import _HEAVY, CHECKS, _can_compute, _resolve, check_matcher
 
 
 def pytest_addoption(parser: Any) -> None:

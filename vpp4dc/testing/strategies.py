@@ -18,9 +18,9 @@ from typing import Any
 import numpy as np
 from hypothesis import strategies as st
 
-from ..camera import Intrinsics
-from ..pattern import RandomPattern
-from ..rig import VirtualRig
+from vpp4dc.geometry.camera import Intrinsics
+from vpp4dc.projection.pattern import RandomPattern
+from vpp4dc.geometry.rig import VirtualRig
 
 __all__ = ["stereo_pairs", "sparse_depths", "rigs", "patterns", "intrinsics"]
 
@@ -90,7 +90,7 @@ def intrinsics(draw: Any, *, width: int = 64, height: int = 48) -> Intrinsics:
 def rigs(
     draw: Any, *, width: int = 64, height: int = 48, directions: tuple[str, ...] = ("right", "left", "below", "above")
 ) -> VirtualRig:
-    """A :class:`~vpp4dc.rig.VirtualRig`: random intrinsics, baseline 0.05..1 m, one of ``directions``."""
+    """A :class:`~vpp4dc.geometry.rig.VirtualRig`: random intrinsics, baseline 0.05..1 m, one of ``directions``."""
     return VirtualRig(
         draw(intrinsics(width=width, height=height)),
         baseline=draw(st.floats(0.05, 1.0)),
@@ -99,14 +99,14 @@ def rigs(
 
 
 def patterns(*, names: tuple[str, ...] | None = None) -> st.SearchStrategy:
-    """A pattern: :class:`~vpp4dc.pattern.RandomPattern` variants, or registered patterns by name.
+    """A pattern: :class:`~vpp4dc.projection.pattern.RandomPattern` variants, or registered patterns by name.
 
-    With ``names``, each drawn name is built with :func:`vpp4dc.plugins.create_pattern`
+    With ``names``, each drawn name is built with :func:`vpp4dc.matching.registry.create_pattern`
     (default options). Without, a ``RandomPattern`` with random patch size (1..9, odd),
     colour and uniformity, none of which needs the RGB image.
     """
     if names:
-        from ..plugins import create_pattern
+        from vpp4dc.matching.registry import create_pattern
 
         return st.sampled_from(list(names)).map(create_pattern)
     return st.builds(

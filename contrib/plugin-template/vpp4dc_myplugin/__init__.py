@@ -1,6 +1,6 @@
 """A vpp4dc matcher plugin skeleton: copy, rename, implement ``MyMatcher.compute``.
 
-The contract (see the project's ``docs/plugins.md`` and ``vpp4dc/matcher.py``):
+The contract (see the project's ``docs/plugins.md`` and ``vpp4dc/matching/matcher.py``):
 
 * ``compute(left, right, *, context=None)`` receives two float32 ``(H, W, C)`` images
   (``C`` 1 or 3) with values in 0..255. ``left`` is the reference view; the target camera is
@@ -8,7 +8,7 @@ The contract (see the project's ``docs/plugins.md`` and ``vpp4dc/matcher.py``):
   Never modify the inputs.
 * It returns a float32 ``(H, W)`` disparity in pixels referenced to ``left``, ``>= 0``,
   NaN where there is no estimate, never inf.
-* ``info`` (a :class:`vpp4dc.matcher.MatcherInfo`) must tell the truth: ``max_disparity`` is
+* ``info`` (a :class:`vpp4dc.matching.matcher.MatcherInfo`) must tell the truth: ``max_disparity`` is
   never exceeded, ``divisor`` is the multiple the height and width must be (the pipeline
   pads), ``uses_context`` False means ``context`` is ignored.
 * The matcher must be picklable and deterministic, and ``create_matcher("mymatcher", **opts)``
@@ -21,7 +21,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 import vpp4dc
-from vpp4dc.matcher import MatcherInfo
+from vpp4dc.matching.matcher import MatcherInfo
 
 __all__ = ["MyMatcher", "register_matchers"]
 __version__ = "0.1.0"

@@ -15,8 +15,8 @@ import numpy as np
 import pytest
 from vpp4dc_census import CensusMatcher, census_transform
 
-import vpp4dc.plugins
-from vpp4dc.matcher import StereoMatcher
+import vpp4dc.matching.registry
+from vpp4dc.matching.matcher import StereoMatcher
 from vpp4dc.testing import check_matcher, parametrize_with_checks
 
 REPO_ROOT = Path(__file__).resolve().parents[3]
@@ -112,15 +112,15 @@ def test_bad_options_rejected(kwargs):
 
 
 def test_discovered_through_entry_point():
-    vpp4dc.plugins.reset()
+    vpp4dc.matching.registry.reset()
     try:
-        regs = {r.name: r for r in vpp4dc.plugins.list_matchers()}
+        regs = {r.name: r for r in vpp4dc.matching.registry.list_matchers()}
         assert "census" in regs
         assert regs["census"].distribution == "vpp4dc-census"
-        m = vpp4dc.plugins.create_matcher("census", max_disparity=40)
+        m = vpp4dc.matching.registry.create_matcher("census", max_disparity=40)
         assert isinstance(m, CensusMatcher) and m.info.max_disparity == 40
     finally:
-        vpp4dc.plugins.reset()
+        vpp4dc.matching.registry.reset()
 
 
 # --------------------------------------------------------------------------- a real frame
@@ -129,8 +129,8 @@ def test_discovered_through_entry_point():
 @pytest.mark.skipif(not KITTI_FRAME.is_dir(), reason=f"KITTI DC frame not found: {KITTI_FRAME}")
 def test_completes_real_kitti_frame():
     from vpp4dc.datasets import open_dataset
-    from vpp4dc.pipeline import Pipeline
-    from vpp4dc.rig import VirtualRig
+    from vpp4dc.completion.pipeline import Pipeline
+    from vpp4dc.geometry.rig import VirtualRig
 
     sample = open_dataset(KITTI_FRAME)[0]
     pipe = Pipeline(rig=VirtualRig(sample.intrinsics, 0.54), matcher=CensusMatcher(max_disparity=192))

@@ -27,7 +27,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 import vpp4dc
-from vpp4dc.matcher import MatcherInfo
+from vpp4dc.matching.matcher import MatcherInfo
 
 __all__ = ["CensusMatcher", "census_transform", "register_matchers"]
 __version__ = "0.1.0"

@@ -16,8 +16,8 @@ pytest.importorskip("onnx", reason="the onnx package (vpp4dc-onnx[testing]) buil
 from sad_models import build_sad_model, onnx, shifted_pair  # noqa: E402
 
 from vpp4dc.errors import InputError, MissingFileError, PluginError  # noqa: E402
-from vpp4dc.model_description import METADATA_KEY, ModelDescription  # noqa: E402
-from vpp4dc.plugins import create_matcher, list_matchers  # noqa: E402
+from vpp4dc.matching.model_description import METADATA_KEY, ModelDescription  # noqa: E402
+from vpp4dc.matching.registry import create_matcher, list_matchers  # noqa: E402
 from vpp4dc.testing import check_matcher  # noqa: E402
 
 SHIFT = 6
@@ -321,7 +321,7 @@ def test_runs_end_to_end_without_torch(tmp_path, sad_model):
     script = BLOCK_TORCH + textwrap.dedent(f"""
         import numpy as np
         from vpp4dc.cli import main
-        from vpp4dc.plugins import create_matcher
+        from vpp4dc.matching.registry import create_matcher
         m = create_matcher("onnx", model={str(sad_model)!r})
         rc = main(["complete", "--image", {str(tmp_path / 'image.png')!r}, "--sparse", {str(tmp_path / 'sparse.npy')!r},
                    "--focal", "{f}", "--baseline", "{b}", "--matcher", "onnx", "--model", {str(sad_model)!r},

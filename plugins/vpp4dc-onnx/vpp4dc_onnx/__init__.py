@@ -1,7 +1,7 @@
 """ONNX Runtime stereo matcher for vpp4dc (a plugin distribution: ``vpp4dc-onnx``).
 
 Registers ``onnx``: ``create_matcher("onnx", model="model.onnx")`` runs any stereo model
-described by a :class:`vpp4dc.model_description.ModelDescription` (beside the model as
+described by a :class:`vpp4dc.matching.model_description.ModelDescription` (beside the model as
 ``model.json`` or in its metadata). onnxruntime is imported when the matcher is created, and
 torch never is.
 """

@@ -1,11 +1,11 @@
 """The ``onnx`` matcher: a stereo model exported to ONNX, run with ONNX Runtime.
 
-Everything the graph needs is read from its :class:`~vpp4dc.model_description.ModelDescription`:
+Everything the graph needs is read from its :class:`~vpp4dc.matching.model_description.ModelDescription`:
 input names, layout, colour order, value range and normalisation, context input, output
 sign and scale, divisor and whether sizes are dynamic. Padding (to the divisor, or up to a
 static model's size), cropping back and the float-pixel contract (NaN where the output is
 negative or not finite) happen here, so any stereo model fits vpp4dc's
-:class:`~vpp4dc.matcher.StereoMatcher` protocol.
+:class:`~vpp4dc.matching.matcher.StereoMatcher` protocol.
 """
 
 from __future__ import annotations
@@ -20,14 +20,14 @@ import numpy as np
 from numpy.typing import NDArray
 
 from vpp4dc.errors import InputError, MissingFileError, PluginError
-from vpp4dc.matcher import MatcherInfo, check_batch
-from vpp4dc.model_description import (
+from vpp4dc.matching.matcher import MatcherInfo, check_batch
+from vpp4dc.matching.model_description import (
     METADATA_KEY,
     ModelDescription,
     read_description,
     sidecar_path,
 )
-from vpp4dc.pattern import luminance
+from vpp4dc.projection.pattern import luminance
 
 #: Short provider names accepted by ``providers=`` (ONNX Runtime's full names work too).
 PROVIDERS = {

@@ -14,9 +14,9 @@ import cv2
 import numpy as np
 import pluggy
 import pytest
-import vpp4dc.hookspecs
+import vpp4dc.matching.hookspecs
 from vpp4dc.errors import InputError
-from vpp4dc.matcher import MatcherInfo, StereoMatcher, check_disparity_output
+from vpp4dc.matching.matcher import MatcherInfo, StereoMatcher, check_disparity_output
 
 import vpp4dc_opencv
 from vpp4dc_opencv import BMMatcher, SGMMatcher
@@ -428,7 +428,7 @@ def test_entry_point_is_installed() -> None:
 
 def test_pluggy_discovers_plugin() -> None:
     pm = pluggy.PluginManager("vpp4dc")
-    pm.add_hookspecs(vpp4dc.hookspecs)
+    pm.add_hookspecs(vpp4dc.matching.hookspecs)
     pm.load_setuptools_entrypoints("vpp4dc", name="opencv")
     names: list[str] = []
     pm.hook.register_matchers(register=lambda name, factory, **kw: names.append(name))

@@ -4,7 +4,7 @@ This module is a vpp4dc plugin: it is listed under the ``vpp4dc`` entry-point gr
 ``vpp4dc-opencv`` distribution and implements the ``register_matchers`` hook. The vpp4dc core
 never imports it directly.
 
-Both matchers follow :class:`vpp4dc.matcher.StereoMatcher`:
+Both matchers follow :class:`vpp4dc.matching.matcher.StereoMatcher`:
 
 * inputs are float32 ``(H, W, C)`` images (``C`` 1 or 3; ``(H, W)`` is accepted too) with values
   in 0..255; they are rounded and clipped to uint8 in a copy, never modified;
@@ -28,7 +28,7 @@ import numpy as np
 import vpp4dc
 from numpy.typing import NDArray
 from vpp4dc.errors import InputError
-from vpp4dc.matcher import MatcherInfo
+from vpp4dc.matching.matcher import MatcherInfo
 
 __all__ = ["BMMatcher", "SGMMatcher", "register_matchers"]
 __version__ = "0.1.0"

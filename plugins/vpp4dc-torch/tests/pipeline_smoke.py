@@ -6,10 +6,10 @@ from typing import Any
 
 import numpy as np
 
-from vpp4dc.camera import Intrinsics
-from vpp4dc.pipeline import Completion, Pipeline
-from vpp4dc.rig import VirtualRig
-from vpp4dc.sampling import sample_random_hints
+from vpp4dc.geometry.camera import Intrinsics
+from vpp4dc.completion.pipeline import Completion, Pipeline
+from vpp4dc.geometry.rig import VirtualRig
+from vpp4dc.datasets.hint_sampling import sample_random_hints
 
 
 def complete_small_frame(matcher: Any) -> Completion:

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from vpp4dc.errors import InputError
-from vpp4dc.plugins import create_matcher
+from vpp4dc.matching.registry import create_matcher
 
 REF = Path(__file__).resolve().parents[3].parent / "shared" / "reference"
 CASES = [

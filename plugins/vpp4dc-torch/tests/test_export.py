@@ -17,8 +17,8 @@ onnx = pytest.importorskip("onnx", reason="needs the onnx package (vpp4dc-torch[
 
 from vpp4dc.cli import main  # noqa: E402
 from vpp4dc.errors import DataFileError, InputError  # noqa: E402
-from vpp4dc.model_description import METADATA_KEY, ModelDescription  # noqa: E402
-from vpp4dc.plugins import create_matcher  # noqa: E402
+from vpp4dc.matching.model_description import METADATA_KEY, ModelDescription  # noqa: E402
+from vpp4dc.matching.registry import create_matcher  # noqa: E402
 
 REF = Path(__file__).resolve().parents[3].parent / "shared" / "reference"
 ITERS = 3

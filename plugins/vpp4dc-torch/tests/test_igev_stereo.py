@@ -20,7 +20,7 @@ from pipeline_smoke import complete_small_frame  # noqa: E402
 from vpp4dc_torch.igev_stereo import IGEVStereo, IGEVStereoMatcher, groupwise_volume  # noqa: E402
 
 from vpp4dc.errors import InputError, MissingFileError, PluginError  # noqa: E402
-from vpp4dc.plugins import create_matcher  # noqa: E402
+from vpp4dc.matching.registry import create_matcher  # noqa: E402
 
 REF = Path(__file__).resolve().parents[3].parent / "shared" / "reference"
 W_IGEV = REF / "igev-stereo.random.pth"

@@ -7,13 +7,13 @@ import pytest
 import torch
 from vpp4dc_torch.raft_stereo import RAFTStereo
 
-from vpp4dc.baselines import nearest_interpolation
-from vpp4dc.camera import Intrinsics
+from vpp4dc.completion.baselines import nearest_interpolation
+from vpp4dc.geometry.camera import Intrinsics
 from vpp4dc.errors import InputError
-from vpp4dc.pattern import RandomPattern
-from vpp4dc.pipeline import Pipeline, hint_map
-from vpp4dc.plugins import create_matcher
-from vpp4dc.rig import VirtualRig
+from vpp4dc.projection.pattern import RandomPattern
+from vpp4dc.completion.pipeline import Pipeline, hint_map
+from vpp4dc.matching.registry import create_matcher
+from vpp4dc.geometry.rig import VirtualRig
 from vpp4dc.testing import check_matcher, virtual_plane_scene
 
 

@@ -15,10 +15,10 @@ pytest.importorskip("safetensors")
 from safetensors import safe_open  # noqa: E402
 from vpp4dc_torch import pretrained  # noqa: E402
 
-from vpp4dc.augmentation import ProceduralSource, VPPAugmentation, sample_rng  # noqa: E402
+from vpp4dc.training.augmentation import ProceduralSource, VPPAugmentation, sample_rng  # noqa: E402
 from vpp4dc.errors import InputError, PluginError  # noqa: E402
 from vpp4dc.io import file_sha256  # noqa: E402
-from vpp4dc.plugins import create_matcher  # noqa: E402
+from vpp4dc.matching.registry import create_matcher  # noqa: E402
 
 pytestmark = pytest.mark.usefixtures("one_thread")
 
@@ -110,7 +110,7 @@ def test_the_shipped_network_beats_the_hints_it_starts_from_on_held_out_procedur
 
 
 def test_eval_records_the_shipped_file_behind_the_name():
-    from vpp4dc.evaluation import MethodSpec, _Runner
+    from vpp4dc.evaluation.runner import MethodSpec, _Runner
 
     entry = pretrained.get_weights("raft-stereo", "vpp-synth")
     spec = MethodSpec.parse('{"label": "s", "kind": "vpp", "name": "raft-stereo", "options": {"weights": "vpp-synth"}}')

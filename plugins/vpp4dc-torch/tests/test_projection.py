@@ -7,9 +7,9 @@ import pytest
 from vpp4dc_torch.projection import TorchProjector
 
 from vpp4dc.errors import InputError
-from vpp4dc.hints import Hints
-from vpp4dc.pattern import AdaptivePattern, RandomPattern, RGBPattern
-from vpp4dc.projector import VirtualPatternProjector
+from vpp4dc.geometry.hints import Hints
+from vpp4dc.projection.pattern import AdaptivePattern, RandomPattern, RGBPattern
+from vpp4dc.projection.projector import VirtualPatternProjector
 
 PATTERNS = {
     "random5": RandomPattern(),

@@ -184,7 +184,7 @@ def test_not_a_state_dict(tmp_path: Path) -> None:
 
 
 def test_create_through_registry() -> None:
-    from vpp4dc.plugins import create_matcher
+    from vpp4dc.matching.registry import create_matcher
 
     m = create_matcher("psmnet", weights=str(WEIGHTS), device="cpu")
     assert isinstance(m, PSMNetMatcher)

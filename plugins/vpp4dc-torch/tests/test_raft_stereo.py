@@ -19,7 +19,7 @@ from pipeline_smoke import complete_small_frame  # noqa: E402
 from vpp4dc_torch.raft_stereo import RAFTStereoMatcher  # noqa: E402
 
 from vpp4dc.errors import InputError, MissingFileError, PluginError  # noqa: E402
-from vpp4dc.plugins import create_matcher  # noqa: E402
+from vpp4dc.matching.registry import create_matcher  # noqa: E402
 
 REF = Path(__file__).resolve().parents[3].parent / "shared" / "reference"
 W_DEFAULT = REF / "raftstereo-default.random.pth"

@@ -15,7 +15,7 @@ from vpp4dc_torch.common import load_state_dict  # noqa: E402
 from vpp4dc_torch.raft_stereo import RAFTStereo, RAFTStereoMatcher  # noqa: E402
 from vpp4dc_torch.train import TrainConfig, VPPTrainingSet, make_sources, sequence_loss, train  # noqa: E402
 
-from vpp4dc.augmentation import VPPAugmentation  # noqa: E402
+from vpp4dc.training.augmentation import VPPAugmentation  # noqa: E402
 from vpp4dc.cli import main  # noqa: E402
 from vpp4dc.errors import InputError  # noqa: E402
 from vpp4dc.io import read_image  # noqa: E402
@@ -163,7 +163,7 @@ def test_samples_depend_only_on_their_index():
 
 
 def test_scene_cache_folder_trains_with_a_held_out_frame(tmp_path):
-    from vpp4dc.synthetic import write_cache
+    from vpp4dc.training.synthetic import write_cache
 
     write_cache(tmp_path / "cache", 3, seed=0, height=48, width=80)
     train_src, val_src, what = make_sources(str(tmp_path / "cache"), (32, 64))
@@ -202,7 +202,7 @@ def test_dataloader_workers_give_the_same_run(tmp_path):
 def test_trained_completer_runs_both_designs(tmp_path):
     from vpp4dc_torch.trained import TrainedCompleter
 
-    from vpp4dc.camera import Intrinsics
+    from vpp4dc.geometry.camera import Intrinsics
 
     cfg = TrainConfig(config="tiny", steps=1, batch_size=1, crop=(32, 64), iters=1, seed=0, init_from_hints=True)
     train(cfg, tmp_path / "run", log=_quiet)

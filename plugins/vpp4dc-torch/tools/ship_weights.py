@@ -88,7 +88,7 @@ def main(argv: list[str] | None = None) -> int:
         "# Weights card: `raft-stereo`, `weights=\"vpp-synth\"`",
         "",
         "```python",
-        "from vpp4dc.plugins import create_matcher",
+        "from vpp4dc.matching.registry import create_matcher",
         "matcher = create_matcher(\"raft-stereo\", weights=\"vpp-synth\")   # offline: the file ships in vpp4dc-torch",
         "```",
         "",
@@ -102,7 +102,7 @@ def main(argv: list[str] | None = None) -> int:
                                   if cfg["init_from_hints"] else "zero flow") + " |",
         f"| matcher options filled in | `config={cfg['config']!r}, context_variant=True, normalize={cfg['normalize']}, "
         f"init_from_hints={cfg['init_from_hints']}, init={aug.get('init', 'nearest')!r}, iters={cfg['val_iters']}` |",
-        "| training data | procedural scenes only (`vpp4dc.synthetic`, generated on the fly, seed "
+        "| training data | procedural scenes only (`vpp4dc.training.synthetic`, generated on the fly, seed "
         f"{cfg['seed']}); nothing downloaded, no real images |",
         f"| steps | {step} of a {cfg['steps']}-step one-cycle schedule"
         + (" (an unfinished run) |" if step < cfg["steps"] else " |"),

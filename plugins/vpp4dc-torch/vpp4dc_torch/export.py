@@ -26,7 +26,7 @@ import torch
 
 from vpp4dc.errors import DataFileError, InputError, PluginError
 from vpp4dc.io import file_sha256, write_text
-from vpp4dc.model_description import METADATA_KEY, ModelDescription, sidecar_path
+from vpp4dc.matching.model_description import METADATA_KEY, ModelDescription, sidecar_path
 
 #: Registry names of the matchers that can be exported.
 EXPORTABLE = ("raft-stereo", "igev-stereo")
@@ -77,7 +77,7 @@ def export_onnx(
     """
     import time
 
-    from vpp4dc.plugins import create_matcher
+    from vpp4dc.matching.registry import create_matcher
 
     if matcher not in EXPORTABLE:
         raise InputError(f"export: {matcher!r} cannot be exported; exportable matchers: {list(EXPORTABLE)}")

@@ -29,7 +29,7 @@ from numpy.typing import NDArray
 from torch import nn
 
 from vpp4dc.errors import InputError
-from vpp4dc.matcher import MatcherInfo, check_batch
+from vpp4dc.matching.matcher import MatcherInfo, check_batch
 
 from .common import image_to_tensor, load_into, load_state_dict, resolve_device
 from .raft_stereo import ConvGRU, FlowHead, ResidualBlock, _pad, _pool2x, _resize_to, _stage
@@ -529,7 +529,7 @@ class IGEVStereoMatcher:
         return IGEVStereoExport(self.model, self.iters if iters is None else int(iters)).eval()
 
     def export_description(self) -> dict[str, Any]:
-        """What :mod:`vpp4dc.model_description` needs to know of the exported module."""
+        """What :mod:`vpp4dc.matching.model_description` needs to know of the exported module."""
         return dict(name="igev-stereo", context=None, divisor=self.divisor, pad_mode="replicate")
 
     @torch.no_grad()

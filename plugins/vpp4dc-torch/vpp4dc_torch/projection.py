@@ -4,7 +4,7 @@
 pass of tensor operations: the taps of every hint, the highest-weight winner per pixel
 (``scatter_reduce`` on integer keys), the values, the left padding, the splatting into the
 target view, the occlusion layers and the re-projection of occluded hints. It follows the
-rules of :mod:`vpp4dc.projector` step by step, and gives the same pairs as
+rules of :mod:`vpp4dc.projection.projector` step by step, and gives the same pairs as
 ``VirtualPatternProjector(backend="numpy")`` with the same options and seeds (the compiled
 backend differs from that in the last bit of a few sums only):
 
@@ -20,8 +20,8 @@ backend differs from that in the last bit of a few sums only):
 Random values are drawn with each frame's ``numpy.random.Generator`` exactly as the CPU
 pattern draws them (so the same seed gives the same values), then moved to the device; the
 adaptive weights are looked up on the device from the same table as the CPU pattern.
-Supported patterns: :class:`~vpp4dc.pattern.RandomPattern`, :class:`~vpp4dc.pattern.RGBPattern`
-and :class:`~vpp4dc.pattern.AdaptivePattern` (values from either).
+Supported patterns: :class:`~vpp4dc.projection.pattern.RandomPattern`, :class:`~vpp4dc.projection.pattern.RGBPattern`
+and :class:`~vpp4dc.projection.pattern.AdaptivePattern` (values from either).
 """
 
 from __future__ import annotations
@@ -36,8 +36,8 @@ import torch
 from numpy.typing import NDArray
 
 from vpp4dc.errors import InputError
-from vpp4dc.hints import Hints
-from vpp4dc.pattern import (
+from vpp4dc.geometry.hints import Hints
+from vpp4dc.projection.pattern import (
     AdaptivePattern,
     RandomPattern,
     RGBPattern,
@@ -45,7 +45,7 @@ from vpp4dc.pattern import (
     patch_offsets,
     spatial_weights,
 )
-from vpp4dc.projector import VirtualPair, VirtualPatternProjector
+from vpp4dc.projection.projector import VirtualPair, VirtualPatternProjector
 
 
 @attrs.frozen(eq=False)
@@ -73,7 +73,7 @@ class BatchPair:
     shape: tuple[int, int]
 
     def pairs(self) -> list[VirtualPair]:
-        """The batch as numpy :class:`~vpp4dc.projector.VirtualPair` objects (copied to the CPU)."""
+        """The batch as numpy :class:`~vpp4dc.projection.projector.VirtualPair` objects (copied to the CPU)."""
         out = []
         for b in range(self.left.shape[0]):
             out.append(VirtualPair(
@@ -108,7 +108,7 @@ class TorchProjector:
         """Project ``B`` frames of one size.
 
         Args:
-            hints: ``B`` :class:`~vpp4dc.hints.Hints` of one shape ``(H, W)``.
+            hints: ``B`` :class:`~vpp4dc.geometry.hints.Hints` of one shape ``(H, W)``.
             pattern: a Random-, RGB- or AdaptivePattern.
             images: ``B`` ``(H, W, 3)`` float32 RGB 0..255 images (None where the pattern needs none).
             rngs: ``B`` generators, consumed exactly as the CPU projector consumes them.
@@ -301,7 +301,7 @@ class TorchProjector:
             counts_t = torch.tensor(counts, device=dev)
             idx = local[wh] if inner.uniform else wk * counts_t[frame[wh]] + local[wh]
             return table[torch.from_numpy(starts).to(dev)[frame[wh]] + idx].float()
-        from vpp4dc.pattern import luminance
+        from vpp4dc.projection.pattern import luminance
 
         planes = [np.asarray(im, np.float32) for im in images]
         if inner.grey:
@@ -318,7 +318,7 @@ def bench_batch(rgb: NDArray[np.float32], depth: NDArray[np.float64], hints: Hin
     """One benchmark row: ms per frame of a GPU batch against the CPU projector (KITTI frames)."""
     import time
 
-    from vpp4dc.pattern import AdaptivePattern as _Adaptive
+    from vpp4dc.projection.pattern import AdaptivePattern as _Adaptive
 
     pattern = _Adaptive()
     cpu = VirtualPatternProjector()

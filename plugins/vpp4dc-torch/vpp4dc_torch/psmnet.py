@@ -36,7 +36,7 @@ from numpy.typing import NDArray
 from torch import nn
 
 from vpp4dc.errors import InputError
-from vpp4dc.matcher import MatcherInfo, check_batch
+from vpp4dc.matching.matcher import MatcherInfo, check_batch
 
 from .common import image_to_tensor, load_into, load_state_dict, resolve_device
 

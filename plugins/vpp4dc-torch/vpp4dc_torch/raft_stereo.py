@@ -34,7 +34,7 @@ from numpy.typing import NDArray
 from torch import nn
 
 from vpp4dc.errors import InputError
-from vpp4dc.matcher import MatcherInfo, check_batch
+from vpp4dc.matching.matcher import MatcherInfo, check_batch
 
 from .common import image_to_tensor, load_into, load_state_dict, resolve_device
 
@@ -573,7 +573,7 @@ class RAFTStereoMatcher:
         return RAFTStereoExport(self, self.iters if iters is None else int(iters)).eval()
 
     def export_description(self) -> dict[str, Any]:
-        """What :mod:`vpp4dc.model_description` needs to know of the exported module."""
+        """What :mod:`vpp4dc.matching.model_description` needs to know of the exported module."""
         name = f"raft-stereo-{self.config}" + ("-context" if self.context_variant else "")
         return dict(name=name, context="context" if self.context_variant else None, divisor=self.divisor,
                     pad_mode="zeros" if self.context_variant else "replicate")
@@ -607,7 +607,7 @@ class RAFTStereoMatcher:
 
     def _init_map(self, hints: NDArray[np.float32], shape: tuple[int, int]) -> NDArray[np.float32]:
         """The interpolated hints ``(H, W)`` px (zero without any hint)."""
-        from vpp4dc.baselines import linear_interpolation, nearest_interpolation
+        from vpp4dc.completion.baselines import linear_interpolation, nearest_interpolation
 
         arr = np.asarray(hints, dtype=np.float32)
         if arr.shape != tuple(shape):

@@ -1,6 +1,6 @@
 """Training a VPP matcher with VPP augmentation on the fly (``vpp4dc train``).
 
-Every sample is a function of ``(seed, stream, index)`` only (:func:`vpp4dc.augmentation.sample_rng`):
+Every sample is a function of ``(seed, stream, index)`` only (:func:`vpp4dc.training.augmentation.sample_rng`):
 step ``k`` trains on samples ``k·B .. k·B + B - 1`` of stream 0, validation uses samples
 ``0 .. N-1`` of stream 1 (procedural data) or the held-out frames (the last 10 % of a dataset
 folder). With the model, optimizer, schedule, AMP scaler and torch RNG states in each checkpoint,
@@ -33,7 +33,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from vpp4dc.augmentation import (
+from vpp4dc.training.augmentation import (
     ProceduralSource,
     SceneCacheSource,
     StereoSource,
@@ -93,7 +93,7 @@ class TrainConfig:
         checkpoint_every: save a checkpoint every this many steps (and at the end).
         keep: checkpoints kept (older ones are removed), 0 = all.
         normalize: images enter the network in [-1, 1] (else 0..1), as the matcher's ``normalize``.
-        augmentation: :class:`vpp4dc.augmentation.VPPAugmentation` options (``crop`` is set from ``crop``).
+        augmentation: :class:`vpp4dc.training.augmentation.VPPAugmentation` options (``crop`` is set from ``crop``).
         mixed_precision: autocast to float16 on CUDA (ignored on CPU).
         zero_init_head: start the flow head's last convolution at zero, so the untrained
             network predicts no update (with ``init_from_hints``: the interpolated hints).
@@ -203,13 +203,13 @@ def make_sources(data: str, crop: tuple[int, int]) -> tuple[TrainingSource, Trai
         src = ProceduralSource(crop[0], crop[1])
         return src, src, f"procedural scenes {crop[1]}x{crop[0]} (validation: stream 1)"
     root = Path(data)
-    from vpp4dc.synthetic import SceneCache
+    from vpp4dc.training.synthetic import SceneCache
 
     if SceneCache.looks_like(root):
         base: Any = SceneCache(root)
         kind = "scene cache"
     else:
-        from vpp4dc.datasets.stereo import open_stereo_dataset
+        from vpp4dc.training.stereo_datasets import open_stereo_dataset
 
         base = open_stereo_dataset(root)
         kind = f"{base.kind} stereo set"

@@ -5,7 +5,7 @@ Through the pipeline, a trained model is a ``raft-stereo`` matcher (``config`` a
 ``init_from_hints=True``: the pipeline then hands it the hints, ``info.uses_hints``), e.g.
 ``vpp4dc eval --method vpp:raft-stereo:adaptive`` with those matcher options.
 :class:`TrainedCompleter` runs either design end to end exactly the way training saw its samples: hints
-``d = b·f / z``, the virtual pair from :class:`~vpp4dc.projector.VirtualPatternProjector`
+``d = b·f / z``, the virtual pair from :class:`~vpp4dc.projection.projector.VirtualPatternProjector`
 (``pad=False``, width and height padded on the left / bottom to multiples of 32), the RGB as
 context, the nearest interpolation of the hints as the initial disparity, ``z = b·f / d`` back.
 
@@ -24,12 +24,12 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 
-from vpp4dc.baselines import linear_interpolation, nearest_interpolation
-from vpp4dc.camera import Intrinsics
+from vpp4dc.completion.baselines import linear_interpolation, nearest_interpolation
+from vpp4dc.geometry.camera import Intrinsics
 from vpp4dc.errors import InputError, MissingFileError
-from vpp4dc.hints import Hints
-from vpp4dc.pattern import AdaptivePattern, Pattern
-from vpp4dc.projector import VirtualPatternProjector
+from vpp4dc.geometry.hints import Hints
+from vpp4dc.projection.pattern import AdaptivePattern, Pattern
+from vpp4dc.projection.projector import VirtualPatternProjector
 from vpp4dc.validation import as_depth_map, as_image
 
 from .common import load_into, load_state_dict, resolve_device

@@ -1,0 +1,16 @@
+"""Evaluation and reports: the evaluation runner (``runner``: ``vpp4dc eval``), error metrics
+(``metrics``), the HTML report (``report``), the paper's sweeps (``sweep``) and depth
+colouring (``visualize``). The runner's public names are re-exported here, where they lived
+before the subpackages."""
+
+from vpp4dc.evaluation.runner import (
+    METRIC_KEYS,
+    SPLITS,
+    EvalSummary,
+    EvalTask,
+    MethodSpec,
+    Progress,
+    evaluate,
+)
+
+__all__ = ["METRIC_KEYS", "SPLITS", "EvalSummary", "EvalTask", "MethodSpec", "Progress", "evaluate"]

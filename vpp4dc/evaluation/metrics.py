@@ -1,0 +1,271 @@
+"""Error metrics for dense depth and disparity maps, as reported in depth-completion papers.
+
+Depth (:func:`depth_metrics`), following the KITTI depth-completion benchmark:
+
+* ``mae``, ``rmse``: mean absolute / root-mean-square error of depth, in metres;
+* ``imae``, ``irmse``: the same on inverse depth, in 1/km (``1000 * |1/pred - 1/gt|`` with
+  depths in metres);
+* ``rel``: mean absolute relative error, ``mean(|pred - gt| / gt)`` (unitless);
+* ``n``: number of evaluated pixels (valid ground truth inside the caps and the mask);
+* ``coverage``: fraction of the evaluated pixels where the prediction is finite and > 0.
+
+Errors are averaged over the evaluated pixels that have a prediction, i.e. over
+``round(n * coverage)`` pixels; pixels without a prediction lower ``coverage`` instead of the
+errors. A method should therefore always be reported with its coverage (vpp4dc outputs are
+dense, coverage 1, unless a matcher leaves holes).
+
+Disparity (:func:`disparity_metrics`): end-point error ``epe`` and ``rmse`` in pixels, and
+``bad1`` / ``bad2`` / ``bad3``, the percentage (0..100) of pixels with an estimate whose
+absolute error exceeds 1 / 2 / 3 pixels.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import attrs
+import numpy as np
+from numpy.typing import NDArray
+
+from vpp4dc.errors import InputError
+
+__all__ = ["DepthMetrics", "DisparityMetrics", "depth_metrics", "disparity_metrics"]
+
+
+@attrs.frozen
+class DepthMetrics:
+    """Depth errors of a prediction against ground truth.
+
+    Attributes:
+        mae: mean absolute error, metres.
+        rmse: root-mean-square error, metres.
+        imae: mean absolute error of inverse depth, 1/km.
+        irmse: root-mean-square error of inverse depth, 1/km.
+        rel: mean absolute relative error ``|pred - gt| / gt``, unitless.
+        n: number of evaluated pixels (valid ground truth within the caps and the mask).
+        coverage: fraction (0..1) of the ``n`` evaluated pixels where the prediction is
+            finite and > 0; the errors are averaged over those pixels only. When it is 0 the
+            errors are NaN.
+    """
+
+    mae: float
+    rmse: float
+    imae: float
+    irmse: float
+    rel: float
+    n: int
+    coverage: float
+
+    def as_dict(self) -> dict[str, float]:
+        """The metrics as a plain ``{name: value}`` dict (``n`` as an int), in field order."""
+        return attrs.asdict(self)
+
+
+@attrs.frozen
+class DisparityMetrics:
+    """Disparity errors of a prediction against ground truth.
+
+    Attributes:
+        epe: mean absolute error (end-point error), pixels.
+        rmse: root-mean-square error, pixels.
+        bad1, bad2, bad3: percentage (0..100) of pixels with an estimate whose absolute error
+            is > 1, > 2, > 3 pixels.
+        n: number of evaluated pixels (valid ground truth within the mask).
+        coverage: fraction (0..1) of the ``n`` evaluated pixels where the prediction is
+            finite and >= 0; the errors are computed over those pixels only (NaN if none).
+    """
+
+    epe: float
+    rmse: float
+    bad1: float
+    bad2: float
+    bad3: float
+    n: int
+    coverage: float
+
+    def as_dict(self) -> dict[str, float]:
+        """The metrics as a plain ``{name: value}`` dict (``n`` as an int), in field order."""
+        return attrs.asdict(self)
+
+
+def _as_float_map(arr: Any, name: str) -> NDArray[np.float64]:
+    a = np.asarray(arr)
+    if a.dtype == np.bool_ or a.dtype.kind != "f":
+        hint = (
+            " (read KITTI PNGs with vpp4dc.io.read_depth, which divides by 256)"
+            if a.dtype.kind in "iu"
+            else ""
+        )
+        raise InputError(f"{name}: expected a float array, got dtype {a.dtype}{hint}")
+    if a.size == 0:
+        raise InputError(f"{name}: array is empty, shape {a.shape}")
+    return a.astype(np.float64, copy=False)
+
+
+def _check_inputs(
+    pred: Any, gt: Any, mask: Any
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_] | None]:
+    p = _as_float_map(pred, "pred")
+    g = _as_float_map(gt, "gt")
+    if p.shape != g.shape:
+        raise InputError(f"pred has shape {p.shape} but gt has shape {g.shape}; they must match")
+    m = None
+    if mask is not None:
+        m = np.asarray(mask)
+        if m.dtype != np.bool_:
+            raise InputError(f"mask: expected a boolean array, got dtype {m.dtype}")
+        if m.shape != g.shape:
+            raise InputError(
+                f"mask has shape {m.shape} but gt has shape {g.shape}; they must match"
+            )
+    return p, g, m
+
+
+def _evaluated(
+    g: NDArray[np.float64], m: NDArray[np.bool_] | None, what: str
+) -> NDArray[np.bool_]:
+    sel = np.isfinite(g) & (g > 0)
+    if not sel.any():
+        raise InputError(f"gt: no pixel holds a finite {what} > 0, nothing to evaluate")
+    if m is not None:
+        sel &= m
+        if not sel.any():
+            raise InputError(
+                f"mask: selects no pixel with valid gt (mask has {int(m.sum())} True pixel(s), "
+                f"gt has {int((np.isfinite(g) & (g > 0)).sum())} valid pixel(s))"
+            )
+    return sel
+
+
+def _cap(value: Any, name: str) -> float | None:
+    if value is None:
+        return None
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise InputError(f"{name}: expected a number of metres or None, got {value!r}") from None
+    if not np.isfinite(v) or v < 0:
+        raise InputError(f"{name}: must be a finite number of metres >= 0, got {value!r}")
+    return v
+
+
+def depth_metrics(
+    pred: NDArray[np.floating],
+    gt: NDArray[np.floating],
+    *,
+    mask: NDArray[np.bool_] | None = None,
+    min_depth: float | None = None,
+    max_depth: float | None = None,
+) -> DepthMetrics:
+    """Depth errors of ``pred`` against ``gt`` (the usual depth-completion protocol).
+
+    Evaluated pixels: ``gt`` finite and > 0, and within ``[min_depth, max_depth]`` when caps
+    are given, and ``mask`` True when given. Among them, pixels where ``pred`` is NaN, inf or
+    <= 0 count as "no prediction": they are left out of the errors and lower ``coverage``.
+
+    The caps act on both maps, as in the common NYU/KITTI evaluation code: ground truth
+    outside ``[min_depth, max_depth]`` is not evaluated, and valid predictions are clipped to
+    ``[min_depth, max_depth]`` before the errors are computed (so a wild outlier costs at most
+    the cap range). Missing predictions are never turned into valid ones by the clipping.
+
+    Args:
+        pred: predicted depth, float ``(H, W)`` (any shape equal to ``gt``'s), metres.
+        gt: ground-truth depth, float, same shape, metres; 0 / NaN / inf = no ground truth.
+        mask: optional boolean array, same shape; only True pixels are evaluated.
+        min_depth: optional lower cap in metres (>= 0).
+        max_depth: optional upper cap in metres (> ``min_depth``).
+
+    Returns:
+        :class:`DepthMetrics` (``mae``/``rmse`` in m, ``imae``/``irmse`` in 1/km).
+
+    Raises:
+        InputError: shapes differ, an input is not a float array or is empty, a cap is
+            invalid, or no pixel can be evaluated (the message says why).
+    """
+    p, g, m = _check_inputs(pred, gt, mask)
+    lo = _cap(min_depth, "min_depth")
+    hi = _cap(max_depth, "max_depth")
+    if lo is not None and hi is not None and hi <= lo:
+        raise InputError(f"max_depth ({hi:g} m) must be greater than min_depth ({lo:g} m)")
+    sel = _evaluated(g, m, "depth")
+    if lo is not None or hi is not None:
+        lo_g = lo if lo is not None else -np.inf
+        hi_g = hi if hi is not None else np.inf
+        capped = sel & (g >= lo_g) & (g <= hi_g)
+        if not capped.any():
+            raise InputError(
+                f"gt: none of the {int(sel.sum())} valid gt pixel(s) lies within "
+                f"[{lo if lo is not None else 0:g}, {hi if hi is not None else np.inf:g}] m "
+                f"(gt spans {g[sel].min():g}..{g[sel].max():g} m)"
+            )
+        sel = capped
+    n = int(sel.sum())
+    pv = p[sel]
+    gv = g[sel]
+    has = np.isfinite(pv) & (pv > 0)
+    coverage = float(has.mean())
+    if not has.any():
+        nan = float("nan")
+        return DepthMetrics(mae=nan, rmse=nan, imae=nan, irmse=nan, rel=nan, n=n, coverage=0.0)
+    pv = pv[has]
+    gv = gv[has]
+    if lo is not None or hi is not None:
+        pv = np.clip(pv, lo, hi)
+    err = pv - gv
+    ierr = 1000.0 * (1.0 / pv - 1.0 / gv)  # 1/m -> 1/km
+    return DepthMetrics(
+        mae=float(np.mean(np.abs(err))),
+        rmse=float(np.sqrt(np.mean(err**2))),
+        imae=float(np.mean(np.abs(ierr))),
+        irmse=float(np.sqrt(np.mean(ierr**2))),
+        rel=float(np.mean(np.abs(err) / gv)),
+        n=n,
+        coverage=coverage,
+    )
+
+
+def disparity_metrics(
+    pred: NDArray[np.floating],
+    gt: NDArray[np.floating],
+    *,
+    mask: NDArray[np.bool_] | None = None,
+) -> DisparityMetrics:
+    """Disparity errors of ``pred`` against ``gt``.
+
+    Evaluated pixels: ``gt`` finite and > 0 (0 is the usual "no ground truth" value, as in
+    KITTI), and ``mask`` True when given. Among them, pixels where ``pred`` is NaN, inf or
+    negative count as "no estimate": they are left out of the errors and lower ``coverage``.
+
+    Args:
+        pred: predicted disparity, float ``(H, W)`` (any shape equal to ``gt``'s), pixels.
+        gt: ground-truth disparity, float, same shape, pixels; 0 / NaN / inf = no ground truth.
+        mask: optional boolean array, same shape; only True pixels are evaluated.
+
+    Returns:
+        :class:`DisparityMetrics` (``epe``/``rmse`` in px, ``bad*`` in percent).
+
+    Raises:
+        InputError: shapes differ, an input is not a float array or is empty, or no pixel can
+            be evaluated (the message says why).
+    """
+    p, g, m = _check_inputs(pred, gt, mask)
+    sel = _evaluated(g, m, "disparity")
+    n = int(sel.sum())
+    pv = p[sel]
+    has = np.isfinite(pv) & (pv >= 0)
+    coverage = float(has.mean())
+    if not has.any():
+        nan = float("nan")
+        return DisparityMetrics(
+            epe=nan, rmse=nan, bad1=nan, bad2=nan, bad3=nan, n=n, coverage=0.0
+        )
+    err = np.abs(pv[has] - g[sel][has])
+    return DisparityMetrics(
+        epe=float(err.mean()),
+        rmse=float(np.sqrt(np.mean(err**2))),
+        bad1=float(100.0 * np.mean(err > 1.0)),
+        bad2=float(100.0 * np.mean(err > 2.0)),
+        bad3=float(100.0 * np.mean(err > 3.0)),
+        n=n,
+        coverage=coverage,
+    )

@@ -1,0 +1,17 @@
+"""Inputs and geometry: cameras, the virtual rig, hints, depth <-> disparity and point projection.
+
+``camera`` (:class:`Intrinsics`, :class:`Extrinsics`), ``rig`` (:class:`VirtualRig`),
+``hints`` (:class:`Hints`), ``conversions`` (depth <-> disparity, projection of 3-D points).
+The conversions are re-exported here, where they lived before the subpackages.
+"""
+
+from vpp4dc.geometry.conversions import (
+    depth_to_disparity,
+    describe_projection,
+    disparity_to_depth,
+    filter_occluded_points,
+    project_points,
+)
+
+__all__ = ["depth_to_disparity", "describe_projection", "disparity_to_depth", "filter_occluded_points",
+           "project_points"]

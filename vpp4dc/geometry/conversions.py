@@ -1,0 +1,182 @@
+"""Depth/disparity conversion, projection of 3-D sensor points, and the LiDAR occlusion filter."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import cv2
+import numpy as np
+from numpy.typing import DTypeLike, NDArray
+
+from vpp4dc.geometry.camera import Extrinsics, Intrinsics
+from vpp4dc.errors import InputError
+from vpp4dc.validation import positive_finite
+
+
+def _reciprocal_scaled(values: Any, bf: float, dtype: DTypeLike, name: str) -> NDArray[np.floating]:
+    arr = np.asarray(values)
+    if arr.dtype.kind not in "fiu" or arr.dtype == np.bool_:
+        raise InputError(f"{name}: dtype {arr.dtype} is not numeric")
+    kind = np.dtype(dtype)
+    if kind.kind != "f":
+        raise InputError(f"dtype: the output must be a float dtype, got {kind}")
+    v = arr.astype(np.float64)
+    valid = np.isfinite(v) & (v > 0)
+    out = np.zeros(v.shape, dtype=np.float64)
+    with np.errstate(over="ignore"):
+        np.divide(bf, v, out=out, where=valid)
+        res = out.astype(kind)
+    res[~np.isfinite(res)] = 0  # the reciprocal of a tiny value overflows the dtype: invalid, like 0
+    return res
+
+
+def depth_to_disparity(
+    depth: NDArray[np.floating], focal: float, baseline: float, *, dtype: DTypeLike = np.float32
+) -> NDArray[np.floating]:
+    """``d = b·f / z`` for every valid depth; invalid depth (0, negative, NaN, inf) gives 0.
+
+    A depth so small that ``b·f / z`` overflows ``dtype`` gives 0 too (never inf).
+
+    Args:
+        depth: any shape, metres.
+        focal: focal length in pixels along the baseline (> 0).
+        baseline: virtual baseline in metres (> 0).
+        dtype: output float dtype; computed in float64 either way.
+
+    Returns:
+        Disparity in pixels, same shape, 0 where the depth was invalid.
+    """
+    bf = positive_finite(focal, "focal") * positive_finite(baseline, "baseline")
+    return _reciprocal_scaled(depth, bf, dtype, "depth")
+
+
+def disparity_to_depth(
+    disparity: NDArray[np.floating], focal: float, baseline: float, *, dtype: DTypeLike = np.float32
+) -> NDArray[np.floating]:
+    """``z = b·f / d`` for every valid disparity; invalid disparity (0, negative, NaN, inf) gives 0.
+
+    A disparity so small that ``b·f / d`` overflows ``dtype`` gives 0 too (never inf).
+
+    Args:
+        disparity: any shape, pixels.
+        focal: focal length in pixels along the baseline (> 0).
+        baseline: virtual baseline in metres (> 0).
+        dtype: output float dtype; computed in float64 either way.
+
+    Returns:
+        Depth in metres, same shape, 0 where the disparity was invalid.
+    """
+    bf = positive_finite(focal, "focal") * positive_finite(baseline, "baseline")
+    return _reciprocal_scaled(disparity, bf, dtype, "disparity")
+
+
+def project_points(
+    points: NDArray[np.floating],
+    intrinsics: Intrinsics,
+    shape: tuple[int, int],
+    extrinsics: Extrinsics | None = None,
+) -> NDArray[np.float32]:
+    """Project 3-D sensor points into the camera with ``K [R|T]``, keeping the nearest per pixel.
+
+    Args:
+        points: ``(N, 3)`` or ``(N, >=3)`` (extra columns, e.g. intensity, are ignored), metres,
+            in the sensor frame.
+        intrinsics: the camera's K.
+        shape: ``(H, W)`` of the image.
+        extrinsics: camera-from-sensor transform; identity if None.
+
+    Returns:
+        ``(H, W)`` float32 depth in metres (camera z), 0 where no point lands. Points behind
+        the camera (z <= 0), non-finite points and points outside the image are dropped.
+        Pixel ``(u, v)`` is ``round(fx X/Z + cx), round(fy Y/Z + cy)``.
+
+    Raises:
+        InputError: ``points`` is not ``(N, >=3)``, ``shape`` is not positive, or the
+            principal point lies outside the image (see :meth:`Intrinsics.check_image`).
+    """
+    pts = np.asarray(points, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] < 3:
+        raise InputError(f"points: expected an (N, 3) array of metres, got shape {np.shape(points)}")
+    h, w = int(shape[0]), int(shape[1])
+    if h < 1 or w < 1:
+        raise InputError(f"shape: must be positive (H, W), got {shape}")
+    intrinsics.check_image((h, w))
+    xyz = pts[:, :3]
+    if extrinsics is not None:
+        xyz = xyz @ extrinsics.R.T + extrinsics.T
+    finite = np.isfinite(xyz).all(axis=1)
+    xyz = xyz[finite & (xyz[:, 2] > 0)] if finite.any() else xyz[:0]
+    depth = np.zeros((h, w), dtype=np.float32)
+    if xyz.shape[0] == 0:
+        return depth
+    z = xyz[:, 2]
+    u = np.floor(intrinsics.fx * xyz[:, 0] / z + intrinsics.cx + 0.5)
+    v = np.floor(intrinsics.fy * xyz[:, 1] / z + intrinsics.cy + 0.5)
+    inside = (u >= 0) & (u < w) & (v >= 0) & (v < h)
+    idx = v[inside].astype(np.int64) * w + u[inside].astype(np.int64)
+    zz = z[inside].astype(np.float32)
+    flat = np.full(h * w, np.inf, dtype=np.float32)
+    np.minimum.at(flat, idx, zz)
+    flat[~np.isfinite(flat)] = 0.0
+    return flat.reshape(h, w)
+
+
+def describe_projection(
+    points: NDArray[np.floating],
+    intrinsics: Intrinsics,
+    shape: tuple[int, int],
+    extrinsics: Extrinsics | None = None,
+) -> str:
+    """Where :func:`project_points` puts ``points``: how many are non-finite, behind the camera,
+    outside the ``(H, W)`` image and inside it (one line, for error messages)."""
+    pts = np.asarray(points, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] < 3:
+        return f"points of shape {pts.shape}, expected (N, 3)"
+    xyz = pts[:, :3]
+    if extrinsics is not None:
+        xyz = xyz @ extrinsics.R.T + extrinsics.T
+    finite = np.isfinite(xyz).all(axis=1)
+    front = finite & (xyz[:, 2] > 0)
+    h, w = int(shape[0]), int(shape[1])
+    inside = 0
+    if front.any():
+        f = xyz[front]
+        u = np.floor(intrinsics.fx * f[:, 0] / f[:, 2] + intrinsics.cx + 0.5)
+        v = np.floor(intrinsics.fy * f[:, 1] / f[:, 2] + intrinsics.cy + 0.5)
+        inside = int(((u >= 0) & (u < w) & (v >= 0) & (v < h)).sum())
+    n = pts.shape[0]
+    behind = int((finite & ~front).sum())
+    return (f"{n} point(s): {n - int(finite.sum())} non-finite, {behind} behind the camera (z <= 0), "
+            f"{int(front.sum()) - inside} outside the {w}x{h} image, {inside} inside")
+
+
+def filter_occluded_points(
+    depth: NDArray[np.floating], *, window: int = 7, threshold: float = 1.0
+) -> NDArray[np.float32]:
+    """Drop LiDAR points seen through foreground objects (the paper's protocol).
+
+    A LiDAR scanner sits apart from the camera, so after projection some far points land
+    between nearer ones. A point is dropped when its depth exceeds the minimum valid depth
+    in the ``window × window`` neighbourhood centred on it by more than ``threshold``.
+
+    Args:
+        depth: ``(H, W)`` sparse depth in metres, 0 = no point.
+        window: odd neighbourhood size in pixels (paper: 7).
+        threshold: allowed depth excess over the local minimum, metres.
+
+    Returns:
+        A filtered copy, float32 ``(H, W)``; ``depth`` is not modified.
+    """
+    d = np.asarray(depth, dtype=np.float32)
+    if d.ndim != 2:
+        raise InputError(f"depth: expected (H, W), got shape {d.shape}")
+    if window < 1 or window % 2 == 0:
+        raise InputError(f"window: must be a positive odd number of pixels, got {window}")
+    if not np.isfinite(threshold) or threshold < 0:
+        raise InputError(f"threshold: must be a finite number of metres >= 0, got {threshold}")
+    valid = np.isfinite(d) & (d > 0)
+    work = np.where(valid, d, np.float32(np.inf)).astype(np.float32)
+    kernel = np.ones((window, window), dtype=np.uint8)
+    local_min = cv2.erode(work, kernel, borderType=cv2.BORDER_CONSTANT, borderValue=float("inf"))
+    keep = valid & (d - local_min <= threshold)
+    return np.where(keep, d, np.float32(0.0)).astype(np.float32)

@@ -1,0 +1,99 @@
+"""The virtual stereo rig: reference camera = the RGB camera, target camera at baseline ``b``.
+
+The projector and every matcher work in one *canonical* orientation: the target camera is
+to the right of the reference, so a point at column ``x`` with disparity ``d`` appears at
+``x - d`` in the target. Other rig directions are realised by flipping and/or transposing
+the problem into that orientation and back:
+
+===========  =========================  ==================================
+direction    where the point appears    canonical transform
+===========  =========================  ==================================
+``right``    ``(x - d, y)``             identity (the paper's rig)
+``left``     ``(x + d, y)``             flip columns
+``below``    ``(x, y - d)``             transpose
+``above``    ``(x, y + d)``             transpose, then flip columns
+===========  =========================  ==================================
+
+For vertical rigs the focal length along the baseline is ``fy``.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import attrs
+import numpy as np
+from numpy.typing import NDArray
+
+from vpp4dc.geometry.camera import Intrinsics
+from vpp4dc.errors import InputError
+
+Direction = Literal["right", "left", "below", "above"]
+DIRECTIONS: tuple[str, ...] = ("right", "left", "below", "above")
+
+
+def _check_baseline(instance: object, attribute: attrs.Attribute, value: float) -> None:
+    if not np.isfinite(value) or value <= 0:
+        raise InputError(f"baseline: must be a finite number of metres > 0, got {value!r}")
+
+
+def _check_direction(instance: object, attribute: attrs.Attribute, value: str) -> None:
+    if value not in DIRECTIONS:
+        raise InputError(f"direction: must be one of {', '.join(DIRECTIONS)}; got {value!r}")
+
+
+@attrs.frozen
+class VirtualRig:
+    """A fictitious stereo pair built around the real camera.
+
+    Attributes:
+        intrinsics: the reference (RGB) camera.
+        baseline: virtual baseline ``b`` in metres (paper: KITTI 0.54, DDAD 0.30, NYU 0.15, VOID 0.10).
+        direction: where the target camera sits relative to the reference (see module doc).
+    """
+
+    intrinsics: Intrinsics
+    baseline: float = attrs.field(converter=float, validator=_check_baseline)
+    direction: Direction = attrs.field(default="right", validator=_check_direction)
+
+    @property
+    def vertical(self) -> bool:
+        """True when the baseline is vertical (``below`` / ``above``)."""
+        return self.direction in ("below", "above")
+
+    @property
+    def focal(self) -> float:
+        """Focal length in pixels along the baseline: ``fx`` for horizontal rigs, ``fy`` for vertical."""
+        return self.intrinsics.fy if self.vertical else self.intrinsics.fx
+
+    @property
+    def bf(self) -> float:
+        """``baseline * focal`` in metre-pixels: ``d = bf / z``."""
+        return self.baseline * self.focal
+
+    def to_canonical(self, array: NDArray) -> NDArray:
+        """Re-orient an ``(H, W, ...)`` array so the target camera is to the right.
+
+        Returns a view when possible; never modifies ``array``. The result has shape
+        ``(W, H, ...)`` for vertical rigs.
+        """
+        a = np.asarray(array)
+        if self.vertical:
+            a = np.swapaxes(a, 0, 1)
+        if self.direction in ("left", "above"):
+            a = a[:, ::-1]
+        return a
+
+    def from_canonical(self, array: NDArray) -> NDArray:
+        """Inverse of :meth:`to_canonical`."""
+        a = np.asarray(array)
+        if self.direction in ("left", "above"):
+            a = a[:, ::-1]
+        if self.vertical:
+            a = np.swapaxes(a, 0, 1)
+        return a
+
+    def canonical_shape(self, shape: tuple[int, int]) -> tuple[int, int]:
+        """``(H, W)`` of the canonical problem for an image of ``shape``."""
+        h, w = int(shape[0]), int(shape[1])
+        return (w, h) if self.vertical else (h, w)

@@ -1,0 +1,52 @@
+"""Plugin hook specifications (pluggy), in the style of simonw/llm's ``hookspecs.py``.
+
+A plugin is a module listed under the ``vpp4dc`` entry-point group of its distribution::
+
+    [project.entry-points.vpp4dc]
+    mymatcher = "vpp4dc_mymatcher"
+
+and implements any of these hooks with ``@vpp4dc.hookimpl``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import pluggy
+
+hookspec = pluggy.HookspecMarker("vpp4dc")
+hookimpl = pluggy.HookimplMarker("vpp4dc")
+
+#: ``register(name, factory, *, description=None)``: ``factory(**options)`` builds the object.
+Register = Callable[..., None]
+
+
+@hookspec
+def register_matchers(register: Register) -> None:
+    """Register stereo matchers: call ``register("name", Factory)`` once per matcher.
+
+    ``Factory(**options)`` must return an object implementing
+    :class:`vpp4dc.matching.matcher.StereoMatcher`.
+    """
+
+
+@hookspec
+def register_patterns(register: Register) -> None:
+    """Register virtual patterns: ``register("name", Factory)``; ``Factory(**options)`` returns a
+    :class:`vpp4dc.projection.pattern.Pattern`."""
+
+
+@hookspec
+def register_baselines(register: Register) -> None:
+    """Register learning-free completion baselines: ``register("name", Factory)``;
+    ``Factory(**options)`` returns a :class:`vpp4dc.completion.baselines.Baseline`."""
+
+
+@hookspec
+def register_commands(subparsers: Any) -> None:
+    """Add sub-commands to the ``vpp4dc`` CLI.
+
+    ``subparsers`` is the ``argparse`` sub-parser action; set ``func=callable(args) -> int``
+    with ``parser.set_defaults(func=...)``.
+    """

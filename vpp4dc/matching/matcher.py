@@ -1,0 +1,139 @@
+"""The ``StereoMatcher`` protocol every matcher plugin implements, and its ``MatcherInfo``.
+
+Contract (checked by the pipeline on every call, and in full by ``vpp4dc.testing``):
+
+* ``compute(left, right, *, context=None)`` takes two float32 ``(H, W, C)`` images with
+  values in 0..255 (``C`` is 1 or 3; the same for both), left = reference view, right =
+  target view displaced to the right, so a point at column ``x`` in ``left`` is at
+  ``x - d`` in ``right``.
+* It returns a float32 ``(H, W)`` disparity in pixels, referenced to ``left``, positive,
+  with NaN where the matcher gives no estimate. No negative values, no inf.
+* ``context`` is the real RGB image, float32 ``(H, W, 3)`` 0..255, aligned with ``left``;
+  matchers whose ``info.uses_context`` is False must ignore it.
+* It never modifies its inputs.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any, Protocol, runtime_checkable
+
+import attrs
+import numpy as np
+from numpy.typing import NDArray
+
+from vpp4dc.errors import InputError, PluginError
+
+
+def _positive_int(instance: object, attribute: attrs.Attribute, value: int) -> None:
+    if value < 1:
+        raise ValueError(f"MatcherInfo.{attribute.name}: must be >= 1, got {value}")
+
+
+@attrs.frozen
+class MatcherInfo:
+    """What a matcher declares about itself.
+
+    Attributes:
+        name: registry name, e.g. ``"sgm"``.
+        description: one line for people.
+        max_disparity: largest disparity in pixels the matcher can return, or None if unbounded.
+        divisor: input height and width must be multiples of this (the pipeline pads).
+        uses_context: the matcher reads the real RGB ``context`` image.
+        needs_gpu: the matcher only runs on a GPU.
+        fixed_size: ``(H, W)`` when the matcher accepts only inputs of exactly that size
+            (e.g. an exported static-shape model); None = any size (a multiple of ``divisor``).
+        uses_hints: the matcher reads the hints' virtual disparities: ``compute`` then takes
+            ``hints=``, an ``(H, W)`` float32 map aligned with ``left`` (pixels, NaN where no
+            hint), e.g. to start a refinement from their interpolation.
+    """
+
+    name: str
+    description: str = ""
+    max_disparity: float | None = None
+    divisor: int = attrs.field(default=1, validator=_positive_int)
+    uses_context: bool = False
+    needs_gpu: bool = False
+    fixed_size: tuple[int, int] | None = attrs.field(
+        default=None, converter=lambda v: None if v is None else (int(v[0]), int(v[1]))
+    )
+    uses_hints: bool = False
+
+
+@runtime_checkable
+class StereoMatcher(Protocol):
+    """A stereo matcher: two rectified views in, a left-referenced float disparity out."""
+
+    @property
+    def info(self) -> MatcherInfo:
+        """The matcher's declared capabilities."""
+        ...
+
+    def compute(
+        self,
+        left: NDArray[np.float32],
+        right: NDArray[np.float32],
+        *,
+        context: NDArray[np.float32] | None = None,
+    ) -> NDArray[np.float32]:
+        """Disparity of ``left`` w.r.t. ``right``.
+
+        Args:
+            left: ``(H, W, C)`` float32, 0..255, reference view.
+            right: ``(H, W, C)`` float32, 0..255, target view (camera to the right).
+            context: optional ``(H, W, 3)`` float32 0..255 real RGB aligned with ``left``.
+
+        A matcher whose ``info.uses_hints`` is True also takes ``hints=``: the ``(H, W)``
+        float32 virtual disparity of the hints aligned with ``left`` (NaN where none).
+
+        Returns:
+            ``(H, W)`` float32 disparity in pixels, >= 0, NaN where there is no estimate.
+        """
+        ...
+
+
+def check_disparity_output(
+    disparity: object, shape: tuple[int, int], matcher_name: str, origin: str | None = None
+) -> NDArray[np.float32]:
+    """Check a matcher's output against the contract; raise :class:`PluginError` naming the matcher.
+
+    Args:
+        disparity: what ``compute`` returned.
+        shape: the expected ``(H, W)``.
+        matcher_name: the matcher's name, for the message.
+        origin: the distribution that registered it, for the message.
+
+    Returns:
+        The same array (float32, ``(H, W)``).
+    """
+    who = f"matcher {matcher_name!r}" + (f" (from distribution {origin!r})" if origin else "")
+    if not isinstance(disparity, np.ndarray):
+        raise PluginError(f"{who} returned {type(disparity).__name__}, expected a numpy float32 array")
+    if disparity.shape != tuple(shape):
+        raise PluginError(f"{who} returned shape {disparity.shape}, expected {tuple(shape)} (H, W)")
+    if disparity.dtype != np.float32:
+        raise PluginError(f"{who} returned dtype {disparity.dtype}, expected float32")
+    finite = np.isfinite(disparity)
+    if np.isinf(disparity).any():
+        raise PluginError(f"{who} returned inf values; use NaN for 'no estimate'")
+    if (disparity[finite] < 0).any():
+        raise PluginError(f"{who} returned negative disparities (min {np.nanmin(disparity):g}); the contract is >= 0")
+    return disparity
+
+
+def check_batch(network: str, lefts: Sequence[Any], rights: Sequence[Any],
+                contexts: Sequence[Any] | None = None) -> tuple[int, int]:
+    """Validate a matcher's ``compute_batch`` call: as many views (and contexts), all of one
+    shape, contexts of the views' ``(H, W)``; returns ``(H, W)``. ``network`` names the matcher
+    in the messages."""
+    if len(lefts) != len(rights) or not lefts or (contexts is not None and len(contexts) != len(lefts)):
+        raise InputError(f"{network}: compute_batch needs as many left and right (and context) images, at least one")
+    shape = np.shape(lefts[0])
+    for left, right in zip(lefts, rights):
+        if np.shape(left) != shape or np.shape(right) != shape:
+            raise InputError(f"{network}: left {np.shape(left)} and right {np.shape(right)} differ in shape "
+                             f"(every image of a batch must have shape {shape})")
+    for context in contexts or ():
+        if np.shape(context)[:2] != shape[:2]:
+            raise InputError(f"{network}: context {np.shape(context)} does not match left {shape}")
+    return int(shape[0]), int(shape[1])

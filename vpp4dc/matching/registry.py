@@ -1,0 +1,293 @@
+"""The plugin registry: matchers and patterns found through pluggy and the ``vpp4dc`` entry points.
+
+Plugins are modules named in the ``vpp4dc`` entry-point group of an installed
+distribution (as with pytest and simonw/llm); the core's own patterns are registered the
+same way, by :mod:`vpp4dc.matching.default_plugins`. Loading is lazy: nothing is imported until a
+registry function is first called.
+
+* A plugin that fails to import, or whose hook raises, is reported by
+  :func:`broken_plugins` (name, distribution, error) and skipped with a warning; set the
+  environment variable ``VPP4DC_STRICT_PLUGINS=1`` to make that an error.
+* Two distributions registering the same matcher or pattern name is always an error that
+  names both.
+"""
+
+from __future__ import annotations
+
+import importlib.metadata as metadata
+import os
+import threading
+import traceback
+import warnings
+from collections.abc import Callable
+from typing import Any
+
+import attrs
+import pluggy
+
+from vpp4dc.matching import hookspecs
+from vpp4dc.errors import PluginError, UnknownNameError
+
+ENTRY_POINT_GROUP = "vpp4dc"
+STRICT_ENV = "VPP4DC_STRICT_PLUGINS"
+CORE_DISTRIBUTION = "vpp4dc"
+
+
+@attrs.frozen
+class Registration:
+    """One registered matcher or pattern.
+
+    Attributes:
+        kind: ``"matcher"``, ``"pattern"`` or ``"baseline"``.
+        name: the name users pass to :func:`create_matcher` / :func:`create_pattern`.
+        factory: ``factory(**options)`` builds the object.
+        plugin: the plugin (entry-point) name that registered it.
+        distribution: the installed distribution that provides it.
+        version: that distribution's version.
+        description: one line for people.
+    """
+
+    kind: str
+    name: str
+    factory: Callable[..., Any]
+    plugin: str
+    distribution: str
+    version: str
+    description: str
+
+
+@attrs.frozen
+class BrokenPlugin:
+    """A plugin that could not be loaded (or whose hook raised)."""
+
+    plugin: str
+    distribution: str
+    version: str
+    error: str
+    traceback: str
+
+
+@attrs.define
+class _Registry:
+    manager: pluggy.PluginManager
+    matchers: dict[str, Registration]
+    patterns: dict[str, Registration]
+    baselines: dict[str, Registration]
+    broken: list[BrokenPlugin]
+    plugins: list[dict[str, str]]
+
+
+_lock = threading.Lock()
+_registry: _Registry | None = None
+
+
+def _strict() -> bool:
+    return os.environ.get(STRICT_ENV, "").strip().lower() in ("1", "true", "yes", "on")
+
+
+def _first_line(text: str | None) -> str:
+    for line in (text or "").strip().splitlines():
+        if line.strip():
+            return line.strip()
+    return ""
+
+
+def _report(reg: _Registry, plugin: str, dist: str, version: str, exc: BaseException, where: str) -> None:
+    broken = BrokenPlugin(
+        plugin=plugin,
+        distribution=dist,
+        version=version,
+        error=f"{where}: {type(exc).__name__}: {exc}",
+        traceback="".join(traceback.format_exception(type(exc), exc, exc.__traceback__)),
+    )
+    if _strict():
+        raise PluginError(
+            f"plugin {plugin!r} from distribution {dist!r} failed ({broken.error}); "
+            f"unset {STRICT_ENV} to skip broken plugins with a warning"
+        ) from exc
+    reg.broken.append(broken)
+    warnings.warn(
+        f"vpp4dc: skipping plugin {plugin!r} from distribution {dist!r}: {broken.error}",
+        RuntimeWarning,
+        stacklevel=4,
+    )
+
+
+def _make_register(
+    kind: str, staged: dict[str, Registration], plugin: str, dist: str, version: str
+) -> Callable[..., None]:
+    """The ``register`` callable handed to one plugin's hook; it records into ``staged``."""
+
+    def register(name: str, factory: Callable[..., Any], *, description: str | None = None) -> None:
+        if not isinstance(name, str) or not name:
+            raise PluginError(f"{kind} names must be non-empty strings, got {name!r}")
+        if not callable(factory):
+            raise PluginError(f"{kind} {name!r}: factory {factory!r} is not callable")
+        if name in staged:
+            raise PluginError(f"{kind} {name!r} is registered twice by distribution {dist!r}")
+        desc = description if description is not None else _first_line(getattr(factory, "__doc__", ""))
+        staged[name] = Registration(kind, name, factory, plugin, dist, version, desc)
+
+    return register
+
+
+def _collect(reg: _Registry, kind: str, hook_name: str, table: dict[str, Registration], info: dict[str, tuple[str, str]]) -> None:
+    hook = getattr(reg.manager.hook, hook_name)
+    for impl in reversed(hook.get_hookimpls()):  # registration order
+        plugin = impl.plugin_name
+        dist, version = info.get(plugin, ("unknown", ""))
+        staged: dict[str, Registration] = {}
+        register = _make_register(kind, staged, plugin, dist, version)
+        try:
+            impl.function(register=register)
+        except (Exception, SystemExit) as exc:  # a plugin's bug (or sys.exit) must not take the others down
+            _report(reg, plugin, dist, version, exc, f"{hook_name} raised")
+            continue
+        for name, entry in staged.items():
+            if name in table:
+                other = table[name]
+                raise PluginError(
+                    f"{kind} name {name!r} is registered by two distributions: "
+                    f"{other.distribution!r} (plugin {other.plugin!r}) and {dist!r} (plugin {plugin!r}); "
+                    "uninstall one of them"
+                )
+            table[name] = entry
+
+
+def _load() -> _Registry:
+    pm = pluggy.PluginManager(ENTRY_POINT_GROUP)
+    pm.add_hookspecs(hookspecs)
+    reg = _Registry(manager=pm, matchers={}, patterns={}, baselines={}, broken=[], plugins=[])
+    from vpp4dc import __version__
+    from vpp4dc.matching import default_plugins
+
+    info: dict[str, tuple[str, str]] = {"vpp4dc.matching.default_plugins": (CORE_DISTRIBUTION, __version__)}
+    pm.register(default_plugins, name="vpp4dc.matching.default_plugins")
+    reg.plugins.append({"plugin": "vpp4dc.matching.default_plugins", "distribution": CORE_DISTRIBUTION, "version": __version__})
+    seen: set[str] = set()
+    for ep in sorted(metadata.entry_points(group=ENTRY_POINT_GROUP), key=lambda e: (e.name, e.value)):
+        dist = ep.dist.name if ep.dist is not None else "unknown"
+        version = ep.dist.version if ep.dist is not None else ""
+        key = f"{dist}:{ep.name}"
+        if key in seen:  # the same distribution found twice on sys.path
+            continue
+        seen.add(key)
+        try:
+            module = ep.load()
+            pm.register(module, name=ep.name)
+        except (Exception, SystemExit) as exc:  # SystemExit: a plugin calling sys.exit() at import
+            _report(reg, ep.name, dist, version, exc, f"import of {ep.value!r} failed")
+            continue
+        info[ep.name] = (dist, version)
+        reg.plugins.append({"plugin": ep.name, "distribution": dist, "version": version})
+    _collect(reg, "matcher", "register_matchers", reg.matchers, info)
+    _collect(reg, "pattern", "register_patterns", reg.patterns, info)
+    _collect(reg, "baseline", "register_baselines", reg.baselines, info)
+    return reg
+
+
+def get_registry() -> _Registry:
+    """The loaded registry (loads plugins on first use)."""
+    global _registry
+    with _lock:
+        if _registry is None:
+            _registry = _load()
+        return _registry
+
+
+def reset() -> None:
+    """Forget loaded plugins; the next call reloads them (for tests and long-lived sessions)."""
+    global _registry
+    with _lock:
+        _registry = None
+
+
+def get_plugin_manager() -> pluggy.PluginManager:
+    """The pluggy plugin manager (for the CLI hook and for plugin authors' tests)."""
+    return get_registry().manager
+
+
+def list_matchers() -> list[Registration]:
+    """Every registered matcher, sorted by name."""
+    return sorted(get_registry().matchers.values(), key=lambda r: r.name)
+
+
+def list_patterns() -> list[Registration]:
+    """Every registered pattern, sorted by name."""
+    return sorted(get_registry().patterns.values(), key=lambda r: r.name)
+
+
+def list_baselines() -> list[Registration]:
+    """Every registered learning-free baseline, sorted by name."""
+    return sorted(get_registry().baselines.values(), key=lambda r: r.name)
+
+
+def broken_plugins() -> list[BrokenPlugin]:
+    """Plugins that failed to load, with their errors."""
+    return list(get_registry().broken)
+
+
+def _lookup(table: dict[str, Registration], kind: str, name: str) -> Registration:
+    if name not in table:
+        known = ", ".join(sorted(table)) or "none"
+        hint = ""
+        broken = broken_plugins()
+        if broken:
+            hint = "; broken plugins: " + ", ".join(f"{b.plugin} ({b.distribution}): {b.error}" for b in broken)
+        raise UnknownNameError(f"no {kind} named {name!r} is installed (installed: {known}){hint}")
+    return table[name]
+
+
+def create_matcher(name: str, **options: Any) -> Any:
+    """Build the matcher registered as ``name`` with ``options``.
+
+    Raises:
+        UnknownNameError: no installed plugin registers ``name``.
+        PluginError: the factory raised for reasons other than bad options.
+        TypeError / ValueError: bad options (from the matcher itself).
+    """
+    entry = _lookup(get_registry().matchers, "matcher", name)
+    return entry.factory(**options)
+
+
+def create_pattern(name: str, **options: Any) -> Any:
+    """Build the pattern registered as ``name`` with ``options``."""
+    entry = _lookup(get_registry().patterns, "pattern", name)
+    return entry.factory(**options)
+
+
+def create_baseline(name: str, **options: Any) -> Any:
+    """Build the baseline registered as ``name`` (``nearest``, ``linear``, ``ip_basic``, ...)."""
+    entry = _lookup(get_registry().baselines, "baseline", name)
+    return entry.factory(**options)
+
+
+def matcher_origin(name: str) -> str | None:
+    """The distribution that registers matcher ``name``, or None (also when the registry is broken)."""
+    try:
+        entry = get_registry().matchers.get(name)
+    except PluginError:
+        return None
+    return entry.distribution if entry else None
+
+
+def report() -> dict[str, Any]:
+    """A JSON-serialisable description of every plugin, matcher, pattern and broken plugin."""
+    reg = get_registry()
+
+    def entries(table: dict[str, Registration]) -> list[dict[str, str]]:
+        return [
+            {"name": r.name, "distribution": r.distribution, "version": r.version, "plugin": r.plugin, "description": r.description}
+            for r in sorted(table.values(), key=lambda r: r.name)
+        ]
+
+    return {
+        "plugins": list(reg.plugins),
+        "matchers": entries(reg.matchers),
+        "patterns": entries(reg.patterns),
+        "baselines": entries(reg.baselines),
+        "broken": [
+            {"plugin": b.plugin, "distribution": b.distribution, "version": b.version, "error": b.error}
+            for b in reg.broken
+        ],
+    }

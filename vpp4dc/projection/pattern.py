@@ -1,0 +1,340 @@
+"""Virtual patterns: what is painted around each hint, identically in both views.
+
+A :class:`Pattern` gives, for every hint and every pixel offset of its square patch (a
+*tap*, indexed ``(hint, k)`` with ``k`` the offset's position in the patch's raster order,
+see :func:`patch_offsets`), a weight and a value to paint. Where patches of different hints
+overlap in the reference view, the tap with the highest weight wins (ties: the nearer hint,
+then the later hint in the hint list). For plain square patches the weight is the spatial
+term ``exp(-(dx² + dy²) / 2)`` so the closest hint centre wins; the adaptive pattern uses
+the paper's bilateral weight and leaves out taps whose weight is not above its threshold.
+
+Values are float32 in 0..255 with 1 (grey) or 3 (RGB) channels. Every random value comes
+from the ``numpy.random.Generator`` passed in, so a seed fixes the pattern.
+"""
+
+from __future__ import annotations
+
+from typing import Protocol, runtime_checkable
+
+import attrs
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from vpp4dc.errors import InputError
+from vpp4dc.geometry.hints import Hints
+
+PATCH_SIZES: tuple[int, ...] = (1, 3, 5, 7, 9)
+
+
+def _patch_size(instance: object, attribute: attrs.Attribute, value: int) -> None:
+    if value not in PATCH_SIZES:
+        raise InputError(f"patch_size: must be one of {PATCH_SIZES}, got {value!r}")
+
+
+@runtime_checkable
+class Pattern(Protocol):
+    """Something that paints hints (see the module documentation)."""
+
+    @property
+    def patch_size(self) -> int:
+        """Side of the square patch in pixels (odd)."""
+        ...
+
+    @property
+    def channels(self) -> int:
+        """1 (grey) or 3 (RGB): the channels of the virtual images."""
+        ...
+
+    @property
+    def needs_image(self) -> bool:
+        """True when the pattern reads the real image (RGB, adaptive)."""
+        ...
+
+    def weights(self, hints: Hints, image: NDArray[np.float32] | None) -> NDArray[np.float32]:
+        """``(patch_size², N)`` float32 weights in [0, 1] (offset-major); 0 = not painted.
+
+        Args:
+            hints: hints in the canonical orientation.
+            image: ``(H, W, 3)`` float32 0..255 real image in the same orientation, or None.
+        """
+        ...
+
+    def values(
+        self,
+        hints: Hints,
+        image: NDArray[np.float32] | None,
+        rng: np.random.Generator,
+        hint: NDArray[np.int64],
+        k: NDArray[np.int64],
+    ) -> NDArray[np.float32]:
+        """``(M, C)`` float32 values 0..255 of the taps ``(hint[i], k[i])``.
+
+        Random patterns draw the values of *every* tap from ``rng`` before selecting, so a
+        tap's value does not depend on which other taps were asked for.
+        """
+        ...
+
+
+def patch_offsets(patch_size: int) -> tuple[NDArray[np.int32], NDArray[np.int32]]:
+    """``(dy, dx)``, each ``(patch_size²,)`` int32, of a square patch in raster order."""
+    r = patch_size // 2
+    dy, dx = np.mgrid[-r : r + 1, -r : r + 1]
+    return dy.reshape(-1).astype(np.int32), dx.reshape(-1).astype(np.int32)
+
+
+def spatial_weights(patch_size: int, sigma: float = 1.0) -> NDArray[np.float32]:
+    """``(patch_size²,)`` float32 ``exp(-(dx² + dy²) / (2 sigma²))`` in raster order."""
+    dy, dx = patch_offsets(patch_size)
+    r2 = dy.astype(np.float64) ** 2 + dx.astype(np.float64) ** 2
+    return np.exp(-r2 / (2.0 * sigma**2)).astype(np.float32)
+
+
+def luminance(image: NDArray[np.float32]) -> NDArray[np.float32]:
+    """``(H, W)`` grey 0..255 from ``(H, W, 3)`` RGB (ITU-R BT.601 weights, as OpenCV)."""
+    if image.shape[2] == 1:
+        return image[:, :, 0]
+    rgb = np.ascontiguousarray(image, dtype=np.float32)
+    return cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
+
+
+def _rounded_grey(image: NDArray[np.float32]) -> NDArray:
+    """``clip(rint(luminance(image)), 0, 255)`` as an integer ``(H, W)`` array (uint8 when fast)."""
+    lum = luminance(image)
+    if lum.dtype == np.float32 and lum.size:
+        # clip first (same result as rint first), then OpenCV rounds half to even to uint8
+        return cv2.convertScaleAbs(np.clip(lum, 0.0, 255.0))
+    return np.clip(np.rint(lum), 0, 255).astype(np.int16)
+
+
+def _need_image(image: NDArray[np.float32] | None, who: str) -> NDArray[np.float32]:
+    if image is None:
+        raise InputError(f"the {who} pattern needs the RGB image, but no image was given")
+    return image
+
+
+@attrs.frozen
+class RandomPattern:
+    """Random distinctive values from a seeded generator (the paper's default pattern).
+
+    Attributes:
+        patch_size: patch side in pixels (1, 3, 5, 7, 9).
+        colour: 3-channel values if True, grey if False.
+        uniform: one value per patch (True) or an independent value per pixel (False).
+    """
+
+    patch_size: int = attrs.field(default=5, validator=_patch_size)
+    colour: bool = True
+    uniform: bool = False
+
+    @property
+    def channels(self) -> int:
+        return 3 if self.colour else 1
+
+    @property
+    def needs_image(self) -> bool:
+        return False
+
+    def weights(self, hints: Hints, image: NDArray[np.float32] | None) -> NDArray[np.float32]:
+        return np.broadcast_to(spatial_weights(self.patch_size)[:, None], (self.patch_size**2, len(hints)))
+
+    def values(
+        self,
+        hints: Hints,
+        image: NDArray[np.float32] | None,
+        rng: np.random.Generator,
+        hint: NDArray[np.int64],
+        k: NDArray[np.int64],
+    ) -> NDArray[np.float32]:
+        n = len(hints)
+        per = 1 if self.uniform else self.patch_size**2
+        # (the result first: the temporaries after it then free one contiguous region)
+        out = np.empty((len(hint), self.channels), dtype=np.float32)
+        draws = rng.integers(0, 256, size=(per * n, self.channels), dtype=np.uint8)
+        if self.uniform:
+            flat = hint
+        else:
+            flat = k * n
+            flat += hint
+        out[...] = np.take(draws, flat, axis=0)  # take: much faster than draws[flat]
+        return out
+
+
+@attrs.frozen
+class RGBPattern:
+    """The image's own colours: each patch pixel shows the RGB image at that pixel.
+
+    Attributes:
+        patch_size: patch side in pixels (1, 3, 5, 7, 9).
+        uniform: paint the whole patch with the colour at the hint itself.
+        grey: paint luminance (1 channel) instead of RGB.
+    """
+
+    patch_size: int = attrs.field(default=5, validator=_patch_size)
+    uniform: bool = False
+    grey: bool = False
+
+    @property
+    def channels(self) -> int:
+        return 1 if self.grey else 3
+
+    @property
+    def needs_image(self) -> bool:
+        return True
+
+    def weights(self, hints: Hints, image: NDArray[np.float32] | None) -> NDArray[np.float32]:
+        _need_image(image, "rgb")
+        return np.broadcast_to(spatial_weights(self.patch_size)[:, None], (self.patch_size**2, len(hints)))
+
+    def values(
+        self,
+        hints: Hints,
+        image: NDArray[np.float32] | None,
+        rng: np.random.Generator,
+        hint: NDArray[np.int64],
+        k: NDArray[np.int64],
+    ) -> NDArray[np.float32]:
+        img = _need_image(image, "rgb")
+        if self.grey:
+            img = luminance(img)[:, :, None]
+        ys, xs = hints.y[hint].astype(np.int64), hints.x[hint].astype(np.int64)
+        if not self.uniform:
+            dy, dx = patch_offsets(self.patch_size)
+            ys, xs = ys + dy[k], xs + dx[k]
+        h, w = img.shape[:2]
+        ys, xs = np.clip(ys, 0, h - 1), np.clip(xs, 0, w - 1)
+        if img.flags.c_contiguous:  # whole pixels by flat index: much faster than img[ys, xs]
+            ys *= w
+            ys += xs
+            return np.ascontiguousarray(np.take(img.reshape(h * w, -1), ys, axis=0), dtype=np.float32)
+        return np.ascontiguousarray(img[ys, xs], dtype=np.float32)
+
+
+@attrs.frozen
+class AdaptivePattern:
+    """Patch shape adapted to the image (the paper's adaptive patch).
+
+    A tap at offset ``(dx, dy)`` from hint ``c`` has weight
+    ``W = exp(-(dx² + dy²) / (2 σxy²) - (I(p) - I(c))² / (2 σi²))`` on the 0..255 grey image
+    ``I`` (rounded to integers); it is painted when ``W > threshold`` (the hint itself always
+    is). Values come from ``values_from`` (random by default). The weight is a product of a
+    spatial table and a 256-entry intensity lookup, so no ``exp`` is evaluated per tap.
+
+    Attributes:
+        patch_size: patch side in pixels (1, 3, 5, 7, 9; paper: 5).
+        sigma_xy: spatial sigma, pixels (paper: 1).
+        sigma_i: intensity sigma, grey levels 0..255 (paper: 1).
+        threshold: paint taps with ``W > threshold`` (paper: 0.001).
+        values_from: the pattern giving the values (its own patch size is ignored).
+    """
+
+    patch_size: int = attrs.field(default=5, validator=_patch_size)
+    sigma_xy: float = attrs.field(default=1.0, converter=float)
+    sigma_i: float = attrs.field(default=1.0, converter=float)
+    threshold: float = attrs.field(default=0.001, converter=float)
+    values_from: RandomPattern | RGBPattern = attrs.field(factory=RandomPattern)
+
+    def __attrs_post_init__(self) -> None:
+        for name in ("sigma_xy", "sigma_i"):
+            v = getattr(self, name)
+            if not np.isfinite(v) or v <= 0:
+                raise InputError(f"{name}: must be a finite number > 0, got {v!r}")
+        if not (0 <= self.threshold < 1):
+            raise InputError(f"threshold: must lie in [0, 1), got {self.threshold!r}")
+
+    @property
+    def channels(self) -> int:
+        return self.values_from.channels
+
+    @property
+    def needs_image(self) -> bool:
+        return True
+
+    def weights(self, hints: Hints, image: NDArray[np.float32] | None) -> NDArray[np.float32]:
+        img = _need_image(image, "adaptive")
+        ps = self.patch_size
+        r = ps // 2
+        n = len(hints)
+        dy, dx = patch_offsets(ps)
+        # table[k, diff] = spatial(k) * intensity(diff), with taps not above the threshold at 0;
+        # diff 256 stands for "outside the image"
+        lut = np.exp(-(np.arange(257, dtype=np.float64) ** 2) / (2.0 * self.sigma_i**2))
+        lut[256] = 0.0
+        table = spatial_weights(ps, self.sigma_xy).astype(np.float64)[:, None] * lut[None, :]
+        table[table <= self.threshold] = 0.0
+        table[(dy == 0) & (dx == 0), :] = 1.0  # the hint itself is always painted
+        table = table.astype(np.float32)
+        if n == 0:  # (the same (P², 0) array as a gather of no taps always gave)
+            return table[np.arange(ps * ps)[:, None], np.zeros((ps * ps, 0), dtype=np.int16)]
+        h, w = img.shape[:2]
+        hy, hx = hints.y.astype(np.int64), hints.x.astype(np.int64)
+        y0, y1 = max(int(hy.min()) - r, 0), min(int(hy.max()) + r + 1, h)
+        if self._sparse(ps * ps * n, (y1 - y0) * w):
+            return self._weights_at_taps(img, hy, hx, table, dy, dx)
+        # Rounded 0..255 grey of the rows the patches reach (luminance works row by row, so a
+        # band of whole rows gives the same values as the full image).
+        grey = _rounded_grey(img[y0:y1])
+        # Grey on a grid padded by r (any value there: outside taps get weight 0 below). Tap k
+        # of every hint is the grid shifted by k's offset, indexed at the hints' patch corners.
+        wr = w + 2 * r
+        gpad = np.zeros((y1 - y0 + 2 * r, wr), dtype=np.uint8)
+        gpad[r : r + y1 - y0, r : r + w] = grey
+        gpad = gpad.reshape(-1)
+        corner = (hy - y0) * wr + hx
+        shift = (dy.astype(np.int64) + r) * wr + (dx + r)
+        # (1, n) rows: OpenCV would read a 1-D array of <= 4 elements as a scalar
+        centre = np.take(gpad, corner + (r * wr + r)).reshape(1, n)
+        out = np.empty((ps * ps, 1, n), dtype=np.float32)
+        tap = np.empty((1, n), dtype=np.uint8)
+        for k in range(ps * ps):
+            np.take(gpad[shift[k] :], corner, out=tap[0])
+            cv2.absdiff(tap, centre, dst=tap)  # |I(p) - I(c)|, exact in uint8
+            cv2.LUT(tap, table[k, :256], dst=out[k])  # table[k, diff]
+        out = out.reshape(ps * ps, n)
+        # taps outside the image: only hints closer than r to the border have any
+        border = np.flatnonzero((hy < r) | (hy >= h - r) | (hx < r) | (hx >= w - r))
+        if border.size:
+            by, bx = hy[border][None, :] + dy[:, None], hx[border][None, :] + dx[:, None]
+            outside = (by < 0) | (by >= h) | (bx < 0) | (bx >= w)
+            ob = out[:, border]
+            ob[outside] = 0.0  # table[k, 256]: never painted (the centre is always inside)
+            out[:, border] = ob
+        return out
+
+    @staticmethod
+    def _sparse(taps: int, band_pixels: int) -> bool:
+        """Grey levels at the taps only (cost per hint) rather than of the whole band of rows."""
+        return taps * 4 < band_pixels
+
+    @staticmethod
+    def _weights_at_taps(img: NDArray[np.float32], hy: NDArray[np.int64], hx: NDArray[np.int64],
+                         table: NDArray[np.float32], dy: NDArray[np.int32], dx: NDArray[np.int32]) -> NDArray[np.float32]:
+        """The same weights from the grey levels of the tap pixels alone (sparse hints).
+
+        The tap pixels are gathered into one row and converted with the same calls as the
+        band (OpenCV's grey conversion is per pixel), so every grey level, hence every weight,
+        is the same as the band's.
+        """
+        h, w = img.shape[:2]
+        p2, n = dy.size, hy.size
+        ty, tx = hy[None, :] + dy[:, None], hx[None, :] + dx[:, None]
+        outside = (ty < 0) | (ty >= h) | (tx < 0) | (tx >= w)
+        flat = (np.clip(ty, 0, h - 1) * w + np.clip(tx, 0, w - 1)).reshape(-1)
+        pixels = np.take(np.ascontiguousarray(img, dtype=np.float32).reshape(h * w, -1), flat, axis=0)
+        grey = _rounded_grey(pixels.reshape(1, p2 * n, -1)).reshape(p2, n)
+        centre = grey[(dy == 0) & (dx == 0)][0]
+        diff = np.abs(grey.astype(np.int16) - centre.astype(np.int16)[None, :])
+        out = table[np.arange(p2)[:, None], diff]
+        out[outside] = 0.0  # table[k, 256]: never painted (the centre is always inside)
+        return np.ascontiguousarray(out, dtype=np.float32)
+
+    def values(
+        self,
+        hints: Hints,
+        image: NDArray[np.float32] | None,
+        rng: np.random.Generator,
+        hint: NDArray[np.int64],
+        k: NDArray[np.int64],
+    ) -> NDArray[np.float32]:
+        inner = attrs.evolve(self.values_from, patch_size=self.patch_size)
+        return inner.values(hints, image, rng, hint, k)
