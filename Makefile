@@ -1,6 +1,9 @@
 # Two entry points for a fresh machine (see README "Quickstart"):
-#   make demo   create .venv, install vpp4dc + the OpenCV plugin, run `vpp4dc demo`
+#   make demo   create .venv, install vpp4dc[demo] (its OpenCV matchers sgm/bm are built in), run `vpp4dc demo`
 #   make test   create .venv, install the dev extras and every plugin, run the test suite
+#   make test-core  the suite in a fresh core-only venv (a built wheel of vpp4dc[demo,testing]:
+#               no plugins, no torch, no onnxruntime), as after a plain `pip install vpp4dc`
+#   make typecheck  mypy on vpp4dc/ and the plugins (0 errors)
 #   make docs   build the documentation site (mkdocs --strict) into build/site
 PYTHON ?= python3
 VENV ?= .venv
@@ -10,18 +13,21 @@ PIP := $(BIN)/python -m pip
 TORCH ?= torch==2.13.0
 CORE_STAMP := $(VENV)/.installed-core
 DEV_STAMP := $(VENV)/.installed-dev
+# make test-core: a copy of the sources (so the wheel build leaves no build/ or egg-info in the
+# tree) and a venv, both under build/
+CORE_ONLY := build/core-only
 
-.PHONY: demo test docs install bench lint clean
+.PHONY: demo test test-core typecheck docs install bench lint clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
 
-$(CORE_STAMP): $(BIN)/python pyproject.toml plugins/vpp4dc-opencv/pyproject.toml
-	$(PIP) install --quiet -e ".[demo,testing]" -e plugins/vpp4dc-opencv
+$(CORE_STAMP): $(BIN)/python pyproject.toml
+	$(PIP) install --quiet -e ".[demo]"
 	touch $(CORE_STAMP)
 
 $(DEV_STAMP): $(CORE_STAMP) plugins/vpp4dc-torch/pyproject.toml plugins/vpp4dc-onnx/pyproject.toml contrib/vpp4dc-census/pyproject.toml
-	$(PIP) install --quiet "$(TORCH)" -e ".[ray]" -e "plugins/vpp4dc-torch[export,safetensors]" -e "plugins/vpp4dc-onnx[testing]" -e contrib/vpp4dc-census
+	$(PIP) install --quiet "$(TORCH)" -e ".[testing,ray]" -e "plugins/vpp4dc-torch[export,safetensors]" -e "plugins/vpp4dc-onnx[testing]" -e contrib/vpp4dc-census
 	touch $(DEV_STAMP)
 
 install: $(DEV_STAMP)
@@ -31,6 +37,21 @@ demo: $(CORE_STAMP)
 
 test: $(DEV_STAMP)
 	$(BIN)/python -m pytest -q
+
+# `pytest`, not `python -m pytest`: the working directory stays off sys.path, so the tests import
+# the installed wheel, not the source tree
+test-core:
+	rm -rf $(CORE_ONLY) && mkdir -p $(CORE_ONLY)/src
+	cp -r vpp4dc pyproject.toml setup.py README.md $(CORE_ONLY)/src/
+	find $(CORE_ONLY)/src \( -name __pycache__ -o -name '*.so' \) -prune -exec rm -rf {} +
+	$(PYTHON) -m venv $(CORE_ONLY)/venv
+	$(CORE_ONLY)/venv/bin/python -m pip install --quiet "./$(CORE_ONLY)/src[demo,testing]"
+	$(CORE_ONLY)/venv/bin/pytest -q -p no:cacheprovider tests
+
+# mypy on the core and the plugins (the package ships py.typed): 0 errors is the bar
+typecheck: $(DEV_STAMP)
+	$(PIP) install --quiet "mypy>=1.10"
+	$(BIN)/python -m mypy vpp4dc plugins/vpp4dc-torch/vpp4dc_torch plugins/vpp4dc-onnx/vpp4dc_onnx
 
 docs: $(CORE_STAMP)
 	$(PIP) install --quiet -e ".[docs]"

@@ -9,11 +9,13 @@ nav:
   - Home: index.md
   - Getting started: getting-started.md
   - The method: method.md
+  - Architecture: architecture.md
   - Command line: cli.md
   - Datasets: datasets.md
   - Dataset-scale runs: scale.md
   - File formats: formats.md
   - Writing a plugin: plugins.md
+  - OpenCV matchers: opencv-matchers.md
   - Torch matchers: torch.md
   - ONNX export and runtime: onnx.md
   - Performance: performance.md

@@ -69,7 +69,7 @@ def _time_ms(fn: Callable[[], object], runs: int, warmup: int = 3) -> tuple[floa
     return 1e3 * statistics.median(times), 1e3 * min(times), (_minor_faults() - faults) / runs
 
 
-def _kitti_frame(synthetic: bool = False) -> tuple[np.ndarray, np.ndarray, str]:
+def kitti_frame(synthetic: bool = False) -> tuple[np.ndarray, np.ndarray, str]:
     """``(image (352, 1216, 3) float32 RGB, depth (352, 1216) metres, 0 = none, source)``.
 
     The real frame: ground truth uint16 / 256 m and RGB, both cropped to the bottom 352 rows
@@ -87,10 +87,10 @@ def _kitti_frame(synthetic: bool = False) -> tuple[np.ndarray, np.ndarray, str]:
             rgb = bgr[rows, cols, ::-1].astype(np.float32)
             return np.ascontiguousarray(rgb), depth, f"real KITTI-DC frame ({KITTI_DIR.name})"
     why = "as asked" if synthetic else "real frame not found"
-    return (*_synthetic_kitti(), f"synthetic KITTI-like frame ({why})")
+    return (*synthetic_kitti(), f"synthetic KITTI-like frame ({why})")
 
 
-def _synthetic_kitti(h: int = 352, w: int = 1216) -> tuple[np.ndarray, np.ndarray]:
+def synthetic_kitti(h: int = 352, w: int = 1216) -> tuple[np.ndarray, np.ndarray]:
     """A road scene: ground plane, a few boxes, textured image; LiDAR-like valid depth."""
     rng = np.random.default_rng(SEED)
     yy, xx = np.mgrid[0:h, 0:w].astype(np.float64)
@@ -110,7 +110,7 @@ def _synthetic_kitti(h: int = 352, w: int = 1216) -> tuple[np.ndarray, np.ndarra
     return rgb, np.where(lidar, depth, 0.0)
 
 
-def _sample_hints(depth: np.ndarray, n: int, shape: tuple[int, int] | None = None) -> Hints:
+def sample_hints(depth: np.ndarray, n: int, shape: tuple[int, int] | None = None) -> Hints:
     ys, xs = np.nonzero(depth > 0)
     pick = np.sort(np.random.default_rng(SEED).choice(ys.size, size=min(n, ys.size), replace=False))
     ys, xs = ys[pick], xs[pick]
@@ -123,7 +123,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--runs", type=int, default=25, help="timed runs per case (>= 20 recommended)")
     parser.add_argument("--synthetic", action="store_true", help="use the synthetic frame for case a")
     parser.add_argument(
-        "--package", default="vpp4dc", help="package providing .projector and .pattern (e.g. an old copy)"
+        "--package", default="vpp4dc.projection",
+        help="package providing .projector and .pattern (e.g. an old copy: --package vpp4dc there)"
     )
     args = parser.parse_args(argv)
     projector_mod = importlib.import_module(f"{args.package}.projector")
@@ -132,8 +133,8 @@ def main(argv: list[str] | None = None) -> int:
     patterns = {"adaptive 5x5": pattern_mod.AdaptivePattern(), "random 5x5": pattern_mod.RandomPattern()}
 
     # case a: the KITTI-size frame, 18 000 hints sampled from its ground truth
-    rgb_a, depth_a, source = _kitti_frame(args.synthetic)
-    hints_a = _sample_hints(depth_a, N_HINTS)
+    rgb_a, depth_a, source = kitti_frame(args.synthetic)
+    hints_a = sample_hints(depth_a, N_HINTS)
     # case b: the same hints in a frame of 4x the area (the image mirrored into the rest, so
     # the adaptive pattern sees a plausible image everywhere)
     h, w = depth_a.shape

@@ -9,8 +9,8 @@ Rows (adaptive 5x5 pattern, occlusion handling and left padding on, paper defaul
 2. Middlebury size 741x500, 500 hints: steady state per frame.
 3. A fresh process: interpreter start -> import -> first completed KITTI-DC frame with SGM
    (``Pipeline.complete``), median of 3 fresh processes.
-4. Batched projection on a GPU (``vpp4dc_torch.projection``), 16 KITTI frames, when torch sees
-   a GPU; otherwise the row says so.
+(Batched projection on a GPU, ``vpp4dc_torch.projection.TorchProjector``, was removed in 0.2:
+the CPU projector is the one implementation.)
 
 Each row shows the compiled backend (``backend="native"``), the numpy backend, and the plain
 implementation (``ReferenceProjector``: loops in Python, the readable oracle; timed once,
@@ -85,7 +85,7 @@ FRESH = textwrap.dedent("""
     sys.path.insert(0, {bench!r})
     import bench_projector as bp
     t_import = time.perf_counter() - t0
-    rgb, depth, _ = bp._kitti_frame()
+    rgb, depth, _ = bp.kitti_frame()
     sparse = np.where(np.random.default_rng(0).random(depth.shape) < 0.05, depth, 0.0).astype(np.float32)
     t1 = time.perf_counter()
     pipe = Pipeline(rig=VirtualRig(Intrinsics(fx=bp.FOCAL_PX, fy=bp.FOCAL_PX, cx=608.0, cy=176.0), baseline=0.54),
@@ -108,19 +108,26 @@ def _fresh(backend: str, wall0: float | None = None) -> tuple[float, float, floa
 
 
 def _stages(hints: Hints, pattern: AdaptivePattern, rgb: np.ndarray, runs: int) -> list[tuple[str, float]]:
+    """Time of each named step of ``VirtualPatternProjector.project`` (compiled backend), ms."""
     import vpp4dc.projection.projector as pj
 
+    proj = VirtualPatternProjector(backend="native")
     weights = np.asarray(pattern.weights(hints, rgb))
-    whint, wk = pj._native_winners(hints, weights, 5)
+    whint, wk = pj.winning_taps(hints, weights, 5, native=True)
+    taps = pj.painted_taps(hints, pattern, rgb, np.random.default_rng(0), whint, wk)
+    pad_left, hp, wp = pj.pair_padding(taps, hints.shape, 1, pad=True, splat=True)
+    rows = (int(hints.y.min()) - 2, min(int(hints.y.max()) + 2, hints.shape[0] - 1))
     out = [
-        ("pattern.weights (adaptive, numpy)", _ms(lambda: pattern.weights(hints, rgb), runs)),
-        ("rank of the disparities (argsort)", _ms(lambda: pj._stable_rank(hints.disparity), runs)),
-        ("winners (compiled)", _ms(lambda: pj._native_winners(hints, weights, 5), runs)),
-        ("pattern.values (numpy rng)", _ms(lambda: pattern.values(hints, rgb, np.random.default_rng(0), whint, wk), runs)),
-        ("output planes (one zeroed block)", _ms(lambda: pj._output_planes(352, 1248, 3, 0.0), runs)),
+        ("1a pattern.weights (adaptive, numpy)", _ms(lambda: pattern.weights(hints, rgb), runs)),
+        ("1b winning taps (compiled, with the ranks)", _ms(lambda: pj.winning_taps(hints, weights, 5, native=True), runs)),
+        ("1c pattern values at the taps (numpy rng)",
+         _ms(lambda: pj.painted_taps(hints, pattern, rgb, np.random.default_rng(0), whint, wk), runs)),
+        ("2 padding", _ms(lambda: pj.pair_padding(taps, hints.shape, 1, pad=True, splat=True), runs)),
+        ("3-5 render (compiled; output planes, splat)",
+         _ms(lambda: proj.render(taps, len(hints), pad_left, (hp, wp), hints.shape, rows), runs)),
     ]
-    full = _ms(lambda: VirtualPatternProjector(backend="native").project(hints, pattern, rgb, np.random.default_rng(0)), runs)
-    out.append(("splat + rest (project - the above)", full - sum(v for _, v in out)))
+    full = _ms(lambda: proj.project(hints, pattern, rgb, np.random.default_rng(0)), runs)
+    out.append(("rest (project - the above)", full - sum(v for _, v in out)))
     out.append(("project, total", full))
     return out
 
@@ -130,11 +137,11 @@ def _scaling(rgb_a: np.ndarray, depth_a: np.ndarray, runs: int) -> list[tuple[st
     pattern = AdaptivePattern()
     rows = []
     for n in (1000, 2000, 5000, 10000, 18000, 30000, 50000):
-        hints = bp._sample_hints(depth_a, n)
+        hints = bp.sample_hints(depth_a, n)
         nat = _project_ms("native", hints, pattern, rgb_a, runs)
         num = _project_ms("numpy", hints, pattern, rgb_a, runs)
         rows.append(("hints", float(len(hints)), nat, num))
-    base = bp._sample_hints(depth_a, 5000)
+    base = bp.sample_hints(depth_a, 5000)
     h, w = depth_a.shape
     for f in (1, 2, 3, 4):  # the same 5 000 hints in frames of f x f the area... (f x in each side)
         rgb = np.ascontiguousarray(np.pad(rgb_a, ((0, (f - 1) * h), (0, (f - 1) * w), (0, 0)), mode="wrap"))
@@ -189,12 +196,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--no-reference", action="store_true", help="skip the (slow) plain implementation")
     p.add_argument("--fresh-runs", type=int, default=3)
     args = p.parse_args(argv)
-    import vpp4dc.projection.projector as pj
-
     print(f"load average at start: {' '.join(f'{v:.2f}' for v in os.getloadavg())}; "
-          f"compiled backend {'built' if pj._kernels is not None else 'NOT built'}")
-    rgb_a, depth_a, source = bp._kitti_frame()
-    hints_a = bp._sample_hints(depth_a, bp.N_HINTS)
+          f"compiled backend {'built' if VirtualPatternProjector().native else 'NOT built'}")
+    rgb_a, depth_a, source = bp.kitti_frame()
+    hints_a = bp.sample_hints(depth_a, bp.N_HINTS)
     rgb_c, hints_c = _middlebury_case(rgb_a)
     pattern = AdaptivePattern()
     copy_ms = _ms(lambda: np.copy(rgb_a), 50)
@@ -216,18 +221,6 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{'3 fresh process -> first KITTI frame (SGM), s':<44} {n[0]:9.2f} {u[0]:9.2f} {'':>9} {'':>8} {u[0] / n[0]:8.2f} {'<= 1.5 s':>8}")
     print(f"    of which: import {n[1]:.2f} s, first frame {n[2]:.2f} s (projection in it {n[3] * 1e3:.1f} ms; numpy "
           f"backend {u[3] * 1e3:.1f} ms), interpreter start and the rest {n[0] - n[1] - n[2]:.2f} s")
-    try:
-        import torch
-
-        gpu = torch.cuda.is_available()
-    except ImportError:
-        gpu = False
-    if gpu:
-        from vpp4dc_torch.projection import bench_batch  # type: ignore[import-not-found]
-
-        print(f"{'4 GPU batch of 16 KITTI frames':<44} " + bench_batch(rgb_a, depth_a, hints_a))
-    else:
-        print(f"{'4 GPU batch of 16 KITTI frames':<44} not measured: no GPU visible to torch on this machine")
     print()
     print("stage breakdown of row 1 (compiled backend):")
     for name, ms in _stages(hints_a, pattern, rgb_a, args.runs):

@@ -20,7 +20,7 @@ def main(argv: list[str] | None = None) -> int:
 
     import attrs
     import torch
-    from vpp4dc_torch.train import TrainConfig, VPPTrainingSet, _validate, build_model, make_sources
+    from vpp4dc_torch.train import TrainConfig, VPPTrainingSet, build_model, make_sources, validate_model
 
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("runs", nargs="+", help="LABEL=RUN_DIR[:CHECKPOINT]")
@@ -47,7 +47,7 @@ def main(argv: list[str] | None = None) -> int:
         _, val_src, _ = make_sources("procedural", cfg.crop)
         data = VPPTrainingSet(val_src, cfg.make_augmentation(), seed=0, stream=1, length=args.samples)
         loader = torch.utils.data.DataLoader(data, batch_size=1, shuffle=False)
-        m = _validate(model, cfg, loader, torch.device("cpu"))
+        m = validate_model(model, cfg, loader, torch.device("cpu"))
         print(f"| {label} | {ckpt.name} | {m['epe']:.3f} | {m['bad3']:.2f} | {m['init_epe']:.3f} | "
               f"{m['init_bad3']:.2f} |", flush=True)
     return 0

@@ -484,7 +484,7 @@ def test_plugin_calling_sys_exit_at_import_is_skipped_not_fatal(site):
 
 def test_plugin_registering_a_duplicate_name_is_an_error_naming_both(site):
     make_dist(site, "fake-bm", "fake_bm_plugin", FAKE_MATCHER.format(name="bm", body="None"))
-    with pytest.raises(PluginError, match=r"matcher name 'bm' is registered by two distributions: .*vpp4dc-opencv.*fake-bm|fake-bm.*vpp4dc-opencv"):
+    with pytest.raises(PluginError, match=r"matcher name 'bm' is registered by two distributions: .*'vpp4dc'.*fake-bm|fake-bm.*'vpp4dc'"):
         plugins.list_matchers()
 
 

@@ -27,8 +27,8 @@ def test_plugins_lists_the_opencv_matchers(capsys):
     assert main(["plugins"]) == 0
     report = json.loads(capsys.readouterr().out)
     by_name = {m["name"]: m for m in report["matchers"]}
-    assert by_name["sgm"]["distribution"] == "vpp4dc-opencv"
-    assert by_name["bm"]["distribution"] == "vpp4dc-opencv"
+    assert by_name["sgm"]["distribution"] == "vpp4dc"  # the core's own plugin (no longer vpp4dc-opencv)
+    assert by_name["bm"]["distribution"] == "vpp4dc"
     assert {"random", "rgb", "adaptive"} <= {p["name"] for p in report["patterns"]}
     assert report["broken"] == []
 

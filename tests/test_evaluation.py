@@ -5,12 +5,12 @@ import json
 import numpy as np
 import pytest
 
-from vpp4dc.geometry.camera import Intrinsics
-from vpp4dc.errors import InputError
-from vpp4dc.evaluation.runner import MethodSpec, evaluate
-from vpp4dc.evaluation.report import write_report
 from vpp4dc.datasets.embedded import Sample
 from vpp4dc.datasets.hint_sampling import sample_random_hints
+from vpp4dc.errors import InputError
+from vpp4dc.evaluation.report import write_report
+from vpp4dc.evaluation.runner import MethodSpec, evaluate
+from vpp4dc.geometry.camera import Intrinsics
 
 
 def make_samples(n: int, broken: int | None = None) -> list[Sample]:
@@ -25,6 +25,17 @@ def make_samples(n: int, broken: int | None = None) -> list[Sample]:
             sparse = sparse[:, :-1]  # shape mismatch: this frame must fail, not the run
         out.append(Sample(f"frame{i}", image, sparse, depth, Intrinsics(100, 100, w / 2, h / 2), 0.2, rec))
     return out
+
+
+def write_user_folder(root, n: int):
+    """``n`` frames of :func:`make_samples` in the user layout (image/, gt/, one K); returns ``root``."""
+    from vpp4dc.io import write_depth, write_image
+
+    for sample in make_samples(n):
+        write_image(root / "image" / f"{sample.name}.png", sample.image)
+        write_depth(root / "gt" / f"{sample.name}.png", sample.gt_depth, format="kitti")
+    (root / "intrinsics.txt").write_text("100 0 40\n0 100 24\n0 0 1\n")
+    return root
 
 
 METHODS = [
@@ -100,13 +111,8 @@ def test_duplicate_labels_are_refused(tmp_path):
 
 def test_eval_command_on_a_user_folder(tmp_path, capsys):
     from vpp4dc.cli import main
-    from vpp4dc.io import write_depth, write_image
 
-    root = tmp_path / "data"
-    for sample in make_samples(2):
-        write_image(root / "image" / f"{sample.name}.png", sample.image)
-        write_depth(root / "gt" / f"{sample.name}.png", sample.gt_depth, format="kitti")
-    (root / "intrinsics.txt").write_text("100 0 40\n0 100 24\n0 0 1\n")
+    root = write_user_folder(tmp_path / "data", 2)
     out = tmp_path / "out"
     args = ["eval", str(root), "--kind", "folder", "--hints", "150", "--method", "nearest",
             "--method", '{"label": "sgm", "matcher": "sgm", "options": {"num_disparities": 16}}', "-o", str(out)]
@@ -146,13 +152,8 @@ def test_killing_a_running_eval_and_rerunning_it_finishes_without_redoing_frames
     import sys
     import time
 
-    from vpp4dc.io import write_depth, write_image
 
-    root = tmp_path / "data"
-    for sample in make_samples(6):
-        write_image(root / "image" / f"{sample.name}.png", sample.image)
-        write_depth(root / "gt" / f"{sample.name}.png", sample.gt_depth, format="kitti")
-    (root / "intrinsics.txt").write_text("100 0 40\n0 100 24\n0 0 1\n")
+    root = write_user_folder(tmp_path / "data", 6)
     out = tmp_path / "out"
     cmd = [sys.executable, "-m", "vpp4dc", "eval", str(root), "--kind", "folder", "--hints", "150",
            "--method", '{"label": "sgm", "matcher": "sgm", "options": {"num_disparities": 192, "mode": "hh"}}',
@@ -176,13 +177,8 @@ def test_killing_a_running_eval_and_rerunning_it_finishes_without_redoing_frames
 
 def test_eval_runs_a_grid_of_hint_densities(tmp_path, capsys):
     from vpp4dc.cli import main
-    from vpp4dc.io import write_depth, write_image
 
-    root = tmp_path / "data"
-    for sample in make_samples(1):
-        write_image(root / "image" / f"{sample.name}.png", sample.image)
-        write_depth(root / "gt" / f"{sample.name}.png", sample.gt_depth, format="kitti")
-    (root / "intrinsics.txt").write_text("100 0 40\n0 100 24\n0 0 1\n")
+    root = write_user_folder(tmp_path / "data", 1)
     assert main(["eval", str(root), "--kind", "folder", "--hints", "50,400", "--method", "nearest",
                  "--no-images", "-o", str(tmp_path / "out")]) == 0
     results = json.loads(capsys.readouterr().out)
@@ -195,15 +191,15 @@ def test_eval_runs_a_grid_of_hint_densities(tmp_path, capsys):
 
 
 def test_weights_of_learned_matchers_are_recorded(tmp_path):
-    from vpp4dc.evaluation.runner import _weights_record
+    from vpp4dc.completion.methods import weights_record
 
     w = tmp_path / "net.pth"
     w.write_bytes(b"0123456789")
-    rec = _weights_record(str(w))
+    rec = weights_record(str(w))
     assert rec == {"file": "net.pth", "bytes": 10,
                    "sha256": "84d89877f0d4041efb6bf91a16f0248f2fd573e6af05c19f96bedb9f882f7882"}
-    assert _weights_record(None) is None
-    assert _weights_record(str(tmp_path / "gone.pth")) == {"file": "gone.pth", "missing": True}
+    assert weights_record(None) is None
+    assert weights_record(str(tmp_path / "gone.pth")) == {"file": "gone.pth", "missing": True}
     evaluate(make_samples(1), METHODS[:1], tmp_path / "o", progress=False)
     assert json.loads((tmp_path / "o" / "frames" / "frame0" / "nearest.json").read_text())["weights"] is None
 
@@ -211,7 +207,7 @@ def test_weights_of_learned_matchers_are_recorded(tmp_path):
 def test_a_rerun_recomputes_records_made_with_other_options_or_another_weights_file(tmp_path):
     import attrs
 
-    from vpp4dc.evaluation.runner import _reusable
+    from vpp4dc.evaluation.runner import reusable_record
 
     samples = make_samples(2)
     sgm = METHODS[2]
@@ -226,15 +222,86 @@ def test_a_rerun_recomputes_records_made_with_other_options_or_another_weights_f
     # a record of an older version (no spec) is trusted
     del rec["spec"]
     (tmp_path / "frames" / "frame0" / f"{sgm.label}.json").write_text(json.dumps(rec))
-    assert _reusable(tmp_path / "frames" / "frame0" / f"{sgm.label}.json", sgm) is not None
+    assert reusable_record(tmp_path / "frames" / "frame0" / f"{sgm.label}.json", sgm) is not None
     # weights: the record names the file's sha256; a changed file makes it stale
     w = tmp_path / "net.pth"
     w.write_bytes(b"first")
     learned = attrs.evolve(sgm, options={**sgm.options, "weights": str(w)})
     path = tmp_path / "rec.json"
-    from vpp4dc.evaluation.runner import _spec_json, _weights_record
+    from vpp4dc.completion.methods import weights_record
 
-    path.write_text(json.dumps({"spec": _spec_json(learned), "weights": _weights_record(str(w))}))
-    assert _reusable(path, learned) is not None
+    path.write_text(json.dumps({"spec": learned.as_json(), "weights": weights_record(str(w))}))
+    assert reusable_record(path, learned) is not None
     w.write_bytes(b"second version")
-    assert _reusable(path, learned) is None
+    assert reusable_record(path, learned) is None
+
+
+class _Batching:
+    """Wraps a matcher with a ``compute_batch`` that counts its calls (and can fail on a frame)."""
+
+    def __init__(self, inner, fail_on_mean: float | None = None):
+        self.inner, self.calls, self.fail_on_mean = inner, [], fail_on_mean
+
+    @property
+    def info(self):
+        return self.inner.info
+
+    def compute(self, left, right, *, context=None, hints=None):
+        if self.fail_on_mean is not None and abs(float(left.mean()) - self.fail_on_mean) < 1e-6:
+            raise RuntimeError("this frame breaks the matcher")
+        return self.inner.compute(left, right, context=context, hints=hints)
+
+    def compute_batch(self, lefts, rights, *, contexts=None, hints=None):
+        self.calls.append(len(lefts))
+        return [self.compute(lf, rt, hints=None if hints is None else hints[i]) for i, (lf, rt) in
+                enumerate(zip(lefts, rights))]
+
+
+def _batching_builder(monkeypatch, **kwargs):
+    from vpp4dc.completion import methods as methods_module
+    from vpp4dc.evaluation import runner
+
+    built = []
+
+    def build(spec):
+        method = methods_module.build_method(spec)
+        if spec.kind == "vpp":
+            method.matcher = _Batching(method.matcher, **kwargs)
+            built.append(method.matcher)
+        return method
+
+    monkeypatch.setattr(runner, "build_method", build)
+    return built
+
+
+def test_eval_with_a_batch_size_sends_frames_of_one_size_to_compute_batch(tmp_path, monkeypatch):
+    single = evaluate(make_samples(4), METHODS, tmp_path / "one", progress=False)
+    built = _batching_builder(monkeypatch)
+    batched = evaluate(make_samples(4), METHODS, tmp_path / "many", progress=False, batch_size=3)
+    assert built[0].calls == [3]  # frames 0-2 together; frame 3 alone goes through compute
+    assert batched.computed == single.computed == 12
+    for label in ("nearest", "sgm64"):
+        for split in ("all", "non_hint"):
+            assert batched.aggregate[label][split] == pytest.approx(single.aggregate[label][split], nan_ok=True)
+    for f in range(4):
+        a = json.loads((tmp_path / "one" / "frames" / f"frame{f}" / "sgm64.json").read_text())
+        b = json.loads((tmp_path / "many" / "frames" / f"frame{f}" / "sgm64.json").read_text())
+        assert a["metrics"] == b["metrics"]
+    with pytest.raises(InputError, match="batch_size"):
+        evaluate(make_samples(1), METHODS, tmp_path / "x", progress=False, batch_size=0)
+
+
+def test_a_frame_that_breaks_a_batch_fails_alone(tmp_path, monkeypatch):
+    from vpp4dc.completion.pipeline import Pipeline
+    from vpp4dc.geometry.rig import VirtualRig
+    from vpp4dc.matching.registry import create_matcher
+
+    samples = make_samples(3)
+    s = samples[1]  # the mean of frame 1's virtual left view identifies it inside the matcher
+    pipe = Pipeline(rig=VirtualRig(s.intrinsics, baseline=s.baseline), matcher=create_matcher("sgm", num_disparities=16))
+    mean = float(pipe.project(s.image, s.sparse_depth).left.mean())
+    _batching_builder(monkeypatch, fail_on_mean=mean)
+    summary = evaluate(samples, METHODS, tmp_path, progress=False, batch_size=3)
+    assert list(summary.failures) == ["frame1"] and "breaks the matcher" in summary.failures["frame1"]
+    assert summary.computed == 6  # frames 0 and 2: every method
+    assert not (tmp_path / "frames" / "frame1" / "nearest.json").exists()  # a failed frame writes no record

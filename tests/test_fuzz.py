@@ -60,7 +60,7 @@ class ConstMatcher:
     def __init__(self, max_disparity: float | None) -> None:
         self.info = MatcherInfo(name="const", max_disparity=max_disparity)
 
-    def compute(self, left, right, *, context=None):
+    def compute(self, left, right, *, context=None, hints=None):
         return np.full(left.shape[:2], 1.5, dtype=np.float32)
 
 
@@ -160,6 +160,9 @@ def test_fuzz_depth_disparity_conversion(values, dtype, focal, baseline, out_dty
             continue
         assert out.shape == arr.shape and out.dtype == out_dtype
         assert np.isfinite(out).all() and (out >= 0).all()  # 0 = invalid, never NaN / inf / negative
+        nan_out = fn(arr, focal, baseline, dtype=out_dtype, invalid=np.nan)
+        assert np.array_equal(np.isnan(nan_out), out == 0)  # NaN exactly where the default gives 0
+        assert not np.isinf(nan_out).any() and (nan_out[~np.isnan(nan_out)] > 0).all()
 
 
 @FUZZ

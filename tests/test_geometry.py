@@ -132,3 +132,49 @@ def test_intrinsics_validation_and_helpers():
         Intrinsics.from_matrix([[1, 0.5, 0], [0, 1, 0], [0, 0, 1]])
     with pytest.raises(InputError, match="rotation"):
         Extrinsics(R=2 * np.eye(3), T=np.zeros(3))
+
+
+# --------------------------------------------------------------------------- the validity rule, tiny and huge values
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_tiny_huge_zero_and_non_finite_give_the_invalid_value_never_inf(dtype):
+    f, b = 700.0, 0.5  # bf = 350
+    values = np.array([1e-40, 1e-320, 3e38, 1e300, 0.0, -2.0, np.nan, np.inf, -np.inf, 175.0], dtype=np.float64)
+    for invalid in (0.0, np.nan):
+        out = disparity_to_depth(values, f, b, dtype=dtype, invalid=invalid)
+        assert out.dtype == dtype and not np.isinf(out).any()
+        expect_valid = np.zeros(values.size, bool)
+        expect_valid[-1] = True  # 175 px -> 2 m
+        if dtype == np.float32:
+            expect_valid[2] = True  # 3e38 px -> 1.17e-36 m: tiny but a finite float32 > 0
+        else:
+            expect_valid[[0, 2, 3]] = True  # float64 holds 3.5e42 m, 1.17e-36 m and 3.5e-298 m
+        assert np.array_equal(np.isfinite(out) & (out > 0), expect_valid), out
+        bad = out[~expect_valid]
+        assert (np.isnan(bad).all() if np.isnan(invalid) else (bad == 0).all())
+        assert out[-1] == pytest.approx(2.0)
+
+
+def test_invalid_must_be_zero_or_nan():
+    with pytest.raises(InputError, match="invalid: must be 0 or NaN"):
+        depth_to_disparity(np.ones(3), 1.0, 1.0, invalid=-1.0)
+
+
+@settings(max_examples=200, deadline=None)
+@given(values=hnp.arrays(np.float32, hnp.array_shapes(min_dims=1, max_dims=2, max_side=10),
+                         elements=st.floats(width=32, allow_nan=True, allow_infinity=True)),
+       f=positive, b=positive)
+def test_rig_conversions_delegate_and_are_nan_or_positive_finite(values, f, b):
+    from vpp4dc.geometry.rig import VirtualRig
+
+    rig = VirtualRig(Intrinsics(fx=f, fy=2 * f, cx=0.0, cy=0.0), baseline=b)
+    for method, fn in ((rig.disparity_to_depth, disparity_to_depth), (rig.depth_to_disparity, depth_to_disparity)):
+        out = method(values, invalid=np.nan)
+        assert np.array_equal(out, fn(values, f, b, invalid=np.nan), equal_nan=True)  # horizontal rig: fx
+        assert not np.isinf(out).any()
+        ok = ~np.isnan(out)
+        assert (out[ok] > 0).all()
+        assert (np.isfinite(values[ok]) & (values[ok] > 0)).all()  # only valid inputs give a value
+    vertical = VirtualRig(rig.intrinsics, baseline=b, direction="below")
+    assert np.array_equal(vertical.disparity_to_depth(values), disparity_to_depth(values, 2 * f, b))  # fy

@@ -14,6 +14,7 @@ from vpp4dc.completion.pipeline import Pipeline
 from vpp4dc.matching.registry import create_matcher
 from vpp4dc.geometry.rig import VirtualRig
 from vpp4dc.datasets.hint_sampling import sample_random_hints
+from vpp4dc.completion.baselines import nearest_interpolation
 
 FOCAL = 200.0
 BASELINE = 0.2
@@ -28,7 +29,7 @@ class RecordingMatcher:
         self.calls: list[dict] = []
         self.out = out
 
-    def compute(self, left, right, *, context=None):
+    def compute(self, left, right, *, context=None, hints=None):
         self.calls.append({"left": left, "right": right, "context": context})
         if self.out is not None:
             return self.out(left)
@@ -51,11 +52,30 @@ def test_sgm_completes_a_slanted_plane(plane_scene, sgm):
     out = pipe.complete(image, sparse)
     assert out.depth.shape == depth.shape and out.depth.dtype == np.float32
     assert np.isfinite(out.depth).all()
-    rel = np.abs(out.depth - depth) / depth
-    assert np.median(rel) < 0.02
+    # against the nearest interpolation of the same hints, on the pixels that are not hints:
+    # at 5 % hints VPP + SGM is 1.80-1.83x its mean relative error on this random-texture plane
+    # (a plane is interpolation's best case); a regression of ~10 % fails
+    off = sparse == 0
+    vpp = float(np.mean(np.abs(out.depth - depth)[off] / depth[off]))
+    nearest = float(np.mean(np.abs(nearest_interpolation(sparse) - depth)[off] / depth[off]))
+    assert vpp < 2.0 * nearest, (vpp, nearest)
     assert out.valid.mean() > 0.8
     assert set(out.timings) == {"hints", "project", "match", "total"}
     assert len(out.hints) == int((sparse > 0).sum())
+
+
+def test_sgm_beats_nearest_interpolation_where_hints_are_sparse(plane_scene, sgm):
+    """At 0.5 % hints VPP + SGM has a lower error than the nearest interpolation of the same hints
+    (measured over seeds 1-3: mean relative error 0.0154 against 0.0213, ratio 0.72)."""
+    image, depth = plane_scene["image"], plane_scene["depth"]
+    pipe = Pipeline(rig=rig(160, 96), matcher=sgm)
+    vpp, nearest = [], []
+    for seed in (1, 2, 3):
+        sparse, _ = sample_random_hints(depth, density=0.005, seed=seed)
+        off = sparse == 0
+        vpp.append(np.mean(np.abs(pipe.complete(image, sparse).depth - depth)[off] / depth[off]))
+        nearest.append(np.mean(np.abs(nearest_interpolation(sparse) - depth)[off] / depth[off]))
+    assert np.mean(vpp) < 0.85 * np.mean(nearest), (vpp, nearest)
 
 
 @pytest.mark.parametrize("pattern", [RandomPattern(), RGBPattern(), AdaptivePattern(), RandomPattern(colour=False)])
@@ -229,3 +249,162 @@ def test_fusion_fills_the_matchers_holes_from_the_interpolated_hints(plane_scene
     kept = out.valid & (sparse == 0)
     np.testing.assert_allclose(out.depth[kept], FOCAL * BASELINE / 10.0, rtol=1e-6)
     assert np.array_equal(out.depth[sparse > 0], sparse[sparse > 0])  # hints keep their value
+
+
+# --------------------------------------------------------------------------- degenerate matcher outputs
+
+
+@pytest.mark.parametrize("value", [1e-40, 3e38], ids=["tiny-1e-40", "huge-3e38"])
+def test_a_matcher_returning_degenerate_disparities_gives_nan_never_inf(plane_scene, value):
+    # 1e-40 px: b·f / d overflows float32 (would be inf); 3e38 px: a match far outside the target view
+    sparse, _ = sample_random_hints(plane_scene["depth"], count=50, seed=0)
+    m = RecordingMatcher(value=value)
+    with pytest.warns(RuntimeWarning, match="no usable disparity"):
+        out = Pipeline(rig=rig(160, 96), matcher=m).complete(plane_scene["image"], sparse)
+    assert len(m.calls) == 1
+    assert not np.isinf(out.depth).any() and np.isnan(out.depth).all()
+    assert not out.valid.any() and np.isnan(out.disparity).all()
+    # with fusion the interpolated hints take over: finite everywhere
+    from vpp4dc.completion.fusion import Fusion
+
+    with pytest.warns(RuntimeWarning, match="no usable disparity"):
+        fused = Pipeline(rig=rig(160, 96), matcher=m, fusion=Fusion()).complete(plane_scene["image"], sparse)
+    assert np.isfinite(fused.depth).all() and (fused.depth > 0).all()
+
+
+def test_degenerate_pixels_are_holes_filled_from_the_usable_ones(plane_scene):
+    def mixed(left):
+        out = np.full(left.shape[:2], 10.0, np.float32)
+        out[:, ::3] = 1e-40
+        out[:, 1::3] = 3e38
+        return out
+
+    sparse, _ = sample_random_hints(plane_scene["depth"], count=20, seed=0)
+    out = Pipeline(rig=rig(160, 96), matcher=RecordingMatcher(out=mixed)).complete(plane_scene["image"], sparse)
+    assert np.array_equal(out.valid, np.isfinite(out.disparity))
+    assert 0.2 < out.valid.mean() < 0.5
+    np.testing.assert_allclose(out.disparity[out.valid], 10.0)
+    np.testing.assert_allclose(out.depth, FOCAL * BASELINE / 10.0, rtol=1e-6)  # every hole filled, none inf
+
+
+# --------------------------------------------------------------------------- hints= for matchers that use them
+
+
+class HintReader(RecordingMatcher):
+    """Declares uses_hints and records the hint map it gets."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.info = attrs.evolve(self.info, uses_hints=True)
+
+
+class OldProtocolMatcher:
+    """A matcher written before ``hints=`` joined the protocol: still works in the pipeline."""
+
+    info = MatcherInfo(name="old", max_disparity=100)
+
+    def compute(self, left, right, *, context=None):
+        return np.full(left.shape[:2], 8.0, dtype=np.float32)
+
+
+def test_hints_are_passed_to_matchers_that_declare_uses_hints_only(plane_scene):
+    from vpp4dc.completion.pipeline import hint_map
+
+    sparse, _ = sample_random_hints(plane_scene["depth"], count=40, seed=1)
+    reader = HintReader()
+
+    def record(left, right, *, context=None, hints=None):
+        reader.calls.append({"left": left, "hints": hints})
+        return np.full(left.shape[:2], 8.0, np.float32)
+
+    reader.compute = record
+    out = Pipeline(rig=rig(160, 96), matcher=reader).complete(plane_scene["image"], sparse)
+    given = reader.calls[0]["hints"]
+    assert given.shape == reader.calls[0]["left"].shape[:2] and given.dtype == np.float32
+    np.testing.assert_array_equal(given, hint_map(out.pair, out.hints))
+    assert int(np.isfinite(given).sum()) == len(out.hints) == 40
+    old = Pipeline(rig=rig(160, 96), matcher=OldProtocolMatcher()).complete(plane_scene["image"], sparse)
+    np.testing.assert_allclose(old.disparity, 8.0)
+
+
+# --------------------------------------------------------------------------- complete_batch
+
+
+class BatchRecorder:
+    """A batch matcher whose disparity depends on the frame (mean of its left view / 20)."""
+
+    def __init__(self, uses_hints: bool = False) -> None:
+        # divisor 32 (like the networks): frames of one size get one padded size
+        self.info = MatcherInfo(name="batch-recorder", max_disparity=100, uses_hints=uses_hints, divisor=32)
+        self.batches: list[int] = []
+        self.singles = 0
+
+    def compute(self, left, right, *, context=None, hints=None):
+        self.singles += 1
+        return np.full(left.shape[:2], 1.0 + float(left.mean()) / 20.0, dtype=np.float32)
+
+    def compute_batch(self, lefts, rights, *, contexts=None, hints=None):
+        self.batches.append(len(lefts))
+        if self.info.uses_hints:
+            assert hints is not None and len(hints) == len(lefts)
+        return [np.full(a.shape[:2], 1.0 + float(a.mean()) / 20.0, dtype=np.float32) for a in lefts]
+
+
+def _frames(plane_scene, n, seed=0):
+    out = []
+    for i in range(n):
+        sparse, _ = sample_random_hints(plane_scene["depth"], count=30, seed=seed + i)
+        image = np.roll(plane_scene["image"], 7 * i, axis=1)
+        out.append((image, sparse))
+    return out
+
+
+@pytest.mark.parametrize("uses_hints", [False, True])
+def test_complete_batch_batches_frames_of_one_size_and_equals_complete(plane_scene, uses_hints):
+    from vpp4dc.matching.matcher import BatchStereoMatcher
+
+    frames = _frames(plane_scene, 3)
+    m = BatchRecorder(uses_hints=uses_hints)
+    assert isinstance(m, BatchStereoMatcher)
+    pipe = Pipeline(rig=rig(160, 96), matcher=m)
+    assert len({pipe.project(i, s).padded_shape for i, s in frames}) == 1
+    batch = pipe.complete_batch([f[0] for f in frames], [f[1] for f in frames])
+    assert m.singles == 0 and m.batches == [3]
+    single = [pipe.complete(i, s) for i, s in frames]
+    assert len(batch) == 3
+    for a, b in zip(batch, single):
+        np.testing.assert_array_equal(a.depth, b.depth)
+        np.testing.assert_array_equal(a.disparity, b.disparity)
+        assert a.dropped_hints == b.dropped_hints and set(a.timings) == set(b.timings)
+    assert len({float(np.nanmean(c.disparity)) for c in batch}) == 3  # each frame kept its own result
+
+
+def test_complete_batch_falls_back_to_compute_and_handles_odd_frames(plane_scene, sgm):
+    frames = _frames(plane_scene, 2)
+    pipe = Pipeline(rig=rig(160, 96), matcher=sgm)
+    small_img, small_depth = plane_scene["image"][:64, :96], plane_scene["depth"][:64, :96]
+    sparse_small, _ = sample_random_hints(small_depth, count=30, seed=9)
+    images = [frames[0][0], None, small_img, frames[1][0]]
+    depths = [frames[0][1], np.zeros((96, 160), np.float32), sparse_small, frames[1][1]]
+    with pytest.warns(RuntimeWarning, match="no valid hint"):
+        batch = pipe.complete_batch(images, depths)
+    assert batch[1].pair is None and np.isnan(batch[1].depth).all()
+    assert batch[2].depth.shape == (64, 96)  # a frame of another size: its own group
+    np.testing.assert_array_equal(batch[2].depth, pipe.complete(small_img, sparse_small).depth)
+    np.testing.assert_array_equal(batch[0].depth, pipe.complete(*frames[0]).depth)
+    np.testing.assert_array_equal(batch[3].depth, pipe.complete(*frames[1]).depth)
+
+
+def test_complete_batch_errors(plane_scene):
+    frames = _frames(plane_scene, 2)
+
+    class Short(BatchRecorder):
+        def compute_batch(self, lefts, rights, *, contexts=None, hints=None):
+            return super().compute_batch(lefts, rights)[:1]
+
+    pipe = Pipeline(rig=rig(160, 96), matcher=Short())
+    with pytest.raises(InputError, match="2 images but 1 sparse"):
+        pipe.complete_batch([f[0] for f in frames], [frames[0][1]])
+    same = [frames[0], frames[0]]  # one padded size for sure
+    with pytest.raises(PluginError, match="'batch-recorder'.*returned 1 disparity maps for 2 pairs"):
+        pipe.complete_batch([f[0] for f in same], [f[1] for f in same])

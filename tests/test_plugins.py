@@ -23,7 +23,7 @@ class ConstantMatcher:
         self.value = float(value)
         self.info = MatcherInfo(name="{name}", max_disparity=64)
 
-    def compute(self, left, right, *, context=None):
+    def compute(self, left, right, *, context=None, hints=None):
         return np.full(left.shape[:2], self.value, dtype=np.float32)
 
 
@@ -59,11 +59,11 @@ def test_core_patterns_are_registered():
     assert p.patch_size == 7 and p.channels == 1
 
 
-def test_opencv_plugin_is_installed_as_a_distribution():
+def test_opencv_matchers_come_from_the_core_distribution():
     plugins.reset()
     names = {r.name: r.distribution for r in plugins.list_matchers()}
-    assert names.get("sgm") == "vpp4dc-opencv"
-    assert names.get("bm") == "vpp4dc-opencv"
+    assert names.get("sgm") == "vpp4dc"
+    assert names.get("bm") == "vpp4dc"
 
 
 def test_plugin_that_fails_to_import_is_reported_and_skipped(site):
@@ -112,7 +112,7 @@ def test_duplicate_names_are_an_error_naming_both_distributions(site):
 
 def test_duplicate_with_a_builtin_name(site):
     make_dist(site, "fake-sgm", "fake_sgm_plugin", FAKE_MATCHER.format(name="sgm"))
-    with pytest.raises(PluginError, match="vpp4dc-opencv.*fake-sgm|fake-sgm.*vpp4dc-opencv"):
+    with pytest.raises(PluginError, match="'vpp4dc'.*fake-sgm|fake-sgm.*'vpp4dc'"):
         plugins.list_matchers()
 
 
@@ -132,7 +132,7 @@ def test_core_does_not_import_plugins_or_heavy_frameworks():
 
     code = (
         "import sys, vpp4dc, vpp4dc.completion.pipeline, vpp4dc.matching.registry\n"
-        "bad = [m for m in ('torch', 'onnxruntime', 'vpp4dc_opencv', 'skimage') if m in sys.modules]\n"
+        "bad = [m for m in ('torch', 'onnxruntime', 'skimage', 'vpp4dc.matching.opencv_matchers') if m in sys.modules]\n"
         "assert not bad, bad\n"
     )
     subprocess.run([sys.executable, "-c", code], check=True)
@@ -151,3 +151,61 @@ def test_core_imports_with_torch_and_onnxruntime_blocked(tmp_path):
     import os
 
     subprocess.run([sys.executable, "-c", "import vpp4dc.matching.registry;" + code], check=True, env={**os.environ, **env})
+
+
+# --------------------------------------------------------------------------- typed, checked factories
+
+MISNAMED_MATCHER = FAKE_MATCHER.replace('MatcherInfo(name="{name}"', 'MatcherInfo(name="other-name"')
+
+NOT_A_MATCHER = '''
+import vpp4dc
+
+
+@vpp4dc.hookimpl
+def register_matchers(register):
+    register("notamatcher", lambda **o: object())
+
+
+@vpp4dc.hookimpl
+def register_patterns(register):
+    register("notapattern", lambda **o: "a string")
+
+
+@vpp4dc.hookimpl
+def register_baselines(register):
+    register("notabaseline", lambda **o: 42)
+'''
+
+
+def test_create_matcher_returns_a_stereo_matcher_named_as_registered(site):
+    from vpp4dc.matching.matcher import StereoMatcher
+
+    make_dist(site, "fake-vpp4dc-const", "fake_const_plugin", FAKE_MATCHER.format(name="const"))
+    m = plugins.create_matcher("const")
+    assert isinstance(m, StereoMatcher) and m.info.name == "const"
+
+
+def test_a_matcher_whose_info_name_differs_from_its_registered_name_is_an_error_naming_both(site):
+    make_dist(site, "fake-misnamed", "fake_misnamed_plugin", MISNAMED_MATCHER.format(name="registered-name"))
+    with pytest.raises(PluginError, match=r"'registered-name'.*fake-misnamed.*'other-name'"):
+        plugins.create_matcher("registered-name")
+
+
+def test_factories_refuse_objects_of_the_wrong_kind_naming_the_plugin(site):
+    make_dist(site, "fake-wrong-kinds", "fake_wrong_kinds_plugin", NOT_A_MATCHER)
+    with pytest.raises(PluginError, match=r"matcher 'notamatcher'.*fake-wrong-kinds.*not a StereoMatcher"):
+        plugins.create_matcher("notamatcher")
+    with pytest.raises(PluginError, match=r"pattern 'notapattern'.*fake-wrong-kinds.*str.*Pattern"):
+        plugins.create_pattern("notapattern")
+    with pytest.raises(PluginError, match=r"baseline 'notabaseline'.*fake-wrong-kinds.*int.*Baseline"):
+        plugins.create_baseline("notabaseline")
+
+
+def test_core_factories_return_their_protocols():
+    from vpp4dc.completion.baselines import Baseline
+    from vpp4dc.projection.pattern import Pattern
+
+    plugins.reset()
+    assert isinstance(plugins.create_pattern("random"), Pattern)
+    assert isinstance(plugins.create_baseline("nearest"), Baseline)
+    assert plugins.create_matcher("sgm").info.name == "sgm"

@@ -20,12 +20,19 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from vpp4dc.projection import projector as projector_module
 from vpp4dc.errors import InputError
 from vpp4dc.geometry.hints import Hints
-from vpp4dc.projection.pattern import PATCH_SIZES, AdaptivePattern, RandomPattern, RGBPattern, patch_offsets
+from vpp4dc.projection import projector as projector_module
+from vpp4dc.projection.pattern import (
+    PATCH_SIZES,
+    AdaptivePattern,
+    RandomPattern,
+    RGBPattern,
+    patch_offsets,
+)
 from vpp4dc.projection.projector import VirtualPair, VirtualPatternProjector
 from vpp4dc.projection.reference_projector import ReferenceProjector
+from vpp4dc.validation import round_up
 
 SETTINGS = dict(deadline=None, suppress_health_check=[HealthCheck.too_slow])
 NATIVE = functools.partial(VirtualPatternProjector, backend="auto")  # the compiled loops where built
@@ -34,10 +41,6 @@ PROJECTORS = [NATIVE, NUMPY, ReferenceProjector]
 
 
 # --------------------------------------------------------------------------- helpers
-def _round_up(value: int, divisor: int) -> int:
-    return -(-value // divisor) * divisor
-
-
 def _image(g: np.random.Generator, h: int, w: int, flat: bool) -> np.ndarray:
     """Random RGB, or few grey levels (equal adaptive weights, so weight ties happen)."""
     if flat:
@@ -377,7 +380,7 @@ def test_padding_loses_no_painted_pixel(scene, pad, splat, divisor):
         if pad:
             # the smallest padding that keeps every painted pixel: P = ceil(max(d - x))
             need = [(d - (xp - pair.pad_left)) if splat else round(d - (xp - pair.pad_left)) for _, xp, d, _ in painted]
-            assert wp == _round_up(w + max(0, math.ceil(max(need))), divisor)
+            assert wp == round_up(w + max(0, math.ceil(max(need))), divisor)
         for y, xp, d, _ in painted:
             t = xp - d
             if splat:  # both splat columns floor(t), floor(t) + 1 exist
@@ -429,8 +432,8 @@ def test_isolated_hints_splat_with_documented_weights(h, w, seed, mode, pattern,
         hp, wp = pair.padded_shape
         need = (d - xs) if splat else np.rint(d - xs)
         expected_p = max(0, math.ceil(need.max())) if pad else 0
-        assert wp == _round_up(w + expected_p, divisor) and pair.pad_left == wp - w
-        assert hp == _round_up(h, divisor)
+        assert wp == round_up(w + expected_p, divisor) and pair.pad_left == wp - w
+        assert hp == round_up(h, divisor)
         fillv = np.float32(fill)
         for y in range(hp):
             if y not in set(ys.tolist()):

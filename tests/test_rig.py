@@ -19,7 +19,7 @@ class EchoMatcher:
 
     info = MatcherInfo(name="echo")
 
-    def compute(self, left, right, *, context=None):
+    def compute(self, left, right, *, context=None, hints=None):
         return np.full(left.shape[:2], np.nan, np.float32)
 
 

@@ -11,11 +11,10 @@ import attrs
 import numpy as np
 import pytest
 
+from vpp4dc.matching import opencv_matchers as vpp4dc_opencv
 from vpp4dc.matching.matcher import MatcherInfo
 from vpp4dc.testing import CHECKS, CheckResult, check_matcher, parametrize_with_checks
 from vpp4dc.testing.cli import add_command
-
-vpp4dc_opencv = pytest.importorskip("vpp4dc_opencv")
 
 FAST = {"num_disparities": 32}
 ALL = list(CHECKS)
@@ -34,8 +33,8 @@ def _failed(results: list[CheckResult]) -> dict[str, str]:
 
 def test_checks_registry_order() -> None:
     assert ALL == [
-        "output_contract", "inputs_not_modified", "odd_sizes", "constant_shift", "virtual_pattern_plane",
-        "deterministic", "picklable", "recreatable_from_name", "info_honest",
+        "signature", "output_contract", "inputs_not_modified", "odd_sizes", "constant_shift",
+        "virtual_pattern_plane", "deterministic", "picklable", "recreatable_from_name", "info_honest", "batch",
     ]
     for fn in CHECKS.values():
         assert fn.__doc__ and fn.__doc__.strip()
@@ -45,14 +44,14 @@ def test_checks_registry_order() -> None:
 def test_kit_passes_on_opencv_matchers(name: str) -> None:
     results = check_matcher(name, options=FAST)
     assert [r.check for r in results] == ALL
-    assert _statuses(results) == {c: "pass" for c in ALL}
+    assert _statuses(results) == {c: "skip" if c == "batch" else "pass" for c in ALL}  # no compute_batch
     assert all(r.seconds >= 0 for r in results)
 
 
 def test_object_skips_recreatable_from_name() -> None:
     results = check_matcher(vpp4dc_opencv.SGMMatcher(**FAST))
     st = _statuses(results)
-    assert st.pop("recreatable_from_name") == "skip"
+    assert st.pop("recreatable_from_name") == "skip" and st.pop("batch") == "skip"
     assert set(st.values()) == {"pass"}
     skip = next(r for r in results if r.check == "recreatable_from_name")
     assert "registry name" in skip.reason
@@ -76,24 +75,24 @@ class _Base:
     def info(self) -> MatcherInfo:
         return attrs.evolve(self._sgm.info, name=type(self).__name__)
 
-    def compute(self, left, right, *, context=None):
+    def compute(self, left, right, *, context=None, hints=None):
         return self._sgm.compute(left, right)
 
 
 class WrongDtype(_Base):
-    def compute(self, left, right, *, context=None):
+    def compute(self, left, right, *, context=None, hints=None):
         return super().compute(left, right).astype(np.float64)
 
 
 class NegativeSentinel(_Base):
-    def compute(self, left, right, *, context=None):
+    def compute(self, left, right, *, context=None, hints=None):
         out = super().compute(left, right)
         out[np.isnan(out)] = -1.0  # "no estimate" as -1 instead of NaN
         return out
 
 
 class MutatesInput(_Base):
-    def compute(self, left, right, *, context=None):
+    def compute(self, left, right, *, context=None, hints=None):
         out = super().compute(left, right)
         np.clip(left, 0.0, 254.0, out=left)  # in-place normalisation of the caller's array
         return out
@@ -102,20 +101,20 @@ class MutatesInput(_Base):
 class CropsToMultiple(_Base):
     """Declares divisor=1 but works on a multiple-of-16 crop and returns it."""
 
-    def compute(self, left, right, *, context=None):
+    def compute(self, left, right, *, context=None, hints=None):
         h, w = left.shape[:2]
         h16, w16 = h - h % 16, w - w % 16
         return super().compute(left[:h16, :w16], right[:h16, :w16])
 
 
 class Nondeterministic(_Base):
-    def compute(self, left, right, *, context=None):
+    def compute(self, left, right, *, context=None, hints=None):
         out = super().compute(left, right)
         return (out + np.random.default_rng().uniform(0.0, 1e-3, out.shape)).astype(np.float32)
 
 
 class SecretlyUsesContext(_Base):
-    def compute(self, left, right, *, context=None):
+    def compute(self, left, right, *, context=None, hints=None):
         out = super().compute(left, right)
         if context is not None:
             out = out + np.float32(context.mean() / 100.0)
@@ -140,13 +139,13 @@ def test_broken_matchers_fail_exactly_their_checks(cls, expected: dict[str, str]
     for check, words in expected.items():
         assert check in failed[check] and words in failed[check], failed[check]
     others = {r.check: r.status for r in results if r.check not in expected}
-    assert others.pop("recreatable_from_name") == "skip"
+    assert others.pop("recreatable_from_name") == "skip" and others.pop("batch") == "skip"
     assert set(others.values()) == {"pass"}, others
 
 
 def test_mutation_also_caught_by_byte_comparison() -> None:
     class CopiesThenMutates(_Base):
-        def compute(self, left, right, *, context=None):
+        def compute(self, left, right, *, context=None, hints=None):
             out = super().compute(left, right)
             if left.flags.writeable:  # dodges the read-only pass
                 left[0, 0, 0] += 1.0
@@ -199,7 +198,7 @@ class GPUOnly(_Base):
     def info(self) -> MatcherInfo:
         return attrs.evolve(super().info, needs_gpu=True)
 
-    def compute(self, left, right, *, context=None):
+    def compute(self, left, right, *, context=None, hints=None):
         raise RuntimeError("CUDA required")
 
 
@@ -210,7 +209,7 @@ def test_needs_gpu_without_gpu_skips_heavy_checks(monkeypatch: pytest.MonkeyPatc
 
     st = _statuses(check_matcher(GPUOnly()))
     assert st["picklable"] == "pass" and st["info_honest"] == "pass"
-    assert {c for c, s in st.items() if s == "skip"} == set(ALL) - {"picklable", "info_honest"}
+    assert {c for c, s in st.items() if s == "skip"} == set(ALL) - {"signature", "picklable", "info_honest"}
     r = check_matcher(GPUOnly(), checks=["constant_shift"])[0]
     assert "needs_gpu=True" in r.reason and "torch.cuda.is_available() is False" in r.reason
 
@@ -246,13 +245,13 @@ def test_pytest_plugin(tmp_path) -> None:
     (tmp_path / "test_fixture.py").write_text(
         "def test_fx(matcher_check):\n"
         "    res = matcher_check('sgm', options={'num_disparities': 32})\n"
-        "    assert {r.status for r in res} == {'pass'}\n"
+        "    assert {r.status for r in res} == {'pass', 'skip'}  # skip: batch (no compute_batch)\n"
     )
     cmd = [sys.executable, "-m", "pytest", "-q", "-p", "vpp4dc.testing.pytest_plugin", "-p", "no:cacheprovider",
            "--vpp4dc-matcher", "sgm", "--vpp4dc-options", '{"num_disparities": 32}', str(tmp_path)]
     out = subprocess.run(cmd, capture_output=True, text=True, cwd=tmp_path)
     assert out.returncode == 0, out.stdout + out.stderr
-    assert f"{len(ALL) + 1} passed" in out.stdout
+    assert f"{len(ALL)} passed, 1 skipped" in out.stdout  # one item per check + the fixture test; batch skips
 
 
 # --------------------------------------------------------------------------- CLI
@@ -274,7 +273,7 @@ def test_cli_passes_on_sgm() -> None:
     assert lines[0].split() == ["check", "status", "time", "message"]
     for c in ALL:
         row = next(line for line in lines if line.startswith(c + " "))
-        assert row.split()[1] == "pass" and row.split()[2].endswith("s")
+        assert row.split()[1] == ("skip" if c == "batch" else "pass") and row.split()[2].endswith("s")
     assert "all checks passed" in text
 
 
@@ -340,7 +339,7 @@ class FixedSize(_Base):
     def info(self) -> MatcherInfo:
         return attrs.evolve(super().info, fixed_size=(64, 96))
 
-    def compute(self, left, right, *, context=None):
+    def compute(self, left, right, *, context=None, hints=None):
         if left.shape[:2] != (64, 96):
             raise ValueError(f"fixed-size model got {left.shape[:2]}")
         return super().compute(left, right, context=context)
@@ -364,3 +363,59 @@ def test_pipeline_refuses_a_frame_that_does_not_fit_a_fixed_size_matcher() -> No
     pipe = Pipeline(rig=VirtualRig(Intrinsics(50, 50, 25, 20), 0.1), matcher=FixedSize())
     with pytest.raises(InputError, match=r"only accepts inputs of size \(64, 96\)"):
         pipe.complete(None, depth)
+
+
+# --------------------------------------------------------------------------- signature and batch
+
+
+class OldSignature(_Base):
+    """Written for the protocol before ``hints=`` joined it."""
+
+    def compute(self, left, right, *, context=None):  # type: ignore[override]
+        return super().compute(left, right)
+
+
+class KwargsSignature(_Base):
+    def compute(self, left, right, **kwargs):  # type: ignore[override]
+        return super().compute(left, right)
+
+
+class Batched(_Base):
+    """compute_batch = compute per frame, as the protocol asks."""
+
+    def compute_batch(self, lefts, rights, *, contexts=None, hints=None):
+        return [self.compute(a, b) for a, b in zip(lefts, rights)]
+
+
+class BatchDisagrees(Batched):
+    def compute_batch(self, lefts, rights, *, contexts=None, hints=None):
+        return [out + np.float32(0.5) for out in super().compute_batch(lefts, rights)]
+
+
+class BatchTooShort(Batched):
+    def compute_batch(self, lefts, rights, *, contexts=None, hints=None):
+        return super().compute_batch(lefts, rights)[:-1]
+
+
+class BatchWithoutHints(Batched):
+    def compute_batch(self, lefts, rights, contexts=None):  # type: ignore[override]
+        return super().compute_batch(lefts, rights)
+
+
+def test_signature_check_requires_context_and_hints_keywords() -> None:
+    (r,) = check_matcher(OldSignature(), on_fail="return", checks=["signature"])
+    assert r.status == "fail" and "hints=" in r.message and "compute(left, right, *, context=None, hints=None)" in r.message
+    (r,) = check_matcher(KwargsSignature(), on_fail="return", checks=["signature"])
+    assert r.status == "pass"
+    (r,) = check_matcher(BatchWithoutHints(), on_fail="return", checks=["signature"])
+    assert r.status == "fail" and "compute_batch" in r.message and "hints=" in r.message
+
+
+def test_batch_check_passes_an_honest_batch_matcher_and_catches_liars() -> None:
+    assert _statuses(check_matcher(Batched(), on_fail="return", checks=["batch"])) == {"batch": "pass"}
+    (r,) = check_matcher(BatchDisagrees(), on_fail="return", checks=["batch"])
+    assert r.status == "fail" and "differs from compute" in r.message and "0.5" in r.message
+    (r,) = check_matcher(BatchTooShort(), on_fail="return", checks=["batch"])
+    assert r.status == "fail" and "returned 2 maps for 3 pairs" in r.message
+    (r,) = check_matcher(_Base(), on_fail="return", checks=["batch"])
+    assert r.status == "skip" and "no compute_batch" in r.message

@@ -1,4 +1,4 @@
-"""Tests for vpp4dc.evaluation.visualize: shapes, dtypes, black invalid pixels and monotonic colouring."""
+"""Tests for vpp4dc.visualize: shapes, dtypes, black invalid pixels and monotonic colouring."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from vpp4dc.errors import InputError
-from vpp4dc.evaluation.visualize import (
+from vpp4dc.visualize import (
     COLORMAPS,
     colorize_depth,
     colorize_disparity,

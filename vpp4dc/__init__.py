@@ -21,6 +21,7 @@ _compat.install()
 
 from vpp4dc.completion.baselines import linear_interpolation, nearest_interpolation  # noqa: E402
 from vpp4dc.completion.fusion import Fusion  # noqa: E402
+from vpp4dc.completion.methods import MethodSpec, build_method  # noqa: E402
 from vpp4dc.completion.pipeline import Completion, Pipeline  # noqa: E402
 from vpp4dc.errors import (  # noqa: E402
     DataFileError,
@@ -37,7 +38,7 @@ from vpp4dc.geometry.hints import Hints  # noqa: E402
 from vpp4dc.geometry.rig import VirtualRig  # noqa: E402
 from vpp4dc.io import read_depth, read_image, write_depth  # noqa: E402
 from vpp4dc.matching.hookspecs import hookimpl  # noqa: E402
-from vpp4dc.matching.matcher import MatcherInfo, StereoMatcher  # noqa: E402
+from vpp4dc.matching.matcher import BatchStereoMatcher, MatcherInfo, StereoMatcher  # noqa: E402
 from vpp4dc.matching.registry import (  # noqa: E402
     create_baseline,
     create_matcher,
@@ -51,6 +52,7 @@ from vpp4dc.projection.projector import VirtualPair, VirtualPatternProjector  # 
 
 __all__ = [
     "AdaptivePattern",
+    "BatchStereoMatcher",
     "Completion",
     "DataFileError",
     "Extrinsics",
@@ -59,6 +61,7 @@ __all__ = [
     "InputError",
     "Intrinsics",
     "MatcherInfo",
+    "MethodSpec",
     "MissingFileError",
     "OutputError",
     "Pattern",
@@ -73,6 +76,7 @@ __all__ = [
     "VirtualPatternProjector",
     "VirtualRig",
     "__version__",
+    "build_method",
     "create_baseline",
     "create_matcher",
     "create_pattern",

@@ -12,19 +12,8 @@ from typing import Any
 import numpy as np
 
 from vpp4dc import __version__
+from vpp4dc.completion.methods import json_options, method_from_args
 from vpp4dc.errors import InputError, MissingFileError, VPP4DCError
-
-
-def _json_options(text: str | None, what: str) -> dict[str, Any]:
-    if not text:
-        return {}
-    try:
-        value = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise InputError(f"--{what}-options: not valid JSON ({exc.msg}): {text!r}") from None
-    if not isinstance(value, dict):
-        raise InputError(f"--{what}-options: expected a JSON object like '{{\"key\": 1}}', got {text!r}")
-    return value
 
 
 def read_intrinsics(spec: str) -> Any:
@@ -46,29 +35,6 @@ def read_intrinsics(spec: str) -> Any:
             raise InputError(f"--intrinsics: expected fx,fy,cx,cy numbers, got {spec!r}") from None
         return Intrinsics(fx=fx, fy=fy, cx=cx, cy=cy)
     raise MissingFileError(f"--intrinsics: {spec!r} is neither an existing file with a 3x3 K nor 'fx,fy,cx,cy'")
-
-
-def _build_pipeline(args: argparse.Namespace, intrinsics: Any, baseline: float) -> Any:
-    from vpp4dc.completion.pipeline import Pipeline
-    from vpp4dc.matching.registry import create_matcher, create_pattern
-    from vpp4dc.projection.projector import VirtualPatternProjector
-    from vpp4dc.geometry.rig import VirtualRig
-
-    matcher_options = _json_options(args.matcher_options, "matcher")
-    if getattr(args, "weights", None):
-        matcher_options["weights"] = args.weights
-    if getattr(args, "model", None):
-        matcher_options["model"] = args.model
-    matcher = create_matcher(args.matcher, **matcher_options)
-    pattern = create_pattern(args.pattern, **_json_options(args.pattern_options, "pattern"))
-    rig = VirtualRig(intrinsics, baseline=baseline, direction=args.direction)
-    projector = VirtualPatternProjector(fill=args.fill, pad=not args.no_padding)
-    fusion = None
-    if args.fusion:
-        from vpp4dc.completion.fusion import Fusion
-
-        fusion = Fusion(method=args.fusion, radius=args.fusion_radius)
-    return Pipeline(rig=rig, matcher=matcher, pattern=pattern, projector=projector, seed=args.seed, fusion=fusion)
 
 
 def _add_pipeline_options(p: argparse.ArgumentParser, *, baseline_required: bool) -> None:
@@ -113,30 +79,6 @@ def cmd_plugins(args: argparse.Namespace) -> int:
     return 0
 
 
-def _output_paths(out: Path, stem: str) -> dict[str, Path]:
-    return {
-        "png": out / f"{stem}_depth.png",
-        "npy": out / f"{stem}_depth.npy",
-        "preview": out / f"{stem}_depth_color.png",
-    }
-
-
-def _complete_method(args: argparse.Namespace) -> Any:
-    """The ``complete`` pipeline options as a :class:`~vpp4dc.evaluation.runner.MethodSpec` (folder mode)."""
-    from vpp4dc.evaluation.runner import MethodSpec
-
-    options = _json_options(args.matcher_options, "matcher")
-    if args.weights:
-        options["weights"] = args.weights
-    if args.model:
-        options["model"] = args.model
-    fusion = {"method": args.fusion, "radius": args.fusion_radius} if args.fusion else None
-    return MethodSpec(label="complete", kind="vpp", name=args.matcher, options=options, pattern=args.pattern,
-                      pattern_options=_json_options(args.pattern_options, "pattern"), baseline_m=args.baseline,
-                      seed=args.seed, projector_options={"fill": args.fill, "pad": not args.no_padding},
-                      fusion=fusion, direction=args.direction)
-
-
 def cmd_complete_folder(args: argparse.Namespace) -> int:
     """``complete --input-folder DIR``: every frame of a dataset, resumable, through an executor."""
     from vpp4dc.runs.folder import complete_folder
@@ -148,7 +90,7 @@ def cmd_complete_folder(args: argparse.Namespace) -> int:
         raise InputError(f"--input-folder reads images, hints and intrinsics from the dataset; {', '.join(single)} "
                          "apply to a single --image only")
     check_output_outside_inputs(args.output, [args.input_folder])
-    method = _complete_method(args)  # option errors before the dataset is scanned
+    method = method_from_args(args)  # option errors before the dataset is scanned
     dataset, _ = _open_dataset(argparse.Namespace(dataset=args.input_folder, kind=args.kind,
                                                   dataset_options=args.dataset_options))
     summary = complete_folder(dataset.loaders(args.limit), method, args.output, overwrite=args.overwrite,
@@ -157,9 +99,7 @@ def cmd_complete_folder(args: argparse.Namespace) -> int:
     return 1 if summary.failures and len(summary.failures) == len(summary.frames) else 0
 
 
-def cmd_complete(args: argparse.Namespace) -> int:
-    if args.input_folder is not None:
-        return cmd_complete_folder(args)
+def _check_single_frame_flags(args: argparse.Namespace) -> None:
     if args.image is None:
         raise InputError("give --image (one frame) or --input-folder (a dataset folder)")
     if args.baseline is None:
@@ -168,18 +108,23 @@ def cmd_complete(args: argparse.Namespace) -> int:
         raise InputError("--executor, --workers and --address apply to --input-folder runs")
     if args.kind is not None or args.dataset_options is not None or args.limit is not None:
         raise InputError("--kind, --dataset-options and --limit apply to --input-folder runs")
-    from vpp4dc.geometry.camera import Extrinsics
-    from vpp4dc.geometry.conversions import filter_occluded_points, project_points
-    from vpp4dc.io import read_depth, read_image, write_depth, write_image
-    from vpp4dc.evaluation.visualize import colorize_depth
+
+
+def _read_single_frame(args: argparse.Namespace) -> tuple[np.ndarray, np.ndarray, Any, list[Path]]:
+    """``(image, sparse depth (m), intrinsics, input files)`` of ``complete --image``."""
+    from vpp4dc.geometry.camera import Extrinsics, Intrinsics
+    from vpp4dc.geometry.conversions import (
+        describe_projection,
+        filter_occluded_points,
+        project_points,
+    )
+    from vpp4dc.io import read_depth, read_image
 
     image = read_image(args.image)
     h, w = image.shape[:2]
     if args.intrinsics:
         intrinsics = read_intrinsics(args.intrinsics)
     elif args.focal:
-        from vpp4dc.geometry.camera import Intrinsics
-
         intrinsics = Intrinsics.from_focal(args.focal, w, h)
     else:
         raise InputError("give --intrinsics (3x3 K file or fx,fy,cx,cy) or --focal (px)")
@@ -194,35 +139,40 @@ def cmd_complete(args: argparse.Namespace) -> int:
         extr = Extrinsics.from_matrix(np.loadtxt(args.extrinsics)) if args.extrinsics else None
         sparse = project_points(pts, intrinsics, (h, w), extr)
         if not sparse.any():
-            from vpp4dc.geometry.conversions import describe_projection
-
             raise InputError(f"--points {path}: no point lands in the image ({describe_projection(pts, intrinsics, (h, w), extr)}); "
                              "check --extrinsics (camera-from-sensor) and --intrinsics")
         inputs = [Path(args.image), path]
     if args.filter_occluded:
         sparse = filter_occluded_points(sparse)
+    return image, sparse, intrinsics, inputs
+
+
+def cmd_complete(args: argparse.Namespace) -> int:
+    """``complete --image``: one frame (``--input-folder``: :func:`cmd_complete_folder`)."""
+    if args.input_folder is not None:
+        return cmd_complete_folder(args)
+    _check_single_frame_flags(args)
+    from vpp4dc.completion.methods import build_method, output_paths, write_outputs
+    from vpp4dc.runs.locks import OutputLock
+
+    spec = method_from_args(args)  # option errors before any file is read
+    image, sparse, intrinsics, inputs = _read_single_frame(args)
     out = Path(args.output)
     stem = Path(args.image).stem
-    paths = _output_paths(out, stem)
+    paths = output_paths(out, stem)
     resolved_inputs = {p.resolve() for p in inputs}
     for p in paths.values():
         if p.resolve() in resolved_inputs:
             raise InputError(f"output {p} would overwrite an input file; choose another -o")
-    from vpp4dc.runs.locks import OutputLock
-
     # one run per output stem (other images may share the folder); fails here if unwritable
     with OutputLock(out, what=f"vpp4dc complete {stem}", name=f".{stem}.vpp4dc.lock"):
         for p in paths.values():
             if p.exists() and not args.overwrite:
                 raise InputError(f"output {p} exists; pass --overwrite to replace it")
-        pipe = _build_pipeline(args, intrinsics, args.baseline)
-        result = pipe.complete(image, sparse)
-        depth = np.nan_to_num(result.depth, nan=0.0)
-        write_depth(paths["png"], np.minimum(depth, 255.0), format="kitti")
-        write_depth(paths["npy"], depth, format="npy")
-        write_image(paths["preview"], colorize_depth(depth))
+        result = build_method(spec).pipeline(intrinsics, args.baseline).complete(image, sparse)
+        outputs = write_outputs(paths, result.depth)
     summary = {
-        "outputs": {k: str(v) for k, v in paths.items()},
+        "outputs": outputs,
         "hints": len(result.hints),
         "valid_fraction": float(result.valid.mean()),
         "timings_s": {k: round(v, 4) for k, v in result.timings.items()},
@@ -253,7 +203,7 @@ def _open_dataset(args: argparse.Namespace, **extra: Any) -> tuple[Any, dict[str
     """The dataset named by ``eval`` / ``sweep`` arguments, with the hint options ``extra``."""
     from vpp4dc.datasets import open_dataset
 
-    options = _json_options(args.dataset_options, "dataset")
+    options = json_options(args.dataset_options, "dataset")
     options.update(extra)
     return open_dataset(args.dataset, args.kind, **options), options
 
@@ -277,14 +227,15 @@ DEFAULT_EVAL_METHODS = ("vpp:sgm:random", "nearest", "linear", "ip_basic")
 
 
 def cmd_eval(args: argparse.Namespace) -> int:
-    from vpp4dc.evaluation.runner import MethodSpec, evaluate
+    from vpp4dc.completion.methods import MethodSpec
     from vpp4dc.evaluation.report import write_report
+    from vpp4dc.evaluation.runner import evaluate
     from vpp4dc.runs.locks import check_output_outside_inputs
 
     methods = [MethodSpec.parse(m) for m in (args.method or DEFAULT_EVAL_METHODS)]
     check_output_outside_inputs(args.output, [args.dataset])
     grid = _hint_grid(args)
-    results = []
+    results: list[dict[str, Any]] = []
     for hint_options in grid:
         dataset, options = _open_dataset(args, **hint_options)
         out = Path(args.output)
@@ -295,7 +246,8 @@ def cmd_eval(args: argparse.Namespace) -> int:
         samples = dataset.loaders(total)  # frames are read one by one; a bad one fails alone
         note = f"{type(dataset).__name__} at {args.dataset} ({total} frames), options {json.dumps(options)}"
         summary = evaluate(samples, methods, out, resume=not args.no_resume, images=not args.no_images,
-                           total=total, dataset_note=note, save_depth=args.save_depth, **_executor_options(args))
+                           total=total, dataset_note=note, save_depth=args.save_depth, batch_size=args.batch_size,
+                           **_executor_options(args))
         if not args.no_report:
             write_report(out, title=f"vpp4dc eval: {Path(args.dataset).name} {json.dumps(hint_options)}")
         results.append({
@@ -328,7 +280,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     baselines = [float(v) for v in args.baselines.split(",")]
     sizes = [int(v) for v in args.sizes.split(",")]
     result = run_sweep(args.sweep, samples, args.output, matcher=args.matcher,
-                       options=_json_options(args.matcher_options, "matcher"), pattern=args.pattern,
+                       options=json_options(args.matcher_options, "matcher"), pattern=args.pattern,
                        baselines=baselines, sizes=sizes, total=total)
     print((Path(args.output) / "table.md").read_text(), end="")
     return 0 if not result["failures"] else 1
@@ -338,6 +290,48 @@ def cmd_demo(args: argparse.Namespace) -> int:
     from vpp4dc.demo import run_demo
 
     return run_demo(args)
+
+
+def _add_eval_parsers(sub: Any) -> None:
+    """The ``eval`` and ``sweep`` sub-commands."""
+    p = sub.add_parser("eval", help="evaluate VPP configurations and baselines on a dataset folder")
+    p.add_argument("dataset", help="dataset folder (KITTI DC, NYU, VOID, Middlebury, DDAD-like or the user layout)")
+    p.add_argument("--kind", default=None, help="kitti_dc, nyu, void, middlebury, ddad or folder (default: detected)")
+    p.add_argument("--dataset-options", default=None, help="JSON object of reader options, e.g. '{\"crop\": \"paper\"}'")
+    p.add_argument("--density", default=None,
+                   help="fraction of GT pixels sampled as hints; a comma-separated list runs each (OUT/density-X)")
+    p.add_argument("--hints", default=None,
+                   help="number of hints sampled from the GT; a comma-separated list runs each (OUT/count-N)")
+    p.add_argument("--method", action="append", default=None,
+                   help="a baseline name (nearest, linear, ip_basic), vpp:MATCHER[:PATTERN], or a JSON object "
+                        f"(repeatable; default: {' '.join(DEFAULT_EVAL_METHODS)})")
+    p.add_argument("--limit", type=int, default=None, help="evaluate only the first N frames")
+    p.add_argument("-o", "--output", required=True, help="output folder (a rerun resumes it)")
+    p.add_argument("--no-resume", action="store_true", help="recompute records that already exist")
+    p.add_argument("--no-images", action="store_true", help="write no per-frame pictures")
+    p.add_argument("--no-report", action="store_true", help="write no HTML report")
+    p.add_argument("--save-depth", action="store_true",
+                   help="also write OUT/depth/<method>/<frame>.png (KITTI uint16) and .npy (float32 m)")
+    p.add_argument("--batch-size", type=int, default=1,
+                   help="frames a worker takes at once; frames of one size go to a batching matcher together")
+    _add_executor_options(p)
+    p.set_defaults(func=cmd_eval)
+
+    p = sub.add_parser("sweep", help="the paper's sweeps: virtual baseline (Fig. 6) or patch size x adaptive x padding (Tab. 1)")
+    p.add_argument("sweep", choices=["baseline", "patch"])
+    p.add_argument("dataset", help="dataset folder")
+    p.add_argument("--kind", default=None)
+    p.add_argument("--dataset-options", default=None)
+    p.add_argument("--density", default=None, help="fraction of GT pixels sampled as hints")
+    p.add_argument("--hints", default=None, help="number of hints sampled from the GT")
+    p.add_argument("--limit", type=int, default=None)
+    p.add_argument("--matcher", default="sgm")
+    p.add_argument("--matcher-options", default=None)
+    p.add_argument("--pattern", default="random", help="pattern of the baseline sweep")
+    p.add_argument("--baselines", default="0.05,0.1,0.2,0.3,0.54,1.0", help="metres, comma separated")
+    p.add_argument("--sizes", default="1,3,5,7", help="patch sizes of the patch sweep")
+    p.add_argument("-o", "--output", required=True)
+    p.set_defaults(func=cmd_sweep)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -378,42 +372,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_pipeline_options(p, baseline_required=False)
     p.set_defaults(func=cmd_demo)
 
-    p = sub.add_parser("eval", help="evaluate VPP configurations and baselines on a dataset folder")
-    p.add_argument("dataset", help="dataset folder (KITTI DC, NYU, VOID, Middlebury, DDAD-like or the user layout)")
-    p.add_argument("--kind", default=None, help="kitti_dc, nyu, void, middlebury, ddad or folder (default: detected)")
-    p.add_argument("--dataset-options", default=None, help="JSON object of reader options, e.g. '{\"crop\": \"paper\"}'")
-    p.add_argument("--density", default=None,
-                   help="fraction of GT pixels sampled as hints; a comma-separated list runs each (OUT/density-X)")
-    p.add_argument("--hints", default=None,
-                   help="number of hints sampled from the GT; a comma-separated list runs each (OUT/count-N)")
-    p.add_argument("--method", action="append", default=None,
-                   help="a baseline name (nearest, linear, ip_basic), vpp:MATCHER[:PATTERN], or a JSON object "
-                        f"(repeatable; default: {' '.join(DEFAULT_EVAL_METHODS)})")
-    p.add_argument("--limit", type=int, default=None, help="evaluate only the first N frames")
-    p.add_argument("-o", "--output", required=True, help="output folder (a rerun resumes it)")
-    p.add_argument("--no-resume", action="store_true", help="recompute records that already exist")
-    p.add_argument("--no-images", action="store_true", help="write no per-frame pictures")
-    p.add_argument("--no-report", action="store_true", help="write no HTML report")
-    p.add_argument("--save-depth", action="store_true",
-                   help="also write OUT/depth/<method>/<frame>.png (KITTI uint16) and .npy (float32 m)")
-    _add_executor_options(p)
-    p.set_defaults(func=cmd_eval)
-
-    p = sub.add_parser("sweep", help="the paper's sweeps: virtual baseline (Fig. 6) or patch size x adaptive x padding (Tab. 1)")
-    p.add_argument("sweep", choices=["baseline", "patch"])
-    p.add_argument("dataset", help="dataset folder")
-    p.add_argument("--kind", default=None)
-    p.add_argument("--dataset-options", default=None)
-    p.add_argument("--density", default=None, help="fraction of GT pixels sampled as hints")
-    p.add_argument("--hints", default=None, help="number of hints sampled from the GT")
-    p.add_argument("--limit", type=int, default=None)
-    p.add_argument("--matcher", default="sgm")
-    p.add_argument("--matcher-options", default=None)
-    p.add_argument("--pattern", default="random", help="pattern of the baseline sweep")
-    p.add_argument("--baselines", default="0.05,0.1,0.2,0.3,0.54,1.0", help="metres, comma separated")
-    p.add_argument("--sizes", default="1,3,5,7", help="patch sizes of the patch sweep")
-    p.add_argument("-o", "--output", required=True)
-    p.set_defaults(func=cmd_sweep)
+    _add_eval_parsers(sub)
 
     from vpp4dc.testing.cli import add_command as add_test_matcher
 

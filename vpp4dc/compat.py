@@ -49,7 +49,6 @@ MOVED: dict[str, str] = {
     "vpp4dc.synthetic": "vpp4dc.training.synthetic",
     "vpp4dc.synthetic.generator": "vpp4dc.training.synthetic.generator",
     "vpp4dc.synthetic.scene": "vpp4dc.training.synthetic.scene",
-    "vpp4dc.visualize": "vpp4dc.evaluation.visualize",
 }
 
 

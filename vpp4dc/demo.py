@@ -9,18 +9,26 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from vpp4dc.completion.baselines import linear_interpolation, nearest_interpolation
+from vpp4dc.completion.methods import build_method, method_from_args
+from vpp4dc.completion.pipeline import Completion
+from vpp4dc.datasets.embedded import (
+    MOTORCYCLE_BASELINE,
+    MOTORCYCLE_DOFFS,
+    MOTORCYCLE_FOCAL,
+    Sample,
+    motorcycle,
+)
 from vpp4dc.evaluation.metrics import depth_metrics, disparity_metrics
-from vpp4dc.datasets.embedded import MOTORCYCLE_BASELINE, MOTORCYCLE_DOFFS, MOTORCYCLE_FOCAL, motorcycle
+from vpp4dc.geometry.conversions import depth_to_disparity
 
 
 def _middlebury_disparity(depth: np.ndarray) -> np.ndarray:
     """Depth (m) -> the Motorcycle pair's own disparity in quarter-size px (``f·B/z - doffs``)."""
-    out = np.full(depth.shape, np.nan, dtype=np.float32)
-    ok = np.isfinite(depth) & (depth > 0)
-    out[ok] = MOTORCYCLE_FOCAL * MOTORCYCLE_BASELINE / depth[ok] - MOTORCYCLE_DOFFS
-    return out
+    d = depth_to_disparity(depth, MOTORCYCLE_FOCAL, MOTORCYCLE_BASELINE, invalid=np.nan)
+    return (d - np.float32(MOTORCYCLE_DOFFS)).astype(np.float32)
 
 
 def _row(name: str, m_all: Any, m_holes: Any, epe: Any) -> str:
@@ -32,29 +40,18 @@ def _row(name: str, m_all: Any, m_holes: Any, epe: Any) -> str:
 
 def run_demo(args: argparse.Namespace) -> int:
     """Run the demo for parsed CLI ``args`` (see ``vpp4dc demo --help``); returns the exit code."""
-    from vpp4dc.cli import _build_pipeline
-
     sample = motorcycle(density=args.density, count=args.hints, seed=args.hint_seed)
     baseline = args.baseline if args.baseline is not None else sample.baseline
-    pipe = _build_pipeline(args, sample.intrinsics, baseline)
+    pipe = build_method(method_from_args(args, label="demo")).pipeline(sample.intrinsics, baseline)
     result = pipe.complete(sample.image, sample.sparse_depth)
     nearest = nearest_interpolation(sample.sparse_depth)
-    holes = sample.sparse_depth == 0
     label = f"VPP + {args.matcher} ({args.pattern}{', fusion' if args.fusion else ''})"
     rows = {
         label: result.depth,
         "nearest interpolation": nearest,
         "linear interpolation": linear_interpolation(sample.sparse_depth),
     }
-    gt_disp = _middlebury_disparity(sample.gt_depth)
-    metrics = {
-        name: {
-            "all": depth_metrics(pred, sample.gt_depth),
-            "non_hint": depth_metrics(pred, sample.gt_depth, mask=holes),
-            "non_hint_disparity_px": disparity_metrics(_middlebury_disparity(pred), gt_disp, mask=holes),
-        }
-        for name, pred in rows.items()
-    }
+    metrics = _metrics(rows, sample)
     assert sample.sampling is not None
     if args.json:
         print(json.dumps({
@@ -66,46 +63,73 @@ def run_demo(args: argparse.Namespace) -> int:
             "timings_s": result.timings,
         }, indent=2))
     else:
-        print(f"sample: {sample.name} ({sample.image.shape[1]}x{sample.image.shape[0]}), ground-truth depth from "
-              "scikit-image's Middlebury 2014 disparity")
-        print(f"hints: {sample.sampling.count} sampled at random from the ground truth "
-              f"({sample.sampling.density * 100:.1f}% of GT pixels, seed {sample.sampling.seed}); "
-              f"virtual baseline {baseline:.3f} m, matcher {args.matcher}, pattern {args.pattern}")
-        print(f"{'method':<28} {'MAE all':>8} {'RMSE all':>8} {'MAE hole':>8} {'RMSE hol':>8} {'REL hol':>8}"
-              f" {'EPE hol':>8} {'cover':>7}")
-        print(f"{'':<28} {'(m)':>8} {'(m)':>8} {'(m)':>8} {'(m)':>8} {'':>8} {'(px)':>8}")
-        for name, m in metrics.items():
-            print(_row(name, m["all"], m["non_hint"], m["non_hint_disparity_px"]))
-        t = result.timings
-        print(f"time: project {t['project'] * 1e3:.1f} ms, match {t['match'] * 1e3:.1f} ms, "
-              f"total {t['total'] * 1e3:.1f} ms")
-        print("'hole' = ground-truth pixels that are not hints; EPE in the Motorcycle pair's own disparity (px)")
+        _print_table(args, sample, baseline, metrics, result.timings)
     if args.output:
-        from vpp4dc.io import write_depth, write_image
-        from vpp4dc.evaluation.visualize import colorize_depth, colorize_error, side_by_side
-
-        out = Path(args.output)
-        out.mkdir(parents=True, exist_ok=True)
-        depth = np.nan_to_num(result.depth, nan=0.0)
-        write_depth(out / "vpp_depth.png", depth, format="kitti")
-        write_depth(out / "nearest_depth.png", nearest, format="kitti")
-        vmin, vmax = float(sample.gt_depth[sample.gt_depth > 0].min()), float(sample.gt_depth.max())
-        panel = side_by_side(
-            [
-                sample.image,
-                colorize_depth(sample.gt_depth, vmin=vmin, vmax=vmax),
-                colorize_depth(depth, vmin=vmin, vmax=vmax),
-                colorize_depth(nearest, vmin=vmin, vmax=vmax),
-                colorize_error(depth, sample.gt_depth, max_error=0.5),
-            ],
-            labels=["RGB", "ground truth", f"VPP + {args.matcher}", "nearest", "VPP error (0-0.5 m)"],
-        )
-        write_image(out / "demo_panel.png", panel)
-        left = np.clip(result.pair.left, 0, 255).astype(np.uint8) if result.pair is not None else None
-        if left is not None:
-            right = np.clip(result.pair.right, 0, 255).astype(np.uint8)
-            if left.shape[2] == 1:
-                left, right = np.repeat(left, 3, 2), np.repeat(right, 3, 2)
-            write_image(out / "virtual_pair.png", side_by_side([left, right], labels=["virtual left", "virtual right"]))
-        print(f"wrote {out}/demo_panel.png, virtual_pair.png, vpp_depth.png, nearest_depth.png")
+        _write_files(Path(args.output), sample, result, nearest, args.matcher)
     return 0
+
+
+def _metrics(rows: dict[str, NDArray[np.float32]], sample: Sample) -> dict[str, dict[str, Any]]:
+    """Depth metrics on all GT pixels and on the non-hint ones, and the non-hint EPE, per row."""
+    holes = sample.sparse_depth == 0
+    gt_disp = _middlebury_disparity(sample.gt_depth)
+    return {
+        name: {
+            "all": depth_metrics(pred, sample.gt_depth),
+            "non_hint": depth_metrics(pred, sample.gt_depth, mask=holes),
+            "non_hint_disparity_px": disparity_metrics(_middlebury_disparity(pred), gt_disp, mask=holes),
+        }
+        for name, pred in rows.items()
+    }
+
+
+def _print_table(args: argparse.Namespace, sample: Sample, baseline: float, metrics: dict[str, dict[str, Any]],
+                 timings: dict[str, float]) -> None:
+    assert sample.sampling is not None
+    print(f"sample: {sample.name} ({sample.image.shape[1]}x{sample.image.shape[0]}), ground-truth depth from "
+          "scikit-image's Middlebury 2014 disparity")
+    print(f"hints: {sample.sampling.count} sampled at random from the ground truth "
+          f"({sample.sampling.density * 100:.1f}% of GT pixels, seed {sample.sampling.seed}); "
+          f"virtual baseline {baseline:.3f} m, matcher {args.matcher}, pattern {args.pattern}")
+    print(f"{'method':<28} {'MAE all':>8} {'RMSE all':>8} {'MAE hole':>8} {'RMSE hol':>8} {'REL hol':>8}"
+          f" {'EPE hol':>8} {'cover':>7}")
+    print(f"{'':<28} {'(m)':>8} {'(m)':>8} {'(m)':>8} {'(m)':>8} {'':>8} {'(px)':>8}")
+    for name, m in metrics.items():
+        print(_row(name, m["all"], m["non_hint"], m["non_hint_disparity_px"]))
+    t = timings
+    print(f"time: project {t['project'] * 1e3:.1f} ms, match {t['match'] * 1e3:.1f} ms, "
+          f"total {t['total'] * 1e3:.1f} ms")
+    print("'hole' = ground-truth pixels that are not hints; EPE in the Motorcycle pair's own disparity (px)")
+
+
+def _write_files(out: Path, sample: Sample, result: Completion, nearest: NDArray[np.float32], matcher: str) -> None:
+    """``demo_panel.png``, ``virtual_pair.png``, ``vpp_depth.png`` and ``nearest_depth.png`` in ``out``."""
+    from vpp4dc.completion.methods import finite_depth, write_outputs
+    from vpp4dc.visualize import (
+        colorize_depth,
+        colorize_error,
+        pair_images,
+        side_by_side,
+    )
+    from vpp4dc.io import write_image
+
+    out.mkdir(parents=True, exist_ok=True)
+    depth = finite_depth(result.depth)
+    write_outputs({"png": out / "vpp_depth.png"}, depth)
+    write_outputs({"png": out / "nearest_depth.png"}, nearest)
+    vmin, vmax = float(sample.gt_depth[sample.gt_depth > 0].min()), float(sample.gt_depth.max())
+    panel = side_by_side(
+        [
+            sample.image,
+            colorize_depth(sample.gt_depth, vmin=vmin, vmax=vmax),
+            colorize_depth(depth, vmin=vmin, vmax=vmax),
+            colorize_depth(nearest, vmin=vmin, vmax=vmax),
+            colorize_error(depth, sample.gt_depth, max_error=0.5),
+        ],
+        labels=["RGB", "ground truth", f"VPP + {matcher}", "nearest", "VPP error (0-0.5 m)"],
+    )
+    write_image(out / "demo_panel.png", panel)
+    if result.pair is not None:
+        left, right = pair_images(result.pair)
+        write_image(out / "virtual_pair.png", side_by_side([left, right], labels=["virtual left", "virtual right"]))
+    print(f"wrote {out}/demo_panel.png, virtual_pair.png, vpp_depth.png, nearest_depth.png")

@@ -117,9 +117,8 @@ def main() -> None:
     samples = common.load_samples(args.regime, tuple(args.datasets.split(",")))
     if not samples:
         raise SystemExit(f"no frame found under {common.DATA}")
-    from vpp4dc_opencv import SGMMatcher
-
     from vpp4dc.completion.baselines import linear_interpolation, nearest_interpolation
+    from vpp4dc.matching.opencv_matchers import SGMMatcher
 
     print("plugin defaults now:", SGMMatcher().options, file=sys.stderr)
     rows = []

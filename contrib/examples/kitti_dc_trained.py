@@ -15,10 +15,12 @@ import argparse
 from pathlib import Path
 
 import numpy as np
-from vpp4dc_torch.trained import TrainedCompleter
+from vpp4dc_torch.trained import matcher_from_run, run_config
 
 from vpp4dc.completion.baselines import linear_interpolation, nearest_interpolation
+from vpp4dc.completion.pipeline import Pipeline
 from vpp4dc.geometry.camera import Intrinsics
+from vpp4dc.geometry.rig import VirtualRig
 from vpp4dc.io import read_depth, read_image
 from vpp4dc.evaluation.metrics import depth_metrics
 from vpp4dc.matching.registry import create_pattern
@@ -41,8 +43,10 @@ def main() -> None:
         import torch
 
         torch.set_num_threads(args.threads)
-    completer = TrainedCompleter.from_run(args.run, checkpoint=args.checkpoint, pattern=create_pattern(args.pattern),
-                                          iters=args.iters)
+    matcher = matcher_from_run(args.run, checkpoint=args.checkpoint,
+                               **({} if args.iters is None else {"iters": args.iters}))
+    cfg = run_config(args.run)
+    pattern = create_pattern(args.pattern)
     for frame in args.frames:
         rgb = read_image(frame / "image.png")
         gt = read_depth(frame / "groundtruth_depth.png", format="kitti")
@@ -51,9 +55,9 @@ def main() -> None:
         rgb, gt = rgb[top:, left : left + 1216], gt[top:, left : left + 1216]
         k = k.cropped(left=left, top=top)
         sparse, sampling = sample_random_hints(gt, density=args.density, seed=args.seed)
+        pipe = Pipeline(rig=VirtualRig(k, baseline=args.baseline), matcher=matcher, pattern=pattern)
         rows = {
-            f"trained ({completer.config.config}{', init' if completer.config.init_from_hints else ''})":
-                completer.complete(rgb, sparse, k, args.baseline),
+            f"trained ({cfg.config}{', init' if cfg.init_from_hints else ''})": pipe.complete(rgb, sparse).depth,
             "nearest": nearest_interpolation(sparse),
             "linear": linear_interpolation(sparse),
         }

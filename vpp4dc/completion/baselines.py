@@ -163,7 +163,8 @@ def _delaunay_triangles(
     # (close virtual vertices would steal some hull edges and leave holes inside the hull).
     margin = _SUPER_MARGIN * max(h, w)
     subdiv = cv2.Subdiv2D((-margin, -margin, w + 2 * margin, h + 2 * margin))
-    subdiv.insert(np.stack([xs, ys], axis=1).astype(np.float32))
+    points: Any = np.stack([xs, ys], axis=1).astype(np.float32)  # OpenCV's stubs want a sequence
+    subdiv.insert(points)
     tri = np.asarray(subdiv.getTriangleList(), dtype=np.float64).reshape(-1, 3, 2)
     # Drop the triangles that use Subdiv2D's virtual outer vertices.
     inside = ((tri[..., 0] >= 0) & (tri[..., 0] <= w - 1) & (tri[..., 1] >= 0)

@@ -18,8 +18,15 @@ interpolation instead of the nearest estimate". The interpolation is
 :func:`vpp4dc.completion.baselines.linear_interpolation` (Delaunay, nearest outside the hull) or
 :func:`~vpp4dc.completion.baselines.nearest_interpolation`, in depth.
 
->>> fused = fuse(matcher_depth, sparse_depth)                    # doctest: +SKIP
->>> Fusion()(matcher_depth, sparse_depth)                         # the same, as an object
+>>> import numpy as np
+>>> sparse_depth = np.zeros((4, 4), np.float32)
+>>> sparse_depth[0, 0], sparse_depth[3, 3] = 2.0, 4.0           # two hints, metres
+>>> matcher_depth = np.full((4, 4), np.nan, np.float32)         # a matcher that found nothing
+>>> fused = fuse(matcher_depth, sparse_depth)                   # its holes come from the hints
+>>> bool(np.isfinite(fused).all()), float(fused[0, 0]), float(fused[3, 3])
+(True, 2.0, 4.0)
+>>> bool(np.array_equal(Fusion()(matcher_depth, sparse_depth), fused))   # the same, as an object
+True
 
 The default (``radius=inf``: keep every matcher estimate, fill only its holes from the linear
 interpolation) is the measured choice of ``docs/tuning.md``: it lowers VPP + SGM's error on

@@ -76,8 +76,8 @@ def ip_basic(
     valid = work > _EMPTY
     work[valid] = max_depth - work[valid] + _EMPTY  # +0.1 keeps the farthest points non-empty
 
-    work = cv2.dilate(work, DIAMOND_KERNEL_5)
-    work = cv2.morphologyEx(work, cv2.MORPH_CLOSE, _full(5))
+    work = np.asarray(cv2.dilate(work, DIAMOND_KERNEL_5), dtype=np.float32)
+    work = np.asarray(cv2.morphologyEx(work, cv2.MORPH_CLOSE, _full(5)), dtype=np.float32)
     empty = work < _EMPTY
     dilated = cv2.dilate(work, _full(7))
     work[empty] = dilated[empty]
@@ -94,9 +94,9 @@ def ip_basic(
         empty = work < _EMPTY
         dilated = cv2.dilate(work, _full(31))
         work[empty] = dilated[empty]
-    work = cv2.medianBlur(work, 5)
+    work = np.asarray(cv2.medianBlur(work, 5), dtype=np.float32)
     if blur == "bilateral":
-        work = cv2.bilateralFilter(work, 5, 1.5, 2.0)
+        work = np.asarray(cv2.bilateralFilter(work, 5, 1.5, 2.0), dtype=np.float32)
     elif blur == "gaussian":
         has = work > _EMPTY
         blurred = cv2.GaussianBlur(work, (5, 5), 0)

@@ -1,15 +1,23 @@
 """The completion pipeline: rig + pattern + projector + matcher, each part swappable.
 
->>> pipe = Pipeline(rig=VirtualRig(Intrinsics.from_matrix(K), baseline=0.54),
-...                 matcher=create_matcher("sgm"))
->>> out = pipe.complete(rgb, sparse_depth)          # out.depth: (H, W) metres
->>> variant = attrs.evolve(pipe, pattern=AdaptivePattern())
+For an RGB image ``rgb`` ``(H, W, 3)``, a sparse depth ``sparse_depth`` ``(H, W)`` in metres
+and the camera matrix ``K``::
+
+    pipe = Pipeline(rig=VirtualRig(Intrinsics.from_matrix(K), baseline=0.54),
+                    matcher=create_matcher("sgm"))
+    out = pipe.complete(rgb, sparse_depth)          # out.depth: (H, W) metres
+    outs = pipe.complete_batch([rgb, rgb2], [sparse_depth, sparse_depth2])
+    variant = attrs.evolve(pipe, pattern=AdaptivePattern())
+
+Depth <-> disparity goes through the rig (:meth:`VirtualRig.depth_to_disparity`,
+:meth:`VirtualRig.disparity_to_depth`), so a degenerate matcher output gives NaN, never inf.
 """
 
 from __future__ import annotations
 
 import time
 import warnings
+from collections.abc import Sequence
 from typing import Any
 
 import attrs
@@ -17,10 +25,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from vpp4dc.completion.baselines import nearest_interpolation
-from vpp4dc.errors import InputError
 from vpp4dc.completion.fusion import Fusion
+from vpp4dc.errors import InputError, PluginError
 from vpp4dc.geometry.hints import Hints
-from vpp4dc.matching.matcher import StereoMatcher, check_disparity_output
+from vpp4dc.matching.matcher import BatchStereoMatcher, MatcherInfo, StereoMatcher, check_disparity_output
 from vpp4dc.projection.pattern import Pattern, RandomPattern
 from vpp4dc.projection.projector import Projector, VirtualPair, VirtualPatternProjector
 from vpp4dc.geometry.rig import VirtualRig
@@ -35,9 +43,11 @@ class Completion:
         depth: ``(H, W)`` float32 dense depth in metres (NaN only where nothing could be
             estimated at all, e.g. no hints).
         disparity: ``(H, W)`` float32 disparity of the virtual rig in pixels, NaN where the
-            matcher gave no estimate.
-        valid: ``(H, W)`` bool, pixels where the matcher itself gave an estimate (the rest of
-            ``depth`` was filled from the nearest estimate when ``fill_holes`` is on).
+            matcher gave no usable estimate (NaN, 0, beyond the padded pair's width, or so
+            small that ``b·f / d`` overflows float32).
+        valid: ``(H, W)`` bool, pixels where the matcher itself gave a usable estimate
+            (``== isfinite(disparity)``; the rest of ``depth`` was filled from the nearest
+            estimate when ``fill_holes`` is on).
         pair: the virtual pair the matcher saw (canonical orientation, padded).
         hints: the hints (canonical orientation).
         timings: seconds per stage: ``hints``, ``project``, ``match``, ``total``.
@@ -52,6 +62,21 @@ class Completion:
     hints: Hints
     timings: dict[str, float]
     dropped_hints: int = 0
+
+
+@attrs.define(eq=False)
+class _Frame:
+    """One frame between the pipeline's steps: its inputs, hints, pair and matcher inputs."""
+
+    depth: NDArray[np.float32]
+    hints: Hints
+    dropped: int
+    t_start: float
+    hints_s: float
+    pair: VirtualPair | None = None
+    context: NDArray[np.float32] | None = None
+    hint_map: NDArray[np.float32] | None = None
+    project_s: float = 0.0
 
 
 def _seed(instance: object, attribute: attrs.Attribute, value: int) -> None:
@@ -113,9 +138,7 @@ class Pipeline:
     def hints_from_depth(self, sparse_depth: Any) -> Hints:
         """Canonical-orientation hints from an ``(H, W)`` sparse depth map in metres (0 = none)."""
         depth = as_depth_map(sparse_depth, "sparse_depth")
-        disparity = np.zeros(depth.shape, dtype=np.float64)
-        valid = depth > 0
-        disparity[valid] = self.rig.bf / depth[valid].astype(np.float64)
+        disparity = self.rig.depth_to_disparity(depth, dtype=np.float64)
         return Hints.from_disparity_map(np.ascontiguousarray(self.rig.to_canonical(disparity)))
 
     def project(self, image: Any, sparse_depth: Any) -> VirtualPair:
@@ -142,7 +165,12 @@ class Pipeline:
             A :class:`Completion`. With no hints at all, every pixel is invalid (NaN depth,
             ``valid`` all False) and a warning says so; the matcher is not run. Hints whose
             disparity exceeds the matcher's ``max_disparity`` (or the image width) are dropped
-            with a warning and counted in ``dropped_hints``.
+            with a warning and counted in ``dropped_hints``. A matcher disparity that gives no
+            usable depth counts as no estimate (``valid`` False, NaN in ``disparity``): 0,
+            NaN, one larger than the padded pair's width along the baseline (a match outside
+            the target view, e.g. 3e38) and one so small that ``b·f / d`` overflows float32
+            (e.g. 1e-40). The depth is therefore never inf; when no pixel is usable a warning
+            says so and the depth is NaN everywhere (unless ``fusion`` fills it).
 
         Raises:
             InputError: bad image or depth (shape, dtype, NaN/inf/negative depth), a principal
@@ -150,58 +178,147 @@ class Pipeline:
             PluginError: the matcher's output breaks the contract (names the matcher and its
                 distribution).
         """
+        frame = self._prepare(image, sparse_depth)
+        if frame.pair is None:
+            return self._empty(frame)
+        t0 = time.perf_counter()
+        raw = self.matcher.compute(frame.pair.left, frame.pair.right, **self._call_options(frame))
+        return self._finish(frame, raw, time.perf_counter() - t0)
+
+    def complete_batch(self, images: Sequence[Any], sparse_depths: Sequence[Any]) -> list[Completion]:
+        """:meth:`complete` for several frames, batching the matcher where it can.
+
+        Frames whose padded virtual pairs share a size (frames of one image size usually do
+        with a matcher whose ``info.divisor`` is 8 or 32, as the networks') go to the matcher
+        in one ``compute_batch`` call when it implements
+        :class:`~vpp4dc.matching.matcher.BatchStereoMatcher`; other frames (and every frame
+        with a matcher that does not) go through ``compute`` one by one. The results equal
+        ``[complete(i, s) for i, s in zip(images, sparse_depths)]`` (up to the matcher's own
+        batch-vs-single agreement); ``timings["match"]`` is each frame's share of its batch.
+
+        Args:
+            images: one image (or None) per frame, as for :meth:`complete`.
+            sparse_depths: one ``(H, W)`` sparse depth in metres per frame.
+
+        Returns:
+            One :class:`Completion` per frame, in order.
+
+        Raises:
+            InputError: as :meth:`complete`, or ``images`` and ``sparse_depths`` differ in length.
+            PluginError: as :meth:`complete`, or ``compute_batch`` returned the wrong number of maps.
+        """
+        if len(images) != len(sparse_depths):
+            raise InputError(f"complete_batch: {len(images)} images but {len(sparse_depths)} sparse depth maps")
+        frames = [self._prepare(image, depth) for image, depth in zip(images, sparse_depths)]
+        results: list[Completion | None] = [None] * len(frames)
+        groups: dict[tuple[int, int], list[int]] = {}
+        for i, frame in enumerate(frames):
+            if frame.pair is None:
+                results[i] = self._empty(frame)
+            else:
+                groups.setdefault(frame.pair.padded_shape, []).append(i)
+        for indices in groups.values():
+            group = [frames[i] for i in indices]
+            t0 = time.perf_counter()
+            raws = self._match_group(group)
+            share = (time.perf_counter() - t0) / len(group)
+            for i, frame, raw in zip(indices, group, raws):
+                results[i] = self._finish(frame, raw, share)
+        return [r for r in results if r is not None]
+
+    def _match_group(self, group: list[_Frame]) -> list[Any]:
+        """The matcher's raw outputs for frames whose pairs share one padded size."""
+        pairs = [f.pair for f in group if f.pair is not None]
+        if len(pairs) < 2 or not isinstance(self.matcher, BatchStereoMatcher):
+            return [self.matcher.compute(p.left, p.right, **self._call_options(f)) for p, f in zip(pairs, group)]
+        info = self.matcher.info
+        options: dict[str, Any] = {}
+        if info.uses_context:
+            options["contexts"] = [f.context for f in group]
+        if info.uses_hints:
+            options["hints"] = [f.hint_map for f in group]
+        raws = list(self.matcher.compute_batch([p.left for p in pairs], [p.right for p in pairs], **options))
+        if len(raws) != len(pairs):
+            from vpp4dc.matching.registry import matcher_origin
+
+            origin = matcher_origin(info.name)
+            raise PluginError(f"matcher {info.name!r}" + (f" (from distribution {origin!r})" if origin else "")
+                              + f": compute_batch returned {len(raws)} disparity maps for {len(pairs)} pairs")
+        return raws
+
+    def _prepare(self, image: Any, sparse_depth: Any) -> _Frame:
+        """Check the inputs, make the hints, drop unreachable ones, paint the pair (None when no
+        hint is left) and prepare the context and hint map the matcher reads."""
         t_start = time.perf_counter()
         img, depth = self._inputs(image, sparse_depth)
-        hints = self.hints_from_depth(depth)
-        h, w = depth.shape
         info = self.matcher.info
-        hints, dropped = self._drop_unreachable(hints, info)
+        hints, dropped = self._drop_unreachable(self.hints_from_depth(depth), info)
         t_hints = time.perf_counter()
+        frame = _Frame(depth=depth, hints=hints, dropped=dropped, t_start=t_start, hints_s=t_hints - t_start)
         if len(hints) == 0:
             why = "all zero" if not dropped else f"all {dropped} beyond the matcher's range"
             warnings.warn(f"sparse_depth has no valid hint ({why}): the completion is all invalid",
-                          RuntimeWarning, stacklevel=2)
-            nan = np.full((h, w), np.nan, dtype=np.float32)
-            timings = {"hints": t_hints - t_start, "project": 0.0, "match": 0.0, "total": time.perf_counter() - t_start}
-            return Completion(nan, nan.copy(), np.zeros((h, w), bool), None, hints, timings, dropped)
+                          RuntimeWarning, stacklevel=3)
+            return frame
         pair = self._project(img, hints)
-        t_project = time.perf_counter()
-        context = None
         if info.uses_context:
             if img is None:
                 raise InputError(f"matcher {info.name!r} uses the RGB context, but image=None")
-            context = pair.pad(np.ascontiguousarray(self.rig.to_canonical(img)), mode="edge").astype(np.float32)
+            frame.context = pair.pad(np.ascontiguousarray(self.rig.to_canonical(img)), mode="edge").astype(np.float32)
         if info.fixed_size is not None and pair.padded_shape != tuple(info.fixed_size):
             raise InputError(
                 f"matcher {info.name!r} only accepts inputs of size {tuple(info.fixed_size)} (H, W), but the "
                 f"padded virtual pair is {pair.padded_shape}: resize or crop the frame, or use a dynamic-shape matcher"
             )
-        if getattr(info, "uses_hints", False):
-            raw = self.matcher.compute(pair.left, pair.right, context=context, hints=hint_map(pair, hints))
-        else:
-            raw = self.matcher.compute(pair.left, pair.right, context=context)
+        if info.uses_hints:
+            frame.hint_map = hint_map(pair, hints)
+        frame.pair = pair
+        frame.project_s = time.perf_counter() - t_hints
+        return frame
+
+    def _call_options(self, frame: _Frame) -> dict[str, Any]:
+        """``compute``'s keyword arguments: ``context`` always, ``hints`` for ``info.uses_hints``
+        only (so that matchers written before ``hints=`` joined the protocol keep working)."""
+        options: dict[str, Any] = {"context": frame.context}
+        if self.matcher.info.uses_hints:
+            options["hints"] = frame.hint_map
+        return options
+
+    def _empty(self, frame: _Frame) -> Completion:
+        """The all-invalid completion of a frame without any hint (the matcher is not run)."""
+        h, w = frame.depth.shape
+        nan = np.full((h, w), np.nan, dtype=np.float32)
+        timings = {"hints": frame.hints_s, "project": 0.0, "match": 0.0,
+                   "total": time.perf_counter() - frame.t_start}
+        return Completion(nan, nan.copy(), np.zeros((h, w), bool), None, frame.hints, timings, frame.dropped)
+
+    def _finish(self, frame: _Frame, raw: Any, match_s: float) -> Completion:
+        """Check the matcher's output, crop it back, convert it to depth and fill or fuse."""
         from vpp4dc.matching.registry import matcher_origin
 
-        disp_canon = check_disparity_output(raw, pair.padded_shape, info.name, matcher_origin(info.name))
-        t_match = time.perf_counter()
-        disparity = np.ascontiguousarray(self.rig.from_canonical(pair.crop(disp_canon)), dtype=np.float32)
-        valid = np.isfinite(disparity) & (disparity > 0)
-        depth_out = np.full((h, w), np.nan, dtype=np.float32)
-        depth_out[valid] = (self.rig.bf / disparity[valid].astype(np.float64)).astype(np.float32)
+        assert frame.pair is not None
+        t0 = time.perf_counter()
+        info = self.matcher.info
+        disp_canon = check_disparity_output(raw, frame.pair.padded_shape, info.name, matcher_origin(info.name))
+        disparity = np.array(self.rig.from_canonical(frame.pair.crop(disp_canon)), dtype=np.float32)
+        disparity[disparity > frame.pair.padded_shape[1]] = np.nan  # a match outside the target view
+        depth_out = self.rig.disparity_to_depth(disparity, dtype=np.float32, invalid=np.nan)
+        valid = np.isfinite(depth_out)
+        disparity[~valid] = np.nan
+        if not valid.any():
+            warnings.warn(f"matcher {info.name!r} gave no usable disparity (all NaN, 0, beyond the pair's width, "
+                          "or too small for a finite depth): the completion is all invalid", RuntimeWarning,
+                          stacklevel=3)
         if self.fusion is not None:
-            depth_out = self.fusion(depth_out, depth)
+            depth_out = self.fusion(depth_out, frame.depth)
         elif self.fill_holes and valid.any() and not valid.all():
             depth_out = nearest_interpolation(np.where(valid, depth_out, 0).astype(np.float32))
-        t_end = time.perf_counter()
-        timings = {
-            "hints": t_hints - t_start,
-            "project": t_project - t_hints,
-            "match": t_match - t_project,
-            "total": t_end - t_start,
-        }
-        return Completion(depth_out, disparity, valid, pair, hints, timings, dropped)
+        timings = {"hints": frame.hints_s, "project": frame.project_s, "match": match_s}
+        timings["total"] = sum(timings.values()) + (time.perf_counter() - t0)
+        return Completion(depth_out.astype(np.float32, copy=False), disparity, valid, frame.pair, frame.hints,
+                          timings, frame.dropped)
 
-    def _drop_unreachable(self, hints: Hints, info: Any) -> tuple[Hints, int]:
+    def _drop_unreachable(self, hints: Hints, info: MatcherInfo) -> tuple[Hints, int]:
         """Drop hints the matcher cannot match: disparity above ``info.max_disparity`` or above
         the canonical image width (a point so near that its target position lies left of the
         whole target view; painting it would pad the pair by more than the image width)."""
@@ -213,12 +330,13 @@ class Pipeline:
         dropped = int(far.sum())
         if not dropped:
             return hints, 0
+        nearer, nearest = self.rig.disparity_to_depth(np.array([limit, hints.disparity.max()]), dtype=np.float64)
         warnings.warn(
             f"{dropped} of {len(hints)} hints have a disparity above {what} (nearer than "
-            f"{self.rig.bf / limit:.3g} m, nearest {self.rig.bf / float(hints.disparity.max()):.3g} m): they are "
+            f"{nearer:.3g} m, nearest {nearest:.3g} m): they are "
             "dropped, not painted; lower the baseline or raise the matcher's range (or check the depth units)",
             RuntimeWarning,
-            stacklevel=3,
+            stacklevel=4,
         )
         keep = ~far
         return Hints(y=hints.y[keep], x=hints.x[keep], disparity=hints.disparity[keep], shape=hints.shape), dropped

@@ -1,5 +1,10 @@
 """Dataset readers: iterate the frames of a benchmark folder as :class:`DatasetSample` objects.
 
+The public base classes :class:`FrameDataset` and :class:`FrameLoader` (module
+:mod:`vpp4dc.datasets.base`) are what a new reader subclasses; :func:`sample_random_hints` and
+:func:`sample_scanline_hints` draw hints from a dense map; :func:`motorcycle` is the embedded
+Middlebury sample.
+
 Every reader is a small class with ``__iter__`` (samples, read lazily), ``__len__``,
 ``names()``, ``load(name)`` and ``ds[i]`` / ``ds["name"]``. Samples are
 :class:`~vpp4dc.datasets.embedded.Sample` subclasses: uint8 RGB, float32 metres (0 = none), intrinsics
@@ -16,7 +21,6 @@ import os
 from pathlib import Path
 from typing import Any
 
-from vpp4dc.errors import DataFileError, MissingFileError
 from vpp4dc.datasets.base import (
     HINT_METHODS,
     FrameDataset,
@@ -26,13 +30,16 @@ from vpp4dc.datasets.base import (
     read_intrinsics_file,
 )
 from vpp4dc.datasets.ddad import DDAD
+from vpp4dc.datasets.embedded import Sample, motorcycle
 from vpp4dc.datasets.folder import FolderDataset, looks_like_folder
+from vpp4dc.datasets.hint_sampling import HintSampling, sample_random_hints, sample_scanline_hints
 from vpp4dc.datasets.kitti_dc import KittiDC
 from vpp4dc.datasets.middlebury import Middlebury, middlebury_version
 from vpp4dc.datasets.nyu import NYUv2
-from vpp4dc.datasets.nyu import _is_frame as _is_nyu_frame
+from vpp4dc.datasets.nyu import is_frame as is_nyu_frame
 from vpp4dc.datasets.sample import DatasetSample
 from vpp4dc.datasets.void import VOID, looks_like_void
+from vpp4dc.errors import DataFileError, MissingFileError
 
 __all__ = [
     "DATASET_KINDS",
@@ -43,12 +50,17 @@ __all__ = [
     "FolderDataset",
     "FrameDataset",
     "FrameLoader",
+    "HintSampling",
     "KittiDC",
     "Middlebury",
     "NYUv2",
+    "Sample",
     "detect_kind",
+    "motorcycle",
     "open_dataset",
     "read_intrinsics_file",
+    "sample_random_hints",
+    "sample_scanline_hints",
 ]
 
 #: The dataset kinds :func:`open_dataset` knows.
@@ -68,7 +80,7 @@ def _frame_kind(path: Path) -> str | None:
     """The kind of a single frame / scene folder, or None."""
     if (path / "groundtruth_depth.png").is_file():
         return "kitti_dc"
-    if _is_nyu_frame(path):
+    if is_nyu_frame(path):
         return "nyu"
     if (path / "lidar_points.npz").is_file():
         return "ddad"
@@ -96,7 +108,7 @@ def detect_kind(path: str | os.PathLike[str]) -> str:
     kind = _frame_kind(root)
     if kind is not None:
         return kind
-    kinds = {}
+    kinds: dict[str, list[str]] = {}
     for child in sorted(p for p in root.iterdir() if p.is_dir()):
         k = _frame_kind(child)
         if k is not None:

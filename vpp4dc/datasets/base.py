@@ -14,10 +14,10 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from vpp4dc.geometry.camera import Intrinsics
-from vpp4dc.errors import DataFileError, InputError, MissingFileError
 from vpp4dc.datasets.hint_sampling import HintSampling, sample_random_hints, sample_scanline_hints
 from vpp4dc.datasets.sample import DatasetSample
+from vpp4dc.errors import DataFileError, InputError, MissingFileError
+from vpp4dc.geometry.camera import Intrinsics
 
 #: Hint samplers a reader can use when a dataset has no real sparse input.
 HINT_METHODS: tuple[str, ...] = ("random", "scanlines")

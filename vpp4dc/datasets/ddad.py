@@ -32,11 +32,6 @@ import attrs
 import numpy as np
 from numpy.typing import NDArray
 
-from vpp4dc.geometry.camera import Extrinsics
-from vpp4dc.errors import DataFileError, InputError
-from vpp4dc.geometry.conversions import filter_occluded_points, project_points
-from vpp4dc.io import read_depth, read_image
-from vpp4dc.datasets.hint_sampling import HintSampling, sample_random_hints
 from vpp4dc.datasets.base import (
     FrameDataset,
     check_choice,
@@ -46,7 +41,12 @@ from vpp4dc.datasets.base import (
     read_intrinsics_file,
     require_file,
 )
+from vpp4dc.datasets.hint_sampling import HintSampling, sample_random_hints
 from vpp4dc.datasets.sample import DatasetSample
+from vpp4dc.errors import DataFileError, InputError
+from vpp4dc.geometry.camera import Extrinsics
+from vpp4dc.geometry.conversions import filter_occluded_points, project_points
+from vpp4dc.io import read_depth, read_image
 
 __all__ = ["DDAD", "DDAD_BASELINE", "DDAD_GT", "read_lidar_points"]
 

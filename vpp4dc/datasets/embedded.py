@@ -12,9 +12,9 @@ import attrs
 import numpy as np
 from numpy.typing import NDArray
 
-from vpp4dc.geometry.camera import Intrinsics
-from vpp4dc.errors import VPP4DCError
 from vpp4dc.datasets.hint_sampling import HintSampling, sample_random_hints
+from vpp4dc.errors import VPP4DCError
+from vpp4dc.geometry.camera import Intrinsics
 
 MOTORCYCLE_FOCAL = 994.978
 MOTORCYCLE_CX = 311.193

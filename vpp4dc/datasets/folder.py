@@ -23,9 +23,6 @@ from pathlib import Path
 import attrs
 import numpy as np
 
-from vpp4dc.geometry.camera import Intrinsics
-from vpp4dc.errors import DataFileError, MissingFileError
-from vpp4dc.io import read_depth, read_image
 from vpp4dc.datasets.base import (
     FrameDataset,
     check_choice,
@@ -34,8 +31,11 @@ from vpp4dc.datasets.base import (
     listing,
     read_intrinsics_file,
     require_dir,
-    )
+)
 from vpp4dc.datasets.sample import DatasetSample
+from vpp4dc.errors import DataFileError, MissingFileError
+from vpp4dc.geometry.camera import Intrinsics
+from vpp4dc.io import read_depth, read_image
 
 __all__ = ["FolderDataset", "IMAGE_EXTENSIONS", "DEPTH_EXTENSIONS"]
 

@@ -73,6 +73,34 @@ if TYPE_CHECKING:  # only for the annotation below (no runtime import of camera 
     from vpp4dc.geometry.camera import Intrinsics
 
 
+def _check_scanline_options(
+    d: NDArray[np.float32], lines: int, column_step: int, line_dropout: float, point_dropout: float, jitter: float
+) -> None:
+    """Raise InputError for a depth map that is not ``(H, W)`` or an option out of range."""
+    if d.ndim != 2:
+        raise InputError(f"depth: expected (H, W), got shape {d.shape}")
+    if not isinstance(lines, (int, np.integer)) or lines < 1:
+        raise InputError(f"lines: must be an integer >= 1, got {lines!r}")
+    if not isinstance(column_step, (int, np.integer)) or column_step < 1:
+        raise InputError(f"column_step: must be an integer >= 1, got {column_step!r}")
+    for name, p in (("line_dropout", line_dropout), ("point_dropout", point_dropout)):
+        if not (0 <= p < 1):
+            raise InputError(f"{name}: must lie in [0, 1), got {p!r}")
+    if not np.isfinite(jitter) or jitter < 0:
+        raise InputError(f"jitter: must be a finite number of pixels >= 0, got {jitter!r}")
+
+
+def _beam_span(valid: NDArray[np.bool_], rows: tuple[float, float] | None) -> tuple[float, float]:
+    """``(top, bottom)`` rows spanned by the beams: ``rows``, or the first and last rows with valid depth."""
+    if rows is None:
+        filled = np.flatnonzero(valid.any(axis=1))
+        return float(filled[0]), float(filled[-1])
+    top, bottom = float(rows[0]), float(rows[1])
+    if not (np.isfinite(top) and np.isfinite(bottom)) or top > bottom:
+        raise InputError(f"rows: expected (top, bottom) with top <= bottom, got {rows!r}")
+    return top, bottom
+
+
 def sample_scanline_hints(
     depth: NDArray[np.floating],
     *,
@@ -109,17 +137,7 @@ def sample_scanline_hints(
         density, seed)``, ``count`` the number of hints and ``density`` = count / valid pixels.
     """
     d = np.asarray(depth, dtype=np.float32)
-    if d.ndim != 2:
-        raise InputError(f"depth: expected (H, W), got shape {d.shape}")
-    if not isinstance(lines, (int, np.integer)) or lines < 1:
-        raise InputError(f"lines: must be an integer >= 1, got {lines!r}")
-    if not isinstance(column_step, (int, np.integer)) or column_step < 1:
-        raise InputError(f"column_step: must be an integer >= 1, got {column_step!r}")
-    for name, p in (("line_dropout", line_dropout), ("point_dropout", point_dropout)):
-        if not (0 <= p < 1):
-            raise InputError(f"{name}: must lie in [0, 1), got {p!r}")
-    if not np.isfinite(jitter) or jitter < 0:
-        raise InputError(f"jitter: must be a finite number of pixels >= 0, got {jitter!r}")
+    _check_scanline_options(d, lines, column_step, line_dropout, point_dropout, jitter)
     valid = np.isfinite(d) & (d > 0)
     if not valid.any():
         raise InputError("depth: no valid pixel to sample hints from")
@@ -129,13 +147,7 @@ def sample_scanline_hints(
     else:
         fx = fy = float(h)
         cx, cy = (w - 1) / 2.0, (h - 1) / 2.0
-    if rows is None:
-        filled = np.flatnonzero(valid.any(axis=1))
-        top, bottom = float(filled[0]), float(filled[-1])
-    else:
-        top, bottom = float(rows[0]), float(rows[1])
-        if not (np.isfinite(top) and np.isfinite(bottom)) or top > bottom:
-            raise InputError(f"rows: expected (top, bottom) with top <= bottom, got {rows!r}")
+    top, bottom = _beam_span(valid, rows)
     rng = np.random.default_rng(seed)
     offsets = rng.normal(0.0, jitter, size=lines) if jitter > 0 else np.zeros(lines)
     alive = rng.random(lines) >= line_dropout

@@ -28,9 +28,6 @@ from pathlib import Path
 import attrs
 import numpy as np
 
-from vpp4dc.geometry.camera import Intrinsics
-from vpp4dc.errors import DataFileError
-from vpp4dc.io import read_depth, read_image
 from vpp4dc.datasets.base import (
     FrameDataset,
     check_choice,
@@ -40,8 +37,11 @@ from vpp4dc.datasets.base import (
     frame_dirs,
     read_intrinsics_file,
     require_file,
-    )
+)
 from vpp4dc.datasets.sample import DatasetSample
+from vpp4dc.errors import DataFileError
+from vpp4dc.geometry.camera import Intrinsics
+from vpp4dc.io import read_depth, read_image
 
 __all__ = ["KITTI_BASELINE", "KITTI_CROPS", "KittiDC", "crop_window"]
 

@@ -35,9 +35,6 @@ import attrs
 import numpy as np
 from numpy.typing import NDArray
 
-from vpp4dc.geometry.camera import Intrinsics
-from vpp4dc.errors import DataFileError, InputError
-from vpp4dc.io import read_image, read_pfm
 from vpp4dc.datasets.base import (
     FrameDataset,
     check_choice,
@@ -46,8 +43,12 @@ from vpp4dc.datasets.base import (
     frame_dirs,
     read_grey,
     read_text_file,
-    )
+)
 from vpp4dc.datasets.sample import DatasetSample
+from vpp4dc.errors import DataFileError, InputError
+from vpp4dc.geometry.camera import Intrinsics
+from vpp4dc.geometry.conversions import disparity_to_depth
+from vpp4dc.io import read_image, read_pfm
 
 __all__ = [
     "GT_MASKS",
@@ -212,9 +213,9 @@ class Middlebury(FrameDataset):
             K = Intrinsics.from_matrix(calib["cam0"])
             B = float(calib["baseline"]) / 1000.0  # type: ignore[arg-type]
             doffs = float(calib["doffs"])  # type: ignore[arg-type]
-            valid = disp > 0
-            gt = np.zeros(disp.shape, dtype=np.float32)
-            gt[valid] = (K.fx * B / (disp[valid].astype(np.float64) + doffs)).astype(np.float32)
+            # z = f·B / (d + doffs) where the disparity is valid (disp > 0), 0 elsewhere
+            shifted = np.where(disp > 0, disp.astype(np.float64) + doffs, 0.0)
+            gt = disparity_to_depth(shifted, K.fx, B, dtype=np.float32).astype(np.float32, copy=False)
             masks = self._masks(path, disp.shape, {"nonocc": "mask0nocc.png"})
             metric, rig_note, baseline = True, f"calibrated rig (calib.txt: B = {B:.6g} m, doffs = {doffs:g} px)", B
             info.update({"doffs": doffs, "calib_baseline_m": B})
@@ -243,9 +244,7 @@ class Middlebury(FrameDataset):
             f = float(self.nominal_focal) if self.nominal_focal is not None else float(w)
             B = float(self.nominal_baseline)
             K = Intrinsics.from_focal(f, w, h)
-            gt = np.zeros(disp.shape, dtype=np.float32)
-            valid = disp > 0
-            gt[valid] = (f * B / disp[valid].astype(np.float64)).astype(np.float32)
+            gt = disparity_to_depth(disp, f, B, dtype=np.float32).astype(np.float32, copy=False)
             metric, baseline = False, B
             rig_note = (
                 f"nominal rig (f = {f:g} px, B = {B:g} m, doffs = 0): depth not metric, "

@@ -22,9 +22,6 @@ import attrs
 import cv2
 import numpy as np
 
-from vpp4dc.geometry.camera import Intrinsics
-from vpp4dc.errors import DataFileError
-from vpp4dc.io import read_depth, read_image
 from vpp4dc.datasets.base import (
     FrameDataset,
     check_choice,
@@ -36,6 +33,9 @@ from vpp4dc.datasets.base import (
     sample_hints,
 )
 from vpp4dc.datasets.sample import DatasetSample
+from vpp4dc.errors import DataFileError
+from vpp4dc.geometry.camera import Intrinsics
+from vpp4dc.io import read_depth, read_image
 
 __all__ = ["NYU_BASELINE", "NYU_PROTOCOLS", "NYUv2"]
 
@@ -53,7 +53,8 @@ def _rgb_path(path: Path) -> Path | None:
     return None
 
 
-def _is_frame(path: Path) -> bool:
+def is_frame(path: Path) -> bool:
+    """Whether folder ``path`` holds an NYU v2 frame (``depth.png`` and an ``rgb.*`` image)."""
     return (path / "depth.png").is_file() and _rgb_path(path) is not None
 
 
@@ -88,7 +89,7 @@ class NYUv2(FrameDataset):
         check_hint_options(self.hints, self.count, self.density)
 
     def _discover(self) -> list[tuple[str, Path]]:
-        dirs = frame_dirs(self.root, _is_frame, "NYU frame folder (with rgb.jpg and depth.png)")
+        dirs = frame_dirs(self.root, is_frame, "NYU frame folder (with rgb.jpg and depth.png)")
         return [(d.name, d) for d in dirs]
 
     def _load(self, name: str, path: Path) -> DatasetSample:
@@ -106,8 +107,8 @@ class NYUv2(FrameDataset):
                     f"{rgb_path}: protocol 'paper' expects a 640x480 frame, found {w}x{h}; "
                     "use protocol='full'"
                 )
-            image = cv2.resize(image, HALF_SIZE, interpolation=cv2.INTER_AREA)
-            gt = cv2.resize(gt, HALF_SIZE, interpolation=cv2.INTER_NEAREST)
+            image = np.asarray(cv2.resize(image, HALF_SIZE, interpolation=cv2.INTER_AREA), dtype=np.uint8)
+            gt = np.asarray(cv2.resize(gt, HALF_SIZE, interpolation=cv2.INTER_NEAREST), dtype=np.float32)
             K = K.scaled(0.5)
             left = (HALF_SIZE[0] - CROP_SIZE[0]) // 2
             top = (HALF_SIZE[1] - CROP_SIZE[1]) // 2

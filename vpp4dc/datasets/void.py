@@ -26,9 +26,6 @@ from pathlib import Path
 import attrs
 import numpy as np
 
-from vpp4dc.geometry.camera import Intrinsics
-from vpp4dc.errors import DataFileError, MissingFileError
-from vpp4dc.io import read_depth, read_image
 from vpp4dc.datasets.base import (
     FrameDataset,
     check_choice,
@@ -39,6 +36,9 @@ from vpp4dc.datasets.base import (
     require_dir,
 )
 from vpp4dc.datasets.sample import DatasetSample
+from vpp4dc.errors import DataFileError, MissingFileError
+from vpp4dc.geometry.camera import Intrinsics
+from vpp4dc.io import read_depth, read_image
 
 __all__ = ["VOID", "VOID_BASELINE", "VOID_VARIANTS"]
 

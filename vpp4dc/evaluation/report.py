@@ -14,7 +14,8 @@ import math
 from pathlib import Path
 from typing import Any
 
-from vpp4dc.evaluation.runner import METRIC_KEYS, SPLITS, _safe
+from vpp4dc.completion.methods import file_safe
+from vpp4dc.evaluation.runner import METRIC_KEYS, SPLITS
 
 _LOWER_IS_BETTER = {"mae": True, "rmse": True, "imae": True, "irmse": True, "rel": True, "coverage": False}
 _UNITS = {"mae": "m", "rmse": "m", "imae": "1/km", "irmse": "1/km", "rel": "", "coverage": ""}
@@ -90,7 +91,7 @@ def write_report(out: str | Path, *, title: str = "vpp4dc evaluation") -> Path:
     non_metric = False
     for frame in frame_names:
         for label in labels:
-            rec_path = frames_dir / frame / f"{_safe(label)}.json"
+            rec_path = frames_dir / frame / f"{file_safe(label)}.json"
             if rec_path.exists():
                 rec = json.loads(rec_path.read_text())
                 if rec.get("sampling"):
@@ -116,7 +117,7 @@ def write_report(out: str | Path, *, title: str = "vpp4dc evaluation") -> Path:
                 figs.append(_figure(f"frames/{frame}/{name}", caption))
         for label in labels:
             for suffix, what in (("depth", "depth"), ("error", "error")):
-                name = f"{_safe(label)}_{suffix}.png"
+                name = f"{file_safe(label)}_{suffix}.png"
                 if (d / name).exists():
                     figs.append(_figure(f"frames/{frame}/{name}", f"{label} {what}"))
         err = d / "error.json"

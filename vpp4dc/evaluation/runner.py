@@ -21,7 +21,6 @@ import csv
 import io as _io
 import json
 import math
-import re
 import sys
 import time
 from collections.abc import Callable, Iterable, Sequence
@@ -32,148 +31,23 @@ import attrs
 import numpy as np
 from numpy.typing import NDArray
 
+from vpp4dc.completion.methods import (
+    Method,
+    MethodSpec,
+    build_method,
+    file_safe,
+    gpus_per_worker,
+    weights_record,
+    write_json,
+    write_outputs,
+)
 from vpp4dc.errors import InputError, OutputError
 from vpp4dc.evaluation.metrics import depth_metrics
 
+__all__ = ["METRIC_KEYS", "SPLITS", "EvalSummary", "EvalTask", "MethodSpec", "Progress", "evaluate", "reusable_record"]
+
 METRIC_KEYS: tuple[str, ...] = ("mae", "rmse", "imae", "irmse", "rel", "coverage")
 SPLITS: tuple[str, ...] = ("all", "non_hint")
-
-
-def _safe(name: str) -> str:
-    return re.sub(r"[^A-Za-z0-9._+-]+", "_", name).strip("_") or "frame"
-
-
-@attrs.frozen
-class MethodSpec:
-    """One method of an evaluation.
-
-    Attributes:
-        label: unique name in tables and file names.
-        kind: ``"vpp"`` (a matcher on virtual pairs) or ``"baseline"`` (a registered baseline).
-        name: the matcher or baseline name.
-        options: its options.
-        pattern: pattern name (vpp only).
-        pattern_options: pattern options (vpp only).
-        baseline_m: virtual baseline in metres; None = the sample's suggestion (vpp only).
-        seed: pattern seed (vpp only).
-        projector_options: options of :class:`~vpp4dc.projection.projector.VirtualPatternProjector`
-            (e.g. ``{"pad": false}``; vpp only).
-        fusion: options of :class:`~vpp4dc.completion.fusion.Fusion` (e.g. ``{"radius": 2}``), or None for
-            no fusion (vpp only).
-        direction: where the virtual target camera sits: ``right`` (default), ``left``,
-            ``below`` or ``above`` (vpp only).
-    """
-
-    label: str
-    kind: str
-    name: str
-    options: dict[str, Any] = attrs.field(factory=dict)
-    pattern: str = "random"
-    pattern_options: dict[str, Any] = attrs.field(factory=dict)
-    baseline_m: float | None = None
-    seed: int = 0
-    projector_options: dict[str, Any] = attrs.field(factory=dict)
-    fusion: dict[str, Any] | None = None
-    direction: str = "right"
-
-    def __attrs_post_init__(self) -> None:
-        if self.kind not in ("vpp", "baseline"):
-            raise InputError(f"method {self.label!r}: kind must be 'vpp' or 'baseline', got {self.kind!r}")
-
-    @classmethod
-    def parse(cls, text: str) -> MethodSpec:
-        """From ``nearest`` / ``linear`` / ``ip_basic`` (baselines), ``vpp:MATCHER[:PATTERN]``,
-        or a JSON object with the attributes above (``label`` optional)."""
-        text = text.strip()
-        if text.startswith("{"):
-            try:
-                d = json.loads(text)
-            except json.JSONDecodeError as exc:
-                raise InputError(f"method {text!r}: not valid JSON ({exc.msg})") from None
-            if not isinstance(d, dict) or not ("name" in d or "matcher" in d):
-                raise InputError(f"method {text!r}: a JSON method needs a 'matcher' (VPP) or a 'name' (baseline)")
-            d.setdefault("kind", "vpp" if "pattern" in d or "matcher" in d else "baseline")
-            if "matcher" in d:
-                d["name"] = d.pop("matcher")
-            d.setdefault("label", _default_label(d))
-            unknown = set(d) - {f.name for f in attrs.fields(cls)}
-            if unknown:
-                raise InputError(f"method {text!r}: unknown keys {sorted(unknown)}")
-            return cls(**d)
-        if text.startswith("vpp:"):
-            parts = text.split(":")
-            if len(parts) not in (2, 3) or not parts[1]:
-                raise InputError(f"method {text!r}: expected vpp:MATCHER or vpp:MATCHER:PATTERN")
-            pattern = parts[2] if len(parts) == 3 else "random"
-            return cls(label=f"vpp-{parts[1]}-{pattern}", kind="vpp", name=parts[1], pattern=pattern)
-        if not text or ":" in text:
-            raise InputError(f"method {text!r}: expected a baseline name, vpp:MATCHER[:PATTERN] or JSON")
-        return cls(label=text, kind="baseline", name=text)
-
-    def as_dict(self) -> dict[str, Any]:
-        return attrs.asdict(self)
-
-
-def _default_label(d: dict[str, Any]) -> str:
-    name = d.get("name") or d.get("matcher")
-    if d.get("kind", "vpp") == "baseline":
-        return str(name)
-    return f"vpp-{name}-{d.get('pattern', 'random')}"
-
-
-class _Runner:
-    """Builds each method's objects once and runs them on samples."""
-
-    def __init__(self, method: MethodSpec) -> None:
-        from vpp4dc.matching.registry import create_baseline, create_matcher, create_pattern
-
-        self.method = method
-        self.weights = _weights_record(method.options.get("weights"))
-        if method.kind == "vpp":
-            self.matcher = create_matcher(method.name, **method.options)
-            resolved = getattr(self.matcher, "weights_file", None)  # e.g. a shipped name -> its file
-            if resolved is not None and self.weights is not None and self.weights.get("missing"):
-                self.weights = {"name": str(method.options["weights"]), **(_weights_record(resolved) or {})}
-            self.pattern = create_pattern(method.pattern, **method.pattern_options)
-            from vpp4dc.projection.projector import VirtualPatternProjector
-
-            self.projector = VirtualPatternProjector(**method.projector_options)
-            from vpp4dc.completion.fusion import Fusion
-
-            self.fusion = Fusion(**method.fusion) if method.fusion is not None else None
-        else:
-            self.baseline = create_baseline(method.name, **method.options)
-
-    def run(self, sample: Any) -> tuple[NDArray[np.float32], Any]:
-        """Dense depth (0 / NaN = none) and, for VPP, the Completion."""
-        if self.method.kind == "baseline":
-            return self.baseline.complete(sample.image, sample.sparse_depth), None
-        from vpp4dc.completion.pipeline import Pipeline
-        from vpp4dc.geometry.rig import VirtualRig
-
-        b = self.method.baseline_m if self.method.baseline_m is not None else sample.baseline
-        pipe = Pipeline(
-            rig=VirtualRig(sample.intrinsics, baseline=b, direction=self.method.direction),
-            matcher=self.matcher,
-            pattern=self.pattern,
-            projector=self.projector,
-            seed=self.method.seed,
-            fusion=self.fusion,
-        )
-        out = pipe.complete(sample.image, sample.sparse_depth)
-        return out.depth, out
-
-
-def _weights_record(path: Any) -> dict[str, Any] | None:
-    """File name, size and sha256 of a learned matcher's weights, recorded with its results."""
-    if not path:
-        return None
-    from vpp4dc.io import file_sha256
-
-    p = Path(str(path))
-    if not p.is_file():
-        return {"file": p.name, "missing": True}
-    return {"file": p.name, "bytes": p.stat().st_size, "sha256": file_sha256(p)}
 
 
 def _metrics(depth: NDArray, sample: Any) -> dict[str, dict[str, float]]:
@@ -193,12 +67,6 @@ def _check_sample(sample: Any) -> None:
               "gt_depth": sample.gt_depth.shape[:2]}
     if len(set(shapes.values())) != 1:
         raise InputError(f"sample {sample.name!r}: shapes differ: {shapes}")
-
-
-def _write_json(path: Path, value: Any) -> None:
-    from vpp4dc.io import write_text
-
-    write_text(path, json.dumps(value, indent=2, allow_nan=True))
 
 
 class Progress:
@@ -230,8 +98,8 @@ class Progress:
 
 def _frame_images(frame_dir: Path, sample: Any, outputs: dict[str, NDArray], completion: Any) -> dict[str, str]:
     """Write the frame's pictures (shared colour scale) and return {role: file name}."""
+    from vpp4dc.visualize import colorize_depth, colorize_error, pair_images
     from vpp4dc.io import write_image
-    from vpp4dc.evaluation.visualize import colorize_depth, colorize_error
 
     gt = sample.gt_depth
     valid = gt[np.isfinite(gt) & (gt > 0)]
@@ -249,16 +117,14 @@ def _frame_images(frame_dir: Path, sample: Any, outputs: dict[str, NDArray], com
     hints = _dilate_points(hints, sample.sparse_depth > 0)
     put("hints.png", hints)
     if completion is not None and completion.pair is not None:
-        for side in ("left", "right"):
-            img = np.clip(getattr(completion.pair, side), 0, 255).astype(np.uint8)
-            if img.shape[2] == 1:
-                img = np.repeat(img, 3, axis=2)
-            put(f"virtual_{side}.png", img)
+        left, right = pair_images(completion.pair)
+        put("virtual_left.png", left)
+        put("virtual_right.png", right)
     err_max = float(np.percentile(valid, 98)) * 0.05 if valid.size else 1.0
     for label, depth in outputs.items():
         d = np.nan_to_num(depth, nan=0.0)
-        put(f"{_safe(label)}_depth.png", colorize_depth(d, vmin=vmin, vmax=vmax))
-        put(f"{_safe(label)}_error.png", colorize_error(d, gt, max_error=err_max))
+        put(f"{file_safe(label)}_depth.png", colorize_depth(d, vmin=vmin, vmax=vmax))
+        put(f"{file_safe(label)}_error.png", colorize_error(d, gt, max_error=err_max))
     return files
 
 
@@ -309,6 +175,7 @@ def evaluate(
     workers: int | None = None,
     address: str | None = None,
     save_depth: bool = False,
+    batch_size: int = 1,
 ) -> EvalSummary:
     """Run every method on every sample and write records, tables and pictures under ``out``.
 
@@ -335,6 +202,10 @@ def evaluate(
         address: ``ray`` only: None (a local instance), ``"auto"`` or ``"ray://HOST:PORT"``.
         save_depth: also write each method's depth as ``OUT/depth/<method>/<frame>.png``
             (KITTI uint16, m x 256, 0 = none) and ``.npy`` (float32 m, 0 = none).
+        batch_size: frames a worker takes at once (>= 1). Consecutive frames of one call that
+            share a rig and an image size go to a VPP method's matcher together (its
+            ``compute_batch``, e.g. a network on a GPU); records are written when the whole
+            call is done, so an interrupted run loses at most that many frames.
 
     Raises:
         InputError: no method, or duplicate labels, or a bad executor option.
@@ -351,9 +222,11 @@ def evaluate(
         raise InputError(f"method labels must be unique, got {labels}")
     if not methods:
         raise InputError("no method to evaluate")
+    if not isinstance(batch_size, int) or batch_size < 1:
+        raise InputError(f"batch_size: must be an integer >= 1, got {batch_size!r}")
     from vpp4dc.runs.executors import make_executor
 
-    runner = make_executor(executor, workers=workers, address=address, num_gpus=_gpus_per_worker(methods))
+    runner = make_executor(executor, workers=workers, address=address, num_gpus=gpus_per_worker(methods))
     out = Path(out)
     from vpp4dc.runs.locks import OutputLock
 
@@ -361,24 +234,10 @@ def evaluate(
     with OutputLock(out, what="vpp4dc evaluate"):
         return _evaluate(samples, methods, out, labels, resume=resume, images=images, progress=progress,
                          total=total, dataset_note=dataset_note, on_frame=on_frame, executor=runner,
-                         save_depth=save_depth)
+                         save_depth=save_depth, batch_size=batch_size)
 
 
-def _gpus_per_worker(methods: Sequence[MethodSpec]) -> float:
-    """1 when a method runs its matcher on CUDA (``"device": "cuda..."``), else 0."""
-    for m in methods:
-        device = str(m.options.get("device", "")) if m.kind == "vpp" else ""
-        if device.startswith("cuda"):
-            return 1.0
-    return 0.0
-
-
-def _spec_json(method: MethodSpec) -> dict[str, Any]:
-    """The method's options as its records store them (JSON round trip: tuples become lists)."""
-    return json.loads(json.dumps(attrs.asdict(method), sort_keys=True, default=str))
-
-
-def _reusable(path: Path, method: MethodSpec) -> dict[str, Any] | None:
+def reusable_record(path: Path, method: MethodSpec) -> dict[str, Any] | None:
     """The record at ``path`` when it can stand for ``method``: readable, made with the same
     options (records of older versions carry none and are trusted) and, for a weights file,
     the same file (sha256). Otherwise None: the method runs again."""
@@ -388,12 +247,12 @@ def _reusable(path: Path, method: MethodSpec) -> dict[str, Any] | None:
         return None
     if not isinstance(rec, dict):
         return None
-    if "spec" in rec and rec["spec"] != _spec_json(method):
+    if "spec" in rec and rec["spec"] != method.as_json():
         return None
     weights = method.options.get("weights")
     old = rec.get("weights")
     if weights and isinstance(old, dict) and "sha256" in old and Path(str(weights)).is_file():
-        if _weights_record(weights) != {k: old.get(k) for k in ("file", "bytes", "sha256")}:
+        if weights_record(weights) != {k: old.get(k) for k in ("file", "bytes", "sha256")}:
             return None
     return rec
 
@@ -402,7 +261,7 @@ def _read_records(frame_dir: Path, methods: Sequence[MethodSpec]) -> list[dict[s
     """Every method's reusable record of a frame, or None when one is missing, unreadable or stale."""
     records = []
     for method in methods:
-        rec = _reusable(frame_dir / f"{_safe(method.label)}.json", method)
+        rec = reusable_record(frame_dir / f"{file_safe(method.label)}.json", method)
         if rec is None:
             return None
         records.append(rec)
@@ -411,11 +270,14 @@ def _read_records(frame_dir: Path, methods: Sequence[MethodSpec]) -> list[dict[s
 
 @attrs.frozen
 class EvalTask:
-    """One frame of :func:`evaluate`, run by an executor's worker (picklable).
+    """Consecutive frames of :func:`evaluate`, run by an executor's worker (picklable).
 
-    The worker reads the frame, runs the methods it has no record of, writes pictures, depth
-    maps and records (records last: a record on disk means its frame is complete) and returns
-    ``{"frame", "records", "computed", "skipped", "failure"}``: metrics only, no pixels.
+    Each item is a tuple of frames (loaders or samples; one frame unless ``evaluate`` got
+    ``batch_size > 1``). The worker reads them, runs the methods it has no record of (a VPP
+    method on the frames of one rig at once, through
+    :meth:`~vpp4dc.completion.methods.Method.run_batch`), writes pictures, depth maps and
+    records (records last: a record on disk means its frame is complete) and returns one
+    ``{"frame", "records", "computed", "skipped", "failure"}`` per frame: metrics only, no pixels.
     """
 
     methods: tuple[MethodSpec, ...]
@@ -424,89 +286,147 @@ class EvalTask:
     images: bool = True
     save_depth: bool = False
 
-    def setup(self) -> Callable[[Any], dict[str, Any]]:
+    def setup(self) -> Callable[[Sequence[Any]], list[dict[str, Any]]]:
         """The per-worker function; matchers are built once, on first use."""
         return _EvalWorker(self)
+
+
+@attrs.define
+class _FrameState:
+    """One frame while a worker evaluates it."""
+
+    name: str
+    folder: Path
+    sample: Any = None
+    failure: str | None = None
+    records: list[dict[str, Any]] = attrs.field(factory=list)  # reused from disk
+    pending: list[tuple[Path, dict[str, Any]]] = attrs.field(factory=list)  # computed, not written yet
+    outputs: dict[str, NDArray] = attrs.field(factory=dict)
+    completion: Any = None
+
+
+#: What a method's run gives a frame: ``(depth, completion, seconds, cpu_seconds)`` or the error.
+_Outcome = tuple[NDArray, Any, float, float] | Exception
 
 
 class _EvalWorker:
     def __init__(self, task: EvalTask) -> None:
         self.task = task
-        self.runners: dict[str, _Runner] = {}
+        self.methods: dict[str, Method] = {}
 
-    def __call__(self, item: Any) -> dict[str, Any]:
+    def __call__(self, chunk: Sequence[Any]) -> list[dict[str, Any]]:
+        frames = [self._open(item) for item in chunk]
+        for spec in self.task.methods:
+            todo = [f for f in frames if f.failure is None and not self._reuse(f, spec)]
+            for frame, outcome in zip(todo, self._compute(spec, [f.sample for f in todo])):
+                if isinstance(outcome, Exception):  # this frame failed; its computed records are dropped
+                    frame.failure = f"{type(outcome).__name__}: {outcome}"
+                else:
+                    self._record(frame, spec, outcome)
+        return [self._finish(f) for f in frames]
+
+    def _open(self, item: Any) -> _FrameState:
         from vpp4dc.datasets.base import FrameLoader
 
-        task = self.task
-        name = _safe(item.name)
-        frame_dir = task.out / "frames" / name
+        frame = _FrameState(file_safe(item.name), self.task.out / "frames" / file_safe(item.name))
         try:
-            frame_dir.mkdir(parents=True, exist_ok=True)
+            frame.folder.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
-            raise OutputError(f"{frame_dir}: cannot be created ({exc.strerror or exc})") from None
-        outputs: dict[str, NDArray] = {}
-        pending: list[tuple[Path, dict[str, Any]]] = []
-        records: list[dict[str, Any]] = []
-        completion = None
-        skipped = 0
+            raise OutputError(f"{frame.folder}: cannot be created ({exc.strerror or exc})") from None
         try:
-            sample = item.load() if isinstance(item, FrameLoader) else item  # a bad file fails this frame only
-            _check_sample(sample)
-            for method in task.methods:
-                path = frame_dir / f"{_safe(method.label)}.json"
-                if task.resume and path.exists():
-                    old = _reusable(path, method)  # unreadable or made otherwise: recomputed
-                    if old is not None:
-                        records.append(old)
-                        skipped += 1
-                        continue
-                runner = self.runners.get(method.label) or self.runners.setdefault(method.label, _Runner(method))
-                t0, c0 = time.perf_counter(), time.process_time()
-                depth, comp = runner.run(sample)
-                seconds, cpu_seconds = time.perf_counter() - t0, time.process_time() - c0
-                if comp is not None and completion is None:
-                    completion = comp
-                outputs[method.label] = depth
-                rec = {
-                    "frame": name,
-                    "method": method.label,
-                    "seconds": seconds,
-                    "cpu_seconds": cpu_seconds,
-                    "hints": int((sample.sparse_depth > 0).sum()),
-                    "sampling": attrs.asdict(sample.sampling) if sample.sampling is not None else None,
-                    "metric": bool(getattr(sample, "metric", True)),
-                    "weights": runner.weights,
-                    "spec": _spec_json(method),
-                    "metrics": _metrics(depth, sample),
-                }
-                pending.append((path, rec))
-            # pictures and depth maps first, records last: a record on disk means its frame is complete
-            if task.images and outputs:
-                _frame_images(frame_dir, sample, outputs, completion)
-            if task.save_depth:
-                _save_depths(task.out, name, outputs)
-            for path, rec in pending:
-                _write_json(path, rec)
-                records.append(rec)
-            (frame_dir / "error.json").unlink(missing_ok=True)  # a frame that failed before and now works
-        except OutputError:  # disk full, folder gone: every later frame would fail too
+            frame.sample = item.load() if isinstance(item, FrameLoader) else item  # a bad file fails this frame only
+            _check_sample(frame.sample)
+        except OutputError:
             raise
-        except Exception as exc:  # a failed frame is recorded and the run goes on
-            failure = f"{type(exc).__name__}: {exc}"
-            _write_json(frame_dir / "error.json", {"frame": name, "error": failure})
-            return {"frame": name, "records": records, "computed": 0, "skipped": skipped, "failure": failure}
-        return {"frame": name, "records": records, "computed": len(pending), "skipped": skipped, "failure": None}
+        except Exception as exc:
+            frame.failure = f"{type(exc).__name__}: {exc}"
+        return frame
+
+    def _reuse(self, frame: _FrameState, spec: MethodSpec) -> bool:
+        """Take the frame's record of ``spec`` from disk when it can stand (True), else False."""
+        path = frame.folder / f"{file_safe(spec.label)}.json"
+        old = reusable_record(path, spec) if self.task.resume and path.exists() else None
+        if old is not None:  # unreadable or made otherwise: recomputed
+            frame.records.append(old)
+        return old is not None
+
+    def _compute(self, spec: MethodSpec, samples: list[Any]) -> list[_Outcome]:
+        """Run ``spec`` on the samples: together when there are several, one by one when
+        that fails (so the error lands on the frame that caused it)."""
+        if not samples:
+            return []
+        try:
+            method = self.methods.get(spec.label) or self.methods.setdefault(spec.label, build_method(spec))
+            if len(samples) > 1:
+                t0, c0 = time.perf_counter(), time.process_time()
+                outs = method.run_batch(samples)
+                seconds, cpu = (time.perf_counter() - t0) / len(samples), (time.process_time() - c0) / len(samples)
+                return [(depth, comp, seconds, cpu) for depth, comp in outs]
+        except OutputError:
+            raise
+        except Exception as exc:
+            if spec.label not in self.methods or len(samples) == 1:
+                return [exc] * len(samples)
+        outcomes: list[_Outcome] = []
+        for sample in samples:
+            try:
+                t0, c0 = time.perf_counter(), time.process_time()
+                depth, comp = self.methods[spec.label].run(sample)
+                outcomes.append((depth, comp, time.perf_counter() - t0, time.process_time() - c0))
+            except OutputError:
+                raise
+            except Exception as exc:
+                outcomes.append(exc)
+        return outcomes
+
+    def _record(self, frame: _FrameState, spec: MethodSpec, outcome: tuple[NDArray, Any, float, float]) -> None:
+        depth, comp, seconds, cpu_seconds = outcome
+        sample = frame.sample
+        if comp is not None and frame.completion is None:
+            frame.completion = comp
+        frame.outputs[spec.label] = depth
+        frame.pending.append((frame.folder / f"{file_safe(spec.label)}.json", {
+            "frame": frame.name,
+            "method": spec.label,
+            "seconds": seconds,
+            "cpu_seconds": cpu_seconds,
+            "hints": int((sample.sparse_depth > 0).sum()),
+            "sampling": attrs.asdict(sample.sampling) if sample.sampling is not None else None,
+            "metric": bool(getattr(sample, "metric", True)),
+            "weights": self.methods[spec.label].weights,
+            "spec": spec.as_json(),
+            "metrics": _metrics(depth, sample),
+        }))
+
+    def _finish(self, frame: _FrameState) -> dict[str, Any]:
+        """Write the frame's pictures, depth maps and records (records last); its result."""
+        task, records = self.task, frame.records
+        if frame.failure is None:
+            try:
+                if task.images and frame.outputs:
+                    _frame_images(frame.folder, frame.sample, frame.outputs, frame.completion)
+                if task.save_depth:
+                    _save_depths(task.out, frame.name, frame.outputs)
+            except OutputError:  # disk full, folder gone: every later frame would fail too
+                raise
+            except Exception as exc:  # a failed frame is recorded and the run goes on
+                frame.failure = f"{type(exc).__name__}: {exc}"
+        if frame.failure is not None:
+            write_json(frame.folder / "error.json", {"frame": frame.name, "error": frame.failure})
+            return {"frame": frame.name, "records": records, "computed": 0, "skipped": len(records),
+                    "failure": frame.failure}
+        for path, rec in frame.pending:
+            write_json(path, rec)
+        (frame.folder / "error.json").unlink(missing_ok=True)  # a frame that failed before and now works
+        return {"frame": frame.name, "records": records + [rec for _, rec in frame.pending],
+                "computed": len(frame.pending), "skipped": len(records), "failure": None}
 
 
 def _save_depths(out: Path, frame: str, outputs: dict[str, NDArray]) -> None:
     """``OUT/depth/<method>/<frame>.png`` (KITTI uint16) and ``.npy`` (float32 m); 0 = no estimate."""
-    from vpp4dc.io import write_depth
-
     for label, depth in outputs.items():
-        d = np.nan_to_num(np.asarray(depth, dtype=np.float32), nan=0.0, posinf=0.0, neginf=0.0)
-        folder = out / "depth" / _safe(label)
-        write_depth(folder / f"{frame}.npy", d, format="npy")
-        write_depth(folder / f"{frame}.png", np.minimum(d, 255.0), format="kitti")
+        folder = out / "depth" / file_safe(label)
+        write_outputs({"png": folder / f"{frame}.png", "npy": folder / f"{frame}.npy"}, depth)
 
 
 def _evaluate(
@@ -523,6 +443,7 @@ def _evaluate(
     on_frame: Callable[[str], None] | None,
     executor: Any,
     save_depth: bool,
+    batch_size: int,
 ) -> EvalSummary:
     """:func:`evaluate` once the output folder is locked."""
     try:
@@ -531,11 +452,11 @@ def _evaluate(
         raise OutputError(f"{out / 'frames'}: cannot be created ({exc.strerror or exc})") from None
     for stale in out.rglob(".*.tmp"):  # left by a run that was killed mid-write
         stale.unlink(missing_ok=True)
-    _write_json(out / "run.json", {"methods": [m.as_dict() for m in methods], "dataset": dataset_note})
+    write_json(out / "run.json", {"methods": [m.as_dict() for m in methods], "dataset": dataset_note})
     if hasattr(samples, "loaders"):  # a dataset reader: load each frame inside its own try
         samples = samples.loaders()  # type: ignore[union-attr]
     items = list(samples)
-    frames = [_safe(item.name) for item in items]
+    frames = [file_safe(item.name) for item in items]
     if len(set(frames)) != len(frames):
         dup = sorted({f for f in frames if frames.count(f) > 1})
         raise InputError(f"frame names must be unique (after making them file-safe), got duplicates {dup[:5]}")
@@ -554,21 +475,23 @@ def _evaluate(
     from vpp4dc.runs.executors import WorkerFailure
 
     task = EvalTask(tuple(methods), out, resume=resume, images=images, save_depth=save_depth)
-    for k, result in executor.map(task, [items[i] for i in todo]):
-        i = todo[k]
-        if isinstance(result, WorkerFailure):
-            failures[i] = result.error
-            _write_json(out / "frames" / frames[i] / "error.json", {"frame": frames[i], "error": result.error})
-        else:
-            by_frame[i] = result["records"]
-            computed += result["computed"]
-            skipped += result["skipped"]
-            if result["failure"] is not None:
-                failures[i] = result["failure"]
-        if bar:
-            bar.step(frames[i])
-        if on_frame:
-            on_frame(frames[i])
+    chunks = [todo[s:s + batch_size] for s in range(0, len(todo), batch_size)]
+    for k, chunk_result in executor.map(task, [tuple(items[i] for i in chunk) for chunk in chunks]):
+        for j, i in enumerate(chunks[k]):
+            if isinstance(chunk_result, WorkerFailure):
+                failures[i] = chunk_result.error
+                write_json(out / "frames" / frames[i] / "error.json", {"frame": frames[i], "error": chunk_result.error})
+            else:
+                result = chunk_result[j]
+                by_frame[i] = result["records"]
+                computed += result["computed"]
+                skipped += result["skipped"]
+                if result["failure"] is not None:
+                    failures[i] = result["failure"]
+            if bar:
+                bar.step(frames[i])
+            if on_frame:
+                on_frame(frames[i])
     if bar:
         bar.close()
     records = [rec for i in sorted(by_frame) for rec in by_frame[i]]  # frame order, not completion order
@@ -610,4 +533,4 @@ def _write_tables(out: Path, records: list[dict[str, Any]], aggregate: dict[str,
         w.writerow([label, int(a["time"]["frames"]), f"{a['time']['seconds']:.4f}"]
                    + [f"{a[s][k]:.6g}" for s in SPLITS for k in METRIC_KEYS])
     write_text(out / "metrics.csv", buf.getvalue())
-    _write_json(out / "metrics.json", aggregate)
+    write_json(out / "metrics.json", aggregate)

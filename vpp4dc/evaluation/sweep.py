@@ -17,7 +17,8 @@ from typing import Any
 import cv2
 import numpy as np
 
-from vpp4dc.evaluation.runner import MethodSpec, evaluate
+from vpp4dc.completion.methods import MethodSpec
+from vpp4dc.evaluation.runner import evaluate
 
 
 def baseline_methods(matcher: str, pattern: str, baselines: Sequence[float], options: dict[str, Any]) -> list[MethodSpec]:

@@ -1,4 +1,20 @@
-"""Depth/disparity conversion, projection of 3-D sensor points, and the LiDAR occlusion filter."""
+"""Depth/disparity conversion, projection of 3-D sensor points, and the LiDAR occlusion filter.
+
+The conversions ``d = b·f / z`` and ``z = b·f / d`` share one rule for what is valid: the
+input must be a finite number > 0 **and** the result must be a finite number > 0 in the
+output dtype. Everything else gives ``invalid`` (default 0, the sparse-depth convention
+"no value"; pass ``invalid=np.nan`` for NaN), never inf and never a negative value:
+
+* 0, negative, NaN or ±inf -> ``invalid``;
+* so small that ``b·f / x`` overflows the dtype (e.g. a disparity of 1e-40 px in float32)
+  -> ``invalid`` (the reciprocal would be inf);
+* so large that ``b·f / x`` underflows to 0 (e.g. 1e300) -> ``invalid``;
+* anything else -> ``b·f / x``, computed in float64 and rounded to the dtype.
+
+:class:`vpp4dc.geometry.rig.VirtualRig` exposes both with its own ``f`` and ``b``
+(:meth:`~vpp4dc.geometry.rig.VirtualRig.depth_to_disparity`,
+:meth:`~vpp4dc.geometry.rig.VirtualRig.disparity_to_depth`).
+"""
 
 from __future__ import annotations
 
@@ -13,61 +29,89 @@ from vpp4dc.errors import InputError
 from vpp4dc.validation import positive_finite
 
 
-def _reciprocal_scaled(values: Any, bf: float, dtype: DTypeLike, name: str) -> NDArray[np.floating]:
+def _reciprocal_scaled(
+    values: Any, bf: float, *, dtype: DTypeLike = np.float32, invalid: float = 0.0, name: str = "values"
+) -> NDArray[np.floating]:
+    """``bf / values`` element-wise with the validity rule of the module doc.
+
+    Args:
+        values: any shape, numeric (depth in metres or disparity in pixels).
+        bf: ``baseline * focal`` in metre-pixels (> 0, finite).
+        dtype: output float dtype; computed in float64 either way.
+        invalid: the value written where the input or the result is invalid (0 or NaN).
+        name: what ``values`` is, for error messages.
+
+    Returns:
+        Same shape as ``values``, ``dtype``.
+
+    Raises:
+        InputError: non-numeric ``values``, a non-float ``dtype``, a bad ``bf`` or an
+            ``invalid`` that is neither 0 nor NaN.
+    """
     arr = np.asarray(values)
     if arr.dtype.kind not in "fiu" or arr.dtype == np.bool_:
         raise InputError(f"{name}: dtype {arr.dtype} is not numeric")
     kind = np.dtype(dtype)
     if kind.kind != "f":
         raise InputError(f"dtype: the output must be a float dtype, got {kind}")
+    if not (invalid == 0 or np.isnan(invalid)):
+        raise InputError(f"invalid: must be 0 or NaN, got {invalid!r}")
+    scale = positive_finite(bf, "bf")
     v = arr.astype(np.float64)
     valid = np.isfinite(v) & (v > 0)
     out = np.zeros(v.shape, dtype=np.float64)
-    with np.errstate(over="ignore"):
-        np.divide(bf, v, out=out, where=valid)
+    with np.errstate(over="ignore", under="ignore"):
+        np.divide(scale, v, out=out, where=valid)
         res = out.astype(kind)
-    res[~np.isfinite(res)] = 0  # the reciprocal of a tiny value overflows the dtype: invalid, like 0
+    res[~(np.isfinite(res) & (res > 0))] = invalid  # overflow to inf / underflow to 0: invalid
     return res
 
 
 def depth_to_disparity(
-    depth: NDArray[np.floating], focal: float, baseline: float, *, dtype: DTypeLike = np.float32
+    depth: NDArray[np.floating], focal: float, baseline: float, *, dtype: DTypeLike = np.float32,
+    invalid: float = 0.0,
 ) -> NDArray[np.floating]:
-    """``d = b·f / z`` for every valid depth; invalid depth (0, negative, NaN, inf) gives 0.
+    """``d = b·f / z`` for every valid depth; ``invalid`` (default 0) elsewhere.
 
-    A depth so small that ``b·f / z`` overflows ``dtype`` gives 0 too (never inf).
+    Invalid depth (0, negative, NaN, inf) and a depth whose disparity overflows or
+    underflows ``dtype`` give ``invalid``, never inf (see the module doc).
 
     Args:
         depth: any shape, metres.
         focal: focal length in pixels along the baseline (> 0).
         baseline: virtual baseline in metres (> 0).
         dtype: output float dtype; computed in float64 either way.
+        invalid: 0 (default) or NaN, written where the depth or the result is invalid.
 
     Returns:
-        Disparity in pixels, same shape, 0 where the depth was invalid.
+        Disparity in pixels, same shape, ``invalid`` where the depth was invalid.
     """
     bf = positive_finite(focal, "focal") * positive_finite(baseline, "baseline")
-    return _reciprocal_scaled(depth, bf, dtype, "depth")
+    return _reciprocal_scaled(depth, bf, dtype=dtype, invalid=invalid, name="depth")
 
 
 def disparity_to_depth(
-    disparity: NDArray[np.floating], focal: float, baseline: float, *, dtype: DTypeLike = np.float32
+    disparity: NDArray[np.floating], focal: float, baseline: float, *, dtype: DTypeLike = np.float32,
+    invalid: float = 0.0,
 ) -> NDArray[np.floating]:
-    """``z = b·f / d`` for every valid disparity; invalid disparity (0, negative, NaN, inf) gives 0.
+    """``z = b·f / d`` for every valid disparity; ``invalid`` (default 0) elsewhere.
 
-    A disparity so small that ``b·f / d`` overflows ``dtype`` gives 0 too (never inf).
+    Invalid disparity (0, negative, NaN, inf), a disparity so small that ``b·f / d``
+    overflows ``dtype`` (e.g. 1e-40 px) and one so large that it underflows to 0 give
+    ``invalid``, never inf (see the module doc).
 
     Args:
         disparity: any shape, pixels.
         focal: focal length in pixels along the baseline (> 0).
         baseline: virtual baseline in metres (> 0).
         dtype: output float dtype; computed in float64 either way.
+        invalid: 0 (default) or NaN, written where the disparity or the result is invalid.
 
     Returns:
-        Depth in metres, same shape, 0 where the disparity was invalid.
+        Depth in metres, same shape, ``invalid`` where the disparity was invalid.
     """
     bf = positive_finite(focal, "focal") * positive_finite(baseline, "baseline")
-    return _reciprocal_scaled(disparity, bf, dtype, "disparity")
+    return _reciprocal_scaled(disparity, bf, dtype=dtype, invalid=invalid, name="disparity")
 
 
 def project_points(

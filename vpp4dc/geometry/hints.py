@@ -2,20 +2,31 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import attrs
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import DTypeLike, NDArray
 
 from vpp4dc.errors import InputError
 
 
-def _readonly(dtype: type) -> object:
-    def convert(value: object) -> NDArray:
-        arr = np.ascontiguousarray(value, dtype=dtype).reshape(-1)
-        arr.setflags(write=False)
-        return arr
+def _readonly_int32(value: Any) -> NDArray[np.int32]:
+    """A read-only flat int32 copy (or view) of ``value``."""
+    arr: NDArray[np.int32] = np.ascontiguousarray(value, dtype=np.int32).reshape(-1)
+    arr.setflags(write=False)
+    return arr
 
-    return convert
+
+def _readonly_float64(value: Any) -> NDArray[np.float64]:
+    """A read-only flat float64 copy (or view) of ``value``."""
+    arr: NDArray[np.float64] = np.ascontiguousarray(value, dtype=np.float64).reshape(-1)
+    arr.setflags(write=False)
+    return arr
+
+
+def _shape2(value: Any) -> tuple[int, int]:
+    return int(value[0]), int(value[1])
 
 
 @attrs.frozen(eq=False)
@@ -29,10 +40,10 @@ class Hints:
         shape: ``(H, W)`` of the image the hints live in.
     """
 
-    y: NDArray[np.int32] = attrs.field(converter=_readonly(np.int32))
-    x: NDArray[np.int32] = attrs.field(converter=_readonly(np.int32))
-    disparity: NDArray[np.float64] = attrs.field(converter=_readonly(np.float64))
-    shape: tuple[int, int] = attrs.field(converter=lambda s: (int(s[0]), int(s[1])))
+    y: NDArray[np.int32] = attrs.field(converter=_readonly_int32)
+    x: NDArray[np.int32] = attrs.field(converter=_readonly_int32)
+    disparity: NDArray[np.float64] = attrs.field(converter=_readonly_float64)
+    shape: tuple[int, int] = attrs.field(converter=_shape2)
 
     def __attrs_post_init__(self) -> None:
         n = self.y.shape[0]
@@ -64,8 +75,8 @@ class Hints:
         ys, xs = np.nonzero(valid)
         return cls(y=ys, x=xs, disparity=d[ys, xs].astype(np.float64), shape=d.shape)
 
-    def to_map(self, dtype: type = np.float32) -> NDArray:
+    def to_map(self, dtype: DTypeLike = np.float32) -> NDArray[Any]:
         """The ``(H, W)`` disparity map, 0 where there is no hint."""
-        out = np.zeros(self.shape, dtype=dtype)
+        out: NDArray[Any] = np.zeros(self.shape, dtype=dtype)
         out[self.y, self.x] = self.disparity
         return out

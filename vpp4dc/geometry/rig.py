@@ -23,9 +23,10 @@ from typing import Literal
 
 import attrs
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import DTypeLike, NDArray
 
 from vpp4dc.geometry.camera import Intrinsics
+from vpp4dc.geometry.conversions import depth_to_disparity, disparity_to_depth
 from vpp4dc.errors import InputError
 
 Direction = Literal["right", "left", "below", "above"]
@@ -70,6 +71,38 @@ class VirtualRig:
     def bf(self) -> float:
         """``baseline * focal`` in metre-pixels: ``d = bf / z``."""
         return self.baseline * self.focal
+
+    def depth_to_disparity(
+        self, depth: NDArray[np.floating], *, dtype: DTypeLike = np.float32, invalid: float = 0.0
+    ) -> NDArray[np.floating]:
+        """``d = b·f / z`` of this rig for a depth map of any shape (metres -> pixels).
+
+        Delegates to :func:`vpp4dc.geometry.conversions.depth_to_disparity` with
+        :attr:`focal` and :attr:`baseline`: invalid depth (0, negative, NaN, inf) and a
+        disparity that would overflow or underflow ``dtype`` give ``invalid`` (0 or NaN),
+        never inf.
+
+        >>> rig = VirtualRig(Intrinsics(fx=700.0, fy=700.0, cx=10.0, cy=5.0), baseline=0.5)
+        >>> rig.depth_to_disparity(np.array([2.0, 0.0])).tolist()
+        [175.0, 0.0]
+        """
+        return depth_to_disparity(depth, self.focal, self.baseline, dtype=dtype, invalid=invalid)
+
+    def disparity_to_depth(
+        self, disparity: NDArray[np.floating], *, dtype: DTypeLike = np.float32, invalid: float = 0.0
+    ) -> NDArray[np.floating]:
+        """``z = b·f / d`` of this rig for a disparity map of any shape (pixels -> metres).
+
+        Delegates to :func:`vpp4dc.geometry.conversions.disparity_to_depth`: invalid
+        disparity (0, negative, NaN, inf), one so small that the depth overflows ``dtype``
+        (e.g. 1e-40 px) and one so large that it underflows to 0 give ``invalid`` (0 or
+        NaN), never inf.
+
+        >>> rig = VirtualRig(Intrinsics(fx=700.0, fy=700.0, cx=10.0, cy=5.0), baseline=0.5)
+        >>> rig.disparity_to_depth(np.array([175.0, 1e-40]), invalid=np.nan).tolist()
+        [2.0, nan]
+        """
+        return disparity_to_depth(disparity, self.focal, self.baseline, dtype=dtype, invalid=invalid)
 
     def to_canonical(self, array: NDArray) -> NDArray:
         """Re-orient an ``(H, W, ...)`` array so the target camera is to the right.

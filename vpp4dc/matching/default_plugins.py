@@ -1,4 +1,13 @@
-"""The core's own registrations: the three patterns and the baselines. Matchers come from plugins."""
+"""The core's own plugin: the OpenCV matchers (``sgm``, ``bm``), the three patterns and the baselines.
+
+It is loaded like any third-party plugin, through the core distribution's own entry point::
+
+    [project.entry-points.vpp4dc]
+    core = "vpp4dc.matching.default_plugins"
+
+so ``vpp4dc plugins`` lists it as plugin ``core`` of distribution ``vpp4dc`` (in a source
+checkout without installed metadata the registry registers this module directly).
+"""
 
 from __future__ import annotations
 
@@ -6,6 +15,7 @@ from typing import Any
 
 from vpp4dc.completion.baselines import IPBasicBaseline, LinearBaseline, NearestBaseline
 from vpp4dc.matching.hookspecs import Register, hookimpl
+from vpp4dc.matching.opencv_matchers import BMMatcher, SGMMatcher
 from vpp4dc.projection.pattern import AdaptivePattern, RandomPattern, RGBPattern
 
 
@@ -17,6 +27,13 @@ def _adaptive(*, values_from: str = "random", **options: Any) -> AdaptivePattern
     inner_options = {k: options.pop(k) for k in own if k in options}
     inner = RandomPattern(**inner_options) if values_from == "random" else RGBPattern(**inner_options)
     return AdaptivePattern(values_from=inner, **options)
+
+
+@hookimpl
+def register_matchers(register: Register) -> None:
+    """Register ``"sgm"`` (:class:`SGMMatcher`) and ``"bm"`` (:class:`BMMatcher`)."""
+    register("sgm", SGMMatcher, description="OpenCV semi-global matching (StereoSGBM): robust default, CPU")
+    register("bm", BMMatcher, description="OpenCV block matching (StereoBM) on grey: fast, needs dense texture, CPU")
 
 
 @hookimpl

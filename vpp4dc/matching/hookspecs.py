@@ -27,7 +27,9 @@ def register_matchers(register: Register) -> None:
     """Register stereo matchers: call ``register("name", Factory)`` once per matcher.
 
     ``Factory(**options)`` must return an object implementing
-    :class:`vpp4dc.matching.matcher.StereoMatcher`.
+    :class:`vpp4dc.matching.matcher.StereoMatcher` whose ``info.name`` is ``"name"`` (the
+    registered name is the matcher's name; :func:`vpp4dc.matching.registry.create_matcher`
+    raises :class:`~vpp4dc.errors.PluginError` naming both when they differ).
     """
 
 

@@ -1,16 +1,27 @@
-"""The ``StereoMatcher`` protocol every matcher plugin implements, and its ``MatcherInfo``.
+"""The ``StereoMatcher`` protocol every matcher plugin implements, its ``MatcherInfo``, and the
+optional ``BatchStereoMatcher`` protocol.
 
 Contract (checked by the pipeline on every call, and in full by ``vpp4dc.testing``):
 
-* ``compute(left, right, *, context=None)`` takes two float32 ``(H, W, C)`` images with
-  values in 0..255 (``C`` is 1 or 3; the same for both), left = reference view, right =
-  target view displaced to the right, so a point at column ``x`` in ``left`` is at
+* ``compute(left, right, *, context=None, hints=None)`` takes two float32 ``(H, W, C)``
+  images with values in 0..255 (``C`` is 1 or 3; the same for both), left = reference view,
+  right = target view displaced to the right, so a point at column ``x`` in ``left`` is at
   ``x - d`` in ``right``.
-* It returns a float32 ``(H, W)`` disparity in pixels, referenced to ``left``, positive,
-  with NaN where the matcher gives no estimate. No negative values, no inf.
+* It returns a float32 ``(H, W)`` disparity in pixels, referenced to ``left``, ``>= 0``
+  (0 means "at infinity"; the pipeline treats it as no depth), with NaN where the matcher
+  gives no estimate. No negative values, no inf.
 * ``context`` is the real RGB image, float32 ``(H, W, 3)`` 0..255, aligned with ``left``;
   matchers whose ``info.uses_context`` is False must ignore it.
+* ``hints`` is the hints' virtual disparity map, float32 ``(H, W)`` pixels aligned with
+  ``left``, NaN (or 0) where there is no hint. The pipeline passes it only to matchers whose
+  ``info.uses_hints`` is True (so matchers written before ``hints=`` joined the signature keep
+  working); every matcher must accept ``hints=None`` (the conformance kit checks it).
 * It never modifies its inputs.
+* Matchers that can run several frames of one size at once also implement
+  :class:`BatchStereoMatcher` (``compute_batch``); :meth:`vpp4dc.completion.pipeline.Pipeline.complete_batch`
+  uses it.
+* ``info.name`` is the name the matcher is registered under (the registry's name is the
+  single source: :func:`vpp4dc.matching.registry.create_matcher` raises ``PluginError`` when they differ).
 """
 
 from __future__ import annotations
@@ -43,7 +54,7 @@ class MatcherInfo:
         needs_gpu: the matcher only runs on a GPU.
         fixed_size: ``(H, W)`` when the matcher accepts only inputs of exactly that size
             (e.g. an exported static-shape model); None = any size (a multiple of ``divisor``).
-        uses_hints: the matcher reads the hints' virtual disparities: ``compute`` then takes
+        uses_hints: the matcher reads the hints' virtual disparities: the pipeline then passes
             ``hints=``, an ``(H, W)`` float32 map aligned with ``left`` (pixels, NaN where no
             hint), e.g. to start a refinement from their interpolation.
     """
@@ -75,19 +86,54 @@ class StereoMatcher(Protocol):
         right: NDArray[np.float32],
         *,
         context: NDArray[np.float32] | None = None,
+        hints: NDArray[np.float32] | None = None,
     ) -> NDArray[np.float32]:
         """Disparity of ``left`` w.r.t. ``right``.
 
         Args:
             left: ``(H, W, C)`` float32, 0..255, reference view.
             right: ``(H, W, C)`` float32, 0..255, target view (camera to the right).
-            context: optional ``(H, W, 3)`` float32 0..255 real RGB aligned with ``left``.
-
-        A matcher whose ``info.uses_hints`` is True also takes ``hints=``: the ``(H, W)``
-        float32 virtual disparity of the hints aligned with ``left`` (NaN where none).
+            context: optional ``(H, W, 3)`` float32 0..255 real RGB aligned with ``left``
+                (given when ``info.uses_context``; ignored otherwise).
+            hints: optional ``(H, W)`` float32 virtual disparity of the hints in pixels,
+                aligned with ``left``, NaN or 0 where none (given when ``info.uses_hints``;
+                ignored otherwise).
 
         Returns:
             ``(H, W)`` float32 disparity in pixels, >= 0, NaN where there is no estimate.
+        """
+        ...
+
+
+@runtime_checkable
+class BatchStereoMatcher(StereoMatcher, Protocol):
+    """A :class:`StereoMatcher` that also matches several frames of one size at once.
+
+    ``compute_batch(lefts, rights, contexts=..., hints=...)[i]`` must equal
+    ``compute(lefts[i], rights[i], context=contexts[i], hints=hints[i])`` (within 0.01 px,
+    same NaN positions: the conformance kit checks it). Validate the call with
+    :func:`check_batch`.
+    """
+
+    def compute_batch(
+        self,
+        lefts: Sequence[NDArray[np.float32]],
+        rights: Sequence[NDArray[np.float32]],
+        *,
+        contexts: Sequence[NDArray[np.float32]] | None = None,
+        hints: Sequence[NDArray[np.float32]] | None = None,
+    ) -> list[NDArray[np.float32]]:
+        """Disparities of ``N`` pairs that all have one shape.
+
+        Args:
+            lefts: ``N`` reference views ``(H, W, C)`` float32 0..255, all of one shape.
+            rights: ``N`` target views, the shape of ``lefts``.
+            contexts: ``N`` RGB images ``(H, W, 3)`` (given when ``info.uses_context``).
+            hints: ``N`` hint maps ``(H, W)`` float32 px, NaN where none (given when
+                ``info.uses_hints``).
+
+        Returns:
+            ``N`` arrays ``(H, W)`` float32, as :meth:`StereoMatcher.compute` returns.
         """
         ...
 
@@ -122,12 +168,15 @@ def check_disparity_output(
 
 
 def check_batch(network: str, lefts: Sequence[Any], rights: Sequence[Any],
-                contexts: Sequence[Any] | None = None) -> tuple[int, int]:
-    """Validate a matcher's ``compute_batch`` call: as many views (and contexts), all of one
-    shape, contexts of the views' ``(H, W)``; returns ``(H, W)``. ``network`` names the matcher
-    in the messages."""
-    if len(lefts) != len(rights) or not lefts or (contexts is not None and len(contexts) != len(lefts)):
-        raise InputError(f"{network}: compute_batch needs as many left and right (and context) images, at least one")
+                contexts: Sequence[Any] | None = None, hints: Sequence[Any] | None = None) -> tuple[int, int]:
+    """Validate a matcher's ``compute_batch`` call: as many views (and contexts and hint maps),
+    all of one shape, contexts and hint maps of the views' ``(H, W)``; returns ``(H, W)``.
+    ``network`` names the matcher in the messages."""
+    counts_differ = (contexts is not None and len(contexts) != len(lefts)) or (
+        hints is not None and len(hints) != len(lefts))
+    if len(lefts) != len(rights) or not lefts or counts_differ:
+        raise InputError(f"{network}: compute_batch needs as many left and right (and context and hint) "
+                         "images, at least one")
     shape = np.shape(lefts[0])
     for left, right in zip(lefts, rights):
         if np.shape(left) != shape or np.shape(right) != shape:
@@ -136,4 +185,7 @@ def check_batch(network: str, lefts: Sequence[Any], rights: Sequence[Any],
     for context in contexts or ():
         if np.shape(context)[:2] != shape[:2]:
             raise InputError(f"{network}: context {np.shape(context)} does not match left {shape}")
+    for hint_map in hints or ():
+        if np.shape(hint_map) != shape[:2]:
+            raise InputError(f"{network}: hints {np.shape(hint_map)} do not match left {shape} (expected (H, W))")
     return int(shape[0]), int(shape[1])

@@ -54,18 +54,31 @@ def _positive_int(inst: Any, attribute: attrs.Attribute, value: Any) -> None:  #
         raise InputError(f"model description: {attribute.name} must be an integer >= 1, got {value!r}")
 
 
-def _triple(name: str) -> Any:
-    def convert(value: Any) -> tuple[float, ...]:
-        if isinstance(value, (int, float)):
-            return (float(value),)
-        try:
-            out = tuple(float(v) for v in value)
-        except (TypeError, ValueError):
-            raise InputError(f"model description: {name} must be a number or a list of numbers, got {value!r}") from None
-        if len(out) not in (1, 3):
-            raise InputError(f"model description: {name} must have 1 or 3 values, got {len(out)}")
-        return out
-    return convert
+def _one_or_three(value: Any, name: str) -> tuple[float, ...]:
+    if isinstance(value, (int, float)):
+        return (float(value),)
+    try:
+        out = tuple(float(v) for v in value)
+    except (TypeError, ValueError):
+        raise InputError(f"model description: {name} must be a number or a list of numbers, got {value!r}") from None
+    if len(out) not in (1, 3):
+        raise InputError(f"model description: {name} must have 1 or 3 values, got {len(out)}")
+    return out
+
+
+def _mean(value: Any) -> tuple[float, ...]:
+    return _one_or_three(value, "mean")
+
+
+def _std(value: Any) -> tuple[float, ...]:
+    return _one_or_three(value, "std")
+
+
+def _float_pair(value: Any) -> tuple[float, ...]:
+    try:
+        return tuple(float(x) for x in value)
+    except (TypeError, ValueError):
+        raise InputError(f"model description: input_range must be two numbers, got {value!r}") from None
 
 
 @attrs.frozen(kw_only=True)
@@ -105,9 +118,9 @@ class ModelDescription:
     output: str = "disparity"
     layout: str = attrs.field(default="NCHW", validator=_in(_LAYOUTS))
     color: str = attrs.field(default="rgb", validator=_in(_COLORS))
-    input_range: tuple[float, float] = attrs.field(default=(0.0, 255.0), converter=lambda v: tuple(float(x) for x in v))
-    mean: tuple[float, ...] = attrs.field(default=(0.0,), converter=_triple("mean"))
-    std: tuple[float, ...] = attrs.field(default=(1.0,), converter=_triple("std"))
+    input_range: tuple[float, float] = attrs.field(default=(0.0, 255.0), converter=_float_pair)
+    mean: tuple[float, ...] = attrs.field(default=(0.0,), converter=_mean)
+    std: tuple[float, ...] = attrs.field(default=(1.0,), converter=_std)
     disparity_sign: int = 1
     disparity_scale: float = 1.0
     divisor: int = attrs.field(default=1, validator=_positive_int)

@@ -1,8 +1,9 @@
 """The plugin registry: matchers and patterns found through pluggy and the ``vpp4dc`` entry points.
 
 Plugins are modules named in the ``vpp4dc`` entry-point group of an installed
-distribution (as with pytest and simonw/llm); the core's own patterns are registered the
-same way, by :mod:`vpp4dc.matching.default_plugins`. Loading is lazy: nothing is imported until a
+distribution (as with pytest and simonw/llm); the core's own matchers (``sgm``, ``bm``),
+patterns and baselines are registered the same way, by :mod:`vpp4dc.matching.default_plugins`
+through the core distribution's own entry point ``core``. Loading is lazy: nothing is imported until a
 registry function is first called.
 
 * A plugin that fails to import, or whose hook raises, is reported by
@@ -20,17 +21,25 @@ import threading
 import traceback
 import warnings
 from collections.abc import Callable
-from typing import Any
+from typing import TYPE_CHECKING, Any, cast
 
 import attrs
 import pluggy
 
-from vpp4dc.matching import hookspecs
 from vpp4dc.errors import PluginError, UnknownNameError
+from vpp4dc.matching import hookspecs
+from vpp4dc.matching.matcher import MatcherInfo, StereoMatcher
+from vpp4dc.projection.pattern import Pattern
+
+if TYPE_CHECKING:  # completion is a later stage than matching: imported where used
+    from vpp4dc.completion.baselines import Baseline
 
 ENTRY_POINT_GROUP = "vpp4dc"
 STRICT_ENV = "VPP4DC_STRICT_PLUGINS"
 CORE_DISTRIBUTION = "vpp4dc"
+#: the core's own plugin: entry point ``core = "vpp4dc.matching.default_plugins"`` of distribution vpp4dc
+CORE_PLUGIN = "core"
+CORE_MODULE = "vpp4dc.matching.default_plugins"
 
 
 @attrs.frozen
@@ -146,26 +155,47 @@ def _collect(reg: _Registry, kind: str, hook_name: str, table: dict[str, Registr
         for name, entry in staged.items():
             if name in table:
                 other = table[name]
+                foreign = dist if other.distribution == CORE_DISTRIBUTION else other.distribution
                 raise PluginError(
                     f"{kind} name {name!r} is registered by two distributions: "
                     f"{other.distribution!r} (plugin {other.plugin!r}) and {dist!r} (plugin {plugin!r}); "
-                    "uninstall one of them"
+                    + (f"the core has its own {name!r}: uninstall {foreign!r}"
+                       if CORE_DISTRIBUTION in (dist, other.distribution) else "uninstall one of them")
                 )
             table[name] = entry
+
+
+def _register_core_directly(reg: _Registry, info: dict[str, tuple[str, str]]) -> None:
+    """Fallback for a source checkout whose metadata lacks the core's entry point: register
+    :mod:`vpp4dc.matching.default_plugins` directly (with a warning), so the core keeps its own
+    matchers, patterns and baselines."""
+    from vpp4dc import __version__
+    from vpp4dc.matching import default_plugins
+
+    warnings.warn(
+        f"vpp4dc: the core's entry point ({ENTRY_POINT_GROUP!r} group: {CORE_PLUGIN} = {CORE_MODULE!r}) "
+        "is not installed (or a stale vpp4dc.egg-info on sys.path hides it), so the core's plugin is "
+        "registered directly; `pip install -e .` in the source tree installs it",
+        RuntimeWarning,
+        stacklevel=4,
+    )
+    reg.manager.register(default_plugins, name=CORE_PLUGIN)
+    info[CORE_PLUGIN] = (CORE_DISTRIBUTION, __version__)
+    reg.plugins.append({"plugin": CORE_PLUGIN, "distribution": CORE_DISTRIBUTION, "version": __version__,
+                        "note": "registered directly: the core's entry point is not installed"})
 
 
 def _load() -> _Registry:
     pm = pluggy.PluginManager(ENTRY_POINT_GROUP)
     pm.add_hookspecs(hookspecs)
     reg = _Registry(manager=pm, matchers={}, patterns={}, baselines={}, broken=[], plugins=[])
-    from vpp4dc import __version__
-    from vpp4dc.matching import default_plugins
-
-    info: dict[str, tuple[str, str]] = {"vpp4dc.matching.default_plugins": (CORE_DISTRIBUTION, __version__)}
-    pm.register(default_plugins, name="vpp4dc.matching.default_plugins")
-    reg.plugins.append({"plugin": "vpp4dc.matching.default_plugins", "distribution": CORE_DISTRIBUTION, "version": __version__})
+    info: dict[str, tuple[str, str]] = {}
+    # the core's own plugin (its entry point) first, then the others by name
+    eps = sorted(metadata.entry_points(group=ENTRY_POINT_GROUP), key=lambda e: (e.value != CORE_MODULE, e.name, e.value))
+    if not any(ep.value == CORE_MODULE for ep in eps):
+        _register_core_directly(reg, info)
     seen: set[str] = set()
-    for ep in sorted(metadata.entry_points(group=ENTRY_POINT_GROUP), key=lambda e: (e.name, e.value)):
+    for ep in eps:
         dist = ep.dist.name if ep.dist is not None else "unknown"
         version = ep.dist.version if ep.dist is not None else ""
         key = f"{dist}:{ep.name}"
@@ -238,28 +268,76 @@ def _lookup(table: dict[str, Registration], kind: str, name: str) -> Registratio
     return table[name]
 
 
-def create_matcher(name: str, **options: Any) -> Any:
+def _who(entry: Registration) -> str:
+    return f"{entry.kind} {entry.name!r} (plugin {entry.plugin!r} from distribution {entry.distribution!r})"
+
+
+def _checked_matcher(entry: Registration, built: object) -> StereoMatcher:
+    """What a matcher factory returned, checked against the protocol and the registered name."""
+    info = getattr(built, "info", None)
+    if not isinstance(info, MatcherInfo) or not callable(getattr(built, "compute", None)):
+        raise PluginError(
+            f"{_who(entry)}: the factory returned {type(built).__name__}, which is not a StereoMatcher "
+            "(it needs an info attribute holding a vpp4dc.matching.matcher.MatcherInfo and a compute method)"
+        )
+    if info.name != entry.name:
+        raise PluginError(
+            f"{_who(entry)}: the matcher's info.name is {info.name!r} but it is registered as {entry.name!r}; "
+            "the registered name is the matcher's name: set MatcherInfo(name=...) to it"
+        )
+    return cast(StereoMatcher, built)  # checked above: info and compute are there
+
+
+def create_matcher(name: str, **options: Any) -> StereoMatcher:
     """Build the matcher registered as ``name`` with ``options``.
+
+    The registered name is the single source of a matcher's name: the matcher's
+    ``info.name`` must equal it.
 
     Raises:
         UnknownNameError: no installed plugin registers ``name``.
-        PluginError: the factory raised for reasons other than bad options.
+        PluginError: the factory returned something that is not a
+            :class:`~vpp4dc.matching.matcher.StereoMatcher` (no ``info`` MatcherInfo or no
+            ``compute``), or one whose ``info.name`` differs from ``name`` (the message names
+            the plugin, its distribution and both names).
         TypeError / ValueError: bad options (from the matcher itself).
     """
     entry = _lookup(get_registry().matchers, "matcher", name)
-    return entry.factory(**options)
+    return _checked_matcher(entry, entry.factory(**options))
 
 
-def create_pattern(name: str, **options: Any) -> Any:
-    """Build the pattern registered as ``name`` with ``options``."""
+def create_pattern(name: str, **options: Any) -> Pattern:
+    """Build the pattern registered as ``name`` with ``options``.
+
+    Raises:
+        UnknownNameError: no installed plugin registers ``name``.
+        PluginError: the factory returned something that is not a
+            :class:`~vpp4dc.projection.pattern.Pattern` (names the plugin).
+    """
     entry = _lookup(get_registry().patterns, "pattern", name)
-    return entry.factory(**options)
+    built = entry.factory(**options)
+    if not isinstance(built, Pattern):
+        raise PluginError(f"{_who(entry)}: the factory returned {type(built).__name__}, which is not a "
+                          "vpp4dc.projection.pattern.Pattern")
+    return built
 
 
-def create_baseline(name: str, **options: Any) -> Any:
-    """Build the baseline registered as ``name`` (``nearest``, ``linear``, ``ip_basic``, ...)."""
+def create_baseline(name: str, **options: Any) -> Baseline:
+    """Build the baseline registered as ``name`` (``nearest``, ``linear``, ``ip_basic``, ...).
+
+    Raises:
+        UnknownNameError: no installed plugin registers ``name``.
+        PluginError: the factory returned something that is not a
+            :class:`~vpp4dc.completion.baselines.Baseline` (names the plugin).
+    """
+    from vpp4dc.completion.baselines import Baseline
+
     entry = _lookup(get_registry().baselines, "baseline", name)
-    return entry.factory(**options)
+    built = entry.factory(**options)
+    if not isinstance(built, Baseline):
+        raise PluginError(f"{_who(entry)}: the factory returned {type(built).__name__}, which is not a "
+                          "vpp4dc.completion.baselines.Baseline")
+    return built
 
 
 def matcher_origin(name: str) -> str | None:

@@ -95,7 +95,7 @@ def luminance(image: NDArray[np.float32]) -> NDArray[np.float32]:
     if image.shape[2] == 1:
         return image[:, :, 0]
     rgb = np.ascontiguousarray(image, dtype=np.float32)
-    return cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
+    return np.asarray(cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY), dtype=np.float32)
 
 
 def _rounded_grey(image: NDArray[np.float32]) -> NDArray:
@@ -263,14 +263,14 @@ class AdaptivePattern:
         table = spatial_weights(ps, self.sigma_xy).astype(np.float64)[:, None] * lut[None, :]
         table[table <= self.threshold] = 0.0
         table[(dy == 0) & (dx == 0), :] = 1.0  # the hint itself is always painted
-        table = table.astype(np.float32)
+        table32 = table.astype(np.float32)
         if n == 0:  # (the same (P², 0) array as a gather of no taps always gave)
-            return table[np.arange(ps * ps)[:, None], np.zeros((ps * ps, 0), dtype=np.int16)]
+            return table32[np.arange(ps * ps)[:, None], np.zeros((ps * ps, 0), dtype=np.int16)]
         h, w = img.shape[:2]
         hy, hx = hints.y.astype(np.int64), hints.x.astype(np.int64)
         y0, y1 = max(int(hy.min()) - r, 0), min(int(hy.max()) + r + 1, h)
         if self._sparse(ps * ps * n, (y1 - y0) * w):
-            return self._weights_at_taps(img, hy, hx, table, dy, dx)
+            return self._weights_at_taps(img, hy, hx, table32, dy, dx)
         # Rounded 0..255 grey of the rows the patches reach (luminance works row by row, so a
         # band of whole rows gives the same values as the full image).
         grey = _rounded_grey(img[y0:y1])
@@ -289,17 +289,17 @@ class AdaptivePattern:
         for k in range(ps * ps):
             np.take(gpad[shift[k] :], corner, out=tap[0])
             cv2.absdiff(tap, centre, dst=tap)  # |I(p) - I(c)|, exact in uint8
-            cv2.LUT(tap, table[k, :256], dst=out[k])  # table[k, diff]
-        out = out.reshape(ps * ps, n)
+            cv2.LUT(tap, table32[k, :256], dst=out[k])  # table[k, diff]
+        weights = out.reshape(ps * ps, n)
         # taps outside the image: only hints closer than r to the border have any
         border = np.flatnonzero((hy < r) | (hy >= h - r) | (hx < r) | (hx >= w - r))
         if border.size:
             by, bx = hy[border][None, :] + dy[:, None], hx[border][None, :] + dx[:, None]
             outside = (by < 0) | (by >= h) | (bx < 0) | (bx >= w)
-            ob = out[:, border]
+            ob = weights[:, border]
             ob[outside] = 0.0  # table[k, 256]: never painted (the centre is always inside)
-            out[:, border] = ob
-        return out
+            weights[:, border] = ob
+        return weights
 
     @staticmethod
     def _sparse(taps: int, band_pixels: int) -> bool:

@@ -33,6 +33,13 @@ What :class:`VirtualPatternProjector` does, step by step:
    consistent and a matcher finds the occluded hint's true disparity there.
 6. Pixels where nothing is painted keep the constant ``fill`` colour.
 
+The steps are separate functions, in order: :func:`winning_taps` (step 1, the winners),
+:func:`painted_taps` (their positions and pattern values), :func:`pair_padding` (step 2) and
+:meth:`VirtualPatternProjector.render` (steps 3 to 6). Each backend choice sits inside one step:
+the winners and the rendering have a compiled and a numpy implementation; the numpy rendering
+is itself split into :func:`splat_contributions` (step 3), :func:`foreground_masks` (step 4)
+and the blending and re-projection helpers.
+
 Implementation: the cost follows the number of hints, not the image area. Every stage works
 on the list of painted taps (one per painted reference pixel) and on compact ids of the
 target pixels they reach; the scratch grids cover only the hints' bounding box or band of
@@ -50,7 +57,7 @@ within 1e-4. ``benchmarks/bench_projector.py`` and ``bench_projector_targets.py`
 from __future__ import annotations
 
 import math
-from typing import Protocol, runtime_checkable
+from typing import Any, Protocol, cast, runtime_checkable
 
 import attrs
 import numpy as np
@@ -59,11 +66,12 @@ from numpy.typing import NDArray
 from vpp4dc.errors import InputError
 from vpp4dc.geometry.hints import Hints
 from vpp4dc.projection.pattern import Pattern, patch_offsets
+from vpp4dc.validation import round_up
 
 try:  # the compiled loops (vpp4dc/projection/_kernels.c), built at install time when a C compiler is there
     from vpp4dc.projection import _kernels
 except ImportError:  # pragma: no cover - pure-python installs
-    _kernels = None
+    _kernels = None  # type: ignore[assignment]
 
 _BACKENDS = ("auto", "native", "numpy")
 
@@ -120,7 +128,7 @@ class VirtualPair:
         if tuple(array.shape[:2]) != (h, w):
             raise InputError(f"pad: expected an array of shape {(h, w)}, got {array.shape[:2]}")
         widths = [(0, self.pad_bottom), (self.pad_left, 0)] + [(0, 0)] * (array.ndim - 2)
-        return np.pad(array, widths, mode=mode)
+        return np.pad(array, widths, mode=cast(Any, mode))
 
 
 @runtime_checkable
@@ -148,13 +156,9 @@ class Projector(Protocol):
         ...
 
 
-def _round_up(value: int, divisor: int) -> int:
-    return -(-int(value) // int(divisor)) * int(divisor)  # exact for Python ints of any size
-
-
 def _check_pair_size(h: int, w: int, divisor: int, disparity: NDArray[np.float64]) -> None:
     """Raise InputError when an ``(h, w)`` pair padded to ``divisor`` exceeds :data:`MAX_PAIR_PIXELS`."""
-    hp, wp = _round_up(h, divisor), _round_up(w, divisor)
+    hp, wp = round_up(h, divisor), round_up(w, divisor)
     if hp * wp > MAX_PAIR_PIXELS:
         dmax = float(np.max(disparity)) if disparity.size else 0.0
         raise InputError(
@@ -172,11 +176,14 @@ def _over(
     ``below`` is one array per channel, a constant, or None (black).
     """
     norm = np.maximum(wsum, 1.0)
-    uncovered = None if below is None else 1.0 - np.minimum(wsum, 1.0)
+    if below is None:
+        for a in acc:
+            a /= norm
+        return acc
+    uncovered = 1.0 - np.minimum(wsum, 1.0)
     for c, a in enumerate(acc):
         a /= norm
-        if below is not None:
-            a += (below if np.isscalar(below) else below[c]) * uncovered
+        a += (below if isinstance(below, (int, float)) else below[c]) * uncovered
     return acc
 
 
@@ -200,6 +207,113 @@ def _stable_rank(disparity: NDArray[np.float64]) -> NDArray[np.int64]:
     return rank
 
 
+# --------------------------------------------------------------------------- step 1: the winning taps
+
+
+@attrs.frozen(eq=False)
+class _WinnerGrid:
+    """The scratch grid of :func:`_reference_winners` and where each tap of each hint falls on it.
+
+    The grid covers the hints' bounding box padded by the patch radius ``r``, ``gh`` rows of
+    ``wr`` cells; tap ``k`` of hint ``i`` is cell ``corner[i] + shift[k]``. ``border`` lists
+    the hints closer than ``r`` to the image border and ``inside`` ``(P², len(border))`` says
+    which of their taps fall inside the image (None when there are no such hints).
+    """
+
+    size: int
+    corner: NDArray[np.int64]
+    shift: NDArray[np.int64]
+    rank: NDArray[np.int64]
+    border: NDArray[np.int64]
+    inside: NDArray[np.bool_] | None
+
+
+def _winner_grid(hints: Hints, patch_size: int) -> _WinnerGrid:
+    """Lay out the grid of :func:`_reference_winners` for ``len(hints) >= 1`` hints."""
+    h, w = hints.shape
+    r = patch_size // 2
+    dy, dx = patch_offsets(patch_size)
+    hy, hx = hints.y.astype(np.int64), hints.x.astype(np.int64)
+    y0, x0 = int(hy.min()), int(hx.min())
+    gh, wr = int(hy.max()) - y0 + 1 + 2 * r, int(hx.max()) - x0 + 1 + 2 * r
+    shift = (dy.astype(np.int64) + r) * wr + (dx + r)
+    corner = (hy - y0) * wr + (hx - x0)
+    # only hints closer than r to the border have taps outside the image
+    border = np.flatnonzero((hy < r) | (hy >= h - r) | (hx < r) | (hx >= w - r))
+    inside = None
+    if border.size:
+        by, bx = hy[border][None, :] + dy[:, None], hx[border][None, :] + dx[:, None]
+        inside = (by >= 0) & (by < h) & (bx >= 0) & (bx < w)  # (p2, n_border)
+    return _WinnerGrid(gh * wr, corner, shift, _stable_rank(hints.disparity), border, inside)
+
+
+def _shared_winners(grid: _WinnerGrid, qk: NDArray[np.int64]) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """:func:`_reference_winners` when every hint has the same quantised weights ``qk`` ``(P²,)``.
+
+    One quantised weight per offset and every hint a candidate, as a ``(K, n)`` array of the
+    K offsets that paint at all. Only the order of the keys matters, so the weight is replaced
+    by its rank among the K weights: the keys then fit int32 (half the memory traffic of int64).
+    """
+    empty = np.zeros(0, dtype=np.int64)
+    ks = np.flatnonzero(qk > 0)
+    if not ks.size:
+        return empty, empty
+    n = grid.rank.size
+    level = np.searchsorted(np.unique(qk[ks]), qk[ks]) + 1
+    bits = max(int(n - 1).bit_length(), 1)
+    ktype: Any = np.int32 if int(level.max()) < (1 << (31 - bits)) else np.int64
+    key = (level.astype(ktype) << bits)[:, None] | grid.rank.astype(ktype)[None, :]
+    if grid.inside is not None:  # taps outside the image get key -1: they never win
+        kb = key[:, grid.border]
+        kb[~grid.inside[ks]] = -1
+        key[:, grid.border] = kb
+    # One offset at a time: its taps sit on distinct pixels (so do the hints), so a
+    # gather-max-scatter is an exact scatter-max, and tap k of every hint is the grid
+    # shifted by shift[k] at the corners: no per-tap index arrays.
+    corner, shift = grid.corner, grid.shift
+    best = np.zeros(grid.size, dtype=ktype)  # every real key is > 0
+    for j, k in enumerate(ks):
+        cells = best[shift[k] :]
+        cur = cells[corner]
+        np.maximum(cur, key[j], out=cur)
+        cells[corner] = cur
+    whint = [np.flatnonzero(best[shift[k] :][corner] == key[j]) for j, k in enumerate(ks)]
+    return np.concatenate(whint), np.repeat(ks, [a.size for a in whint])
+
+
+def _per_tap_winners(grid: _WinnerGrid, weights: NDArray) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """:func:`_reference_winners` for per-tap ``(P², n)`` weights.
+
+    A tap is a candidate when its quantised weight ``rint(w * 2**20)`` is > 0, i.e.
+    ``w > 2**-21`` (scaling by a power of two is exact, so ``rint(w * 2**20)`` is exact in the
+    weights' own precision too: float32 weights need no float64 copy). Candidates are listed
+    as flat ids ``k * n + hint``, offset-major like ``np.nonzero``.
+    """
+    p2, n = weights.shape
+    q = weights if weights.dtype in (np.float32, np.float64) else weights.astype(np.float64)
+    valid = q > 2.0 ** -(_WEIGHT_BITS + 1)
+    if grid.inside is not None:
+        valid[:, grid.border] &= grid.inside
+    vid = np.flatnonzero(valid)
+    kv = np.repeat(np.arange(p2, dtype=np.int64), np.count_nonzero(valid, axis=1))
+    del valid
+    hv = vid - kv * n
+    qw = np.take(q, vid)
+    del vid
+    qw *= float(1 << _WEIGHT_BITS)
+    np.rint(qw, out=qw)
+    key = qw.astype(np.int64)
+    del qw
+    key <<= _RANK_BITS
+    key |= np.take(grid.rank, hv)
+    index = np.take(grid.corner, hv)
+    index += np.take(grid.shift, kv)
+    best = np.zeros(grid.size, dtype=np.int64)  # every real key is > 0
+    np.maximum.at(best, index, key)
+    win = np.flatnonzero(np.take(best, index) == key)
+    return np.take(hv, win), np.take(kv, win)
+
+
 def _reference_winners(
     hints: Hints, weights: NDArray, patch_size: int
 ) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
@@ -211,88 +325,20 @@ def _reference_winners(
     covering the hints' bounding box padded by the patch radius (taps outside the image land
     in the padding, away from the image pixels) and a tap wins where its key is the maximum.
     Keys are unique per pixel, so every painted pixel has exactly one winner.
+
+    Args:
+        hints: the ``n`` hints.
+        weights: ``(P², n)`` tap weights (a broadcast ``(P², 1)`` column when shared).
+        patch_size: ``P``.
     """
-    h, w = hints.shape
-    n = len(hints)
-    empty = np.zeros(0, dtype=np.int64)
-    shared = weights.strides[1] == 0  # the same weights for every hint (plain square patches)
-    if shared:
-        # (with no hints this raises IndexError, as it always has: a known issue, pinned by
-        # tests/test_projector_properties.py::test_no_hints_gives_an_empty_pair)
-        qk = np.rint(weights[:, 0].astype(np.float64) * (1 << _WEIGHT_BITS)).astype(np.int64)
-    if n == 0:
+    if len(hints) == 0:
+        empty = np.zeros(0, dtype=np.int64)
         return empty, empty
-    p2 = patch_size * patch_size
-    r = patch_size // 2
-    dy, dx = patch_offsets(patch_size)
-    hy, hx = hints.y.astype(np.int64), hints.x.astype(np.int64)
-    # grid over the hints' bounding box padded by r: tap k of a hint is corner + shift[k]
-    y0, x0 = int(hy.min()), int(hx.min())
-    gh, wr = int(hy.max()) - y0 + 1 + 2 * r, int(hx.max()) - x0 + 1 + 2 * r
-    shift = (dy.astype(np.int64) + r) * wr + (dx + r)
-    corner = (hy - y0) * wr + (hx - x0)
-    rank = _stable_rank(hints.disparity)
-    scale = float(1 << _WEIGHT_BITS)
-    # only hints closer than r to the border have taps outside the image
-    border = np.flatnonzero((hy < r) | (hy >= h - r) | (hx < r) | (hx >= w - r))
-    if border.size:
-        by, bx = hy[border][None, :] + dy[:, None], hx[border][None, :] + dx[:, None]
-        inside = (by >= 0) & (by < h) & (bx >= 0) & (bx < w)  # (p2, n_border)
-
-    if shared:
-        # Shared weights: one quantised weight per offset and every hint a candidate, as a
-        # (K, n) array of the K offsets that paint at all. Only the order of the keys
-        # matters, so the weight is replaced by its rank among the K weights: the keys then
-        # fit int32 (half the memory traffic of int64).
-        ks = np.flatnonzero(qk > 0)
-        if not ks.size:
-            return empty, empty
-        level = np.searchsorted(np.unique(qk[ks]), qk[ks]) + 1
-        bits = max(int(n - 1).bit_length(), 1)
-        ktype = np.int32 if int(level.max()) < (1 << (31 - bits)) else np.int64
-        key = (level.astype(ktype) << bits)[:, None] | rank.astype(ktype)[None, :]
-        if border.size:  # taps outside the image get key -1: they never win
-            kb = key[:, border]
-            kb[~inside[ks]] = -1
-            key[:, border] = kb
-        # One offset at a time: its taps sit on distinct pixels (so do the hints), so a
-        # gather-max-scatter is an exact scatter-max, and tap k of every hint is the grid
-        # shifted by shift[k] at the corners: no per-tap index arrays.
-        best = np.zeros(gh * wr, dtype=ktype)  # every real key is > 0
-        for j, k in enumerate(ks):
-            grid = best[shift[k] :]
-            cur = grid[corner]
-            np.maximum(cur, key[j], out=cur)
-            grid[corner] = cur
-        whint = [np.flatnonzero(best[shift[k] :][corner] == key[j]) for j, k in enumerate(ks)]
-        return np.concatenate(whint), np.repeat(ks, [a.size for a in whint])
-
-    # Per-tap weights: a tap is a candidate when its quantised weight rint(w * 2**20) is > 0,
-    # i.e. w > 2**-21 (scaling by a power of two is exact, so rint(w * 2**20) is exact in the
-    # weights' own precision too: float32 weights need no float64 copy). Candidates are
-    # listed as flat ids k * n + hint, offset-major like np.nonzero.
-    q = weights if weights.dtype in (np.float32, np.float64) else weights.astype(np.float64)
-    valid = q > 2.0 ** -(_WEIGHT_BITS + 1)
-    if border.size:
-        valid[:, border] &= inside
-    vid = np.flatnonzero(valid)
-    kv = np.repeat(np.arange(p2, dtype=np.int64), np.count_nonzero(valid, axis=1))
-    del valid
-    hv = vid - kv * n
-    qw = np.take(q, vid)
-    del vid
-    qw *= scale
-    np.rint(qw, out=qw)
-    key = qw.astype(np.int64)
-    del qw
-    key <<= _RANK_BITS
-    key |= np.take(rank, hv)
-    index = np.take(corner, hv)
-    index += np.take(shift, kv)
-    best = np.zeros(gh * wr, dtype=np.int64)  # every real key is > 0
-    np.maximum.at(best, index, key)
-    win = np.flatnonzero(np.take(best, index) == key)
-    return np.take(hv, win), np.take(kv, win)
+    grid = _winner_grid(hints, patch_size)
+    if weights.strides[1] == 0:  # the same weights for every hint (plain square patches)
+        qk = np.rint(weights[:, 0].astype(np.float64) * (1 << _WEIGHT_BITS)).astype(np.int64)
+        return _shared_winners(grid, qk)
+    return _per_tap_winners(grid, weights)
 
 
 def _native_winners(hints: Hints, weights: NDArray, patch_size: int) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
@@ -316,6 +362,329 @@ def _native_winners(hints: Hints, weights: NDArray, patch_size: int) -> tuple[ND
         out_hint, out_k,
     )
     return out_hint[:count], out_k[:count]
+
+
+def winning_taps(
+    hints: Hints, weights: NDArray, patch_size: int, *, native: bool
+) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """Step 1a: the taps that win their reference pixel, as ``(hint, k)`` arrays in the order (k, hint).
+
+    The rule (highest quantised weight, then the nearer hint, then the later one) is in the
+    module documentation; ``native`` picks the compiled loops (patches up to 9 px) or numpy.
+    Both give the same arrays.
+
+    Args:
+        hints: the ``n`` hints of an ``(H, W)`` image.
+        weights: ``(P², n)`` tap weights from :meth:`Pattern.weights`.
+        patch_size: ``P``.
+        native: use the compiled loops (they must be built).
+
+    Returns:
+        ``(hint, k)``: int64 arrays of equal length, one entry per painted reference pixel.
+    """
+    if native and patch_size <= 9:
+        return _native_winners(hints, weights, patch_size)
+    return _reference_winners(hints, weights, patch_size)
+
+
+@attrs.frozen(eq=False)
+class PaintedTaps:
+    """The painted reference pixels, one per winning tap, in the order (k, hint).
+
+    Attributes:
+        y: ``(M,)`` int32 row of each painted pixel.
+        x: ``(M,)`` int32 column (unpadded).
+        disparity: ``(M,)`` float64 disparity of its hint, px.
+        values: ``(M, C)`` float32 0..255 pattern value.
+        hint: ``(M,)`` int64 index of its hint.
+    """
+
+    y: NDArray[np.int32]
+    x: NDArray[np.int32]
+    disparity: NDArray[np.float64]
+    values: NDArray[np.float32]
+    hint: NDArray[np.int64]
+
+
+def painted_taps(
+    hints: Hints,
+    pattern: Pattern,
+    image: NDArray[np.float32] | None,
+    rng: np.random.Generator,
+    whint: NDArray[np.int64],
+    wk: NDArray[np.int64],
+) -> PaintedTaps:
+    """Step 1b: positions, disparities and pattern values of the winning taps ``(whint, wk)``.
+
+    Raises:
+        InputError: the pattern's values are not ``(M, C)``.
+    """
+    dy, dx = patch_offsets(int(pattern.patch_size))
+    py = np.take(hints.y, whint)  # int32, like the hints
+    py += np.take(dy, wk)
+    px = np.take(hints.x, whint)
+    px += np.take(dx, wk)
+    pd = np.take(hints.disparity, whint)
+    pv = np.asarray(pattern.values(hints, image, rng, whint, wk), dtype=np.float32)
+    channels = int(pattern.channels)
+    if pv.shape != (whint.size, channels):
+        raise InputError(f"pattern {pattern!r} returned values of shape {pv.shape}, expected {(whint.size, channels)}")
+    return PaintedTaps(py, px, pd, pv, whint)
+
+
+# --------------------------------------------------------------------------- step 2: padding
+
+
+def pair_padding(
+    taps: PaintedTaps, shape: tuple[int, int], divisor: int, *, pad: bool, splat: bool
+) -> tuple[int, int, int]:
+    """Step 2: ``(pad_left, Hp, Wp)`` of the virtual pair (the rule is in the module documentation).
+
+    Args:
+        taps: the painted reference pixels.
+        shape: ``(H, W)`` of the unpadded canonical image.
+        divisor: ``Hp`` and ``Wp`` are multiples of it (>= 1).
+        pad: extend the field of view on the left so that no painted pixel is lost.
+        splat: real-valued target columns (else ``x - d`` is rounded).
+
+    Raises:
+        InputError: the pair would exceed :data:`MAX_PAIR_PIXELS`.
+    """
+    h, w = shape
+    pd, px = taps.disparity, taps.x
+    pad_left = 0
+    if pad and pd.size:
+        need = (pd - px) if splat else np.rint(pd - px)
+        pad_left = max(0, int(math.ceil(float(np.max(need)))))
+        del need
+        _check_pair_size(h, w + pad_left + 1, divisor, pd)  # before px + pad_left can overflow int32
+        if splat and float(np.min((px + pad_left) - pd)) < 0:  # rounding of d - x
+            pad_left += 1
+    wp = round_up(w + pad_left, divisor)
+    hp = round_up(h, divisor)
+    _check_pair_size(hp, wp, 1, pd)
+    return wp - w, hp, wp
+
+
+# --------------------------------------------------------------------------- steps 3-5 in numpy
+
+
+@attrs.define(eq=False)
+class Splat:
+    """The contributions of the painted pixels to the target view (numpy backend, step 3).
+
+    ``m`` contributions (the painted pixels kept); ``lidx`` their reference pixel ids in the
+    padded pair; ``d``, ``v`` their disparity and value; ``beta`` the weight of the ceil
+    column (``t - floor(t)``; 0 without splatting); ``t0`` the flat id of the floor column;
+    ``spl`` where ``beta > 0``. ``touched`` are the flat ids of the target pixels reached and
+    ``cid0`` / ``cid1`` the compact ids (into ``touched``) of each contribution's floor /
+    ceil column (``cid1`` None: no contribution reaches a ceil column).
+    """
+
+    lidx: NDArray[np.integer]
+    d: NDArray[np.float64]
+    v: NDArray[np.float32]
+    beta: NDArray[np.float64]
+    t0: NDArray[np.integer]
+    spl: NDArray[np.bool_]
+    n_spl: int
+    touched: NDArray[np.integer]
+    cid0: NDArray[np.integer]
+    cid1: NDArray[np.integer] | None
+
+
+def splat_contributions(
+    taps: PaintedTaps, pad_left: int, wp: int, size: int, rows: tuple[int, int], *, pad: bool, splat: bool
+) -> Splat:
+    """Step 3: splat every painted reference pixel at ``t = x + P - d`` (numpy backend).
+
+    ``rows`` is ``(first, last)`` row the patches reach; ``size`` is ``Hp · Wp``.
+    """
+    itype: Any = np.int32 if size < 2**31 - 1 else np.int64  # flat pixel ids (int32: half the memory)
+    py, px, pd, pv = taps.y, taps.x, taps.disparity, taps.values
+    t = (px + pad_left) - pd
+    if not pad:  # pixels whose target position is left of the image are not drawn
+        keep = t >= 0
+        py, px, pd, pv, t = py[keep], px[keep], pd[keep], pv[keep], t[keep]
+    m = pd.size
+    lidx = py.astype(itype) * wp  # reference pixel ids
+    lidx += px
+    lidx += pad_left
+    c0 = np.floor(t) if splat else np.rint(t)
+    beta = np.subtract(t, c0, out=t) if splat else np.zeros(m)  # (t - floor(t), in place)
+    del t
+    t0 = py.astype(itype) * wp  # floor column ids
+    t0 += c0.astype(itype)
+    del c0, py, px
+    spl = beta > 0  # contributions that also reach the next column
+    n_spl = int(np.count_nonzero(spl))
+    # ceil column where beta > 0; elsewhere the floor column again (weight 0 there)
+    t1 = t0 + spl if n_spl else None
+    touched, cid0, cid1 = _compact_ids(t0, t1, wp, size, rows, itype)
+    return Splat(lidx, pd, pv, beta, t0, spl, n_spl, touched, cid0, cid1)
+
+
+def _compact_ids(
+    t0: NDArray[np.integer], t1: NDArray[np.integer] | None, wp: int, size: int, rows: tuple[int, int], itype: Any
+) -> tuple[NDArray[np.integer], NDArray[np.integer], NDArray[np.integer] | None]:
+    """``(touched, cid0, cid1)``: the target pixels reached and the compact ids of ``t0`` / ``t1``.
+
+    Compact ids make the sums cost per contribution rather than per image pixel. The marks
+    cover the band of rows the patches reach (ids relative to ``lo``), from one row above: a
+    position ``x - d`` just below 0 (within the padding tolerance) puts the floor column at
+    -1, i.e. the last pixel of the row above. In row 0 that is id -1: then the marks cover the
+    whole image plus a spare last slot (id ``size``) for it.
+    """
+    if t0.size and int(t0.min()) >= 0:
+        lo = max(rows[0] - 1, 0) * wp
+        hi = (rows[1] + 1) * wp
+    else:
+        lo, hi = 0, size
+
+    def band(ids: NDArray) -> NDArray:
+        return ids - lo if lo else ids
+
+    mark = np.zeros(hi - lo + 1, dtype=bool)
+    mark[band(t0)] = True
+    if t1 is not None:
+        mark[band(t1)] = True
+    touched = np.flatnonzero(mark).astype(itype)
+    del mark
+    lookup = np.empty(hi - lo + 1, dtype=itype)  # only touched entries are ever read
+    lookup[touched] = np.arange(touched.size, dtype=itype)
+    if lo:
+        touched += lo
+    return touched, lookup[band(t0)], None if t1 is None else lookup[band(t1)]
+
+
+def _chunks(m: int) -> list[tuple[slice, NDArray[np.float64]]]:
+    """Slices of ``_CHUNK`` contributions, each with a float64 buffer of its length (one shared block).
+
+    Per-contribution temporaries go chunk by chunk, in contribution order (so every sum adds
+    the same terms in the same order), and stay small and in cache.
+    """
+    buffer = np.empty(min(m, _CHUNK))
+    return [(slice(s, min(s + _CHUNK, m)), buffer[: min(_CHUNK, m - s)]) for s in range(0, m, _CHUNK)]
+
+
+def foreground_masks(
+    sp: Splat, margin: float, side: NDArray[np.float64], chunks: list[tuple[slice, NDArray[np.float64]]]
+) -> tuple[NDArray[np.bool_] | None, NDArray[np.bool_] | None]:
+    """Step 4: ``(front0, front1)``, whether a contribution belongs to the foreground of its floor / ceil column.
+
+    The foreground of a target pixel is every contribution within ``margin`` px of its
+    largest disparity. None stands for "all of them" (``front1`` also when there is no
+    ceil column). ``side`` ``(T,)`` is scratch.
+    """
+    m = sp.d.size
+    pd, cid0, cid1, spl = sp.d, sp.cid0, sp.cid1, sp.spl
+    dmax = side  # largest disparity per target pixel, minus the margin
+    dmax[...] = -np.inf
+    np.maximum.at(dmax, cid0, pd)
+    if cid1 is not None:
+        if sp.n_spl == m:
+            np.maximum.at(dmax, cid1, pd)
+        else:
+            np.maximum.at(dmax, cid1[spl], pd[spl])
+    dmax -= margin
+    front0: NDArray[np.bool_] | None = np.empty(m, dtype=bool)
+    for s, buf in chunks:
+        np.greater_equal(pd[s], np.take(dmax, cid0[s], out=buf), out=front0[s])  # type: ignore[index]
+    front1: NDArray[np.bool_] | None = None
+    if cid1 is not None:
+        front1 = np.empty(m, dtype=bool)
+        for s, buf in chunks:
+            np.greater_equal(pd[s], np.take(dmax, cid1[s], out=buf), out=front1[s])
+        if sp.n_spl < m:
+            front1 |= ~spl
+        if front1.all():
+            front1 = None
+    if front0.all() and front1 is None:  # type: ignore[union-attr]
+        front0 = None
+    return front0, front1
+
+
+def _occluded_references(
+    beta: NDArray[np.float64], front0: NDArray[np.bool_], front1: NDArray[np.bool_] | None
+) -> NDArray[np.intp]:
+    """Step 5a: the contributions whose own target position (the column nearer to ``x - d``) is a nearer surface's."""
+    lower = beta <= 0.5
+    return np.flatnonzero(~np.where(lower, front0, front1) if front1 is not None else lower & ~front0)
+
+
+def _occluded_layer(
+    sp: Splat, front0: NDArray[np.bool_], front1: NDArray[np.bool_] | None, fill: float
+) -> tuple[NDArray[np.intp], NDArray[np.float64], list[NDArray[np.float64]]]:
+    """Step 4b: ``(ub, wsum_b, below)``, the occluded layer blended over the fill on the pixels it reaches.
+
+    The few contributions outside the foreground are summed on the few target pixels they
+    reach (compact ids ``ub``) and blended over the fill there: ``below`` (one array per
+    channel), with total weight ``wsum_b``. Elsewhere ``below`` is the fill itself.
+    """
+    beta, pv, cid0, cid1 = sp.beta, sp.v, sp.cid0, sp.cid1
+    b0 = np.flatnonzero(~front0)
+    b1 = np.flatnonzero(~front1) if front1 is not None else b0[:0]
+    ids = np.concatenate([cid0[b0], cid1[b1] if cid1 is not None and b1.size else b0[:0]])
+    ub, inv = np.unique(ids, return_inverse=True)
+    wsum_b, below = _layer_sums(
+        ub.size,
+        inv[: b0.size],
+        1.0 - beta[b0],
+        pv[b0],
+        inv[b0.size :] if b1.size else None,
+        beta[b1] if b1.size else None,
+        pv[b1],
+    )
+    _over(wsum_b, below, fill)
+    return ub, wsum_b, below
+
+
+def _target_rows(
+    sp: Splat,
+    fronts: tuple[NDArray[np.bool_] | None, NDArray[np.bool_] | None],
+    occluded_layer: tuple[NDArray[np.intp], NDArray[np.float64], list[NDArray[np.float64]]] | None,
+    fill: float,
+    out: tuple[NDArray[np.float32], NDArray[np.float32], NDArray[np.float64]],
+    chunks: list[tuple[slice, NDArray[np.float64]]],
+) -> None:
+    """Step 4c: the target view's touched pixels ``rows`` ``(T, C)`` and their coverage ``cover`` ``(T,)``.
+
+    The foreground layer (the only one without occlusion) takes every contribution, the
+    occluded ones with weight 0 (``w * False = 0.0``, and adding 0.0 leaves a float sum
+    unchanged, so this equals summing the foreground subset only); each pixel is
+    ``F / max(w_F, 1) + (1 - min(w_F, 1)) · below``. ``out`` is ``(rows, cover, side)``, filled
+    in place (``side`` ``(T,)`` is scratch). ``sp.beta`` is consumed (reused as a buffer).
+    """
+    rows, cover, side = out
+    front0, front1 = fronts
+    # w0 / w1: the floor / ceil column weights 1 - beta / beta so masked (w1 in place of beta)
+    w0 = np.subtract(1.0, sp.beta)
+    if front0 is not None:
+        w0 *= front0
+    w1 = sp.beta
+    if front1 is not None:
+        w1 *= front1
+    sides = (sp.cid0, w0, sp.cid1, w1)
+    nt = cover.size
+    wsum = _foreground_sum(np.empty(nt), side, sides, None, chunks)
+    np.minimum(wsum, 1.0, out=cover)  # coverage: foreground and occluded weight, capped at 1
+    below = ub = None
+    if occluded_layer is not None:
+        ub, wsum_b, below = occluded_layer
+        cover[ub] = np.minimum(wsum[ub] + wsum_b, 1.0)
+    uncovered = 1.0 - np.minimum(wsum, 1.0) if fill != 0 else None
+    uncovered_ub = 1.0 - np.minimum(wsum[ub], 1.0) if ub is not None else None
+    norm = np.maximum(wsum, 1.0, out=wsum)
+    o = np.empty(nt)
+    for c in range(rows.shape[1]):
+        _foreground_sum(o, side, sides, sp.v[:, c], chunks)
+        o /= norm
+        front_ub = o[ub] if ub is not None else None
+        if uncovered is not None:  # fill != 0
+            o += fill * uncovered
+        if below is not None and front_ub is not None and uncovered_ub is not None:
+            o[ub] = front_ub + below[c] * uncovered_ub
+        rows[:, c] = o  # the target view, rounded to float32
 
 
 def _layer_sums(
@@ -345,9 +714,9 @@ def _layer_sums(
             x0, x1 = a0, a1
         else:
             x0 = np.multiply(a0, v0[:, q - 1], out=p0)
-            x1 = None if c1 is None else np.multiply(a1, v1[:, q - 1], out=p1)
+            x1 = None if c1 is None or a1 is None else np.multiply(a1, v1[:, q - 1], out=p1)
         np.add.at(sums[q], c0, x0)
-        if c1 is not None:
+        if c1 is not None and side is not None and x1 is not None:
             side[...] = 0.0
             np.add.at(side, c1, x1)
             sums[q] += side
@@ -373,7 +742,7 @@ def _foreground_sum(
     acc[...] = 0.0
     for s, buf in chunks:
         np.add.at(acc, c0[s], w0[s] if values is None else np.multiply(w0[s], values[s], out=buf))
-    if c1 is not None:
+    if c1 is not None and w1 is not None:
         side[...] = 0.0
         for s, buf in chunks:
             np.add.at(side, c1[s], w1[s] if values is None else np.multiply(w1[s], values[s], out=buf))
@@ -394,14 +763,15 @@ def _output_planes(
     sizes = [math.prod(shape) * np.dtype(dtype).itemsize for shape, dtype in shapes]
     starts = np.cumsum([0] + [-(-s // 64) * 64 for s in sizes])  # 64-byte aligned planes
     block = np.zeros(int(starts[-1]), dtype=np.uint8)
-    planes = [block[a : a + s].view(dtype).reshape(shape) for a, s, (shape, dtype) in zip(starts, sizes, shapes)]
+    planes: list[NDArray[Any]] = [block[a : a + s].view(dtype).reshape(shape)
+                                  for a, s, (shape, dtype) in zip(starts, sizes, shapes)]
     if fill != 0:
         planes[0][...] = fill
         planes[1][...] = fill
-    return tuple(planes)
+    return tuple(planes)  # type: ignore[return-value]
 
 
-def _put_rows(dst: NDArray[np.float32], index: NDArray[np.int64], rows: NDArray[np.float32]) -> None:
+def _put_rows(dst: NDArray[np.float32], index: NDArray[np.integer], rows: NDArray[np.float32]) -> None:
     """``dst.reshape(-1, C)[index] = rows`` for float32 ``rows`` ``(N, C)``.
 
     The pixels are moved as opaque ``4 C``-byte items: one pass, much faster than numpy's
@@ -411,6 +781,42 @@ def _put_rows(dst: NDArray[np.float32], index: NDArray[np.int64], rows: NDArray[
     item = np.dtype((np.void, 4 * channels))
     rows = np.ascontiguousarray(rows, dtype=np.float32)
     dst.reshape(-1, channels).view(item).reshape(-1)[index] = rows.view(item).reshape(-1)
+
+
+def _blank_pair(shape: tuple[int, int], channels: int, divisor: int, fill: float) -> VirtualPair:
+    """The pair of no hints: both views are the fill colour, nothing painted."""
+    h, w = shape
+    hp, wp = round_up(h, divisor), round_up(w, divisor)
+    blank = np.full((hp, wp, channels), fill, dtype=np.float32)
+    none = np.zeros((hp, wp), dtype=bool)
+    return VirtualPair(blank, blank.copy(), none, np.zeros((hp, wp), np.float32), none.copy(),
+                       pad_left=wp - w, pad_bottom=hp - h, shape=(h, w))
+
+
+def _reproject_occluded(
+    planes: tuple[NDArray[np.float32], NDArray[np.float32], NDArray[np.bool_]],
+    lidx: NDArray[np.integer],
+    occ: NDArray[np.intp],
+    occ_beta: NDArray[np.float64],
+    occ_t0: NDArray[np.integer],
+) -> None:
+    """Step 5b: occluded reference pixels ``lidx[occ]`` show what the target shows at ``x - d``.
+
+    ``planes`` is ``(left, right, occluded)``; the value is the linear interpolation of the
+    target's columns ``occ_t0`` and ``occ_t0 + 1`` with weight ``occ_beta`` on the second.
+    """
+    left, right, occluded = planes
+    channels = left.shape[-1]
+    size = occluded.size
+    rflat = right.reshape(-1, channels)
+    ob = occ_beta.astype(np.float32)[:, None]
+    lv = (1.0 - ob) * rflat[occ_t0] + ob * rflat[np.minimum(occ_t0 + 1, size - 1)]
+    li = lidx[occ]
+    left.reshape(-1, channels)[li] = lv
+    occluded.reshape(-1)[li] = True
+
+
+# --------------------------------------------------------------------------- the projector
 
 
 @attrs.frozen
@@ -448,6 +854,11 @@ class VirtualPatternProjector:
         if not np.isfinite(self.occlusion_margin) or self.occlusion_margin < 0:
             raise InputError(f"occlusion_margin: must be >= 0 px, got {self.occlusion_margin!r}")
 
+    @property
+    def native(self) -> bool:
+        """Whether this projector runs the compiled loops (``backend`` native, or auto and built)."""
+        return _kernels is not None and self.backend != "numpy"
+
     def project(
         self,
         hints: Hints,
@@ -457,255 +868,108 @@ class VirtualPatternProjector:
         *,
         divisor: int = 1,
     ) -> VirtualPair:
+        """Paint ``pattern`` at ``hints`` (see :meth:`Projector.project`), step by step.
+
+        1. the winning taps (:func:`winning_taps`) and their values (:func:`painted_taps`);
+        2. the padding (:func:`pair_padding`);
+        3. to 5. splatting, occlusion, blending and the reference view (:meth:`render`).
+
+        Raises:
+            InputError: bad ``divisor``, an image of another size, a pattern returning arrays
+                of the wrong shape, or a pair larger than :data:`MAX_PAIR_PIXELS`.
+        """
         h, w = hints.shape
         if divisor < 1:
             raise InputError(f"divisor: must be >= 1, got {divisor}")
         if image is not None and tuple(image.shape[:2]) != (h, w):
             raise InputError(f"image has shape {image.shape[:2]} but the hints belong to {(h, w)}")
-        channels = int(pattern.channels)
         ps = int(pattern.patch_size)
         n = len(hints)
-        p2 = ps * ps
         weights = np.asarray(pattern.weights(hints, image))
-        if weights.shape != (p2, n):
-            raise InputError(f"pattern {pattern!r} returned weights of shape {weights.shape}, expected {(p2, n)}")
-        fill = self.fill
+        if weights.shape != (ps * ps, n):
+            raise InputError(f"pattern {pattern!r} returned weights of shape {weights.shape}, expected {(ps * ps, n)}")
         if n == 0:  # nothing to paint: both views are the fill colour
-            hp, wp = _round_up(h, divisor), _round_up(w, divisor)
-            blank = np.full((hp, wp, channels), fill, dtype=np.float32)
-            none = np.zeros((hp, wp), dtype=bool)
-            return VirtualPair(blank, blank.copy(), none, np.zeros((hp, wp), np.float32), none.copy(),
-                               pad_left=wp - w, pad_bottom=hp - h, shape=(h, w))
-
-        native = _kernels is not None and self.backend != "numpy"
-        # 1. reference view: the painted taps (one per painted pixel), in the order (k, hint)
-        whint, wk = _native_winners(hints, weights, ps) if native and ps <= 9 else _reference_winners(hints, weights, ps)
+            return _blank_pair((h, w), int(pattern.channels), divisor, self.fill)
+        whint, wk = winning_taps(hints, weights, ps, native=self.native)
         del weights
-        dy, dx = patch_offsets(ps)
-        py = np.take(hints.y, whint)  # int32, like the hints
-        py += np.take(dy, wk)
-        px = np.take(hints.x, whint)
-        px += np.take(dx, wk)
-        pd = np.take(hints.disparity, whint)
-        pv = np.asarray(pattern.values(hints, image, rng, whint, wk), dtype=np.float32)
-        if pv.shape != (whint.size, channels):
-            raise InputError(f"pattern {pattern!r} returned values of shape {pv.shape}, expected {(whint.size, channels)}")
-        del wk
+        taps = painted_taps(hints, pattern, image, rng, whint, wk)
+        del whint, wk
+        pad_left, hp, wp = pair_padding(taps, (h, w), divisor, pad=self.pad, splat=self.splat)
+        rows = (int(hints.y.min()) - ps // 2, min(int(hints.y.max()) + ps // 2, h - 1))
+        return self.render(taps, n, pad_left, (hp, wp), (h, w), rows)
 
-        # 2. padding
-        pad_left = 0
-        if self.pad and pd.size:
-            need = (pd - px) if self.splat else np.rint(pd - px)
-            pad_left = max(0, int(math.ceil(float(np.max(need)))))
-            del need
-            _check_pair_size(h, w + pad_left + 1, divisor, pd)  # before px + pad_left can overflow int32
-            if self.splat and float(np.min((px + pad_left) - pd)) < 0:  # rounding of d - x
-                pad_left += 1
-        wp = _round_up(w + pad_left, divisor)
-        pad_left = wp - w
-        hp = _round_up(h, divisor)
-        size = hp * wp
-        _check_pair_size(hp, wp, 1, pd)
-        itype = np.int32 if size < 2**31 - 1 else np.int64  # flat pixel ids (int32: half the memory)
+    def render(
+        self,
+        taps: PaintedTaps,
+        n_hints: int,
+        pad_left: int,
+        padded: tuple[int, int],
+        shape: tuple[int, int],
+        rows: tuple[int, int],
+    ) -> VirtualPair:
+        """Steps 3 to 5: splatting, occlusion, blending and the reference view, as a :class:`VirtualPair`.
 
-        if native:
-            return self._native_rest(py, px, pd, pv, whint, n, channels, pad_left, wp, hp, h, w)
-        del whint
+        The compiled loops (one call) or numpy (:func:`splat_contributions`,
+        :func:`foreground_masks` and the blending helpers), as :attr:`native` says.
 
-        # 3. target view: splat every painted reference pixel at t = x + P - d
-        t = (px + pad_left) - pd
-        if not self.pad:  # pixels whose target position is left of the image are not drawn
-            keep = t >= 0
-            py, px, pd, pv, t = py[keep], px[keep], pd[keep], pv[keep], t[keep]
-        m = pd.size
-        lidx = py.astype(itype) * wp  # reference pixel ids
-        lidx += px
-        lidx += pad_left
-        c0 = np.floor(t) if self.splat else np.rint(t)
-        beta = np.subtract(t, c0, out=t) if self.splat else np.zeros(m)  # (t - floor(t), in place)
-        del t
-        t0 = py.astype(itype) * wp  # floor column ids
-        t0 += c0.astype(itype)
-        del c0, py, px
-        spl = beta > 0  # contributions that also reach the next column
-        n_spl = int(np.count_nonzero(spl))
-        # ceil column where beta > 0; elsewhere the floor column again (weight 0 there)
-        t1 = t0 + spl if n_spl else None
-        # Compact ids of the touched target pixels, so that the sums below cost per
-        # contribution rather than per image pixel. The marks cover the band of rows the
-        # patches reach (ids relative to ``lo``), from one row above: a position ``x - d``
-        # just below 0 (within the padding tolerance) puts the floor column at -1, i.e. the
-        # last pixel of the row above. In row 0 that is id -1: then the marks cover the whole
-        # image plus a spare last slot (id ``size``) for it, as they always did.
-        if m and int(t0.min()) >= 0:
-            lo = max(int(hints.y.min()) - ps // 2 - 1, 0) * wp
-            hi = (min(int(hints.y.max()) + ps // 2, h - 1) + 1) * wp
-        else:
-            lo, hi = 0, size
+        Args:
+            taps: the painted reference pixels (step 1).
+            n_hints: the number of hints they come from.
+            pad_left: the left padding (step 2).
+            padded: ``(Hp, Wp)`` of the pair (step 2).
+            shape: ``(H, W)`` of the unpadded image.
+            rows: ``(first, last)`` image row the patches reach.
+        """
+        if self.native:
+            return self._render_native(taps, n_hints, pad_left, padded, shape)
+        return self._render_numpy(taps, pad_left, padded, shape, rows)
 
-        def band(ids: NDArray) -> NDArray:
-            return ids - lo if lo else ids
-
-        mark = np.zeros(hi - lo + 1, dtype=bool)
-        mark[band(t0)] = True
-        if t1 is not None:
-            mark[band(t1)] = True
-        touched = np.flatnonzero(mark).astype(itype)
-        del mark
-        nt = touched.size
-        # the target view's touched pixels and their coverage, filled in step 4 (allocated
-        # now, before the temporaries of step 4, so that those free one contiguous region
-        # which the output planes can reuse instead of growing the heap)
-        rows = np.empty((nt, channels), dtype=np.float32)
-        cover = np.empty(nt, dtype=np.float32)
-        lookup = np.empty(hi - lo + 1, dtype=itype)  # only touched entries are ever read
-        lookup[touched] = np.arange(nt, dtype=itype)
-        if lo:
-            touched += lo
-        cid0 = lookup[band(t0)]
-        cid1 = None if t1 is None else lookup[band(t1)]
-        del lookup, t1
-
-        # Work buffers for step 4: one value per target pixel, and one per contribution of a
-        # chunk. Per-contribution temporaries go chunk by chunk, in contribution order (so
-        # every sum adds the same terms in the same order), and stay small and in cache.
-        side = np.empty(nt)
-        buffer = np.empty(min(m, _CHUNK))
-        chunks = [(slice(s, min(s + _CHUNK, m)), buffer[: min(_CHUNK, m - s)]) for s in range(0, m, _CHUNK)]
-
-        # 4. occlusion: the foreground of a target pixel is every contribution within the
-        #    margin of its largest disparity; front0 / front1 say whether a contribution
-        #    belongs to the foreground of its floor / ceil column (None: all of them do)
+    def _render_numpy(
+        self, taps: PaintedTaps, pad_left: int, padded: tuple[int, int], shape: tuple[int, int], rows: tuple[int, int]
+    ) -> VirtualPair:
+        """Steps 3-5 in numpy; ``rows`` is the ``(first, last)`` image row the patches reach."""
+        hp, wp = padded
+        channels = int(taps.values.shape[1])
+        sp = splat_contributions(taps, pad_left, wp, hp * wp, rows, pad=self.pad, splat=self.splat)
+        nt = sp.touched.size
+        target = np.empty((nt, channels), dtype=np.float32), np.empty(nt, dtype=np.float32), np.empty(nt)
+        chunks = _chunks(sp.d.size)
         front0 = front1 = None
-        if self.occlusion and m:
-            dmax = side  # largest disparity per target pixel, minus the margin
-            dmax[...] = -np.inf
-            np.maximum.at(dmax, cid0, pd)
-            if cid1 is not None:
-                if n_spl == m:
-                    np.maximum.at(dmax, cid1, pd)
-                else:
-                    np.maximum.at(dmax, cid1[spl], pd[spl])
-            dmax -= self.occlusion_margin
-            front0 = np.empty(m, dtype=bool)
-            for s, buf in chunks:
-                np.greater_equal(pd[s], np.take(dmax, cid0[s], out=buf), out=front0[s])
-            if cid1 is not None:
-                front1 = np.empty(m, dtype=bool)
-                for s, buf in chunks:
-                    np.greater_equal(pd[s], np.take(dmax, cid1[s], out=buf), out=front1[s])
-                if n_spl < m:
-                    front1 |= ~spl
-                if front1.all():
-                    front1 = None
-            if front0.all() and front1 is None:
-                front0 = None
-            del dmax
-        del pd, spl
-        # the painted reference pixels whose own target position (the column nearer to
-        # x - d) belongs to a nearer surface: step 5 re-projects the foreground there
-        occ = None
-        if front0 is not None:
-            lower = beta <= 0.5
-            occ = np.flatnonzero(~np.where(lower, front0, front1) if front1 is not None else lower & ~front0)
-            del lower
-            occ_beta, occ_t0 = beta[occ], t0[occ]
-        del t0
-
-        # Occluded layer: the few contributions outside the foreground, summed on the few
-        # target pixels they reach (ids ``ub``) and blended over the fill there: ``below``.
-        # Elsewhere ``below`` is the fill itself (no occluded weight), so the final
-        # out = F / max(w_F, 1) + (1 - min(w_F, 1)) * below needs it only on ``ub``.
-        below = wsum_b = None
-        if front0 is not None:
-            b0 = np.flatnonzero(~front0)
-            b1 = np.flatnonzero(~front1) if front1 is not None else b0[:0]
-            ub, inv = np.unique(np.concatenate([cid0[b0], cid1[b1] if b1.size else b0[:0]]), return_inverse=True)
-            wsum_b, below = _layer_sums(
-                ub.size,
-                inv[: b0.size],
-                1.0 - beta[b0],
-                pv[b0],
-                inv[b0.size :] if b1.size else None,
-                beta[b1] if b1.size else None,
-                pv[b1],
-            )
-            _over(wsum_b, below, fill)
-            del b0, b1, inv
-
-        # Foreground layer (the only one without occlusion): every contribution, the occluded
-        # ones with weight 0 (w * False = 0.0, and adding 0.0 leaves a float sum unchanged, so
-        # this equals summing the foreground subset only). w0 / w1: the floor / ceil column
-        # weights 1 - beta / beta so masked (w1 in place of beta, not needed any more).
-        w0 = np.subtract(1.0, beta)
-        if front0 is not None:
-            w0 *= front0
-        w1 = beta
-        if front1 is not None:
-            w1 *= front1
-        del beta
-
-        sides = (cid0, w0, cid1, w1)
-        wsum = _foreground_sum(np.empty(nt), side, sides, None, chunks)
-        # coverage: foreground and occluded weight, capped at 1
-        np.minimum(wsum, 1.0, out=cover)
-        if below is not None:
-            cover[ub] = np.minimum(wsum[ub] + wsum_b, 1.0)
-        # out = F / max(w_F, 1) + (1 - min(w_F, 1)) * below
-        uncovered = None if fill == 0 else 1.0 - np.minimum(wsum, 1.0)
-        uncovered_ub = None if below is None else 1.0 - np.minimum(wsum[ub], 1.0)
-        norm = np.maximum(wsum, 1.0, out=wsum)
-        del wsum, wsum_b
-        o = np.empty(nt)
-        for c in range(channels):
-            _foreground_sum(o, side, sides, pv[:, c], chunks)
-            o /= norm
-            front_ub = None if below is None else o[ub]
-            if fill != 0:
-                o += fill * uncovered
-            if below is not None:
-                o[ub] = front_ub + below[c] * uncovered_ub
-            rows[:, c] = o  # the target view, rounded to float32
-        del buffer, chunks, side, o, norm, uncovered, sides, cid0, cid1, w0, w1, front0, front1
-
-        left, right, coverage, left_mask, occluded = _output_planes(hp, wp, channels, fill)
-        _put_rows(right, touched, rows)
-        coverage.reshape(-1)[touched] = cover
-        del rows, cover, touched
-
+        if self.occlusion and sp.d.size:
+            front0, front1 = foreground_masks(sp, self.occlusion_margin, target[2], chunks)
+        occ = layer = None
+        if front0 is not None:  # step 5a before step 4c consumes beta
+            occ = _occluded_references(sp.beta, front0, front1)
+            occ_beta, occ_t0 = sp.beta[occ], sp.t0[occ]
+            layer = _occluded_layer(sp, front0, front1, self.fill)
+        _target_rows(sp, (front0, front1), layer, self.fill, target, chunks)
+        del chunks, layer
+        left, right, coverage, left_mask, occluded = _output_planes(hp, wp, channels, self.fill)
+        _put_rows(right, sp.touched, target[0])
+        coverage.reshape(-1)[sp.touched] = target[1]
+        del target
         # 5. the reference view: painted pixels show their pattern; occluded ones re-project
-        #    what the target shows at x - d (linear interpolation of the two columns)
-        _put_rows(left, lidx, pv)
-        left_mask.reshape(-1)[lidx] = True
+        _put_rows(left, sp.lidx, sp.v)
+        left_mask.reshape(-1)[sp.lidx] = True
         if occ is not None and occ.size:
-            rflat = right.reshape(-1, channels)
-            ob = occ_beta.astype(np.float32)[:, None]
-            lv = (1.0 - ob) * rflat[occ_t0] + ob * rflat[np.minimum(occ_t0 + 1, size - 1)]
-            li = lidx[occ]
-            left.reshape(-1, channels)[li] = lv
-            occluded.reshape(-1)[li] = True
-        return VirtualPair(
-            left=left,
-            right=right,
-            left_mask=left_mask,
-            right_coverage=coverage,
-            occluded=occluded,
-            pad_left=int(pad_left),
-            pad_bottom=int(hp - h),
-            shape=(h, w),
-        )
+            _reproject_occluded((left, right, occluded), sp.lidx, occ, occ_beta, occ_t0)
+        return VirtualPair(left=left, right=right, left_mask=left_mask, right_coverage=coverage, occluded=occluded,
+                           pad_left=int(pad_left), pad_bottom=int(hp - shape[0]), shape=shape)
 
-    def _native_rest(self, py: NDArray, px: NDArray, pd: NDArray, pv: NDArray, whint: NDArray, n: int, channels: int,
-                     pad_left: int, wp: int, hp: int, h: int, w: int) -> VirtualPair:
+    def _render_native(
+        self, taps: PaintedTaps, n: int, pad_left: int, padded: tuple[int, int], shape: tuple[int, int]
+    ) -> VirtualPair:
         """Steps 3-5 in the compiled loops (the same rules; sums in the order (hint, k), see _kernels.c)."""
+        hp, wp = padded
+        channels = int(taps.values.shape[1])
         left, right, coverage, left_mask, occluded = _output_planes(hp, wp, channels, self.fill)
         _kernels.splat(
-            np.ascontiguousarray(py, dtype=np.int32), np.ascontiguousarray(px, dtype=np.int32),
-            np.ascontiguousarray(pd, dtype=np.float64), np.ascontiguousarray(pv, dtype=np.float32),
-            np.ascontiguousarray(whint, dtype=np.int64), int(n),
+            np.ascontiguousarray(taps.y, dtype=np.int32), np.ascontiguousarray(taps.x, dtype=np.int32),
+            np.ascontiguousarray(taps.disparity, dtype=np.float64), np.ascontiguousarray(taps.values, dtype=np.float32),
+            np.ascontiguousarray(taps.hint, dtype=np.int64), int(n),
             channels, int(pad_left), int(wp), int(hp), int(self.splat), int(self.pad), int(self.occlusion),
             float(self.occlusion_margin), float(self.fill),
             left, right, coverage, left_mask.view(np.uint8), occluded.view(np.uint8),
         )
         return VirtualPair(left=left, right=right, left_mask=left_mask, right_coverage=coverage, occluded=occluded,
-                           pad_left=int(pad_left), pad_bottom=int(hp - h), shape=(h, w))
+                           pad_left=int(pad_left), pad_bottom=int(hp - shape[0]), shape=shape)

@@ -42,6 +42,7 @@ from vpp4dc.errors import InputError
 from vpp4dc.geometry.hints import Hints
 from vpp4dc.projection.pattern import Pattern, patch_offsets
 from vpp4dc.projection.projector import VirtualPair
+from vpp4dc.validation import round_up
 
 WEIGHT_QUANTUM = 2**20  # weights are compared as round(w * 2**20), like the fast version
 
@@ -65,10 +66,6 @@ class _Contribution:
     d: float
     weight: float
     value: tuple[float, ...]
-
-
-def _round_up(value: int, divisor: int) -> int:
-    return -(-value // divisor) * divisor
 
 
 def _blend(contributions: list[_Contribution], below: list[float]) -> list[float]:
@@ -115,12 +112,35 @@ class ReferenceProjector:
         *,
         divisor: int = 1,
     ) -> VirtualPair:
+        """Paint ``pattern`` at ``hints`` (see :meth:`vpp4dc.projection.projector.Projector.project`)."""
         height, width = hints.shape
         if divisor < 1:
             raise InputError(f"divisor: must be >= 1, got {divisor}")
         if image is not None and tuple(image.shape[:2]) != (height, width):
             raise InputError(f"image has shape {image.shape[:2]} but the hints belong to {(height, width)}")
         channels = int(pattern.channels)
+        painted = self._reference_pixels(hints, pattern, image, rng)
+        pad_left, padded_height, padded_width = self._padding(painted, (height, width), divisor)
+        target, landing = self._splat(painted, pad_left)
+        right, coverage, in_front = self._target_view(target, (padded_height, padded_width), channels)
+        left, left_mask, occluded = self._reference_view(painted, landing, in_front, right, pad_left)
+        return VirtualPair(
+            left=left,
+            right=right,
+            left_mask=left_mask,
+            right_coverage=coverage,
+            occluded=occluded,
+            pad_left=int(pad_left),
+            pad_bottom=int(padded_height - height),
+            shape=(height, width),
+        )
+
+    def _reference_pixels(
+        self, hints: Hints, pattern: Pattern, image: NDArray[np.float32] | None, rng: np.random.Generator
+    ) -> list[_Painted]:
+        """1. Reference view: every pixel goes to the tap with the highest weight
+        (ties: larger disparity, then larger hint index)."""
+        height, width = hints.shape
         size = int(pattern.patch_size)
         n = len(hints)
         taps = size * size
@@ -131,9 +151,6 @@ class ReferenceProjector:
         hx = [int(v) for v in hints.x]
         hd = [float(v) for v in hints.disparity]
         dy, dx = patch_offsets(size)
-
-        # 1. Reference view: every pixel goes to the tap with the highest weight
-        #    (ties: larger disparity, then larger hint index).
         best: dict[tuple[int, int], tuple[tuple[int, float, int], int, int]] = {}
         for i in range(n):
             for k in range(taps):
@@ -150,11 +167,12 @@ class ReferenceProjector:
         win_hint = np.array([i for _, i in winners], dtype=np.int64)
         win_k = np.array([k for k, _ in winners], dtype=np.int64)
         values = np.asarray(pattern.values(hints, image, rng, win_hint, win_k), dtype=np.float32)
+        channels = int(pattern.channels)
         if values.shape != (len(winners), channels):
             raise InputError(
                 f"pattern {pattern!r} returned values of shape {values.shape}, expected {(len(winners), channels)}"
             )
-        painted = [
+        return [
             _Painted(
                 y=hy[i] + int(dy[k]),
                 x=hx[i] + int(dx[k]),
@@ -164,8 +182,13 @@ class ReferenceProjector:
             for j, (k, i) in enumerate(winners)
         ]
 
-        # 2. Left padding P = ceil(max(d - x)) (round(d - x) without splatting), then the
-        #    width is rounded up to a multiple of the divisor on the left, the height at the bottom.
+    def _padding(self, painted: list[_Painted], shape: tuple[int, int], divisor: int) -> tuple[int, int, int]:
+        """2. Left padding P = ceil(max(d - x)) (round(d - x) without splatting), then the
+        width is rounded up to a multiple of the divisor on the left, the height at the bottom.
+
+        Returns ``(pad_left, padded_height, padded_width)``.
+        """
+        height, width = shape
         pad_left = 0
         if self.pad and painted:
             if self.splat:
@@ -173,14 +196,19 @@ class ReferenceProjector:
             else:
                 need = max(round(p.d - p.x) for p in painted)
             pad_left = max(0, math.ceil(need))
-        padded_width = _round_up(width + pad_left, divisor)
-        pad_left = padded_width - width
-        padded_height = _round_up(height, divisor)
+        padded_width = round_up(width + pad_left, divisor)
+        return padded_width - width, round_up(height, divisor), padded_width
 
-        # 3. Target view: each painted pixel lands at t = x + P - d and splats weights 1 - β and
-        #    β to the columns floor(t) and floor(t) + 1.
+    def _splat(
+        self, painted: list[_Painted], pad_left: int
+    ) -> tuple[dict[tuple[int, int], list[_Contribution]], dict[int, tuple[int, float]]]:
+        """3. Target view: each painted pixel lands at t = x + P - d and splats weights 1 - β and
+        β to the columns floor(t) and floor(t) + 1.
+
+        Returns the contributions per target pixel ``(y, column)`` and, per drawn painted
+        pixel (in order), its ``(floor column, β)``.
+        """
         target: dict[tuple[int, int], list[_Contribution]] = defaultdict(list)
-        drawn: list[int] = []
         landing: dict[int, tuple[int, float]] = {}  # painted pixel -> (floor column, β)
         for j, p in enumerate(painted):
             t = (p.x + pad_left) - p.d
@@ -196,14 +224,20 @@ class ReferenceProjector:
             if beta > 0:
                 target[(p.y, col + 1)].append(_Contribution(j, col + 1, p.d, beta, p.value))
             landing[j] = (col, beta)
-            drawn.append(j)
+        return target, landing
 
-        # 4. Occlusion: per target pixel, the front layer is what lies within the margin of the
-        #    nearest contribution; the rest (blended over the fill colour) shows through where
-        #    the front leaves the pixel uncovered.
+    def _target_view(
+        self, target: dict[tuple[int, int], list[_Contribution]], padded: tuple[int, int], channels: int
+    ) -> tuple[NDArray[np.float32], NDArray[np.float32], set[tuple[int, int]]]:
+        """4. Occlusion: per target pixel, the front layer is what lies within the margin of the
+        nearest contribution; the rest (blended over the fill colour) shows through where
+        the front leaves the pixel uncovered.
+
+        Returns the target view, its coverage and the ``(source, column)`` of the front contributions.
+        """
         fill = [self.fill] * channels
-        right = np.full((padded_height, padded_width, channels), self.fill, dtype=np.float32)
-        coverage = np.zeros((padded_height, padded_width), dtype=np.float32)
+        right = np.full((*padded, channels), self.fill, dtype=np.float32)
+        coverage = np.zeros(padded, dtype=np.float32)
         in_front: set[tuple[int, int]] = set()  # (source, column) of the front contributions
         for (y, col), contributions in target.items():
             if self.occlusion:
@@ -216,15 +250,27 @@ class ReferenceProjector:
             behind = _blend(back, fill)
             right[y, col] = _blend(front, behind)
             coverage[y, col] = min(sum(c.weight for c in contributions), 1.0)
+        return right, coverage, in_front
 
-        # 5. Occluded reference pixels (heavier contribution not in front) show what the target
-        #    shows at t; 6. everything else in the reference view keeps the fill colour.
-        left = np.full((padded_height, padded_width, channels), self.fill, dtype=np.float32)
-        left_mask = np.zeros((padded_height, padded_width), dtype=bool)
-        occluded = np.zeros((padded_height, padded_width), dtype=bool)
-        for j in drawn:
+    def _reference_view(
+        self,
+        painted: list[_Painted],
+        landing: dict[int, tuple[int, float]],
+        in_front: set[tuple[int, int]],
+        right: NDArray[np.float32],
+        pad_left: int,
+    ) -> tuple[NDArray[np.float32], NDArray[np.bool_], NDArray[np.bool_]]:
+        """5. Occluded reference pixels (heavier contribution not in front) show what the target
+        shows at t; 6. everything else in the reference view keeps the fill colour.
+
+        Returns the reference view, its mask of painted pixels and the occluded ones.
+        """
+        channels = right.shape[2]
+        left = np.full(right.shape, self.fill, dtype=np.float32)
+        left_mask = np.zeros(right.shape[:2], dtype=bool)
+        occluded = np.zeros(right.shape[:2], dtype=bool)
+        for j, (col, beta) in landing.items():
             p = painted[j]
-            col, beta = landing[j]
             heavier_column = col if beta <= 0.5 else col + 1
             xp = p.x + pad_left
             left_mask[p.y, xp] = True
@@ -237,14 +283,4 @@ class ReferenceProjector:
                 if beta > 0:
                     shown += beta * float(right[p.y, col + 1, ch])
                 left[p.y, xp, ch] = shown
-
-        return VirtualPair(
-            left=left,
-            right=right,
-            left_mask=left_mask,
-            right_coverage=coverage,
-            occluded=occluded,
-            pad_left=int(pad_left),
-            pad_bottom=int(padded_height - height),
-            shape=(height, width),
-        )
+        return left, left_mask, occluded

@@ -21,22 +21,21 @@ from pathlib import Path
 from typing import Any
 
 import attrs
-import numpy as np
 
+from vpp4dc.completion.methods import (
+    Method,
+    MethodSpec,
+    build_method,
+    file_safe,
+    gpus_per_worker,
+    output_paths,
+    write_json,
+    write_outputs,
+)
 from vpp4dc.errors import InputError, OutputError
-from vpp4dc.evaluation.runner import MethodSpec, Progress, _gpus_per_worker, _Runner, _safe, _write_json
+from vpp4dc.evaluation.runner import Progress
 
 __all__ = ["CompleteSummary", "CompleteTask", "complete_folder", "output_paths"]
-
-
-def output_paths(out: Path, frame: str) -> dict[str, Path]:
-    """The three outputs of a frame: ``png`` (KITTI), ``npy`` (float32 m) and ``preview``."""
-    stem = _safe(frame)
-    return {
-        "png": out / f"{stem}_depth.png",
-        "npy": out / f"{stem}_depth.npy",
-        "preview": out / f"{stem}_depth_color.png",
-    }
 
 
 @attrs.frozen
@@ -51,34 +50,28 @@ class CompleteTask:
 
     def setup(self) -> Callable[[Any], dict[str, Any]]:
         """Build the matcher once; return ``loader -> result``."""
-        runner = _Runner(self.method)
-        return lambda item: _complete_one(runner, self.out, item)
+        method = build_method(self.method)
+        return lambda item: _complete_one(method, self.out, item)
 
 
-def _complete_one(runner: _Runner, out: Path, item: Any) -> dict[str, Any]:
+def _complete_one(method: Method, out: Path, item: Any) -> dict[str, Any]:
     from vpp4dc.datasets.base import FrameLoader
-    from vpp4dc.io import write_depth, write_image
-    from vpp4dc.evaluation.visualize import colorize_depth
 
-    name = _safe(item.name)
+    name = file_safe(item.name)
     paths = output_paths(out, name)
     error_file = out / f"{name}_error.json"
     try:
         sample = item.load() if isinstance(item, FrameLoader) else item
         t0 = time.perf_counter()
-        depth, completion = runner.run(sample)
+        depth, completion = method.run(sample)
         seconds = time.perf_counter() - t0
-        depth = np.nan_to_num(np.asarray(depth, dtype=np.float32), nan=0.0, posinf=0.0, neginf=0.0)
-        # the preview last: the three files present mean the frame is complete
-        write_depth(paths["png"], np.minimum(depth, 255.0), format="kitti")
-        write_depth(paths["npy"], depth, format="npy")
-        write_image(paths["preview"], colorize_depth(depth))
+        write_outputs(paths, depth)  # the preview last: the three files present mean the frame is complete
         error_file.unlink(missing_ok=True)
     except OutputError:  # disk full, folder gone: stop the run
         raise
     except Exception as exc:  # this frame failed; the run goes on
         failure = f"{type(exc).__name__}: {exc}"
-        _write_json(error_file, {"frame": name, "error": failure})
+        write_json(error_file, {"frame": name, "error": failure})
         return {"frame": name, "outputs": {}, "hints": 0, "valid_fraction": 0.0, "seconds": 0.0, "failure": failure}
     return {
         "frame": name,
@@ -162,10 +155,10 @@ def complete_folder(
     from vpp4dc.runs.executors import WorkerFailure, make_executor
     from vpp4dc.runs.locks import OutputLock
 
-    runner = make_executor(executor, workers=workers, address=address, num_gpus=_gpus_per_worker([method]))
+    runner = make_executor(executor, workers=workers, address=address, num_gpus=gpus_per_worker([method]))
     out = Path(out)
     items = list(loaders)
-    frames = [_safe(item.name) for item in items]
+    frames = [file_safe(item.name) for item in items]
     if len(set(frames)) != len(frames):
         dup = sorted({f for f in frames if frames.count(f) > 1})
         raise InputError(f"frame names must be unique (after making them file-safe), got duplicates {dup[:5]}")
@@ -182,7 +175,7 @@ def complete_folder(
             i = todo[k]
             if isinstance(result, WorkerFailure):
                 failures[i] = result.error
-                _write_json(out / f"{frames[i]}_error.json", {"frame": frames[i], "error": result.error})
+                write_json(out / f"{frames[i]}_error.json", {"frame": frames[i], "error": result.error})
             elif result["failure"] is not None:
                 failures[i] = result["failure"]
             else:
@@ -196,5 +189,5 @@ def complete_folder(
             bar.close()
         summary = CompleteSummary(out, frames, computed, len(frames) - len(todo),
                                   {frames[i]: failures[i] for i in sorted(failures)}, seconds, runner.describe())
-        _write_json(out / "summary.json", summary.as_dict())
+        write_json(out / "summary.json", summary.as_dict())
     return summary

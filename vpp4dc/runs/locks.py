@@ -138,9 +138,10 @@ class OutputLock:
         elif holder.get("host") != socket.gethostname():
             return False
         else:
+            value = holder.get("pid")
             try:
-                pid = int(holder.get("pid"))  # type: ignore[arg-type]
-            except (TypeError, ValueError):
+                pid = int(value) if isinstance(value, (int, str)) else -1
+            except ValueError:
                 pid = -1
             if pid == os.getpid() or _pid_alive(pid):
                 return False

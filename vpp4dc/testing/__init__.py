@@ -26,7 +26,12 @@ Conventions shared by the checks (so that each one tests one property):
   ``output_contract``'s job.
 * Except in ``odd_sizes``, sizes are ``size`` (default ``(64, 96)``) rounded up to a multiple
   of ``lcm(info.divisor, 16)``.
-* Comparisons between two runs that should agree (pickling, re-creation, context) allow
+* ``compute`` is called as the pipeline calls it: ``context=`` for matchers with
+  ``info.uses_context``, ``hints=`` for those with ``info.uses_hints``; ``signature`` checks
+  that every matcher accepts both keywords, and ``batch`` (only for matchers with
+  ``compute_batch``, the optional :class:`~vpp4dc.matching.matcher.BatchStereoMatcher`) that
+  batching changes nothing.
+* Comparisons between two runs that should agree (pickling, re-creation, context, batch) allow
   0.01 px and require the same NaN positions; ``deterministic`` alone asks for bit-identical
   output.
 
@@ -47,7 +52,8 @@ import attrs
 import numpy as np
 from numpy.typing import NDArray
 
-from vpp4dc.matching.matcher import MatcherInfo
+from vpp4dc.geometry.conversions import disparity_to_depth
+from vpp4dc.matching.matcher import BatchStereoMatcher, MatcherInfo
 
 __all__ = [
     "CHECKS",
@@ -118,10 +124,8 @@ def _divisor(matcher: Any) -> int:
 
 
 def _fixed_size(matcher: Any) -> tuple[int, int] | None:
-    try:
-        fixed = getattr(matcher.info, "fixed_size", None)
-    except Exception:
-        return None
+    info = _info(matcher)
+    fixed = None if info is None else info.fixed_size
     return None if fixed is None else (int(fixed[0]), int(fixed[1]))
 
 
@@ -153,13 +157,22 @@ def _compute(matcher: Any, left: NDArray, right: NDArray, context: NDArray | Non
     """``compute`` as the pipeline calls it: a matcher with ``info.uses_context`` always gets a
     context (the left view itself when the check has no RGB image), one with
     ``info.uses_hints`` gets ``hints`` (default: a map without any hint, all NaN)."""
-    info = getattr(matcher, "info", None)
-    if context is None and getattr(info, "uses_context", False):
+    info = _info(matcher)
+    if context is None and info is not None and info.uses_context:
         context = np.array(left, dtype=np.float32, copy=True)
     kwargs: dict[str, Any] = {} if context is None else {"context": context}
-    if getattr(info, "uses_hints", False):
+    if info is not None and info.uses_hints:
         kwargs["hints"] = hints if hints is not None else np.full(np.shape(left)[:2], np.nan, np.float32)
     return matcher.compute(left, right, **kwargs)
+
+
+def _info(matcher: Any) -> MatcherInfo | None:
+    """The matcher's ``info`` when it is a :class:`MatcherInfo` (``info_honest`` reports other types)."""
+    try:
+        info = matcher.info
+    except Exception:
+        return None
+    return info if isinstance(info, MatcherInfo) else None
 
 
 def _sparse_truth(disparity: NDArray, seed: int, density: float = 0.05) -> NDArray[np.float32]:
@@ -210,7 +223,7 @@ def _gpu_status() -> tuple[bool, str]:
     return _gpu_cache["cuda"]
 
 
-def _can_compute(matcher: Any) -> tuple[bool, str]:
+def can_compute(matcher: Any) -> tuple[bool, str]:
     """Whether the matcher can run here; the reason when it cannot (needs_gpu without CUDA)."""
     try:
         needs = bool(matcher.info.needs_gpu)
@@ -371,7 +384,7 @@ def virtual_plane_scene(
     disp = np.clip(disp, d_range[0], d_range[1])
     mask = g.random((h, w)) < density
     depth = np.zeros((h, w), dtype=np.float32)
-    depth[mask] = (100.0 / disp[mask]).astype(np.float32)
+    depth[mask] = disparity_to_depth(disp[mask], focal=100.0, baseline=1.0)
     return depth, disp
 
 
@@ -461,7 +474,7 @@ def check_picklable(matcher: Any, *, size: tuple[int, int] = DEFAULT_SIZE, **_: 
         raise AssertionError(f"picklable: pickle round trip failed: {type(exc).__name__}: {exc}") from exc
     if clone.info != matcher.info:
         raise AssertionError(f"picklable: info changed in the round trip: {matcher.info!r} -> {clone.info!r}")
-    if not _can_compute(matcher)[0]:
+    if not can_compute(matcher)[0]:
         return
     left, right, shape = _small_pair(matcher, size)
     a = _lenient(_compute(matcher, left, right), shape, "picklable")
@@ -489,7 +502,7 @@ def check_recreatable_from_name(
         ) from exc
     if again.info != matcher.info:
         raise AssertionError(f"recreatable_from_name: info differs: {matcher.info!r} vs {again.info!r}")
-    if not _can_compute(matcher)[0]:
+    if not can_compute(matcher)[0]:
         return
     left, right, shape = _small_pair(matcher, size)
     a = _lenient(_compute(matcher, left, right), shape, "recreatable_from_name")
@@ -511,7 +524,7 @@ def check_info_honest(matcher: Any, *, size: tuple[int, int] = DEFAULT_SIZE, **_
     info = matcher.info
     if not isinstance(info, MatcherInfo):
         raise AssertionError(f"info_honest: info is {type(info).__name__}, expected vpp4dc.matching.matcher.MatcherInfo")
-    if not _can_compute(matcher)[0]:
+    if not can_compute(matcher)[0]:
         return
     h, w = _nice_size(matcher, size)
     g = np.random.default_rng(8)
@@ -533,9 +546,75 @@ def check_info_honest(matcher: Any, *, size: tuple[int, int] = DEFAULT_SIZE, **_
         )
 
 
+def check_signature(matcher: Any, **_: Any) -> None:
+    """``compute`` accepts ``left, right`` and the keywords ``context=`` and ``hints=`` (the
+    :class:`~vpp4dc.matching.matcher.StereoMatcher` protocol), and ``compute_batch``, when the
+    matcher has one, accepts ``lefts, rights`` and ``contexts=`` and ``hints=``.
+
+    Read from :func:`inspect.signature` (a ``**kwargs`` parameter accepts every keyword);
+    a callable without a readable signature passes.
+    """
+    import inspect
+
+    for method, names in (("compute", ("context", "hints")), ("compute_batch", ("contexts", "hints"))):
+        fn = getattr(matcher, method, None)
+        if fn is None and method == "compute_batch":
+            continue
+        if not callable(fn):
+            raise AssertionError(f"signature: the matcher has no callable {method}")
+        try:
+            params = inspect.signature(fn).parameters
+        except (TypeError, ValueError):  # a builtin or extension without a signature
+            continue
+        kinds = {p.kind for p in params.values()}
+        if inspect.Parameter.VAR_KEYWORD in kinds:
+            continue
+        keywords = {n for n, p in params.items()
+                    if p.kind in (inspect.Parameter.KEYWORD_ONLY, inspect.Parameter.POSITIONAL_OR_KEYWORD)}
+        missing = [n for n in names if n not in keywords]
+        if missing:
+            raise AssertionError(
+                f"signature: {method}{inspect.signature(fn)} does not accept the keyword(s) "
+                f"{', '.join(m + '=' for m in missing)}; the protocol is "
+                + ("compute(left, right, *, context=None, hints=None)" if method == "compute"
+                   else "compute_batch(lefts, rights, *, contexts=None, hints=None)")
+            )
+
+
+def check_batch_matches_single(matcher: Any, *, size: tuple[int, int] = DEFAULT_SIZE, **_: Any) -> None:
+    """``compute_batch`` on three pairs of one size equals ``compute`` on each (skipped for
+    matchers without ``compute_batch``).
+
+    The pairs are random textures shifted by 4, 6 and 8 px at the ``_small_pair`` size; a
+    matcher with ``info.uses_context`` gets the left views as contexts, one with
+    ``info.uses_hints`` gets 5 % of the true disparity. It must return a list of three maps
+    of the inputs' ``(H, W)``, each matching the single-frame output as in ``picklable``
+    (same NaN positions, values within 0.01 px).
+    """
+    if not isinstance(matcher, BatchStereoMatcher):
+        raise AssertionError("batch: the matcher has no compute_batch (check_matcher skips this check then)")
+    h, w = _nice_size(matcher, (min(size[0], 32), min(size[1], 64)))
+    info = _info(matcher)
+    pairs = [_shifted_pair(np.random.default_rng(20 + d), h, w, d) for d in (4, 6, 8)]
+    maps = [_sparse_truth(np.full((h, w), float(d)), d) for d in (4, 6, 8)]
+    options: dict[str, Any] = {}
+    if info is not None and info.uses_context:
+        options["contexts"] = [np.array(left, copy=True) for left, _ in pairs]
+    if info is not None and info.uses_hints:
+        options["hints"] = maps
+    outs = list(matcher.compute_batch([p[0] for p in pairs], [p[1] for p in pairs], **options))
+    if len(outs) != len(pairs):
+        raise AssertionError(f"batch: compute_batch returned {len(outs)} maps for {len(pairs)} pairs")
+    for i, ((left, right), hint_map, out) in enumerate(zip(pairs, maps, outs)):
+        single = _lenient(_compute(matcher, left, right, hints=hint_map), (h, w), "batch (compute)")
+        batched = _lenient(out, (h, w), f"batch (compute_batch, frame {i})")
+        _same_behaviour(single, batched, f"batch: frame {i} of compute_batch differs from compute")
+
+
 Check = Callable[..., None]
 
 CHECKS: dict[str, Check] = {
+    "signature": check_signature,
     "output_contract": check_output_contract,
     "inputs_not_modified": check_inputs_not_modified,
     "odd_sizes": check_odd_sizes,
@@ -545,18 +624,36 @@ CHECKS: dict[str, Check] = {
     "picklable": check_picklable,
     "recreatable_from_name": check_recreatable_from_name,
     "info_honest": check_info_honest,
+    "batch": check_batch_matches_single,
 }
 """The checks, by name, in the order :func:`check_matcher` runs them."""
 
-# checks that only run the matcher (skipped when it needs a GPU that is not there);
-# picklable and info_honest check what they can without running it.
-_HEAVY = {"output_contract", "inputs_not_modified", "odd_sizes", "constant_shift", "virtual_pattern_plane", "deterministic"}
+#: The checks that run the matcher (skipped where it cannot compute, e.g. needs_gpu without CUDA);
+#: picklable and info_honest check what they can without running it.
+HEAVY_CHECKS = {"output_contract", "inputs_not_modified", "odd_sizes", "constant_shift", "virtual_pattern_plane",
+                "deterministic", "batch"}
+
+
+def skip_reason(check_name: str, matcher: Any, name: str | None) -> str | None:
+    """Why ``check_name`` does not apply to ``matcher`` (None when it runs)."""
+    if check_name == "recreatable_from_name" and name is None:
+        return "matcher given as an object, not by registry name"
+    if check_name == "batch" and not isinstance(matcher, BatchStereoMatcher):
+        return "the matcher has no compute_batch (BatchStereoMatcher is optional)"
+    if check_name in HEAVY_CHECKS:
+        ok, why = can_compute(matcher)
+        if not ok:
+            return why
+    if check_name == "odd_sizes" and _fixed_size(matcher) is not None:
+        return f"matcher declares fixed_size={_fixed_size(matcher)}"
+    return None
 
 
 # --------------------------------------------------------------------------- runner
 
 
-def _resolve(matcher_or_name: Any, options: Mapping[str, Any] | None) -> tuple[Any, str | None]:
+def resolve_matcher(matcher_or_name: Any, options: Mapping[str, Any] | None) -> tuple[Any, str | None]:
+    """``(matcher, registered name or None)``: a name is built with ``options`` through the registry."""
     if isinstance(matcher_or_name, str):
         from vpp4dc.matching.registry import create_matcher
 
@@ -576,14 +673,9 @@ def _run_one(
     expected_failures: Mapping[str, str],
 ) -> CheckResult:
     t0 = time.perf_counter()
-    if check_name == "recreatable_from_name" and name is None:
-        return CheckResult(check_name, "skip", "matcher given as an object, not by registry name", 0.0)
-    if check_name in _HEAVY:
-        ok, why = _can_compute(matcher)
-        if not ok:
-            return CheckResult(check_name, "skip", why, 0.0)
-    if check_name == "odd_sizes" and _fixed_size(matcher) is not None:
-        return CheckResult(check_name, "skip", f"matcher declares fixed_size={_fixed_size(matcher)}", 0.0)
+    skip = skip_reason(check_name, matcher, name)
+    if skip is not None:
+        return CheckResult(check_name, "skip", skip, 0.0)
     try:
         CHECKS[check_name](matcher, size=size, name=name, options=options)
     except Exception as exc:
@@ -635,9 +727,10 @@ def check_matcher(
         bad = sorted(set(checks) - set(CHECKS))
         if bad:
             raise ValueError(f"checks: unknown checks {bad}; known: {list(CHECKS)}")
-    matcher, name = _resolve(matcher_or_name, options)
+    matcher, name = resolve_matcher(matcher_or_name, options)
     results = [
-        _run_one(c, matcher, name=name, options=options, size=tuple(size), expected_failures=expected)
+        _run_one(c, matcher, name=name, options=options, size=(int(size[0]), int(size[1])),
+                 expected_failures=expected)
         for c in selected
     ]
     failed = [r for r in results if r.status == "fail"]
@@ -682,17 +775,14 @@ def parametrize_with_checks(matchers: Iterable[Any], *, options: Mapping[str, Ma
     for m in matchers:
         name = m if isinstance(m, str) else None
         mopts = dict(opts.get(name, {})) if name else {}
-        obj, _ = _resolve(m, mopts if name else None)
+        obj, _ = resolve_matcher(m, mopts if name else None)
         label = name or _name_of(obj)
         for check_name in CHECKS:
 
             def run(matcher: Any, _c: str = check_name, _n: str | None = name, _o: dict = mopts) -> None:
-                if _c == "recreatable_from_name" and _n is None:
-                    pytest.skip("matcher given as an object, not by registry name")
-                if _c in _HEAVY:
-                    ok, why = _can_compute(matcher)
-                    if not ok:
-                        pytest.skip(why)
+                skip = skip_reason(_c, matcher, _n)
+                if skip is not None:
+                    pytest.skip(skip)
                 CHECKS[_c](matcher, name=_n, options=_o)
 
             run = functools.wraps(CHECKS[check_name])(run)

@@ -16,7 +16,7 @@ from typing import Any
 
 import pytest
 
-from vpp4dc.testing import _HEAVY, CHECKS, _can_compute, _resolve, check_matcher
+from vpp4dc.testing import CHECKS, check_matcher, resolve_matcher, skip_reason
 
 
 def pytest_addoption(parser: Any) -> None:
@@ -44,14 +44,13 @@ class _CheckItem(pytest.Item):
         self.matcher_name, self.options, self.check = matcher_name, options, check
 
     def runtest(self) -> None:
-        matcher, _ = _resolve(self.matcher_name, self.options)
-        if self.check in _HEAVY:
-            ok, why = _can_compute(matcher)
-            if not ok:
-                pytest.skip(why)
+        matcher, _ = resolve_matcher(self.matcher_name, self.options)
+        why = skip_reason(self.check, matcher, self.matcher_name)
+        if why is not None:
+            pytest.skip(why)
         CHECKS[self.check](matcher, name=self.matcher_name, options=self.options)
 
-    def repr_failure(self, excinfo: Any, style: Any = None) -> str:
+    def repr_failure(self, excinfo: Any, style: Any = None) -> Any:
         if isinstance(excinfo.value, AssertionError):
             return f"{self.matcher_name}: {excinfo.value}"
         return super().repr_failure(excinfo)

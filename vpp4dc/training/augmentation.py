@@ -35,11 +35,12 @@ import numpy as np
 from numpy.typing import NDArray
 
 from vpp4dc.completion.baselines import linear_interpolation, nearest_interpolation
+from vpp4dc.datasets.hint_sampling import sample_random_hints, sample_scanline_hints
 from vpp4dc.errors import InputError
+from vpp4dc.geometry.conversions import depth_to_disparity
 from vpp4dc.geometry.hints import Hints
 from vpp4dc.projection.pattern import AdaptivePattern, Pattern, RandomPattern
 from vpp4dc.projection.projector import VirtualPatternProjector
-from vpp4dc.datasets.hint_sampling import sample_random_hints, sample_scanline_hints
 
 __all__ = [
     "ProceduralSource",
@@ -269,10 +270,8 @@ class TrainingSource(Protocol):
 
 
 def _fx_over_depth(depth: F32, fx: float) -> F32:
-    out = np.zeros(depth.shape, dtype=np.float32)
-    v = depth > 0
-    out[v] = (fx / depth[v].astype(np.float64)).astype(np.float32)
-    return out
+    """``(H, W)`` float32 reference disparity ``fx / depth`` (a 1 m baseline), 0 where the depth is invalid."""
+    return depth_to_disparity(depth, fx, 1.0, dtype=np.float32).astype(np.float32, copy=False)
 
 
 @attrs.frozen

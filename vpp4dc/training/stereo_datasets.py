@@ -27,9 +27,9 @@ import attrs
 import numpy as np
 from numpy.typing import NDArray
 
+from vpp4dc.datasets.base import listing, open_reader, require_dir, require_file
 from vpp4dc.errors import DataFileError, InputError, MissingFileError
 from vpp4dc.io import read_depth, read_image
-from vpp4dc.datasets.base import listing, open_reader, require_dir, require_file
 
 __all__ = [
     "STEREO_KINDS",

@@ -2,7 +2,7 @@
 
 The contract (see the project's ``docs/plugins.md`` and ``vpp4dc/matching/matcher.py``):
 
-* ``compute(left, right, *, context=None)`` receives two float32 ``(H, W, C)`` images
+* ``compute(left, right, *, context=None, hints=None)`` receives two float32 ``(H, W, C)`` images
   (``C`` 1 or 3) with values in 0..255. ``left`` is the reference view; the target camera is
   to the right, so a point at column ``x`` in ``left`` is at ``x - d`` in ``right``.
   Never modify the inputs.
@@ -10,7 +10,9 @@ The contract (see the project's ``docs/plugins.md`` and ``vpp4dc/matching/matche
   NaN where there is no estimate, never inf.
 * ``info`` (a :class:`vpp4dc.matching.matcher.MatcherInfo`) must tell the truth: ``max_disparity`` is
   never exceeded, ``divisor`` is the multiple the height and width must be (the pipeline
-  pads), ``uses_context`` False means ``context`` is ignored.
+  pads), ``uses_context`` False means ``context`` is ignored, ``uses_hints`` False means
+  ``hints`` (the hints' virtual disparities, ``(H, W)`` float32, NaN where none) is ignored.
+* ``info.name`` is the name you register the matcher under (``create_matcher`` checks it).
 * The matcher must be picklable and deterministic, and ``create_matcher("mymatcher", **opts)``
   must rebuild an equivalent one.
 """
@@ -43,7 +45,8 @@ class MyMatcher:
         )
 
     def compute(
-        self, left: NDArray[np.float32], right: NDArray[np.float32], *, context: NDArray[np.float32] | None = None
+        self, left: NDArray[np.float32], right: NDArray[np.float32], *, context: NDArray[np.float32] | None = None,
+        hints: NDArray[np.float32] | None = None,
     ) -> NDArray[np.float32]:
         """Left-referenced disparity of ``left`` w.r.t. ``right``."""
         # TODO: return np.ndarray, dtype float32, shape left.shape[:2] == (H, W), holding the

@@ -42,7 +42,8 @@ def test_check_matcher_all_pass_with_other_options():
     results = check_matcher(
         "census", options={"max_disparity": 24, "window": 7, "aggregate": 3, "subpixel": False, "lr_check": None}
     )
-    assert all(r.status == "pass" for r in results if r.check != "recreatable_from_name")
+    assert all(r.status == "pass" for r in results if r.check not in ("recreatable_from_name", "batch"))
+    assert {r.check: r.status for r in results}["batch"] == "skip"  # census has no compute_batch
 
 
 # --------------------------------------------------------------------------- direct tests

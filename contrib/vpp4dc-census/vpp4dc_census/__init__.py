@@ -113,14 +113,17 @@ class CensusMatcher:
         if self.aggregate == 1:
             return cost
         k = self.aggregate
-        return cv2.boxFilter(cost, cv2.CV_32F, (k, k), normalize=True, borderType=cv2.BORDER_REPLICATE)
+        out = cv2.boxFilter(cost, cv2.CV_32F, (k, k), normalize=True, borderType=cv2.BORDER_REPLICATE)
+        return np.asarray(out, dtype=np.float32)
 
     def compute(
-        self, left: NDArray[np.float32], right: NDArray[np.float32], *, context: NDArray | None = None
+        self, left: NDArray[np.float32], right: NDArray[np.float32], *, context: NDArray | None = None,
+        hints: NDArray | None = None,
     ) -> NDArray[np.float32]:
         """Left-referenced float32 ``(H, W)`` disparity, NaN where there is no estimate.
 
-        ``context`` is ignored (``info.uses_context`` is False). Inputs are not modified.
+        ``context`` and ``hints`` are ignored (``info.uses_context`` and ``info.uses_hints`` are
+        False). Inputs are not modified.
         """
         gl, gr = _grey(left), _grey(right)
         if gl.shape != gr.shape:

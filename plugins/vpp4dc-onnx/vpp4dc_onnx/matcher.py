@@ -81,7 +81,7 @@ class ONNXMatcher:
 
     def __init__(self, *, model: str | os.PathLike[str], description: str | os.PathLike[str] | Mapping[str, Any] | None = None,
                  providers: str | Sequence[str] = "cpu", threads: int | None = None, device_id: int = 0) -> None:
-        import onnxruntime as ort
+        import onnxruntime as ort  # type: ignore[import-untyped]  # ships no type information
 
         if model is None or str(model) == "":
             raise InputError("onnx: model=... is required: the local path of a .onnx file (see `vpp4dc export`)")
@@ -205,7 +205,7 @@ class ONNXMatcher:
 
     def _prepare(self, image: NDArray[Any], size: tuple[int, int], what: str) -> NDArray[np.float32]:
         d = self.description
-        arr = np.asarray(image, dtype=np.float32)
+        arr: NDArray[Any] = np.asarray(image, dtype=np.float32)
         if arr.ndim == 2:
             arr = arr[:, :, None]
         if arr.ndim != 3 or arr.shape[2] not in (1, 3):
@@ -230,15 +230,25 @@ class ONNXMatcher:
         return np.ascontiguousarray(arr, dtype=np.float32)
 
     def compute(self, left: NDArray[np.float32], right: NDArray[np.float32], *,
-                context: NDArray[np.float32] | None = None) -> NDArray[np.float32]:
-        """Disparity (H, W) float32 pixels of ``left`` (H, W[, C]) 0..255 against ``right``."""
-        return self.compute_batch([left], [right], None if context is None else [context])[0]
+                context: NDArray[np.float32] | None = None,
+                hints: NDArray[np.float32] | None = None) -> NDArray[np.float32]:
+        """Disparity (H, W) float32 pixels of ``left`` (H, W[, C]) 0..255 against ``right``.
+
+        ``context`` (H, W, 3) is fed to a graph with a context input; ``hints`` is ignored
+        (``info.uses_hints`` is False: an exported graph has no hint input).
+        """
+        return self.compute_batch([left], [right], contexts=None if context is None else [context])[0]
 
     def compute_batch(self, lefts: Sequence[NDArray[np.float32]], rights: Sequence[NDArray[np.float32]],
-                      contexts: Sequence[NDArray[np.float32]] | None = None) -> list[NDArray[np.float32]]:
-        """:meth:`compute` for several frames of one size (one run when the graph's batch is dynamic)."""
+                      contexts: Sequence[NDArray[np.float32]] | None = None, *,
+                      hints: Sequence[NDArray[np.float32]] | None = None) -> list[NDArray[np.float32]]:
+        """:meth:`compute` for several frames of one size (one run when the graph's batch is dynamic).
+
+        ``lefts``/``rights`` (and ``contexts``): ``N`` images ``(H, W[, C])`` of one shape;
+        ``hints`` is checked for shape and otherwise ignored. Returns ``N`` ``(H, W)`` float32 maps.
+        """
         d = self.description
-        h, w = check_batch("onnx", lefts, rights, contexts)
+        h, w = check_batch("onnx", lefts, rights, contexts, hints)
         if d.context is not None and contexts is None:
             raise InputError(f"onnx: {d.name} reads the RGB context image (info.uses_context); pass context=")
         size = self._target_size(h, w)

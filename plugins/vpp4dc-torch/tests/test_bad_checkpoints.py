@@ -6,10 +6,12 @@ import pickle
 from pathlib import Path
 
 import pytest
-import torch
-from vpp4dc_torch.common import load_into, load_state_dict
 
-from vpp4dc.errors import InputError, MissingFileError, PluginError
+torch = pytest.importorskip("torch", reason="needs torch (pip install vpp4dc-torch)")
+
+from vpp4dc_torch.common import load_into, load_state_dict  # noqa: E402
+
+from vpp4dc.errors import InputError, MissingFileError, PluginError  # noqa: E402
 
 
 class _Marker:

@@ -6,7 +6,9 @@ from pathlib import Path
 
 import pytest
 
-from vpp4dc.testing import check_matcher
+pytest.importorskip("torch", reason="needs torch (pip install vpp4dc-torch)")
+
+from vpp4dc.testing import check_matcher  # noqa: E402
 
 REF = Path(__file__).resolve().parents[3].parent / "shared" / "reference"
 RANDOM = "random reference weights: the network is untrained, so it cannot recover disparities"

@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+pytest.importorskip("torch", reason="needs torch (pip install vpp4dc-torch)")
 ort = pytest.importorskip("onnxruntime", reason="needs onnxruntime (the vpp4dc-onnx plugin) to run exported models")
 onnx = pytest.importorskip("onnx", reason="needs the onnx package (vpp4dc-torch[export])")
 

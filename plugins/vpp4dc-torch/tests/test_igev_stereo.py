@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-torch = pytest.importorskip("torch")
+torch = pytest.importorskip("torch", reason="needs torch (pip install vpp4dc-torch)")
 
 from pipeline_smoke import complete_small_frame  # noqa: E402
 from vpp4dc_torch.igev_stereo import IGEVStereo, IGEVStereoMatcher, groupwise_volume  # noqa: E402

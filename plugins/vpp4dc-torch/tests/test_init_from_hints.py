@@ -4,17 +4,19 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-import torch
-from vpp4dc_torch.raft_stereo import RAFTStereo
 
-from vpp4dc.completion.baselines import nearest_interpolation
-from vpp4dc.geometry.camera import Intrinsics
-from vpp4dc.errors import InputError
-from vpp4dc.projection.pattern import RandomPattern
-from vpp4dc.completion.pipeline import Pipeline, hint_map
-from vpp4dc.matching.registry import create_matcher
-from vpp4dc.geometry.rig import VirtualRig
-from vpp4dc.testing import check_matcher, virtual_plane_scene
+torch = pytest.importorskip("torch", reason="needs torch (pip install vpp4dc-torch)")
+
+from vpp4dc_torch.raft_stereo import RAFTStereo  # noqa: E402
+
+from vpp4dc.completion.baselines import nearest_interpolation  # noqa: E402
+from vpp4dc.geometry.camera import Intrinsics  # noqa: E402
+from vpp4dc.errors import InputError  # noqa: E402
+from vpp4dc.projection.pattern import RandomPattern  # noqa: E402
+from vpp4dc.completion.pipeline import Pipeline, hint_map  # noqa: E402
+from vpp4dc.matching.registry import create_matcher  # noqa: E402
+from vpp4dc.geometry.rig import VirtualRig  # noqa: E402
+from vpp4dc.testing import check_matcher, virtual_plane_scene  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -70,7 +72,7 @@ def test_missing_hints_and_bad_options_are_errors(still_weights):
     img = np.zeros((32, 64, 3), np.float32)
     with pytest.raises(InputError, match="needs the hints"):
         m.compute(img, img, context=img)
-    with pytest.raises(InputError, match="do not match the images"):
+    with pytest.raises(InputError, match="hints .* do not match"):
         m.compute(img, img, context=img, hints=np.zeros((10, 10), np.float32))
     with pytest.raises(InputError, match="init must be 'nearest' or 'linear'"):
         _matcher(still_weights, init_from_hints=True, init="cubic")

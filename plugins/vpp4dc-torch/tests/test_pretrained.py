@@ -9,8 +9,8 @@ import shutil
 import numpy as np
 import pytest
 
-torch = pytest.importorskip("torch")
-pytest.importorskip("safetensors")
+torch = pytest.importorskip("torch", reason="needs torch (pip install vpp4dc-torch)")
+pytest.importorskip("safetensors", reason="needs safetensors (a vpp4dc-torch dependency)")
 
 from safetensors import safe_open  # noqa: E402
 from vpp4dc_torch import pretrained  # noqa: E402
@@ -21,6 +21,9 @@ from vpp4dc.io import file_sha256  # noqa: E402
 from vpp4dc.matching.registry import create_matcher  # noqa: E402
 
 pytestmark = pytest.mark.usefixtures("one_thread")
+
+#: the shipped network's EPE on held-out procedural scenes, at most this times the interpolated hints' EPE
+MAX_EPE_RATIO = 0.70
 
 
 def test_every_shipped_file_is_float16_safetensors_under_20_mb_with_a_card():
@@ -89,7 +92,8 @@ def test_a_local_file_named_like_a_tag_wins(tmp_path, monkeypatch):
 
 
 def test_the_shipped_network_beats_the_hints_it_starts_from_on_held_out_procedural_scenes():
-    """Held-out samples (stream 1, as the run's validation): a trained network, not a copy of its input."""
+    """Held-out samples (stream 1, as the run's validation): a trained network, not a copy of its input,
+    with the margin over the interpolation its card records (computed here on the same samples)."""
     m = create_matcher("raft-stereo", weights="vpp-synth", device="cpu")
     aug = VPPAugmentation(crop=(128, 160), init="nearest")
     src = ProceduralSource(128, 160)
@@ -106,15 +110,19 @@ def test_the_shipped_network_beats_the_hints_it_starts_from_on_held_out_procedur
         interp.append(np.abs(s.init[v] - s.disparity[v]))
     net_epe, interp_epe = np.concatenate(net).mean(), np.concatenate(interp).mean()
     print(f"network EPE {net_epe:.3f} px, interpolated hints {interp_epe:.3f} px")
-    assert net_epe < 0.95 * interp_epe, f"network EPE {net_epe:.3f} px vs interpolated hints {interp_epe:.3f} px"
+    # the card's validation: 0.822 px vs 1.297 px (0.63x, 16 frames); these 12 samples give 0.849 vs 1.432
+    # px (0.59x): keep (close to) that margin, not merely "better than its input"
+    assert net_epe <= MAX_EPE_RATIO * interp_epe, (
+        f"network EPE {net_epe:.3f} px = {net_epe / interp_epe:.2f}x the interpolated hints' {interp_epe:.3f} px "
+        f"(here when shipped: 0.59x; allowed: {MAX_EPE_RATIO}x)")
 
 
 def test_eval_records_the_shipped_file_behind_the_name():
-    from vpp4dc.evaluation.runner import MethodSpec, _Runner
+    from vpp4dc.completion.methods import MethodSpec, build_method
 
     entry = pretrained.get_weights("raft-stereo", "vpp-synth")
     spec = MethodSpec.parse('{"label": "s", "kind": "vpp", "name": "raft-stereo", "options": {"weights": "vpp-synth"}}')
-    rec = _Runner(spec).weights
+    rec = build_method(spec).weights
     assert rec == {"name": "vpp-synth", "file": entry.file, "bytes": entry.path.stat().st_size, "sha256": entry.sha256}
 
 

@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-torch = pytest.importorskip("torch")
+torch = pytest.importorskip("torch", reason="needs torch (pip install vpp4dc-torch)")
 
 REFERENCE = Path(__file__).resolve().parents[3].parent / "shared" / "reference" / "psmnet"
 WEIGHTS = REFERENCE / "psmnet-kitti2015.tar"

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-torch = pytest.importorskip("torch")
+torch = pytest.importorskip("torch", reason="needs torch (pip install vpp4dc-torch)")
 
 from pipeline_smoke import complete_small_frame  # noqa: E402
 from vpp4dc_torch.raft_stereo import RAFTStereoMatcher  # noqa: E402
@@ -218,7 +218,7 @@ def test_weight_loading_errors_are_clear(tmp_path):
     with pytest.raises(PluginError, match="does not fit the model"):
         RAFTStereoMatcher(weights=str(W_DEFAULT), config="realtime")
     with pytest.raises(InputError, match="config"):
-        RAFTStereoMatcher(weights=str(W_DEFAULT), config="fast")
+        RAFTStereoMatcher(weights=str(W_DEFAULT), config="huge")  # not a config ("fast" is one since the v2 candidates)
     with pytest.raises(InputError, match="corr"):
         RAFTStereoMatcher(weights=str(W_DEFAULT), corr="cuda")
     with pytest.raises(InputError, match="iters"):

@@ -8,8 +8,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from vpp4dc.cli import main
-from vpp4dc.io import read_depth
+pytest.importorskip("torch", reason="needs torch (pip install vpp4dc-torch)")
+
+from vpp4dc.cli import main  # noqa: E402
+from vpp4dc.io import read_depth  # noqa: E402
 
 SHARED = Path(__file__).resolve().parents[3].parent / "shared"
 FRAME = SHARED / "data" / "kitti_dc" / "metric3d_kitti_demo_0000000005"

@@ -6,10 +6,11 @@ import csv
 import json
 import sys
 
+import attrs
 import numpy as np
 import pytest
 
-torch = pytest.importorskip("torch")
+torch = pytest.importorskip("torch", reason="needs torch (pip install vpp4dc-torch)")
 
 from vpp4dc_torch.common import load_state_dict  # noqa: E402
 from vpp4dc_torch.raft_stereo import RAFTStereo, RAFTStereoMatcher  # noqa: E402
@@ -94,7 +95,7 @@ def test_resume_continues_bit_for_bit(tmp_path):
 
 
 def test_safetensors_export(tmp_path):
-    pytest.importorskip("safetensors")
+    pytest.importorskip("safetensors", reason="needs safetensors (a vpp4dc-torch dependency)")
     cfg = TrainConfig(config="tiny", steps=1, batch_size=1, crop=(32, 64), iters=1, seed=0)
     summary = train(cfg, tmp_path / "run", log=_quiet)
     assert summary["weights"].endswith("model.safetensors")
@@ -125,7 +126,8 @@ def test_init_disparity_starts_the_refinement_there():
 
 
 def test_zero_init_head_starts_design_2_at_the_interpolated_hints():
-    from vpp4dc_torch.train import _prepare, build_model
+    from vpp4dc_torch.raft_stereo import prepare_images
+    from vpp4dc_torch.train import build_model
 
     cfg = TrainConfig(config="tiny", crop=(32, 64), iters=3, init_from_hints=True, zero_init_head=True)
     model = build_model(cfg, torch.device("cpu")).eval()
@@ -133,7 +135,8 @@ def test_zero_init_head_starts_design_2_at_the_interpolated_hints():
     init = torch.rand(1, 1, 32, 64, generator=g) * 10 + 1
     pooled = torch.nn.functional.avg_pool2d(init, 4)
     for _ in range(2):  # whatever the images, the untrained network stays at the hints (at 1/4 resolution)
-        left, right, ctx = (_prepare(torch.rand(1, 3, 32, 64, generator=g) * 255, True) for _ in range(3))
+        left, right, ctx = (prepare_images(torch.rand(1, 3, 32, 64, generator=g) * 255, normalize=True)
+                            for _ in range(3))
         with torch.no_grad():
             low, up = model(left, right, iters=3, context=ctx, init_disparity=init)
         assert torch.allclose(-low[:, :1] * 4, pooled, atol=1e-5)
@@ -199,28 +202,95 @@ def test_dataloader_workers_give_the_same_run(tmp_path):
     assert all(torch.equal(v, b["model"][k]) for k, v in a["model"].items())
 
 
-def test_trained_completer_runs_both_designs(tmp_path):
-    from vpp4dc_torch.trained import TrainedCompleter
-
-    from vpp4dc.geometry.camera import Intrinsics
-
-    cfg = TrainConfig(config="tiny", steps=1, batch_size=1, crop=(32, 64), iters=1, seed=0, init_from_hints=True)
-    train(cfg, tmp_path / "run", log=_quiet)
+def _plane_frame():
     g = np.random.default_rng(0)
     image = g.integers(0, 256, (40, 70, 3), dtype=np.uint8)
     sparse = np.zeros((40, 70), np.float32)
     ys, xs = g.integers(0, 40, 60), g.integers(0, 70, 60)
     sparse[ys, xs] = 5.0  # one plane at 5 m
-    k = Intrinsics(fx=70.0, fy=70.0, cx=34.5, cy=19.5)
+    return image, sparse
+
+
+def test_a_run_completes_depth_as_a_matcher_of_the_core_pipeline(tmp_path):
+    from vpp4dc_torch.trained import matcher_from_run, run_matcher
+
+    from vpp4dc.completion.pipeline import Pipeline
+    from vpp4dc.geometry.camera import Intrinsics
+    from vpp4dc.geometry.rig import VirtualRig
+    from vpp4dc.projection.pattern import AdaptivePattern
+
+    cfg = TrainConfig(config="tiny", steps=1, batch_size=1, crop=(32, 64), iters=1, seed=0, init_from_hints=True)
+    train(cfg, tmp_path / "run", log=_quiet)
+    image, sparse = _plane_frame()
+    rig = VirtualRig(Intrinsics(fx=70.0, fy=70.0, cx=34.5, cy=19.5), baseline=0.5)
+    name, weights, options = run_matcher(tmp_path / "run")
+    assert name == "raft-stereo" and weights.name.startswith("model.") and options["init_from_hints"]
+    assert run_matcher(tmp_path / "run", checkpoint="latest")[1].name == "step_000001.pt"
     for checkpoint in (None, "latest"):
-        c = TrainedCompleter.from_run(tmp_path / "run", checkpoint=checkpoint, iters=2)
-        depth = c.complete(image, sparse, k, baseline=0.5)
+        m = matcher_from_run(tmp_path / "run", checkpoint=checkpoint, iters=2, device="cpu")
+        assert m.info.uses_hints and m.info.uses_context and m.iters == 2
+        depth = Pipeline(rig=rig, matcher=m, pattern=AdaptivePattern(patch_size=5)).complete(image, sparse).depth
         assert depth.shape == (40, 70) and depth.dtype == np.float32 and np.isfinite(depth).all()
     # design 2 starts from the hints: a network that predicts no update returns them (a constant 5 m here)
     with torch.no_grad():
-        c.model.update_block.flow_head.conv2.weight.zero_()
-        c.model.update_block.flow_head.conv2.bias.zero_()
-    depth = c.complete(image, sparse, k, baseline=0.5)
+        m.model.update_block.flow_head.conv2.weight.zero_()
+        m.model.update_block.flow_head.conv2.bias.zero_()
+    depth = Pipeline(rig=rig, matcher=m, pattern=AdaptivePattern(patch_size=5)).complete(image, sparse).depth
     assert np.allclose(depth[8:-8, 8:-8], 5.0, rtol=1e-4)
-    with pytest.raises(InputError, match="no hint"):
-        c.complete(image, np.zeros_like(sparse), k, baseline=0.5)
+
+
+def test_a_run_folder_without_what_is_asked_names_what_is_missing(tmp_path):
+    from vpp4dc_torch.trained import run_matcher
+
+    from vpp4dc.errors import MissingFileError
+
+    with pytest.raises(MissingFileError, match="not a vpp4dc train run"):
+        run_matcher(tmp_path)
+    cfg = TrainConfig(config="tiny", steps=2, batch_size=1, crop=(32, 64), iters=1)
+    train(cfg, tmp_path / "run", stop_after=1, log=_quiet)
+    with pytest.raises(MissingFileError, match="has not finished; pass checkpoint='latest'"):
+        run_matcher(tmp_path / "run")
+    with pytest.raises(MissingFileError, match="no such checkpoint"):
+        run_matcher(tmp_path / "run", checkpoint=tmp_path / "run" / "step_9.pt")
+    name, path, options = run_matcher(tmp_path / "run", checkpoint="latest")
+    assert path.name == "step_000001.pt" and options["config"] == "tiny" and not options["init_from_hints"]
+
+
+def test_the_deprecated_trained_completer_is_the_pipeline(tmp_path):
+    from vpp4dc_torch.trained import TrainedCompleter, matcher_from_run
+
+    from vpp4dc.completion.pipeline import Pipeline
+    from vpp4dc.geometry.camera import Intrinsics
+    from vpp4dc.geometry.rig import VirtualRig
+    from vpp4dc.projection.pattern import AdaptivePattern
+
+    train(TrainConfig(config="tiny", steps=1, batch_size=1, crop=(32, 64), iters=1, init_from_hints=True),
+          tmp_path / "run", log=_quiet)
+    image, sparse = _plane_frame()
+    k = Intrinsics(fx=70.0, fy=70.0, cx=34.5, cy=19.5)
+    with pytest.warns(DeprecationWarning, match="matcher_from_run"):
+        c = TrainedCompleter.from_run(tmp_path / "run", iters=2, device="cpu")
+    pipe = Pipeline(rig=VirtualRig(k, baseline=0.5), matcher=matcher_from_run(tmp_path / "run", iters=2, device="cpu"),
+                    pattern=AdaptivePattern(patch_size=5))
+    assert np.array_equal(c.complete(image, sparse, k, baseline=0.5), pipe.complete(image, sparse).depth)
+
+
+@pytest.mark.parametrize("normalize", [True, False])
+def test_training_inference_and_export_prepare_the_input_alike(tmp_path, normalize):
+    from vpp4dc_torch.train import run_model
+    from vpp4dc_torch.trained import matcher_from_run
+
+    cfg = TrainConfig(config="tiny", steps=1, batch_size=1, crop=(32, 64), iters=1, normalize=normalize)
+    train(cfg, tmp_path / "run", log=_quiet)
+    m = matcher_from_run(tmp_path / "run", iters=2, device="cpu")
+    assert m.normalize is normalize and m.input_normalize is normalize
+    g = torch.Generator().manual_seed(0)
+    batch = {k: torch.rand(2, 3, 32, 64, generator=g) * 255 for k in ("left", "right", "context")}
+    with torch.no_grad():
+        trained = run_model(m.model, batch, cfg, 2)
+        exported = m.export_module()(batch["left"], batch["right"], batch["context"])
+    _, flow_up = m.run(batch["left"], batch["right"], batch["context"], iters=2)
+    assert torch.equal(trained, -flow_up) and torch.equal(exported, -flow_up)
+    other = attrs.evolve(cfg, normalize=not normalize)  # the flag matters: the other preparation differs
+    with torch.no_grad():
+        assert not torch.allclose(run_model(m.model, batch, other, 2), trained)

@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-torch = pytest.importorskip("torch")
+torch = pytest.importorskip("torch", reason="needs torch (pip install vpp4dc-torch)")
 
 from vpp4dc_torch.psmnet import PSMNet, PSMNetMatcher  # noqa: E402
 from vpp4dc_torch.train import TrainConfig, build_model, psmnet_loss, train  # noqa: E402
@@ -98,3 +98,14 @@ def test_init_weights_warm_starts_raft_from_a_run_checkpoint(tmp_path):
     with pytest.raises(Exception, match="does not exist"):
         build_model(TrainConfig(config="tiny", crop=(64, 96), init_weights=str(tmp_path / "nope.pt")),
                     torch.device("cpu"))
+
+
+def test_training_normalises_as_inference_does():
+    from vpp4dc_torch.psmnet import normalize_and_pad, normalize_images
+
+    g = np.random.default_rng(0)
+    image = g.integers(0, 256, (256, 272, 3)).astype(np.float32)  # already a valid size: no padding
+    inference, top, right = normalize_and_pad(image)
+    batch = torch.from_numpy(np.ascontiguousarray(image.transpose(2, 0, 1)))[None]
+    assert (top, right) == (0, 0) and torch.equal(normalize_images(batch), inference)
+    assert float(normalize_images(torch.zeros(1, 3, 1, 1))[0, 0, 0, 0]) == pytest.approx(-0.485 / 0.229)

@@ -18,7 +18,7 @@ import os
 import tempfile
 import warnings
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol, runtime_checkable
 
 import attrs
 import numpy as np
@@ -32,6 +32,19 @@ from vpp4dc.matching.model_description import METADATA_KEY, ModelDescription, si
 EXPORTABLE = ("raft-stereo", "igev-stereo")
 #: ONNX opset of the exported graphs (GridSample needs >= 16).
 OPSET = 17
+
+
+@runtime_checkable
+class ExportableMatcher(Protocol):
+    """A torch matcher that can be exported: the plain module and what the model description needs."""
+
+    def export_module(self, iters: int | None = None) -> torch.nn.Module:
+        """``(left, right[, context])`` (N, 3, H, W) 0..255 -> (N, 1, H, W) disparity px."""
+        ...
+
+    def export_description(self) -> dict[str, Any]:
+        """``name``, ``context`` (input name or None), ``divisor``, ``pad_mode``."""
+        ...
 
 
 @attrs.frozen
@@ -101,6 +114,8 @@ def export_onnx(
     if not out.parent.is_dir():
         raise DataFileError(f"export: output folder {out.parent} does not exist")
     m = create_matcher(matcher, weights=str(weights), device="cpu", **opts)
+    if not isinstance(m, ExportableMatcher):
+        raise PluginError(f"export: matcher {matcher!r} ({type(m).__name__}) has no export_module/export_description")
     divisor = int(m.info.divisor)
     for key, value in (("height", height), ("width", width)):
         if isinstance(value, bool) or not isinstance(value, int) or value < divisor or value % divisor:
@@ -131,6 +146,7 @@ def export_onnx(
             source=(f"vpp4dc export {matcher} {json.dumps(opts, sort_keys=True)}; weights sha256 "
                     f"{file_sha256(weights)}; torch {torch.__version__}; opset {OPSET}"),
         )
+        onnx: Any
         try:
             import onnx
         except ImportError:

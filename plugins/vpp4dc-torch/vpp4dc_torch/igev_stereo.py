@@ -20,7 +20,7 @@ unchanged. Disparity is positive: a left pixel at ``x`` matches the right pixel 
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import torch
@@ -32,7 +32,7 @@ from vpp4dc.errors import InputError
 from vpp4dc.matching.matcher import MatcherInfo, check_batch
 
 from .common import image_to_tensor, load_into, load_state_dict, resolve_device
-from .raft_stereo import ConvGRU, FlowHead, ResidualBlock, _pad, _pool2x, _resize_to, _stage
+from .layers import ConvGRU, FlowHead, ResidualBlock, pad_to_multiple, pool2x, resize_to, residual_stage
 
 WEIGHTS_WHERE = "https://github.com/gangweiX/IGEV (IGEV-Stereo sceneflow.pth / kitti15.pth / middlebury.pth)"
 
@@ -311,11 +311,11 @@ class MultiBasicEncoder(nn.Module):
         self.conv1 = nn.Conv2d(3, 64, 7, stride=1 + (downsample > 2), padding=3)
         self.norm1 = nn.BatchNorm2d(64)
         self.relu1 = nn.ReLU(inplace=True)
-        self.layer1 = _stage(64, 64, norm, 1)
-        self.layer2 = _stage(64, 96, norm, 1 + (downsample > 1))
-        self.layer3 = _stage(96, 128, norm, 1 + (downsample > 0))
-        self.layer4 = _stage(128, 128, norm, 2)
-        self.layer5 = _stage(128, 128, norm, 2)
+        self.layer1 = residual_stage(64, 64, norm, 1)
+        self.layer2 = residual_stage(64, 96, norm, 1 + (downsample > 1))
+        self.layer3 = residual_stage(96, 128, norm, 1 + (downsample > 0))
+        self.layer4 = residual_stage(128, 128, norm, 2)
+        self.layer5 = residual_stage(128, 128, norm, 2)
         self.outputs04 = nn.ModuleList(
             [nn.Sequential(ResidualBlock(128, 128, norm, 1), nn.Conv2d(128, dims[2], 3, padding=1)) for _ in range(2)])
         self.outputs08 = nn.ModuleList(
@@ -365,10 +365,10 @@ class BasicMultiUpdateBlock(nn.Module):
     def forward(self, net: list[torch.Tensor], inp: list[list[torch.Tensor]], geo: torch.Tensor,
                 disp: torch.Tensor) -> tuple[list[torch.Tensor], torch.Tensor, torch.Tensor]:
         net = list(net)
-        net[2] = self.gru16(net[2], *inp[2], _pool2x(net[1]))
-        net[1] = self.gru08(net[1], *inp[1], _pool2x(net[0]), _resize_to(net[2], net[1]))
+        net[2] = self.gru16(net[2], *inp[2], pool2x(net[1]))
+        net[1] = self.gru08(net[1], *inp[1], pool2x(net[0]), resize_to(net[2], net[1]))
         motion = self.encoder(disp, geo)
-        net[0] = self.gru04(net[0], *inp[0], motion, _resize_to(net[1], net[0]))
+        net[0] = self.gru04(net[0], *inp[0], motion, resize_to(net[1], net[0]))
         return net, self.mask_feat_4(net[0]), self.disp_head(net[0])
 
 
@@ -458,7 +458,7 @@ class IGEVStereo(nn.Module):
             for lvl, name in zip(cnet_out, ("04", "08", "16")):
                 record[f"cnet_outputs{name}_0"], record[f"cnet_outputs{name}_1"] = lvl[0].clone(), lvl[1].clone()
         net = [torch.tanh(lvl[0]) for lvl in cnet_out]
-        inp = [list(conv(torch.relu(lvl[1])).split(conv.out_channels // 3, dim=1))
+        inp = [list(conv(torch.relu(lvl[1])).split(cast(nn.Conv2d, conv).out_channels // 3, dim=1))
                for lvl, conv in zip(cnet_out, self.context_zqr_convs)]
 
         geo_fn = CombinedGeoEncodingVolume(match_left.float(), match_right.float(), geo.float(),
@@ -540,15 +540,19 @@ class IGEVStereoMatcher:
                           iters=self.iters if iters is None else iters, record=record)
 
     def compute(self, left: NDArray[np.float32], right: NDArray[np.float32], *,
-                context: NDArray[np.float32] | None = None) -> NDArray[np.float32]:
+                context: NDArray[np.float32] | None = None,
+                hints: NDArray[np.float32] | None = None) -> NDArray[np.float32]:
+        """``(H, W, C)`` float32 0..255 views -> ``(H, W)`` float32 disparity in pixels (NaN where
+        negative); ``context`` and ``hints`` are ignored (``info.uses_context/uses_hints`` are False)."""
         return self.compute_batch([left], [right])[0]
 
     def compute_batch(self, lefts: Sequence[NDArray[np.float32]], rights: Sequence[NDArray[np.float32]],
-                      contexts: Sequence[NDArray[np.float32]] | None = None) -> list[NDArray[np.float32]]:
-        """:meth:`compute` for several frames of one size in one forward pass (``contexts`` ignored)."""
+                      *, contexts: Sequence[NDArray[np.float32]] | None = None,
+                      hints: Sequence[NDArray[np.float32]] | None = None) -> list[NDArray[np.float32]]:
+        """:meth:`compute` for several frames of one size in one forward pass (``contexts``, ``hints`` ignored)."""
         h, w = check_batch("igev-stereo", lefts, rights, None)
-        lt, pad = _pad(torch.cat([image_to_tensor(x) for x in lefts]), self.divisor, "replicate")
-        rt, _ = _pad(torch.cat([image_to_tensor(x) for x in rights]), self.divisor, "replicate")
+        lt, pad = pad_to_multiple(torch.cat([image_to_tensor(x) for x in lefts]), self.divisor, "replicate")
+        rt, _ = pad_to_multiple(torch.cat([image_to_tensor(x) for x in rights]), self.divisor, "replicate")
         up = self.run(lt, rt)
         out = []
         for i in range(len(lefts)):

@@ -40,7 +40,8 @@ from vpp4dc.matching.matcher import MatcherInfo, check_batch
 
 from .common import image_to_tensor, load_into, load_state_dict, resolve_device
 
-__all__ = ["PSMNet", "PSMNetMatcher", "normalize_and_pad", "IMAGENET_MEAN", "IMAGENET_STD"]
+__all__ = ["PSMNet", "PSMNetMatcher", "add_bn_counters", "normalize_and_pad", "normalize_images",
+           "IMAGENET_MEAN", "IMAGENET_STD"]
 
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
@@ -289,6 +290,18 @@ def padded_size(h: int, w: int) -> tuple[int, int]:
     return up(h), up(w)
 
 
+def normalize_images(images: torch.Tensor) -> torch.Tensor:
+    """PSMNet's input normalisation: ``(B, 3, H, W)`` RGB 0..255 -> ``(u / 255 - mean) / std``
+    per channel (ImageNet mean/std, in the tensor's dtype and device).
+
+    The one input preparation of the network: :func:`normalize_and_pad` (inference) and
+    ``vpp4dc train`` (training crops, already of a valid size) both call it.
+    """
+    mean = torch.tensor(IMAGENET_MEAN, dtype=images.dtype, device=images.device).view(1, 3, 1, 1)
+    std = torch.tensor(IMAGENET_STD, dtype=images.dtype, device=images.device).view(1, 3, 1, 1)
+    return (images / 255.0 - mean) / std
+
+
 def normalize_and_pad(image: NDArray[Any], device: torch.device | str = "cpu") -> tuple[torch.Tensor, int, int]:
     """``(H, W, C)`` 0..255 image -> ``(1, 3, Hp, Wp)`` normalised, padded tensor, ``top``, ``right``.
 
@@ -296,12 +309,7 @@ def normalize_and_pad(image: NDArray[Any], device: torch.device | str = "cpu") -
     ``ToTensor`` + ``Normalize``), then zeros (the mean colour) added as ``top`` rows on the top
     and ``right`` columns on the right so ``Hp, Wp`` are multiples of 16 and at least 256.
     """
-    x = image_to_tensor(np.asarray(image, dtype=np.float32), device="cpu")   # (1, 3, H, W) 0..255
-    mean = torch.tensor(IMAGENET_MEAN, dtype=torch.float32).view(1, 3, 1, 1)
-    std = torch.tensor(IMAGENET_STD, dtype=torch.float32).view(1, 3, 1, 1)
-    x = x / 255.0
-    x = x - mean
-    x = x / std
+    x = normalize_images(image_to_tensor(np.asarray(image, dtype=np.float32), device="cpu"))
     h, w = x.shape[2], x.shape[3]
     hp, wp = padded_size(h, w)
     top, right = hp - h, wp - w
@@ -314,7 +322,7 @@ def normalize_and_pad(image: NDArray[Any], device: torch.device | str = "cpu") -
 # the matcher
 # --------------------------------------------------------------------------------------
 
-def _add_bn_counters(model: nn.Module, state: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+def add_bn_counters(model: nn.Module, state: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
     """Add BatchNorm ``num_batches_tracked`` counters (value 0) that pre-0.4.1 checkpoints lack.
 
     The counters only matter for training with ``momentum=None``; nothing else is filled in, so
@@ -347,7 +355,7 @@ class PSMNetMatcher:
         self.device = resolve_device(device)
         state = load_state_dict(weights, network="psmnet", where=WEIGHTS_WHERE)
         model = PSMNet(int(max_disparity))
-        state = _add_bn_counters(model, state)
+        state = add_bn_counters(model, state)
         load_into(model, state, network="psmnet", source=str(weights))
         self.model = model.to(self.device).eval()
         self._info = MatcherInfo(
@@ -369,16 +377,18 @@ class PSMNetMatcher:
         return normalize_and_pad(image, device=self.device)
 
     def compute(self, left: NDArray[np.float32], right: NDArray[np.float32], *,
-                context: NDArray[np.float32] | None = None) -> NDArray[np.float32]:
+                context: NDArray[np.float32] | None = None,
+                hints: NDArray[np.float32] | None = None) -> NDArray[np.float32]:
         """``(H, W, C)`` float 0..255 views -> ``(H, W)`` float32 disparity of ``left`` (>= 0).
 
-        ``context`` is ignored. Gray (C = 1) inputs are replicated to three channels.
+        ``context`` and ``hints`` are ignored. Gray (C = 1) inputs are replicated to three channels.
         """
         return self.compute_batch([left], [right])[0]
 
     def compute_batch(self, lefts: Sequence[NDArray[np.float32]], rights: Sequence[NDArray[np.float32]],
-                      contexts: Sequence[NDArray[np.float32]] | None = None) -> list[NDArray[np.float32]]:
-        """:meth:`compute` for several frames of one size in one forward pass (``contexts`` ignored)."""
+                      *, contexts: Sequence[NDArray[np.float32]] | None = None,
+                      hints: Sequence[NDArray[np.float32]] | None = None) -> list[NDArray[np.float32]]:
+        """:meth:`compute` for several frames of one size in one forward pass (``contexts``, ``hints`` ignored)."""
         h, w = check_batch("psmnet", lefts, rights, None)
         prepared_l = [self.preprocess(np.asarray(x)) for x in lefts]
         prepared_r = [self.preprocess(np.asarray(x)) for x in rights]

@@ -25,7 +25,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import torch
@@ -37,6 +37,7 @@ from vpp4dc.errors import InputError
 from vpp4dc.matching.matcher import MatcherInfo, check_batch
 
 from .common import image_to_tensor, load_into, load_state_dict, resolve_device
+from .layers import ConvGRU, FlowHead, ResidualBlock, norm_layer, pad_to_multiple, pool2x, resize_to, residual_stage
 
 WEIGHTS_WHERE = "https://github.com/princeton-vl/RAFT-Stereo (raftstereo-*.pth) and https://github.com/bartn8/vppdc"
 
@@ -68,45 +69,6 @@ CONFIGS: dict[str, dict[str, Any]] = {
 _WIDTHS: dict[str, Any] = dict(encoder_dims=(64, 96, 128), fnet_dim=256, motion_dim=128, head_dim=256)
 
 
-def _norm(kind: str, channels: int) -> nn.Module:
-    if kind == "batch":
-        return nn.BatchNorm2d(channels)
-    if kind == "instance":
-        return nn.InstanceNorm2d(channels)
-    if kind == "group":
-        return nn.GroupNorm(channels // 8, channels)
-    if kind == "none":
-        return nn.Identity()
-    raise ValueError(f"unknown norm {kind!r}")
-
-
-class ResidualBlock(nn.Module):
-    """Two 3x3 conv+norm+relu, with a strided 1x1 projection on the skip when the shape changes."""
-
-    def __init__(self, cin: int, cout: int, norm: str, stride: int = 1) -> None:
-        super().__init__()
-        self.conv1 = nn.Conv2d(cin, cout, 3, stride=stride, padding=1)
-        self.conv2 = nn.Conv2d(cout, cout, 3, padding=1)
-        self.relu = nn.ReLU(inplace=True)
-        self.norm1 = _norm(norm, cout)
-        self.norm2 = _norm(norm, cout)
-        self.downsample: nn.Module | None = None
-        if stride != 1 or cin != cout:
-            self.norm3 = _norm(norm, cout)
-            self.downsample = nn.Sequential(nn.Conv2d(cin, cout, 1, stride=stride), self.norm3)
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        y = self.relu(self.norm1(self.conv1(x)))
-        y = self.relu(self.norm2(self.conv2(y)))
-        if self.downsample is not None:
-            x = self.downsample(x)
-        return self.relu(x + y)
-
-
-def _stage(cin: int, cout: int, norm: str, stride: int) -> nn.Sequential:
-    return nn.Sequential(ResidualBlock(cin, cout, norm, stride), ResidualBlock(cout, cout, norm, 1))
-
-
 class BasicEncoder(nn.Module):
     """Feature encoder: 7x7 conv, three residual stages (64, 96, 128), 1x1 to ``out_dim``."""
 
@@ -115,11 +77,11 @@ class BasicEncoder(nn.Module):
         super().__init__()
         c1, c2, c3 = widths
         self.conv1 = nn.Conv2d(3, c1, 7, stride=1 + (downsample > 2), padding=3)
-        self.norm1 = _norm(norm, c1)
+        self.norm1 = norm_layer(norm, c1)
         self.relu1 = nn.ReLU(inplace=True)
-        self.layer1 = _stage(c1, c1, norm, 1)
-        self.layer2 = _stage(c1, c2, norm, 1 + (downsample > 1))
-        self.layer3 = _stage(c2, c3, norm, 1 + (downsample > 0))
+        self.layer1 = residual_stage(c1, c1, norm, 1)
+        self.layer2 = residual_stage(c1, c2, norm, 1 + (downsample > 1))
+        self.layer3 = residual_stage(c2, c3, norm, 1 + (downsample > 0))
         self.conv2 = nn.Conv2d(c3, out_dim, 1)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
@@ -137,13 +99,13 @@ class MultiBasicEncoder(nn.Module):
         super().__init__()
         c1, c2, c = widths
         self.conv1 = nn.Conv2d(3, c1, 7, stride=1 + (downsample > 2), padding=3)
-        self.norm1 = _norm(norm, c1)
+        self.norm1 = norm_layer(norm, c1)
         self.relu1 = nn.ReLU(inplace=True)
-        self.layer1 = _stage(c1, c1, norm, 1)
-        self.layer2 = _stage(c1, c2, norm, 1 + (downsample > 1))
-        self.layer3 = _stage(c2, c, norm, 1 + (downsample > 0))
-        self.layer4 = _stage(c, c, norm, 2)
-        self.layer5 = _stage(c, c, norm, 2)
+        self.layer1 = residual_stage(c1, c1, norm, 1)
+        self.layer2 = residual_stage(c1, c2, norm, 1 + (downsample > 1))
+        self.layer3 = residual_stage(c2, c, norm, 1 + (downsample > 0))
+        self.layer4 = residual_stage(c, c, norm, 2)
+        self.layer5 = residual_stage(c, c, norm, 2)
         # two heads per scale: [0] hidden state (tanh), [1] context (relu)
         self.outputs08 = nn.ModuleList(
             [nn.Sequential(ResidualBlock(c, c, norm, 1), nn.Conv2d(c, dims[2], 3, padding=1)) for _ in range(2)])
@@ -166,25 +128,6 @@ class MultiBasicEncoder(nn.Module):
         return out
 
 
-class ConvGRU(nn.Module):
-    """Convolutional GRU whose gates also receive additive biases from the context encoder."""
-
-    def __init__(self, hidden: int, inp: int, k: int = 3) -> None:
-        super().__init__()
-        self.convz = nn.Conv2d(hidden + inp, hidden, k, padding=k // 2)
-        self.convr = nn.Conv2d(hidden + inp, hidden, k, padding=k // 2)
-        self.convq = nn.Conv2d(hidden + inp, hidden, k, padding=k // 2)
-
-    def forward(self, h: torch.Tensor, cz: torch.Tensor, cr: torch.Tensor, cq: torch.Tensor,
-                *xs: torch.Tensor) -> torch.Tensor:
-        x = torch.cat(xs, dim=1)
-        hx = torch.cat([h, x], dim=1)
-        z = torch.sigmoid(self.convz(hx) + cz)
-        r = torch.sigmoid(self.convr(hx) + cr)
-        q = torch.tanh(self.convq(torch.cat([r * h, x], dim=1)) + cq)
-        return (1 - z) * h + z * q
-
-
 class BasicMotionEncoder(nn.Module):
     """Encodes the correlation samples and the current flow into 128 channels (126 + the flow)."""
 
@@ -202,25 +145,6 @@ class BasicMotionEncoder(nn.Module):
         f = F.relu(self.convf2(F.relu(self.convf1(flow))))
         out = F.relu(self.conv(torch.cat([c, f], dim=1)))
         return torch.cat([out, flow], dim=1)
-
-
-class FlowHead(nn.Module):
-    def __init__(self, cin: int = 128, hidden: int = 256, cout: int = 2) -> None:
-        super().__init__()
-        self.conv1 = nn.Conv2d(cin, hidden, 3, padding=1)
-        self.conv2 = nn.Conv2d(hidden, cout, 3, padding=1)
-        self.relu = nn.ReLU(inplace=True)
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.conv2(self.relu(self.conv1(x)))
-
-
-def _pool2x(x: torch.Tensor) -> torch.Tensor:
-    return F.avg_pool2d(x, 3, stride=2, padding=1)
-
-
-def _resize_to(x: torch.Tensor, ref: torch.Tensor) -> torch.Tensor:
-    return F.interpolate(x, ref.shape[2:], mode="bilinear", align_corners=True)
 
 
 class BasicMultiUpdateBlock(nn.Module):
@@ -244,17 +168,17 @@ class BasicMultiUpdateBlock(nn.Module):
                 flow: torch.Tensor | None = None, iter08: bool = True, iter16: bool = True, iter32: bool = True,
                 update: bool = True) -> Any:
         if iter32:
-            net[2] = self.gru32(net[2], *inp[2], _pool2x(net[1]))
+            net[2] = self.gru32(net[2], *inp[2], pool2x(net[1]))
         if iter16:
             if self.n_gru_layers > 2:
-                net[1] = self.gru16(net[1], *inp[1], _pool2x(net[0]), _resize_to(net[2], net[1]))
+                net[1] = self.gru16(net[1], *inp[1], pool2x(net[0]), resize_to(net[2], net[1]))
             else:
-                net[1] = self.gru16(net[1], *inp[1], _pool2x(net[0]))
+                net[1] = self.gru16(net[1], *inp[1], pool2x(net[0]))
         if iter08:
             assert corr is not None and flow is not None
             motion = self.encoder(flow, corr)
             if self.n_gru_layers > 1:
-                net[0] = self.gru08(net[0], *inp[0], motion, _resize_to(net[1], net[0]))
+                net[0] = self.gru08(net[0], *inp[0], motion, resize_to(net[1], net[0]))
             else:
                 net[0] = self.gru08(net[0], *inp[0], motion)
         if not update:
@@ -382,7 +306,7 @@ class RAFTStereo(nn.Module):
         n, d, h, w = flow.shape
         f = 2 ** self.n_downsample
         mask = torch.softmax(mask.view(n, 1, 9, f, f, h, w), dim=2)
-        nb = F.unfold(f * flow, [3, 3], padding=1).view(n, d, 9, 1, 1, h, w)
+        nb = F.unfold(f * flow, (3, 3), padding=1).view(n, d, 9, 1, 1, h, w)
         up = torch.sum(mask * nb, dim=2)  # (n, d, f, f, h, w)
         return up.permute(0, 1, 4, 2, 5, 3).reshape(n, d, f * h, f * w)
 
@@ -424,7 +348,7 @@ class RAFTStereo(nn.Module):
                 for lvl, name in zip(cnet_out, ("08", "16", "32")):
                     record[f"cnet_outputs{name}_0"], record[f"cnet_outputs{name}_1"] = lvl[0].float(), lvl[1].float()
             net = [torch.tanh(lvl[0]) for lvl in cnet_out]
-            inp = [list(conv(torch.relu(lvl[1])).split(conv.out_channels // 3, dim=1))
+            inp = [list(conv(torch.relu(lvl[1])).split(cast(nn.Conv2d, conv).out_channels // 3, dim=1))
                    for lvl, conv in zip(cnet_out, self.context_zqr_convs)]
         block = CorrBlock1D if corr_impl == "reg" else AltCorrBlock1D
         corr_fn = block(fmap1.float(), fmap2.float(), num_levels=self.cfg["corr_levels"],
@@ -442,16 +366,16 @@ class RAFTStereo(nn.Module):
             if predictions is not None and itr > 0:
                 predictions.append(self._upsample(coords1 - coords0, mask.float())[:, :1])
             coords1 = coords1.detach()
-            corr = corr_fn(coords1)
+            sampled = corr_fn(coords1)
             if record is not None and itr == 0:
-                record["corr_iter0"] = corr
+                record["corr_iter0"] = sampled
             flow = coords1 - coords0
             with amp:
                 if three and self.cfg["slow_fast_gru"]:
                     net = self.update_block(net, inp, iter32=True, iter16=False, iter08=False, update=False)
                 if two and self.cfg["slow_fast_gru"]:
                     net = self.update_block(net, inp, iter32=three, iter16=True, iter08=False, update=False)
-                net, mask, delta = self.update_block(net, inp, corr, flow, iter32=three, iter16=two)
+                net, mask, delta = self.update_block(net, inp, sampled, flow, iter32=three, iter16=two)
             # stereo: no vertical motion (a functional form, so exported graphs need no ScatterND)
             delta = torch.cat([delta[:, :1].float(), torch.zeros_like(delta[:, 1:], dtype=torch.float32)], dim=1)
             coords1 = coords1 + delta
@@ -473,13 +397,16 @@ def _low_res_flow(disparity: torch.Tensor, factor: int, size: tuple[int, int]) -
     return torch.cat([-d / factor, torch.zeros_like(d)], dim=1)
 
 
-def _pad(x: torch.Tensor, divisor: int, mode: str, min_width: int = 1) -> tuple[torch.Tensor, tuple[int, int, int, int]]:
-    h, w = x.shape[-2:]
-    ph, pw = (-h) % divisor, max((-w) % divisor, min_width - w)
-    pad = (pw // 2, pw - pw // 2, ph // 2, ph - ph // 2)
-    if ph or pw:
-        x = F.pad(x, pad, mode="replicate") if mode == "replicate" else F.pad(x, pad, mode="constant", value=0.0)
-    return x, pad
+def prepare_images(images: torch.Tensor, *, normalize: bool) -> torch.Tensor:
+    """RAFT-Stereo's input: ``(B, 3, H, W)`` RGB 0..255 -> 0..1, or [-1, 1] with ``normalize``.
+
+    The one input preparation of the network, used by inference (:meth:`RAFTStereoMatcher.prepare`),
+    export (:class:`RAFTStereoExport`) and training (``vpp4dc_torch.train``). The published
+    checkpoints take [-1, 1] (``normalize=True``); the vppdc variant and ``vpp4dc train`` runs
+    take what their ``normalize`` option says.
+    """
+    x = images / 255.0
+    return 2 * x - 1 if normalize else x
 
 
 class RAFTStereoExport(nn.Module):
@@ -491,18 +418,14 @@ class RAFTStereoExport(nn.Module):
         super().__init__()
         self.net = matcher.model
         self.context_variant = matcher.context_variant
-        self.normalize = matcher.normalize
+        self.normalize = matcher.input_normalize
         self.iters = iters
 
-    def _prepare(self, img: torch.Tensor) -> torch.Tensor:
-        if self.context_variant:
-            x = img / 255.0
-            return 2 * x - 1 if self.normalize else x
-        return 2 * (img / 255.0) - 1.0
-
     def forward(self, left: torch.Tensor, right: torch.Tensor, context: torch.Tensor | None = None) -> torch.Tensor:
-        ctx = self._prepare(context) if (self.context_variant and context is not None) else None
-        _, flow_up = self.net(self._prepare(left), self._prepare(right), iters=self.iters, context=ctx)
+        n = self.normalize
+        ctx = prepare_images(context, normalize=n) if (self.context_variant and context is not None) else None
+        _, flow_up = self.net(prepare_images(left, normalize=n), prepare_images(right, normalize=n),
+                              iters=self.iters, context=ctx)
         return -flow_up
 
 
@@ -578,11 +501,15 @@ class RAFTStereoMatcher:
         return dict(name=name, context="context" if self.context_variant else None, divisor=self.divisor,
                     pad_mode="zeros" if self.context_variant else "replicate")
 
-    def _prepare(self, img: torch.Tensor) -> torch.Tensor:
-        if self.context_variant:
-            x = img / 255.0
-            return 2 * x - 1 if self.normalize else x
-        return 2 * (img / 255.0) - 1.0
+    @property
+    def input_normalize(self) -> bool:
+        """Whether :func:`prepare_images` maps the images to [-1, 1]: always for the published
+        form, ``normalize`` for the vppdc (context) variant."""
+        return self.normalize or not self.context_variant
+
+    def prepare(self, images: torch.Tensor) -> torch.Tensor:
+        """:func:`prepare_images` with this matcher's normalisation (``(B, 3, H, W)`` 0..255 in)."""
+        return prepare_images(images, normalize=self.input_normalize)
 
     @torch.no_grad()
     def run(self, left: torch.Tensor, right: torch.Tensor, context: torch.Tensor | None = None,
@@ -593,25 +520,26 @@ class RAFTStereoMatcher:
         if self.context_variant:
             if context is None:
                 raise InputError("raft-stereo: context_variant=True needs the RGB context image")
-            ctx = self._prepare(context.to(self.device))
+            ctx = self.prepare(context.to(self.device))
         init = None if init_disparity is None else init_disparity.to(self.device)
-        return self.model(self._prepare(left.to(self.device)), self._prepare(right.to(self.device)),
+        return self.model(self.prepare(left.to(self.device)), self.prepare(right.to(self.device)),
                           iters=self.iters if iters is None else iters, context=ctx, record=record, corr=corr,
                           init_disparity=init)
 
     def compute(self, left: NDArray[np.float32], right: NDArray[np.float32], *,
                 context: NDArray[np.float32] | None = None, hints: NDArray[np.float32] | None = None
                 ) -> NDArray[np.float32]:
-        return self.compute_batch([left], [right], None if context is None else [context],
-                                  None if hints is None else [hints])[0]
+        """``(H, W, C)`` float32 0..255 views (and the ``(H, W, 3)`` RGB ``context``, the ``(H, W)``
+        ``hints`` map in pixels, NaN where none, as ``info`` asks) -> ``(H, W)`` float32
+        disparity in pixels, NaN where the network points the wrong way."""
+        return self.compute_batch([left], [right], contexts=None if context is None else [context],
+                                  hints=None if hints is None else [hints])[0]
 
     def _init_map(self, hints: NDArray[np.float32], shape: tuple[int, int]) -> NDArray[np.float32]:
         """The interpolated hints ``(H, W)`` px (zero without any hint)."""
         from vpp4dc.completion.baselines import linear_interpolation, nearest_interpolation
 
         arr = np.asarray(hints, dtype=np.float32)
-        if arr.shape != tuple(shape):
-            raise InputError(f"raft-stereo: hints of shape {arr.shape} do not match the images {tuple(shape)}")
         valid = np.isfinite(arr) & (arr > 0)
         if not valid.any():
             return np.zeros(shape, dtype=np.float32)
@@ -619,27 +547,27 @@ class RAFTStereoMatcher:
         return interp(np.where(valid, arr, 0.0).astype(np.float32))
 
     def compute_batch(self, lefts: Sequence[NDArray[np.float32]], rights: Sequence[NDArray[np.float32]],
-                      contexts: Sequence[NDArray[np.float32]] | None = None,
+                      *, contexts: Sequence[NDArray[np.float32]] | None = None,
                       hints: Sequence[NDArray[np.float32]] | None = None) -> list[NDArray[np.float32]]:
         """:meth:`compute` for several frames of one size in one forward pass (``N`` frames in, ``N`` out)."""
-        h, w = check_batch("raft-stereo", lefts, rights, contexts)
+        h, w = check_batch("raft-stereo", lefts, rights, contexts, hints if self.init_from_hints else None)
         mode = "zeros" if self.context_variant else "replicate"
         # the correlation pyramid halves the feature width corr_levels - 1 times: keep >= 1 column
         cfg = self.model.cfg
         min_w = 2 ** (cfg["n_downsample"] + cfg["corr_levels"] - 1)
-        lt, pad = _pad(torch.cat([image_to_tensor(x) for x in lefts]), self.divisor, mode, min_w)
-        rt, _ = _pad(torch.cat([image_to_tensor(x) for x in rights]), self.divisor, mode, min_w)
+        lt, pad = pad_to_multiple(torch.cat([image_to_tensor(x) for x in lefts]), self.divisor, mode, min_w)
+        rt, _ = pad_to_multiple(torch.cat([image_to_tensor(x) for x in rights]), self.divisor, mode, min_w)
         ct = None
         if self.context_variant:
             if contexts is None:
                 raise InputError("raft-stereo: context_variant=True needs the RGB context (info.uses_context)")
-            ct, _ = _pad(torch.cat([image_to_tensor(c) for c in contexts]), self.divisor, mode, min_w)
+            ct, _ = pad_to_multiple(torch.cat([image_to_tensor(c) for c in contexts]), self.divisor, mode, min_w)
         it = None
         if self.init_from_hints:
             if hints is None or len(hints) != len(lefts):
                 raise InputError("raft-stereo: init_from_hints=True needs the hints map of every frame (info.uses_hints)")
             maps = [torch.from_numpy(self._init_map(m, (h, w)))[None, None] for m in hints]
-            it, _ = _pad(torch.cat(maps), self.divisor, "replicate", min_w)
+            it, _ = pad_to_multiple(torch.cat(maps), self.divisor, "replicate", min_w)
         _, flow_up = self.run(lt, rt, ct, init_disparity=it)
         out = []
         for i in range(len(lefts)):

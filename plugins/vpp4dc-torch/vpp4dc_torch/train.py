@@ -43,13 +43,22 @@ from vpp4dc.training.augmentation import (
 )
 from vpp4dc.errors import InputError
 
-from .raft_stereo import CONFIGS, RAFTStereo
+from .adapters import (
+    ADAPTERS,
+    PSMNET_LOSS_WEIGHTS,
+    PSMNET_MAX_DISPARITY,
+    TrainingAdapter,
+    adapter_for,
+    psmnet_loss,
+    sequence_loss,
+)
 
-__all__ = ["TrainConfig", "VPPTrainingSet", "export_weights", "psmnet_loss", "sequence_loss", "train", "training_loss"]
+__all__ = ["PSMNET_LOSS_WEIGHTS", "PSMNET_MAX_DISPARITY", "TRAINABLE", "TrainConfig", "VPPTrainingSet",
+           "build_model", "export_weights", "make_sources", "psmnet_loss", "run_model", "sequence_loss", "train",
+           "training_loss", "validate_model"]
 
-TRAINABLE = ("raft-stereo", "psmnet")
-PSMNET_LOSS_WEIGHTS = (0.5, 0.7, 1.0)   # the official PSMNet training weights of its three outputs
-PSMNET_MAX_DISPARITY = 192
+#: the registry names of the networks ``vpp4dc train`` trains (one adapter each, :mod:`vpp4dc_torch.adapters`)
+TRAINABLE = tuple(ADAPTERS)
 CSV_FIELDS = ("step", "loss", "epe", "init_epe", "lr", "seconds")
 VAL_FIELDS = ("step", "epe", "bad3", "init_epe", "init_bad3", "frames")
 
@@ -131,19 +140,7 @@ class TrainConfig:
     relative_weight: float = 0.0
 
     def __attrs_post_init__(self) -> None:
-        if self.matcher not in TRAINABLE:
-            raise InputError(f"matcher: vpp4dc train can train {list(TRAINABLE)}, got {self.matcher!r}")
-        if self.matcher == "psmnet":
-            if self.init_from_hints:
-                raise InputError("init_from_hints: PSMNet has no initial-disparity input (RAFT-Stereo only)")
-            if min(self.crop) < 256 or self.crop[0] % 16 or self.crop[1] % 16:
-                raise InputError(f"crop: PSMNet needs crops of at least 256 x 256 (its spatial pyramid pools "
-                                 f"64 x 64 cells at 1/4 resolution), got {self.crop[0]} x {self.crop[1]}")
-        elif self.config not in CONFIGS:
-            raise InputError(f"config: one of {sorted(CONFIGS)}, got {self.config!r}")
-        elif CONFIGS[self.config]["shared_backbone"]:
-            raise InputError(f"config {self.config!r} shares the backbone, so it cannot read the RGB context; "
-                             "train 'tiny', 'small' or 'default'")
+        self.adapter.check(self)
         if not (self.lr > 0 and math.isfinite(self.lr)):
             raise InputError(f"lr: a number > 0, got {self.lr!r}")
         if self.init_partial and not self.init_weights:
@@ -156,7 +153,13 @@ class TrainConfig:
             raise InputError("val_every >= 0, checkpoint_every >= 1, keep >= 0, val_samples >= 1")
         self.make_augmentation()  # validate its options now
 
+    @property
+    def adapter(self) -> TrainingAdapter:
+        """The network's training adapter (:func:`vpp4dc_torch.adapters.adapter_for`)."""
+        return adapter_for(self.matcher)
+
     def make_augmentation(self) -> VPPAugmentation:
+        """The :class:`VPPAugmentation` of ``augmentation`` with ``crop``."""
         opts = dict(self.augmentation)
         if "crop" in opts:
             raise InputError("augmentation: set the crop with crop=, not inside augmentation")
@@ -264,35 +267,9 @@ def _worker_init(worker_id: int) -> None:  # samples are seeded by index; keep t
 
 
 def build_model(cfg: TrainConfig, device: torch.device) -> nn.Module:
-    """The network of ``cfg``: seeded initial weights, or those of ``cfg.init_weights``."""
-    from .common import load_into, load_state_dict
-
+    """The network of ``cfg`` on ``device``: seeded initial weights (``cfg.seed``), or those of ``cfg.init_weights``."""
     torch.manual_seed(cfg.seed)
-    model: nn.Module
-    if cfg.matcher == "psmnet":
-        from .psmnet import WEIGHTS_WHERE, PSMNet, _add_bn_counters
-
-        model = PSMNet(PSMNET_MAX_DISPARITY)
-        if cfg.init_weights:
-            state = _add_bn_counters(model, load_state_dict(cfg.init_weights, network="psmnet", where=WEIGHTS_WHERE))
-            load_into(model, state, network="psmnet", source=cfg.init_weights)
-        return model.to(device)
-    model = RAFTStereo(cfg.config, corr="reg", mixed_precision=cfg.mixed_precision and device.type == "cuda")
-    if cfg.init_weights:
-        state = load_state_dict(cfg.init_weights, network="raft-stereo", where="a vpp4dc train run")
-        if cfg.init_partial:
-            own = model.state_dict()
-            fits = {k: v for k, v in state.items() if k in own and tuple(v.shape) == tuple(own[k].shape)}
-            fresh = sorted(k for k in own if k not in fits)
-            print(f"init_partial: {len(fits)} tensors from {Path(cfg.init_weights).name}, "
-                  f"{len(fresh)} fresh: {fresh}", flush=True)
-            state = {**own, **fits}
-        load_into(model, state, network="raft-stereo", source=cfg.init_weights)
-    elif cfg.zero_init_head:
-        with torch.no_grad():
-            model.update_block.flow_head.conv2.weight.zero_()
-            model.update_block.flow_head.conv2.bias.zero_()
-    return model.to(device)
+    return cfg.adapter.build(cfg, device).to(device)
 
 
 def freeze_bn(model: nn.Module) -> None:
@@ -302,20 +279,6 @@ def freeze_bn(model: nn.Module) -> None:
             m.eval()
 
 
-def _prepare(x: torch.Tensor, normalize: bool) -> torch.Tensor:
-    x = x / 255.0
-    return 2 * x - 1 if normalize else x
-
-
-def _prepare_imagenet(x: torch.Tensor) -> torch.Tensor:
-    """0..255 ``(B, 3, H, W)`` -> PSMNet's input, as :func:`vpp4dc_torch.psmnet.normalize_and_pad`."""
-    from .psmnet import IMAGENET_MEAN, IMAGENET_STD
-
-    mean = torch.tensor(IMAGENET_MEAN, dtype=x.dtype, device=x.device).view(1, 3, 1, 1)
-    std = torch.tensor(IMAGENET_STD, dtype=x.dtype, device=x.device).view(1, 3, 1, 1)
-    return (x / 255.0 - mean) / std
-
-
 def run_model(model: nn.Module, batch: dict[str, torch.Tensor], cfg: TrainConfig, iters: int,
               predictions: list[torch.Tensor] | None = None) -> torch.Tensor:
     """The network's final disparity ``(B, 1, H, W)`` (positive px) for a batch.
@@ -323,58 +286,12 @@ def run_model(model: nn.Module, batch: dict[str, torch.Tensor], cfg: TrainConfig
     ``predictions`` collects what the loss reads: RAFT-Stereo's flow (negative disparity) after
     every iteration, PSMNet's three disparities ``(B, H, W)``.
     """
-    if cfg.matcher == "psmnet":
-        return model(_prepare_imagenet(batch["left"]), _prepare_imagenet(batch["right"]),
-                     predictions=predictions)[:, None]
-    init = batch["init"] if cfg.init_from_hints else None
-    _, flow_up = model(_prepare(batch["left"], cfg.normalize), _prepare(batch["right"], cfg.normalize),
-                       iters=iters, context=_prepare(batch["context"], cfg.normalize),
-                       init_disparity=init, predictions=predictions)
-    return -flow_up
-
-
-def sequence_loss(predictions: Sequence[torch.Tensor], disparity: torch.Tensor, valid: torch.Tensor,
-                  gamma: float = 0.9, relative_weight: float = 0.0) -> torch.Tensor:
-    """RAFT's sequence loss: ``sum_i gamma^(n-1-i) · mean |d_i - gt|`` over valid pixels.
-
-    ``predictions`` are flows (negative disparity) ``(B, 1, H, W)`` per iteration. With
-    ``relative_weight`` w > 0 each pixel's error is ``|d_i - gt| · (1 + w / max(gt, 1))``.
-    """
-    n = len(predictions)
-    if n == 0:
-        raise InputError("sequence_loss: no predictions")
-    v = valid.bool()
-    count = v.sum().clamp(min=1)
-    loss = disparity.new_zeros(())
-    for i, flow in enumerate(predictions):
-        err = (-flow.float() - disparity).abs()
-        if relative_weight:
-            err = err * (1.0 + relative_weight / disparity.clamp(min=1.0))
-        loss = loss + gamma ** (n - 1 - i) * (err * v).sum() / count
-    return loss
-
-
-def psmnet_loss(predictions: Sequence[torch.Tensor], disparity: torch.Tensor, valid: torch.Tensor,
-                max_disparity: int = 192) -> torch.Tensor:
-    """PSMNet's training loss: smooth-L1 of its three outputs weighted 0.5 / 0.7 / 1.0.
-
-    ``predictions``: three ``(B, H, W)`` disparities; ``disparity``, ``valid``: ``(B, 1, H, W)``;
-    pixels at or beyond ``max_disparity`` are ignored, as in the official code.
-    """
-    if len(predictions) != len(PSMNET_LOSS_WEIGHTS):
-        raise InputError(f"psmnet_loss: expected {len(PSMNET_LOSS_WEIGHTS)} predictions, got {len(predictions)}")
-    gt = disparity[:, 0]
-    v = valid[:, 0].bool() & (gt < max_disparity)
-    if not bool(v.any()):
-        return disparity.new_zeros(()) * sum(p.sum() for p in predictions)
-    return sum(w * nn.functional.smooth_l1_loss(p[v], gt[v]) for w, p in zip(PSMNET_LOSS_WEIGHTS, predictions))
+    return cfg.adapter.run(model, batch, cfg, iters, predictions)
 
 
 def training_loss(cfg: TrainConfig, predictions: Sequence[torch.Tensor], batch: dict[str, torch.Tensor]) -> torch.Tensor:
     """The loss of ``cfg.matcher``: :func:`sequence_loss` (RAFT-Stereo) or :func:`psmnet_loss`."""
-    if cfg.matcher == "psmnet":
-        return psmnet_loss(predictions, batch["disparity"], batch["valid"], PSMNET_MAX_DISPARITY)
-    return sequence_loss(predictions, batch["disparity"], batch["valid"], cfg.gamma, cfg.relative_weight)
+    return cfg.adapter.loss(cfg, predictions, batch)
 
 
 def _epe(pred: torch.Tensor, gt: torch.Tensor, valid: torch.Tensor) -> tuple[float, float, int]:
@@ -444,7 +361,9 @@ def export_weights(model: nn.Module, run: Path) -> Path:
 # --------------------------------------------------------------------------- the loop
 
 
-def _validate(model: nn.Module, cfg: TrainConfig, loader: Any, device: torch.device) -> dict[str, float]:
+def validate_model(model: nn.Module, cfg: TrainConfig, loader: Any, device: torch.device) -> dict[str, float]:
+    """EPE (px) and bad-3 (%) of the network and of the interpolated hints over ``loader``'s
+    batches (pixel-weighted), as ``val.csv`` records them; the model returns to training mode."""
     model.eval()
     sums = np.zeros(4)
     total = 0
@@ -525,7 +444,7 @@ def train(cfg: TrainConfig, run_dir: str | os.PathLike[str], *, resume: bool = F
     rows = _read_csv(run / "losses.csv", step)
     val_rows = _read_csv(run / "val.csv", step)
     params = sum(p.numel() for p in model.parameters())
-    network = "psmnet" if cfg.matcher == "psmnet" else f"{cfg.matcher}/{cfg.config}"
+    network = cfg.adapter.describe(cfg)
     start = f"from {Path(cfg.init_weights).name}" if cfg.init_weights else "from scratch"
     say(f"training {network} ({params / 1e6:.2f} M parameters, {start}, "
         f"{'init from hints' if cfg.init_from_hints else 'zero init'}) on {described}, "
@@ -556,7 +475,7 @@ def train(cfg: TrainConfig, run_dir: str | os.PathLike[str], *, resume: bool = F
 
     def validate() -> None:
         assert val_loader is not None
-        m = _validate(model, cfg, val_loader, dev)
+        m = validate_model(model, cfg, val_loader, dev)
         val_rows.append({"step": step, **m})
         say(f"val step {step}: EPE {m['epe']:.3f} px, bad-3 {m['bad3']:.1f} % "
             f"(interpolated hints: EPE {m['init_epe']:.3f} px, bad-3 {m['init_bad3']:.1f} %)")
@@ -612,14 +531,8 @@ def train(cfg: TrainConfig, run_dir: str | os.PathLike[str], *, resume: bool = F
         summary["val"] = val_rows[-1]
     if step >= cfg.steps:
         weights = export_weights(model, run)
-        options: dict[str, Any] = {"config": cfg.config, "context_variant": True, "normalize": cfg.normalize,
-                                   "iters": cfg.val_iters, "init_from_hints": cfg.init_from_hints}
-        if cfg.matcher == "psmnet":
-            options = {"max_disparity": PSMNET_MAX_DISPARITY}
-        elif cfg.init_from_hints:
-            options["init"] = "linear" if cfg.augmentation.get("init") == "linear" else "nearest"
         (run / "model.json").write_text(json.dumps({"matcher": cfg.matcher, "weights": weights.name,
-                                                    "options": options}, indent=2) + "\n")
+                                                    "options": cfg.adapter.matcher_options(cfg)}, indent=2) + "\n")
         summary["weights"] = str(weights)
     return summary
 
@@ -630,14 +543,13 @@ def plot(run: Path, rows: Sequence[dict[str, Any]], val_rows: Sequence[dict[str,
 
     steps = [r["step"] for r in rows]
     loss = np.array([r["loss"] for r in rows], dtype=np.float64)
-    series: dict[str, tuple[Sequence[float], Sequence[float]]] = {"loss": (steps, loss)}
+    series: dict[str, tuple[Sequence[float], Sequence[float]]] = {"loss": (steps, loss.tolist())}
     if loss.size >= 10:
         k = max(5, loss.size // 50)
         smooth = np.convolve(loss, np.ones(k) / k, mode="valid")
-        series[f"loss (mean of {k})"] = (steps[k - 1:], smooth)
+        series[f"loss (mean of {k})"] = (steps[k - 1:], smooth.tolist())
     if val_rows:
         series["val EPE"] = ([r["step"] for r in val_rows], [r["epe"] for r in val_rows])
         series["val EPE interpolation"] = ([r["step"] for r in val_rows], [r["init_epe"] for r in val_rows])
-    name = "psmnet" if cfg.matcher == "psmnet" else f"{cfg.matcher}/{cfg.config}"
-    plot_curves(run / "losses.png", series, title=f"{name}"
+    plot_curves(run / "losses.png", series, title=f"{cfg.adapter.describe(cfg)}"
                 f"{' init from hints' if cfg.init_from_hints else ''}: {run.name}")

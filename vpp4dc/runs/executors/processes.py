@@ -18,7 +18,13 @@ from concurrent.futures.process import BrokenProcessPool
 from typing import Any
 
 from vpp4dc.errors import InputError
-from vpp4dc.runs.executors.base import Executor, FrameTask, WorkerFailure, describe_error, limit_threads
+from vpp4dc.runs.executors.base import (
+    Executor,
+    FrameTask,
+    WorkerFailure,
+    describe_error,
+    limit_threads,
+)
 
 __all__ = ["ProcessExecutor"]
 

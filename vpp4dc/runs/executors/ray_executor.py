@@ -22,7 +22,13 @@ from collections.abc import Iterator, Sequence
 from typing import Any
 
 from vpp4dc.errors import InputError, PluginError
-from vpp4dc.runs.executors.base import Executor, FrameTask, WorkerFailure, describe_error, limit_threads
+from vpp4dc.runs.executors.base import (
+    Executor,
+    FrameTask,
+    WorkerFailure,
+    describe_error,
+    limit_threads,
+)
 
 __all__ = ["RayExecutor", "import_ray"]
 

@@ -20,7 +20,18 @@ from vpp4dc.training.synthetic.generator import (
     random_texture,
     write_cache,
 )
-from vpp4dc.training.synthetic.scene import Box, Hit, Light, Plane, Primitive, Rectangle, Rendering, Sphere, render, rotation
+from vpp4dc.training.synthetic.scene import (
+    Box,
+    Hit,
+    Light,
+    Plane,
+    Primitive,
+    Rectangle,
+    Rendering,
+    Sphere,
+    render,
+    rotation,
+)
 
 __all__ = [
     "OBJECT_KINDS",

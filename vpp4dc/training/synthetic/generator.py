@@ -22,9 +22,19 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from vpp4dc.geometry.camera import Intrinsics
 from vpp4dc.errors import DataFileError, InputError, MissingFileError
-from vpp4dc.training.synthetic.scene import Box, Light, Plane, Primitive, Rectangle, Sphere, render, rotation
+from vpp4dc.geometry.camera import Intrinsics
+from vpp4dc.geometry.conversions import depth_to_disparity
+from vpp4dc.training.synthetic.scene import (
+    Box,
+    Light,
+    Plane,
+    Primitive,
+    Rectangle,
+    Sphere,
+    render,
+    rotation,
+)
 
 __all__ = ["SceneCache", "SceneConfig", "SyntheticFrame", "generate_scene", "random_texture", "write_cache"]
 
@@ -59,10 +69,7 @@ class SyntheticFrame:
         """``(H, W)`` float32 disparity in px of a rig with ``baseline`` metres, 0 where invalid."""
         if not (baseline > 0 and np.isfinite(baseline)):
             raise InputError(f"baseline: must be a finite number of metres > 0, got {baseline!r}")
-        out = np.zeros(self.depth.shape, dtype=np.float32)
-        v = self.depth > 0
-        out[v] = (baseline * self.intrinsics.fx / self.depth[v].astype(np.float64)).astype(np.float32)
-        return out
+        return depth_to_disparity(self.depth, self.intrinsics.fx, baseline, dtype=np.float32).astype(np.float32, copy=False)
 
 
 def _range(name: str):
@@ -167,6 +174,95 @@ def _random_rotation(rng: np.random.Generator, spread: float = np.pi) -> NDArray
     return rotation(rng.uniform(-spread, spread), rng.uniform(-spread, spread), rng.uniform(-spread, spread))
 
 
+@attrs.define(eq=False)
+class _SceneBuilder:
+    """The surfaces of a scene being drawn, with their textures; every draw comes from ``rng``."""
+
+    rng: np.random.Generator
+    cfg: SceneConfig
+    texture_size: int
+    prims: list[Primitive] = attrs.Factory(list)
+    kinds: list[str] = attrs.Factory(list)
+    textures: list[NDArray[np.float32]] = attrs.Factory(list)
+    scales: list[float] = attrs.Factory(list)
+
+    def add_texture(self, extent: float) -> int:
+        """Draw a texture for a surface of ``extent`` metres; its index."""
+        rng = self.rng
+        self.textures.append(random_texture(rng, self.texture_size, flat=bool(rng.random() < self.cfg.flat_texture)))
+        # texels per metre: the texture repeats every 0.1 to 2 surface extents
+        self.scales.append(self.texture_size / (extent * float(np.exp(rng.uniform(np.log(0.1), np.log(2.0))))))
+        return len(self.textures) - 1
+
+    def add(self, prim: Primitive, kind: str) -> None:
+        self.prims.append(prim)
+        self.kinds.append(kind)
+
+
+def _add_background(scene: _SceneBuilder, k: Intrinsics, far: float, shape: tuple[int, int]) -> None:
+    """The far wall, the ground, the side walls and the ceiling (each drawn with its probability)."""
+    rng, cfg = scene.rng, scene.cfg
+    h, w = shape
+    # the half extents of the view at the far depth
+    half_w = far * max(k.cx, w - 1 - k.cx) / k.fx
+    half_h = far * max(k.cy, h - 1 - k.cy) / k.fy
+    if rng.random() >= cfg.sky:
+        n = rotation(rng.uniform(-0.5, 0.5), rng.uniform(-0.4, 0.4), 0.0) @ np.array([0.0, 0.0, -1.0])
+        scene.add(Plane(point=(0.0, 0.0, far), normal=n, texture=scene.add_texture(far)), "wall")
+    cam_height = far * float(rng.uniform(0.03, 0.25))
+    if rng.random() < cfg.ground:
+        n = rotation(0.0, rng.uniform(-0.12, 0.12), rng.uniform(-0.1, 0.1)) @ np.array([0.0, -1.0, 0.0])
+        scene.add(Plane(point=(0.0, cam_height, 0.0), normal=n, texture=scene.add_texture(far / 4)), "ground")
+    for side in (-1.0, 1.0, 0.0):
+        if rng.random() < cfg.side_walls:
+            if side == 0.0:  # ceiling
+                n = rotation(0.0, rng.uniform(-0.1, 0.1), 0.0) @ np.array([0.0, 1.0, 0.0])
+                pt = (0.0, -half_h * float(rng.uniform(0.3, 1.0)), 0.0)
+            else:
+                n = rotation(rng.uniform(-0.3, 0.3), 0.0, 0.0) @ np.array([-side, 0.0, 0.0])
+                pt = (side * half_w * float(rng.uniform(0.3, 1.0)), 0.0, 0.0)
+            scene.add(Plane(point=pt, normal=n, texture=scene.add_texture(far / 4)), "side")
+
+
+def _add_objects(scene: _SceneBuilder, k: Intrinsics, far: float, shape: tuple[int, int]) -> None:
+    """The objects between the camera and the background, and possibly one large near occluder."""
+    rng, cfg = scene.rng, scene.cfg
+    h, w = shape
+    n_obj = int(rng.integers(cfg.objects[0], cfg.objects[1] + 1))
+    extra = int(rng.random() < cfg.occluder)
+    lo_z, hi_z = np.log(cfg.near_fraction[0] * far), np.log(cfg.near_fraction[1] * far)
+    for i in range(n_obj + extra):
+        occluder = i == n_obj
+        z = float(np.exp(rng.uniform(lo_z, hi_z))) if not occluder else float(rng.uniform(0.03, 0.12) * far)
+        u = float(rng.uniform(-0.1, 1.1) * w)
+        v = float(rng.uniform(-0.1, 1.1) * h)
+        c = _ray_point(k, u, v, z)
+        view = z * w / k.fx  # width of the view at depth z, metres
+        size = view * float(np.exp(rng.uniform(np.log(0.04), np.log(0.4)))) * (2.5 if occluder else 1.0)
+        kind = OBJECT_KINDS[int(rng.choice(len(OBJECT_KINDS), p=[0.35, 0.2, 0.25, 0.1, 0.1]))]
+        tex = scene.add_texture(size)
+        scene.add(_object(rng, kind, c, size, tex), kind)
+
+
+def _object(rng: np.random.Generator, kind: str, c: NDArray[np.float64], size: float, tex: int) -> Primitive:
+    """One object of ``kind`` (one of :data:`OBJECT_KINDS`) of ``size`` metres centred at ``c``."""
+    if kind == "box":
+        half = size / 2 * rng.uniform(0.3, 1.0, 3)
+        return Box(center=c, rotation=_random_rotation(rng), half_size=half, texture=tex)
+    if kind == "sphere":
+        return Sphere(center=c, radius=size / 2, texture=tex)
+    if kind == "rectangle":  # slanted planar patch, up to ~75 degrees from frontal
+        rot = rotation(rng.uniform(-1.3, 1.3), rng.uniform(-1.3, 1.3), rng.uniform(-np.pi, np.pi))
+        return Rectangle(center=c, rotation=rot, half_size=(size / 2 * rng.uniform(0.4, 1.0),
+                                                            size / 2 * rng.uniform(0.4, 1.0)), texture=tex)
+    # thin structures: poles (vertical) and bars (any direction), 1-4 % of their length
+    length = size * float(rng.uniform(2.0, 5.0))
+    thick = length * float(rng.uniform(0.01, 0.04)) / 2
+    rot = (rotation(rng.uniform(-0.2, 0.2), 0.0, rng.uniform(-0.15, 0.15)) if kind == "pole"
+           else _random_rotation(rng))
+    return Box(center=c, rotation=rot, half_size=(thick, length / 2, thick), texture=tex)
+
+
 def generate_scene(
     rng: np.random.Generator,
     height: int,
@@ -200,73 +296,15 @@ def generate_scene(
                    cx=(w - 1) / 2 + float(rng.uniform(-0.05, 0.05)) * w,
                    cy=(h - 1) / 2 + float(rng.uniform(-0.05, 0.05)) * h)
     far = float(np.exp(rng.uniform(np.log(cfg.far[0]), np.log(cfg.far[1]))))
-    prims: list[Primitive] = []
-    kinds: list[str] = []
-    textures: list[NDArray[np.float32]] = []
-    scales: list[float] = []
-
-    def add_texture(extent: float) -> int:
-        textures.append(random_texture(rng, texture_size, flat=bool(rng.random() < cfg.flat_texture)))
-        # texels per metre: the texture repeats every 0.1 to 2 surface extents
-        scales.append(texture_size / (extent * float(np.exp(rng.uniform(np.log(0.1), np.log(2.0))))))
-        return len(textures) - 1
-
-    # the half extents of the view at the far depth
-    half_w = far * max(k.cx, w - 1 - k.cx) / k.fx
-    half_h = far * max(k.cy, h - 1 - k.cy) / k.fy
-    if rng.random() >= cfg.sky:
-        n = rotation(rng.uniform(-0.5, 0.5), rng.uniform(-0.4, 0.4), 0.0) @ np.array([0.0, 0.0, -1.0])
-        prims.append(Plane(point=(0.0, 0.0, far), normal=n, texture=add_texture(far)))
-        kinds.append("wall")
-    cam_height = far * float(rng.uniform(0.03, 0.25))
-    if rng.random() < cfg.ground:
-        n = rotation(0.0, rng.uniform(-0.12, 0.12), rng.uniform(-0.1, 0.1)) @ np.array([0.0, -1.0, 0.0])
-        prims.append(Plane(point=(0.0, cam_height, 0.0), normal=n, texture=add_texture(far / 4)))
-        kinds.append("ground")
-    for side in (-1.0, 1.0, 0.0):
-        if rng.random() < cfg.side_walls:
-            if side == 0.0:  # ceiling
-                n = rotation(0.0, rng.uniform(-0.1, 0.1), 0.0) @ np.array([0.0, 1.0, 0.0])
-                pt = (0.0, -half_h * float(rng.uniform(0.3, 1.0)), 0.0)
-            else:
-                n = rotation(rng.uniform(-0.3, 0.3), 0.0, 0.0) @ np.array([-side, 0.0, 0.0])
-                pt = (side * half_w * float(rng.uniform(0.3, 1.0)), 0.0, 0.0)
-            prims.append(Plane(point=pt, normal=n, texture=add_texture(far / 4)))
-            kinds.append("side")
-
-    n_obj = int(rng.integers(cfg.objects[0], cfg.objects[1] + 1))
-    extra = int(rng.random() < cfg.occluder)
-    lo_z, hi_z = np.log(cfg.near_fraction[0] * far), np.log(cfg.near_fraction[1] * far)
-    for i in range(n_obj + extra):
-        occluder = i == n_obj
-        z = float(np.exp(rng.uniform(lo_z, hi_z))) if not occluder else float(rng.uniform(0.03, 0.12) * far)
-        u = float(rng.uniform(-0.1, 1.1) * w)
-        v = float(rng.uniform(-0.1, 1.1) * h)
-        c = _ray_point(k, u, v, z)
-        view = z * w / k.fx  # width of the view at depth z, metres
-        size = view * float(np.exp(rng.uniform(np.log(0.04), np.log(0.4)))) * (2.5 if occluder else 1.0)
-        kind = OBJECT_KINDS[int(rng.choice(len(OBJECT_KINDS), p=[0.35, 0.2, 0.25, 0.1, 0.1]))]
-        tex = add_texture(size)
-        if kind == "box":
-            half = size / 2 * rng.uniform(0.3, 1.0, 3)
-            prims.append(Box(center=c, rotation=_random_rotation(rng), half_size=half, texture=tex))
-        elif kind == "sphere":
-            prims.append(Sphere(center=c, radius=size / 2, texture=tex))
-        elif kind == "rectangle":  # slanted planar patch, up to ~75 degrees from frontal
-            rot = rotation(rng.uniform(-1.3, 1.3), rng.uniform(-1.3, 1.3), rng.uniform(-np.pi, np.pi))
-            prims.append(Rectangle(center=c, rotation=rot, half_size=(size / 2 * rng.uniform(0.4, 1.0),
-                                                                      size / 2 * rng.uniform(0.4, 1.0)), texture=tex))
-        else:  # thin structures: poles (vertical) and bars (any direction), 1-4 % of their length
-            length = size * float(rng.uniform(2.0, 5.0))
-            thick = length * float(rng.uniform(0.01, 0.04)) / 2
-            rot = (rotation(rng.uniform(-0.2, 0.2), 0.0, rng.uniform(-0.15, 0.15)) if kind == "pole"
-                   else _random_rotation(rng))
-            prims.append(Box(center=c, rotation=rot, half_size=(thick, length / 2, thick), texture=tex))
-        kinds.append(kind)
+    scene = _SceneBuilder(rng, cfg, texture_size)
+    _add_background(scene, k, far, (h, w))
+    _add_objects(scene, k, far, (h, w))
+    prims, kinds, textures, scales = scene.prims, scene.kinds, scene.textures, scene.scales
 
     light = Light(direction=(rng.uniform(-1, 1), rng.uniform(0.2, 1.0), rng.uniform(0.2, 1.0)),
                   ambient=float(rng.uniform(0.2, 0.6)), diffuse=float(rng.uniform(0.4, 0.9)))
-    sky_colour = tuple(float(x) for x in rng.uniform(100, 255, 3))
+    sky = rng.uniform(100, 255, 3)
+    sky_colour = (float(sky[0]), float(sky[1]), float(sky[2]))
     out = render(prims, k, h, w, textures=textures, texture_scale=scales, light=light, background=sky_colour)
     image = out.image
     sigma = float(rng.uniform(*cfg.noise))

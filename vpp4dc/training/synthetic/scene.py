@@ -18,8 +18,8 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from vpp4dc.geometry.camera import Intrinsics
 from vpp4dc.errors import InputError
+from vpp4dc.geometry.camera import Intrinsics
 
 __all__ = [
     "Box",
@@ -88,7 +88,10 @@ class Hit:
 class Primitive(Protocol):
     """A surface the renderer can draw."""
 
-    texture: int
+    @property
+    def texture(self) -> int:
+        """Index of the surface's texture in the renderer's list."""
+        ...
 
     def bounds(self) -> NDArray[np.float64] | None:
         """``(N, 3)`` points whose convex hull contains the surface, or None (unbounded)."""
@@ -316,6 +319,39 @@ def _bbox(points: F64 | None, k: Intrinsics, h: int, w: int, margin: int = 2) ->
     return y0, y1, x0, x1
 
 
+def _texture_atlas(textures: list[F32] | tuple[F32, ...]) -> tuple[F32, NDArray[np.int64]]:
+    """``(atlas, offsets)``: every texture padded by one wrapped texel, stacked vertically.
+
+    One bilinear remap of the whole image then samples every surface with wrapping; texture
+    ``i`` starts at atlas row ``offsets[i]``.
+    """
+    tiles = [np.pad(np.asarray(t, dtype=np.float32), ((0, 1), (0, 1), (0, 0)), mode="wrap") for t in textures]
+    offsets = np.cumsum([0] + [t.shape[0] for t in tiles])
+    atlas = np.zeros((int(offsets[-1]), max(t.shape[1] for t in tiles), 3), dtype=np.float32)
+    for tile, off in zip(tiles, offsets):
+        atlas[off : off + tile.shape[0], : tile.shape[1]] = tile
+    return atlas, offsets
+
+
+def _shade(normals: F32, rays: tuple[F64, F64], light: Light, colour: F32) -> F32:
+    """``(H, W, 3)`` float32 ``colour`` lit by ``light``: ambient + diffuse · max(n · l, 0).
+
+    ``normals`` ``(H, W, 3)`` are first turned to face the camera (``n · r < 0``), in place;
+    ``rays`` are the ``(1, W)`` and ``(H, 1)`` ray slopes ``x/z`` and ``y/z``.
+    """
+    rx_full, ry_full = rays
+    ndr = normals[:, :, 0] * rx_full.astype(np.float32) + normals[:, :, 1] * ry_full.astype(np.float32)
+    ndr += normals[:, :, 2]
+    sign = np.where(ndr > 0, np.float32(-1), np.float32(1))
+    normals *= sign[:, :, None]
+    ld = (-light.direction).astype(np.float32)
+    shade = normals @ ld
+    np.maximum(shade, 0, out=shade)
+    shade *= np.float32(light.diffuse)
+    shade += np.float32(light.ambient)
+    return colour * shade[:, :, None]
+
+
 def render(
     primitives: list[Primitive] | tuple[Primitive, ...],
     intrinsics: Intrinsics,
@@ -354,13 +390,7 @@ def render(
         texture_scale = [64.0] * len(textures)
     if len(texture_scale) != len(textures):
         raise InputError("render: give one texture_scale per texture")
-    # texture atlas: every texture padded by one wrapped texel, stacked vertically, so one
-    # bilinear remap of the whole image samples every surface with wrapping
-    tiles = [np.pad(np.asarray(t, dtype=np.float32), ((0, 1), (0, 1), (0, 0)), mode="wrap") for t in textures]
-    offsets = np.cumsum([0] + [t.shape[0] for t in tiles])
-    atlas = np.zeros((int(offsets[-1]), max(t.shape[1] for t in tiles), 3), dtype=np.float32)
-    for tile, off in zip(tiles, offsets):
-        atlas[off : off + tile.shape[0], : tile.shape[1]] = tile
+    atlas, offsets = _texture_atlas(textures)
     rx_full = ((np.arange(width, dtype=np.float64) - k.cx) / k.fx)[None, :]
     ry_full = ((np.arange(height, dtype=np.float64) - k.cy) / k.fy)[:, None]
     zbuf = np.full((height, width), np.inf)
@@ -391,18 +421,9 @@ def render(
 
     seen = labels >= 0
     if seen.any():
-        # face every normal towards the camera (n · r < 0)
-        ndr = normals[:, :, 0] * rx_full.astype(np.float32) + normals[:, :, 1] * ry_full.astype(np.float32)
-        ndr += normals[:, :, 2]
-        sign = np.where(ndr > 0, np.float32(-1), np.float32(1))
-        normals *= sign[:, :, None]
-        ld = (-light.direction).astype(np.float32)
-        shade = normals @ ld
-        np.maximum(shade, 0, out=shade)
-        shade *= np.float32(light.diffuse)
-        shade += np.float32(light.ambient)
-        colour = cv2.remap(atlas, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-        image = colour * shade[:, :, None]
+        colour = np.asarray(cv2.remap(atlas, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE),
+                            dtype=np.float32)
+        image = _shade(normals, (rx_full, ry_full), light, colour)
         image[~seen] = np.asarray(background, dtype=np.float32)
     else:
         image = np.empty((height, width, 3), dtype=np.float32)

@@ -1,8 +1,10 @@
-"""OpenCV stereo matchers for vpp4dc: semi-global (``"sgm"``) and block matching (``"bm"``).
+"""OpenCV stereo matchers, the core's default matchers: semi-global (``"sgm"``) and block
+matching (``"bm"``).
 
-This module is a vpp4dc plugin: it is listed under the ``vpp4dc`` entry-point group of the
-``vpp4dc-opencv`` distribution and implements the ``register_matchers`` hook. The vpp4dc core
-never imports it directly.
+They ship with the core distribution (which already depends on ``opencv-python-headless``)
+and are registered by :mod:`vpp4dc.matching.default_plugins` through the core's own ``vpp4dc``
+entry point, exactly like a third-party plugin. (They used to be the separate distribution
+``vpp4dc-opencv``, module ``vpp4dc_opencv``.)
 
 Both matchers follow :class:`vpp4dc.matching.matcher.StereoMatcher`:
 
@@ -10,6 +12,7 @@ Both matchers follow :class:`vpp4dc.matching.matcher.StereoMatcher`:
   in 0..255; they are rounded and clipped to uint8 in a copy, never modified;
 * the output is a float32 ``(H, W)`` disparity in pixels referenced to ``left``, with NaN where
   OpenCV gives no estimate (its invalid marker) and where the disparity is not positive;
+* ``context`` and ``hints`` are ignored (``info.uses_context`` and ``info.uses_hints`` are False);
 * OpenCV cannot match the leftmost ``min_disparity + num_disparities`` columns, so both views
   are padded on the left by that many columns (edge replication) before matching and the
   result is cropped back: every column can get an estimate. A block-wide margin is added on
@@ -20,18 +23,16 @@ Both matchers follow :class:`vpp4dc.matching.matcher.StereoMatcher`:
 from __future__ import annotations
 
 import operator
-from collections.abc import Callable
 from typing import Any
 
 import cv2
 import numpy as np
-import vpp4dc
 from numpy.typing import NDArray
+
 from vpp4dc.errors import InputError
 from vpp4dc.matching.matcher import MatcherInfo
 
-__all__ = ["BMMatcher", "SGMMatcher", "register_matchers"]
-__version__ = "0.1.0"
+__all__ = ["BMMatcher", "SGMMatcher"]
 
 _SGBM_MODES: dict[str, int] = {
     "sgbm": cv2.STEREO_SGBM_MODE_SGBM,
@@ -111,7 +112,7 @@ def _as_uint8_views(
         )
     out = []
     for name, arr in zip(("left", "right"), views):
-        f = arr.astype(np.float32)  # always a copy: the input is never touched
+        f: NDArray[Any] = arr.astype(np.float32)  # always a copy: the input is never touched
         if not np.isfinite(f).all():
             raise InputError(f"{name}: contains NaN or inf values")
         if grey and f.shape[2] == 3:
@@ -135,10 +136,10 @@ def _match(
     """
     h, w = left.shape[:2]
     top, _, lft, _ = border
+    views: list[NDArray[Any]] = [left, right]
     if any(border):
-        left = cv2.copyMakeBorder(left, *border, cv2.BORDER_REPLICATE)
-        right = cv2.copyMakeBorder(right, *border, cv2.BORDER_REPLICATE)
-    fixed = matcher.compute(left, right)  # int16, 4 fractional bits
+        views = [cv2.copyMakeBorder(v, *border, cv2.BORDER_REPLICATE) for v in views]
+    fixed = matcher.compute(views[0], views[1])  # int16, 4 fractional bits
     fixed = fixed[top : top + h, lft : lft + w]
     disp = fixed.astype(np.float32) / np.float32(cv2.StereoMatcher_DISP_SCALE)
     disp[(disp < min_disparity) | (disp <= 0)] = np.nan
@@ -291,6 +292,7 @@ class SGMMatcher(_OpenCVMatcher):
         right: NDArray[np.float32],
         *,
         context: NDArray[np.float32] | None = None,
+        hints: NDArray[np.float32] | None = None,
     ) -> NDArray[np.float32]:
         """Disparity of ``left`` w.r.t. ``right``.
 
@@ -298,6 +300,7 @@ class SGMMatcher(_OpenCVMatcher):
             left: ``(H, W, C)`` float32 0..255 reference view (``C`` 1 or 3).
             right: ``(H, W, C)`` float32 0..255 target view (camera to the right).
             context: ignored (``info.uses_context`` is False).
+            hints: ignored (``info.uses_hints`` is False).
 
         Returns:
             ``(H, W)`` float32 disparity in pixels, > 0, NaN where there is no estimate.
@@ -305,7 +308,7 @@ class SGMMatcher(_OpenCVMatcher):
         lu, ru = _as_uint8_views(left, right, grey=False)
         o = self._options
         p1, p2 = self.penalties(1 if lu.ndim == 2 else lu.shape[2])
-        sgbm = cv2.StereoSGBM_create(
+        sgbm = cv2.StereoSGBM.create(
             minDisparity=o["min_disparity"],
             numDisparities=o["num_disparities"],
             blockSize=o["block_size"],
@@ -394,6 +397,7 @@ class BMMatcher(_OpenCVMatcher):
         right: NDArray[np.float32],
         *,
         context: NDArray[np.float32] | None = None,
+        hints: NDArray[np.float32] | None = None,
     ) -> NDArray[np.float32]:
         """Disparity of ``left`` w.r.t. ``right`` (grey matching; colour is converted).
 
@@ -401,13 +405,14 @@ class BMMatcher(_OpenCVMatcher):
             left: ``(H, W, C)`` float32 0..255 reference view (``C`` 1 or 3).
             right: ``(H, W, C)`` float32 0..255 target view (camera to the right).
             context: ignored (``info.uses_context`` is False).
+            hints: ignored (``info.uses_hints`` is False).
 
         Returns:
             ``(H, W)`` float32 disparity in pixels, > 0, NaN where there is no estimate.
         """
         lu, ru = _as_uint8_views(left, right, grey=True)
         o = self._options
-        bm = cv2.StereoBM_create(numDisparities=o["num_disparities"], blockSize=o["block_size"])
+        bm = cv2.StereoBM.create(numDisparities=o["num_disparities"], blockSize=o["block_size"])
         bm.setMinDisparity(o["min_disparity"])
         bm.setTextureThreshold(o["texture_threshold"])
         bm.setUniquenessRatio(o["uniqueness_ratio"])
@@ -422,21 +427,3 @@ class BMMatcher(_OpenCVMatcher):
         half = o["block_size"] // 2
         border = (half, half + 1, self._pad, o["block_size"])
         return _match(bm, lu, ru, border, o["min_disparity"])
-
-
-# --------------------------------------------------------------------------- plugin hook
-
-
-@vpp4dc.hookimpl
-def register_matchers(register: Callable[..., None]) -> None:
-    """Register ``"sgm"`` (:class:`SGMMatcher`) and ``"bm"`` (:class:`BMMatcher`)."""
-    register(
-        "sgm",
-        SGMMatcher,
-        description="OpenCV semi-global matching (StereoSGBM): robust default, CPU",
-    )
-    register(
-        "bm",
-        BMMatcher,
-        description="OpenCV block matching (StereoBM) on grey: fast, needs dense texture, CPU",
-    )

@@ -17,12 +17,14 @@ import numpy as np
 from numpy.typing import NDArray
 
 from vpp4dc.errors import InputError
+from vpp4dc.validation import positive_finite
 
 __all__ = [
     "COLORMAPS",
     "colorize_depth",
     "colorize_disparity",
     "colorize_error",
+    "pair_images",
     "side_by_side",
 ]
 
@@ -46,8 +48,7 @@ _HIGH_PERCENTILE = 98.0
 def _lut(cmap: str) -> NDArray[np.uint8]:
     """The ``(256, 3)`` RGB lookup table of a colour map (index 0 = cold/low end)."""
     ramp = np.arange(256, dtype=np.uint8).reshape(256, 1)
-    lut = cv2.applyColorMap(ramp, COLORMAPS[cmap])[:, 0, ::-1]
-    lut = np.ascontiguousarray(lut)
+    lut: NDArray[np.uint8] = np.ascontiguousarray(cv2.applyColorMap(ramp, COLORMAPS[cmap])[:, 0, ::-1], dtype=np.uint8)
     lut.setflags(write=False)
     return lut
 
@@ -71,15 +72,7 @@ def _as_map(values: Any, name: str) -> NDArray[np.float64]:
 
 
 def _optional_positive(value: float | None, name: str) -> float | None:
-    if value is None:
-        return None
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise InputError(f"{name}: expected a number or None, got {value!r}") from None
-    if not np.isfinite(v) or v <= 0:
-        raise InputError(f"{name}: must be a finite number > 0, got {value!r}")
-    return v
+    return None if value is None else positive_finite(value, name)
 
 
 def _paint(
@@ -241,6 +234,16 @@ def colorize_error(
     return out
 
 
+def pair_images(pair: Any) -> tuple[NDArray[np.uint8], NDArray[np.uint8]]:
+    """The left and right views of a :class:`~vpp4dc.projection.projector.VirtualPair` as
+    uint8 ``(Hp, Wp, 3)`` RGB pictures (grey views repeated to three channels, clipped to 0..255)."""
+    views = []
+    for side in (pair.left, pair.right):
+        img = np.clip(side, 0, 255).astype(np.uint8)
+        views.append(np.repeat(img, 3, axis=2) if img.ndim == 3 and img.shape[2] == 1 else img)
+    return views[0], views[1]
+
+
 def _as_panel(image: Any, index: int) -> NDArray[np.uint8]:
     arr = np.asarray(image)
     name = f"images[{index}]"
@@ -313,7 +316,7 @@ def side_by_side(
         h, w = panel.shape[:2]
         if h != height:
             new_w = max(1, round(w * height / h))
-            panel = cv2.resize(panel, (new_w, height), interpolation=cv2.INTER_LINEAR)
+            panel = np.asarray(cv2.resize(panel, (new_w, height), interpolation=cv2.INTER_LINEAR), dtype=np.uint8)
         else:
             panel = panel.copy()  # labels are drawn in place: never on the caller's array
         if labels is not None and labels[i]:

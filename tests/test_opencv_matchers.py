@@ -1,4 +1,5 @@
-"""Tests of the OpenCV matchers (``sgm``, ``bm``) and of their plugin registration.
+"""Tests of the core's OpenCV matchers (``sgm``, ``bm``) and of their registration through the
+core distribution's own entry point.
 
 Synthetic pairs: a smooth random texture; ``right(x) = left(x + d)`` so that a point at column
 ``x`` in ``left`` is at ``x - d`` in ``right`` (the vpp4dc convention). Sub-pixel shifts are made
@@ -14,12 +15,14 @@ import cv2
 import numpy as np
 import pluggy
 import pytest
-import vpp4dc.matching.hookspecs
-from vpp4dc.errors import InputError
-from vpp4dc.matching.matcher import MatcherInfo, StereoMatcher, check_disparity_output
+from fake_dists import make_dist
 
-import vpp4dc_opencv
-from vpp4dc_opencv import BMMatcher, SGMMatcher
+import vpp4dc.matching.hookspecs
+from vpp4dc.errors import InputError, PluginError
+from vpp4dc.matching import default_plugins
+from vpp4dc.matching import registry as plugins
+from vpp4dc.matching.matcher import MatcherInfo, StereoMatcher, check_disparity_output
+from vpp4dc.matching.opencv_matchers import BMMatcher, SGMMatcher
 
 H, W = 101, 137
 MARGIN = 32  # texture columns kept on each side so both views are filled everywhere
@@ -408,28 +411,80 @@ def test_register_matchers_hook() -> None:
     def register(name, factory, *, description=None):
         calls[name] = (factory, description)
 
-    vpp4dc_opencv.register_matchers(register)
+    default_plugins.register_matchers(register)
     assert set(calls) == {"sgm", "bm"}
     assert calls["sgm"][0] is SGMMatcher and calls["bm"][0] is BMMatcher
     assert all(isinstance(desc, str) and desc for _, desc in calls.values())
-    for factory, _ in calls.values():
-        assert isinstance(factory(num_disparities=16), StereoMatcher)
+    for name, (factory, _) in calls.items():
+        matcher = factory(num_disparities=16)
+        assert isinstance(matcher, StereoMatcher)
+        assert matcher.info.name == name  # the registered name and the declared one agree
 
 
-def test_entry_point_is_installed() -> None:
+def test_core_entry_point_is_installed() -> None:
     eps = importlib.metadata.entry_points(group="vpp4dc")
-    ours = [ep for ep in eps if ep.name == "opencv"]
-    assert len(ours) == 1, f"entry points in group 'vpp4dc': {[ep.name for ep in eps]}"
+    ours = [ep for ep in eps if ep.value == plugins.CORE_MODULE]
+    assert len(ours) == 1, f"entry points in group 'vpp4dc': {[(ep.name, ep.value) for ep in eps]}"
     ep = ours[0]
-    assert ep.value == "vpp4dc_opencv"
-    assert ep.dist is not None and ep.dist.name == "vpp4dc-opencv"
-    assert ep.load() is vpp4dc_opencv
+    assert ep.name == plugins.CORE_PLUGIN == "core"
+    assert ep.dist is not None and ep.dist.name == "vpp4dc"
+    assert ep.load() is default_plugins
 
 
-def test_pluggy_discovers_plugin() -> None:
+def test_pluggy_discovers_the_core_plugin() -> None:
     pm = pluggy.PluginManager("vpp4dc")
     pm.add_hookspecs(vpp4dc.matching.hookspecs)
-    pm.load_setuptools_entrypoints("vpp4dc", name="opencv")
+    pm.load_setuptools_entrypoints("vpp4dc", name="core")
     names: list[str] = []
     pm.hook.register_matchers(register=lambda name, factory, **kw: names.append(name))
     assert sorted(names) == ["bm", "sgm"]
+
+
+def test_registry_lists_the_opencv_matchers_as_the_core_s() -> None:
+    plugins.reset()
+    try:
+        by_name = {r.name: r for r in plugins.list_matchers()}
+        for name in ("sgm", "bm"):
+            assert (by_name[name].distribution, by_name[name].plugin) == ("vpp4dc", "core")
+        assert plugins.report()["plugins"][0] == {"plugin": "core", "distribution": "vpp4dc", "version": vpp4dc.__version__}
+    finally:
+        plugins.reset()
+
+
+def test_without_the_core_entry_point_the_core_registers_itself(monkeypatch) -> None:
+    """A source checkout without installed metadata keeps sgm/bm, with a warning saying why."""
+    real = importlib.metadata.entry_points
+
+    def without_core(**kw):
+        return [ep for ep in real(**kw) if ep.value != plugins.CORE_MODULE]
+
+    monkeypatch.setattr(plugins.metadata, "entry_points", without_core)
+    plugins.reset()
+    try:
+        with pytest.warns(RuntimeWarning, match=r"core's entry point .*not installed.*registered directly"):
+            by_name = {r.name: r for r in plugins.list_matchers()}
+        assert by_name["sgm"].distribution == by_name["bm"].distribution == "vpp4dc"
+        assert {"random", "rgb", "adaptive"} <= {r.name for r in plugins.list_patterns()}
+        core = plugins.report()["plugins"][0]
+        assert core["plugin"] == "core" and core["distribution"] == "vpp4dc" and "registered directly" in core["note"]
+        assert isinstance(plugins.create_matcher("sgm", num_disparities=16), SGMMatcher)
+    finally:
+        plugins.reset()
+
+
+STALE_OPENCV_PLUGIN = """
+import vpp4dc
+
+
+@vpp4dc.hookimpl
+def register_matchers(register):
+    register("sgm", object)
+    register("bm", object)
+"""
+
+
+def test_a_leftover_vpp4dc_opencv_is_named_as_the_one_to_uninstall(site) -> None:
+    make_dist(site, "vpp4dc-opencv", "vpp4dc_opencv", STALE_OPENCV_PLUGIN, ep_name="opencv", version="0.1.0")
+    with pytest.raises(PluginError, match=r"'sgm' is registered by two distributions: .*'vpp4dc' \(plugin 'core'\)"
+                                          r".*the core has its own 'sgm': uninstall 'vpp4dc-opencv'$"):
+        plugins.list_matchers()

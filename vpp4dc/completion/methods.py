@@ -1,0 +1,405 @@
+"""Methods: one way from a method description to a frame's written outputs.
+
+Every command goes through here: ``vpp4dc complete`` (one frame and ``--input-folder``),
+``demo``, ``eval``, ``sweep`` and the executors' workers.
+
+1. **Describe** a method: :class:`MethodSpec`, parsed from an ``eval --method`` string or
+   JSON (:meth:`MethodSpec.parse`) or from the pipeline flags of ``complete`` / ``demo``
+   (:func:`method_from_flags`).
+2. **Build** its parts once: :func:`build_method` -> :class:`Method` (the matcher, pattern,
+   projector and fusion of a VPP method, or a registered baseline; learned weights are
+   recorded by file name, size and sha256).
+3. **Run** one frame: :meth:`Method.pipeline` is the :class:`~vpp4dc.completion.pipeline.Pipeline`
+   for the frame's intrinsics and baseline; :meth:`Method.complete` / :meth:`Method.run`
+   complete one frame (a sample: ``image``, ``sparse_depth``, ``intrinsics``, ``baseline``).
+4. **Write** one frame's outputs as one set: :func:`output_paths` and :func:`write_outputs`
+   (KITTI uint16 PNG, float32 ``.npy`` in metres, a coloured preview written last).
+
+>>> spec = MethodSpec.parse("vpp:sgm:adaptive")
+>>> spec.label, spec.kind, spec.name, spec.pattern
+('vpp-sgm-adaptive', 'vpp', 'sgm', 'adaptive')
+>>> MethodSpec.parse("nearest").kind
+'baseline'
+>>> file_safe("2011_09_26/frame 0005")
+'2011_09_26_frame_0005'
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, cast
+
+import attrs
+import numpy as np
+from numpy.typing import NDArray
+
+from vpp4dc.errors import InputError
+from vpp4dc.geometry.rig import DIRECTIONS, Direction
+from vpp4dc.io import write_depth, write_image
+from vpp4dc.visualize import colorize_depth
+
+if TYPE_CHECKING:  # the parts are imported when a method is built
+    from vpp4dc.completion.baselines import Baseline
+    from vpp4dc.completion.fusion import Fusion
+    from vpp4dc.completion.pipeline import Completion, Pipeline
+    from vpp4dc.geometry.camera import Intrinsics
+    from vpp4dc.matching.matcher import StereoMatcher
+    from vpp4dc.projection.pattern import Pattern
+    from vpp4dc.projection.projector import VirtualPatternProjector
+
+__all__ = [
+    "Method",
+    "MethodSpec",
+    "build_method",
+    "file_safe",
+    "finite_depth",
+    "gpus_per_worker",
+    "json_options",
+    "method_from_args",
+    "method_from_flags",
+    "output_paths",
+    "weights_record",
+    "write_json",
+    "write_outputs",
+]
+
+def file_safe(name: str) -> str:
+    """``name`` with every run of characters other than ``A-Z a-z 0-9 . _ + -`` replaced by
+    ``_`` (for file names of frames and methods; ``"frame"`` when nothing is left)."""
+    return re.sub(r"[^A-Za-z0-9._+-]+", "_", name).strip("_") or "frame"
+
+
+def write_json(path: Path, value: Any) -> Path:
+    """Write ``value`` as indented JSON to ``path`` atomically (NaN allowed); return the path."""
+    from vpp4dc.io import write_text
+
+    return write_text(path, json.dumps(value, indent=2, allow_nan=True))
+
+
+def json_options(text: str | None, what: str) -> dict[str, Any]:
+    """The JSON object of a ``--WHAT-options`` flag (``{}`` for None or empty).
+
+    Raises:
+        InputError: not valid JSON, or not an object.
+    """
+    if not text:
+        return {}
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise InputError(f"--{what}-options: not valid JSON ({exc.msg}): {text!r}") from None
+    if not isinstance(value, dict):
+        raise InputError(f"--{what}-options: expected a JSON object like '{{\"key\": 1}}', got {text!r}")
+    return value
+
+
+@attrs.frozen
+class MethodSpec:
+    """One method: a matcher on virtual pairs, or a registered baseline.
+
+    Attributes:
+        label: unique name in tables and file names.
+        kind: ``"vpp"`` (a matcher on virtual pairs) or ``"baseline"`` (a registered baseline).
+        name: the matcher or baseline name.
+        options: its options.
+        pattern: pattern name (vpp only).
+        pattern_options: pattern options (vpp only).
+        baseline_m: virtual baseline in metres; None = the sample's suggestion (vpp only).
+        seed: pattern seed (vpp only).
+        projector_options: options of :class:`~vpp4dc.projection.projector.VirtualPatternProjector`
+            (e.g. ``{"pad": false}``; vpp only).
+        fusion: options of :class:`~vpp4dc.completion.fusion.Fusion` (e.g. ``{"radius": 2}``), or None for
+            no fusion (vpp only).
+        direction: where the virtual target camera sits: ``right`` (default), ``left``,
+            ``below`` or ``above`` (vpp only).
+    """
+
+    label: str
+    kind: str
+    name: str
+    options: dict[str, Any] = attrs.field(factory=dict)
+    pattern: str = "random"
+    pattern_options: dict[str, Any] = attrs.field(factory=dict)
+    baseline_m: float | None = None
+    seed: int = 0
+    projector_options: dict[str, Any] = attrs.field(factory=dict)
+    fusion: dict[str, Any] | None = None
+    direction: str = "right"
+
+    def __attrs_post_init__(self) -> None:
+        if self.kind not in ("vpp", "baseline"):
+            raise InputError(f"method {self.label!r}: kind must be 'vpp' or 'baseline', got {self.kind!r}")
+        if self.direction not in DIRECTIONS:
+            raise InputError(f"method {self.label!r}: direction must be one of {', '.join(DIRECTIONS)}, "
+                             f"got {self.direction!r}")
+
+    @classmethod
+    def parse(cls, text: str) -> MethodSpec:
+        """From ``nearest`` / ``linear`` / ``ip_basic`` (baselines), ``vpp:MATCHER[:PATTERN]``,
+        or a JSON object with the attributes above (``label`` optional; ``matcher`` may stand
+        for ``name`` of a VPP method).
+
+        Raises:
+            InputError: none of these forms, or a JSON object with unknown keys.
+        """
+        text = text.strip()
+        if text.startswith("{"):
+            return cls._from_json(text)
+        if text.startswith("vpp:"):
+            parts = text.split(":")
+            if len(parts) not in (2, 3) or not parts[1]:
+                raise InputError(f"method {text!r}: expected vpp:MATCHER or vpp:MATCHER:PATTERN")
+            pattern = parts[2] if len(parts) == 3 else "random"
+            return cls(label=f"vpp-{parts[1]}-{pattern}", kind="vpp", name=parts[1], pattern=pattern)
+        if not text or ":" in text:
+            raise InputError(f"method {text!r}: expected a baseline name, vpp:MATCHER[:PATTERN] or JSON")
+        return cls(label=text, kind="baseline", name=text)
+
+    @classmethod
+    def _from_json(cls, text: str) -> MethodSpec:
+        try:
+            d = json.loads(text)
+        except json.JSONDecodeError as exc:
+            raise InputError(f"method {text!r}: not valid JSON ({exc.msg})") from None
+        if not isinstance(d, dict) or not ("name" in d or "matcher" in d):
+            raise InputError(f"method {text!r}: a JSON method needs a 'matcher' (VPP) or a 'name' (baseline)")
+        d.setdefault("kind", "vpp" if "pattern" in d or "matcher" in d else "baseline")
+        if "matcher" in d:
+            d["name"] = d.pop("matcher")
+        d.setdefault("label", d["name"] if d["kind"] == "baseline" else f"vpp-{d['name']}-{d.get('pattern', 'random')}")
+        unknown = set(d) - {f.name for f in attrs.fields(cls)}
+        if unknown:
+            raise InputError(f"method {text!r}: unknown keys {sorted(unknown)}")
+        return cls(**d)
+
+    def as_dict(self) -> dict[str, Any]:
+        """The attributes as a dict (what ``run.json`` stores)."""
+        return attrs.asdict(self)
+
+    def as_json(self) -> dict[str, Any]:
+        """The attributes after a JSON round trip (tuples become lists): what records store as ``spec``."""
+        return json.loads(json.dumps(attrs.asdict(self), sort_keys=True, default=str))
+
+
+def method_from_flags(
+    *,
+    matcher: str = "sgm",
+    matcher_options: str | Mapping[str, Any] | None = None,
+    weights: str | None = None,
+    model: str | None = None,
+    pattern: str = "random",
+    pattern_options: str | Mapping[str, Any] | None = None,
+    baseline: float | None = None,
+    direction: str = "right",
+    fill: float = 0.0,
+    no_padding: bool = False,
+    seed: int = 0,
+    fusion: str | None = None,
+    fusion_radius: float = float("inf"),
+    label: str = "complete",
+) -> MethodSpec:
+    """The VPP method of the pipeline flags of ``complete`` and ``demo`` (same names, same
+    meaning: see ``docs/cli.md``); ``matcher_options`` / ``pattern_options`` are JSON text
+    or dicts, ``weights`` / ``model`` fill the matcher options of those names, ``baseline``
+    is in metres (None = each frame's suggestion).
+
+    Raises:
+        InputError: options that are not a JSON object, or an unknown ``direction``.
+    """
+    options = dict(matcher_options) if isinstance(matcher_options, Mapping) else json_options(matcher_options, "matcher")
+    if weights:
+        options["weights"] = weights
+    if model:
+        options["model"] = model
+    popts = dict(pattern_options) if isinstance(pattern_options, Mapping) else json_options(pattern_options, "pattern")
+    return MethodSpec(label=label, kind="vpp", name=matcher, options=options, pattern=pattern,
+                      pattern_options=popts, baseline_m=baseline, seed=seed,
+                      projector_options={"fill": fill, "pad": not no_padding},
+                      fusion={"method": fusion, "radius": fusion_radius} if fusion else None, direction=direction)
+
+
+#: The pipeline flags of ``complete`` and ``demo`` (the keywords of :func:`method_from_flags`).
+PIPELINE_FLAGS: tuple[str, ...] = ("matcher", "matcher_options", "weights", "model", "pattern", "pattern_options",
+                                   "baseline", "direction", "fill", "no_padding", "seed", "fusion", "fusion_radius")
+
+
+def method_from_args(args: Any, *, label: str = "complete") -> MethodSpec:
+    """:func:`method_from_flags` of the pipeline flags in parsed arguments (an
+    ``argparse.Namespace``; the attributes of :data:`PIPELINE_FLAGS` that it has)."""
+    given = vars(args)
+    return method_from_flags(label=label, **{k: given[k] for k in PIPELINE_FLAGS if k in given})
+
+
+def gpus_per_worker(methods: Sequence[MethodSpec]) -> float:
+    """GPUs a worker of these methods needs: 1 when a method runs its matcher on CUDA
+    (``"device": "cuda..."``), else 0."""
+    for m in methods:
+        device = str(m.options.get("device", "")) if m.kind == "vpp" else ""
+        if device.startswith("cuda"):
+            return 1.0
+    return 0.0
+
+
+def weights_record(path: Any) -> dict[str, Any] | None:
+    """``{"file", "bytes", "sha256"}`` of a learned matcher's weights file (recorded with its
+    results), ``{"file", "missing": True}`` when there is no such file, None for no weights."""
+    if not path:
+        return None
+    from vpp4dc.io import file_sha256
+
+    p = Path(str(path))
+    if not p.is_file():
+        return {"file": p.name, "missing": True}
+    return {"file": p.name, "bytes": p.stat().st_size, "sha256": file_sha256(p)}
+
+
+class Method:
+    """A :class:`MethodSpec` with its parts built once (build it with :func:`build_method`).
+
+    Attributes:
+        spec: the description.
+        weights: the record of the matcher's weights file (see :func:`weights_record`;
+            a shipped weights name is recorded with the file behind it), or None.
+        matcher, pattern, projector, fusion: the parts of a VPP method (None for a baseline).
+        baseline: the completer of a baseline method (None for VPP).
+    """
+
+    def __init__(self, spec: MethodSpec) -> None:
+        from vpp4dc.completion.fusion import Fusion
+        from vpp4dc.matching.registry import create_baseline, create_matcher, create_pattern
+        from vpp4dc.projection.projector import VirtualPatternProjector
+
+        self.spec = spec
+        self.weights = weights_record(spec.options.get("weights"))
+        self.matcher: StereoMatcher | None = None
+        self.pattern: Pattern | None = None
+        self.projector: VirtualPatternProjector | None = None
+        self.fusion: Fusion | None = None
+        self.baseline: Baseline | None = None
+        if spec.kind == "baseline":
+            self.baseline = create_baseline(spec.name, **spec.options)
+            return
+        self.matcher = create_matcher(spec.name, **spec.options)
+        resolved = getattr(self.matcher, "weights_file", None)  # e.g. a shipped name -> its file
+        if resolved is not None and self.weights is not None and self.weights.get("missing"):
+            self.weights = {"name": str(spec.options["weights"]), **(weights_record(resolved) or {})}
+        self.pattern = create_pattern(spec.pattern, **spec.pattern_options)
+        self.projector = VirtualPatternProjector(**spec.projector_options)
+        self.fusion = Fusion(**spec.fusion) if spec.fusion is not None else None
+
+    def pipeline(self, intrinsics: Intrinsics, baseline: float | None = None) -> Pipeline:
+        """The :class:`~vpp4dc.completion.pipeline.Pipeline` of a VPP method for a frame's
+        :class:`~vpp4dc.geometry.camera.Intrinsics` and virtual ``baseline`` in metres
+        (the spec's ``baseline_m`` wins over it when set).
+
+        Raises:
+            InputError: a baseline method, or no baseline at all.
+        """
+        if self.matcher is None or self.pattern is None or self.projector is None:
+            raise InputError(f"method {self.spec.label!r} is the baseline {self.spec.name!r}: it has no pipeline")
+        b = self.spec.baseline_m if self.spec.baseline_m is not None else baseline
+        if b is None:
+            raise InputError(f"method {self.spec.label!r}: no virtual baseline (give baseline_m or --baseline)")
+        from vpp4dc.completion.pipeline import Pipeline
+        from vpp4dc.geometry.rig import VirtualRig
+
+        return Pipeline(rig=VirtualRig(intrinsics, baseline=b, direction=cast(Direction, self.spec.direction)),
+                        matcher=self.matcher, pattern=self.pattern, projector=self.projector,
+                        seed=self.spec.seed, fusion=self.fusion)
+
+    def complete(self, image: Any, sparse_depth: Any, intrinsics: Intrinsics | None = None,
+                 baseline: float | None = None) -> tuple[NDArray[np.float32], Completion | None]:
+        """Complete one frame: ``image`` ``(H, W, 3)``, ``sparse_depth`` ``(H, W)`` metres
+        (0 = none), the frame's intrinsics and suggested baseline (m; VPP only).
+
+        Returns:
+            ``(depth, completion)``: ``(H, W)`` float32 dense depth in metres (0 or NaN =
+            no estimate) and, for VPP, the :class:`~vpp4dc.completion.pipeline.Completion`
+            (None for a baseline).
+        """
+        if self.baseline is not None:
+            return self.baseline.complete(image, sparse_depth), None
+        if intrinsics is None:
+            raise InputError(f"method {self.spec.label!r}: VPP needs the frame's intrinsics")
+        out = self.pipeline(intrinsics, baseline).complete(image, sparse_depth)
+        return out.depth, out
+
+    def run(self, sample: Any) -> tuple[NDArray[np.float32], Completion | None]:
+        """:meth:`complete` on a sample (``image``, ``sparse_depth``, ``intrinsics``, ``baseline``)."""
+        return self.complete(sample.image, sample.sparse_depth, sample.intrinsics, sample.baseline)
+
+    def run_batch(self, samples: Sequence[Any]) -> list[tuple[NDArray[np.float32], Completion | None]]:
+        """:meth:`run` on each sample, in order. VPP samples that share a rig (intrinsics and
+        baseline) go through one :meth:`~vpp4dc.completion.pipeline.Pipeline.complete_batch`
+        call, so a matcher with ``compute_batch`` sees the frames of one size at once; the
+        results equal ``[run(s) for s in samples]`` up to the matcher's batch-vs-single
+        agreement (0.01 px, checked by the conformance kit)."""
+        if self.spec.kind == "baseline" or len(samples) < 2:
+            return [self.run(s) for s in samples]
+        groups: dict[tuple[Any, float | None], list[int]] = {}
+        for i, s in enumerate(samples):
+            b = self.spec.baseline_m if self.spec.baseline_m is not None else s.baseline
+            groups.setdefault((s.intrinsics, b), []).append(i)
+        results: dict[int, tuple[NDArray[np.float32], Completion | None]] = {}
+        for (intrinsics, b), indices in groups.items():
+            pipe = self.pipeline(intrinsics, b)
+            outs = pipe.complete_batch([samples[i].image for i in indices], [samples[i].sparse_depth for i in indices])
+            results.update({i: (out.depth, out) for i, out in zip(indices, outs)})
+        return [results[i] for i in range(len(samples))]
+
+
+def build_method(spec: MethodSpec | str) -> Method:
+    """Build a method's parts once (a spec, or the text :meth:`MethodSpec.parse` reads).
+
+    Raises:
+        UnknownNameError: no matcher, pattern or baseline of that name is registered.
+        InputError: bad options.
+    """
+    return Method(MethodSpec.parse(spec) if isinstance(spec, str) else spec)
+
+
+#: The files of one completed frame, in the order they are written (the preview last:
+#: all three present mean the frame is complete).
+OUTPUT_ROLES: tuple[str, ...] = ("png", "npy", "preview")
+
+
+def output_paths(out: Path, stem: str) -> dict[str, Path]:
+    """The outputs of one frame named ``stem`` in folder ``out``: ``png``
+    (``<stem>_depth.png``, KITTI uint16), ``npy`` (``<stem>_depth.npy``, float32 m) and
+    ``preview`` (``<stem>_depth_color.png``). ``stem`` is used as given (see :func:`file_safe`)."""
+    return {
+        "png": out / f"{stem}_depth.png",
+        "npy": out / f"{stem}_depth.npy",
+        "preview": out / f"{stem}_depth_color.png",
+    }
+
+
+def finite_depth(depth: Any) -> NDArray[np.float32]:
+    """``(H, W)`` float32 depth in metres with NaN and ±inf (no estimate) as 0, the files' convention."""
+    return np.nan_to_num(np.asarray(depth, dtype=np.float32), nan=0.0, posinf=0.0, neginf=0.0)
+
+
+def write_outputs(paths: Mapping[str, Path], depth: Any) -> dict[str, str]:
+    """Write one frame's depth (``(H, W)`` metres, NaN / inf / 0 = none) to the roles of
+    ``paths`` that are present, in the order of :data:`OUTPUT_ROLES`: ``png`` (KITTI uint16,
+    m × 256, capped at 255 m), ``npy`` (float32 m) and ``preview`` (a coloured PNG); every
+    file is written atomically. Returns ``{role: path}`` as strings.
+
+    Raises:
+        InputError: an unknown role.
+        OutputError: a file cannot be written.
+    """
+    unknown = set(paths) - set(OUTPUT_ROLES)
+    if unknown:
+        raise InputError(f"write_outputs: unknown roles {sorted(unknown)}; expected some of {OUTPUT_ROLES}")
+    d = finite_depth(depth)
+    if "png" in paths:
+        write_depth(paths["png"], np.minimum(d, 255.0), format="kitti")
+    if "npy" in paths:
+        write_depth(paths["npy"], d, format="npy")
+    if "preview" in paths:
+        write_image(paths["preview"], colorize_depth(d))
+    return {k: str(paths[k]) for k in OUTPUT_ROLES if k in paths}
