@@ -1,5 +1,6 @@
 # Two entry points for a fresh machine (see README "Quickstart"):
-#   make demo   create .venv, install vpp4dc[demo] (its OpenCV matchers sgm/bm are built in), run `vpp4dc demo`
+#   make demo   create .venv, install the light path: vpp4dc[demo] (its OpenCV matchers sgm/bm are built in)
+#               and plugins/vpp4dc-onnx (ONNX Runtime and the shipped network; no torch), run `vpp4dc demo`
 #   make test   create .venv, install the dev extras and every plugin, run the test suite
 #   make test-core  the suite in a fresh core-only venv (a built wheel of vpp4dc[demo,testing]:
 #               no plugins, no torch, no onnxruntime), as after a plain `pip install vpp4dc`
@@ -13,6 +14,7 @@ PIP := $(BIN)/python -m pip
 TORCH ?= torch==2.13.0
 CORE_STAMP := $(VENV)/.installed-core
 DEV_STAMP := $(VENV)/.installed-dev
+DEMO_STAMP := $(VENV)/.installed-demo
 # make test-core: a copy of the sources (so the wheel build leaves no build/ or egg-info in the
 # tree) and a venv, both under build/
 CORE_ONLY := build/core-only
@@ -30,9 +32,14 @@ $(DEV_STAMP): $(CORE_STAMP) plugins/vpp4dc-torch/pyproject.toml plugins/vpp4dc-o
 	$(PIP) install --quiet "$(TORCH)" -e ".[testing,ray]" -e "plugins/vpp4dc-torch[export,safetensors]" -e "plugins/vpp4dc-onnx[testing]" -e contrib/vpp4dc-census
 	touch $(DEV_STAMP)
 
+# the demo's light path: the core and the ONNX Runtime plugin with the shipped network, no torch
+$(DEMO_STAMP): $(CORE_STAMP) plugins/vpp4dc-onnx/pyproject.toml
+	$(PIP) install --quiet -e plugins/vpp4dc-onnx
+	touch $(DEMO_STAMP)
+
 install: $(DEV_STAMP)
 
-demo: $(CORE_STAMP)
+demo: $(DEMO_STAMP)
 	$(BIN)/vpp4dc demo
 
 test: $(DEV_STAMP)

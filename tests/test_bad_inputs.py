@@ -15,27 +15,26 @@ import subprocess
 import sys
 from pathlib import Path
 
-import cv2
 import numpy as np
 import pytest
 from fake_dists import make_dist
+from frames import plane_hints, write_png
 
-from vpp4dc.matching import registry as plugins
-from vpp4dc.geometry.camera import Extrinsics, Intrinsics
 from vpp4dc.cli import main
+from vpp4dc.completion.pipeline import Pipeline
+from vpp4dc.datasets.embedded import Sample
 from vpp4dc.errors import DataFileError, InputError, MissingFileError, OutputError, PluginError
 from vpp4dc.evaluation.runner import MethodSpec, evaluate
+from vpp4dc.geometry.camera import Extrinsics, Intrinsics
 from vpp4dc.geometry.conversions import project_points
 from vpp4dc.geometry.hints import Hints
+from vpp4dc.geometry.rig import VirtualRig
 from vpp4dc.io import read_depth, read_image, write_depth, write_text
+from vpp4dc.matching import registry as plugins
 from vpp4dc.matching.matcher import MatcherInfo
 from vpp4dc.projection.pattern import RandomPattern, RGBPattern
-from vpp4dc.completion.pipeline import Pipeline
 from vpp4dc.projection.projector import VirtualPatternProjector
-from vpp4dc.geometry.rig import VirtualRig
 from vpp4dc.runs.locks import LOCK_NAME, OutputLock
-from vpp4dc.datasets.embedded import Sample
-from vpp4dc.datasets.hint_sampling import sample_random_hints
 
 ROOT = Path(__file__).resolve().parents[1]
 H, W, F, B = 48, 64, 100.0, 0.2  # image size, focal (px), baseline (m): d = 20 / z px
@@ -56,22 +55,14 @@ class ConstMatcher:
 
 def scene(seed: int = 0, count: int = 60) -> tuple[np.ndarray, np.ndarray]:
     """``(rgb uint8 (H, W, 3), sparse float32 (H, W) metres)``: a plane at 2..3 m."""
-    g = np.random.default_rng(seed)
-    image = g.integers(0, 256, (H, W, 3), dtype=np.uint8)
-    depth = np.broadcast_to(2.0 + np.arange(W, dtype=np.float32)[None, :] / W, (H, W)).astype(np.float32)
-    sparse, _ = sample_random_hints(depth.copy(), count=count, seed=seed)
-    return image, sparse
+    return plane_hints(H, W, seed=seed, count=count)
 
 
 def pipe(matcher=None, **kw) -> Pipeline:
     return Pipeline(rig=VirtualRig(Intrinsics(F, F, W / 2, H / 2), baseline=B), matcher=matcher or ConstMatcher(), **kw)
 
 
-def png(path: Path, array: np.ndarray) -> Path:
-    ok, buf = cv2.imencode(".png", array)
-    assert ok
-    path.write_bytes(buf.tobytes())
-    return path
+png = write_png
 
 
 # =========================================================================== depth hints
@@ -482,9 +473,20 @@ def test_plugin_calling_sys_exit_at_import_is_skipped_not_fatal(site):
     assert plugins.broken_plugins()[0].distribution == "fake-exit"
 
 
-def test_plugin_registering_a_duplicate_name_is_an_error_naming_both(site):
+def test_plugin_registering_a_duplicate_name_is_an_error_naming_both(site, monkeypatch):
+    # issue 16 item 12: the duplicate used to make every registry call fail (every command); now
+    # only the ambiguous name is refused, naming both, and the other matchers keep working
     make_dist(site, "fake-bm", "fake_bm_plugin", FAKE_MATCHER.format(name="bm", body="None"))
-    with pytest.raises(PluginError, match=r"matcher name 'bm' is registered by two distributions: .*'vpp4dc'.*fake-bm|fake-bm.*'vpp4dc'"):
+    both = r"matcher name 'bm' is registered by two distributions: .*'vpp4dc'.*fake-bm"
+    with pytest.warns(RuntimeWarning, match=both):
+        names = {r.name for r in plugins.list_matchers()}
+    assert "sgm" in names and "bm" not in names
+    with pytest.raises(PluginError, match=both):
+        plugins.create_matcher("bm")
+    assert plugins.create_matcher("sgm").info.name == "sgm"
+    monkeypatch.setenv(plugins.STRICT_ENV, "1")
+    plugins.reset()
+    with pytest.raises(PluginError, match=both):
         plugins.list_matchers()
 
 

@@ -100,8 +100,10 @@ def test_missing_file_is_named(tmp_path, capsys):
 
 
 def test_demo_prints_vpp_and_interpolation_metrics(capsys, tmp_path):
+    """An explicit --matcher: that method's row and the interpolations (the default method's
+    rows: tests/test_default_method.py)."""
     pytest.importorskip("skimage", reason="the demo sample ships with scikit-image (vpp4dc[demo])")
-    assert main(["demo", "--json", "--hints", "3000", "-o", str(tmp_path / "demo")]) == 0
+    assert main(["demo", "--json", "--hints", "3000", "--matcher", "sgm", "-o", str(tmp_path / "demo")]) == 0
     out = capsys.readouterr().out
     report = json.loads(out[: out.rindex("}") + 1])
     rows = report["metrics"]

@@ -319,3 +319,76 @@ def test_the_core_imports_neither_ray_nor_torch():
             "print(sorted(m for m in ('ray', 'torch', 'onnxruntime') if m in sys.modules))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "[]"
+
+
+# --------------------------------------------------------------------------- issue 16 item 11
+
+_SLEEPER = '''
+import os, time
+from pathlib import Path
+
+
+class Sleep:
+    """Each worker writes its PID into a folder at setup, then every item sleeps for minutes."""
+
+    def __init__(self, folder):
+        self.folder = folder
+
+    def setup(self):
+        (Path(self.folder) / str(os.getpid())).write_text("")
+        return self.run
+
+    def run(self, item):
+        time.sleep(600)
+        return item
+'''
+
+_DRIVER = ("import sys; from sleeper import Sleep; from vpp4dc.runs.executors import ProcessExecutor; "
+           "print('started', flush=True); [None for _ in ProcessExecutor(2).map(Sleep(sys.argv[1]), list(range(8)))]")
+
+
+def _session_alive(sid: int) -> list[int]:
+    """PIDs of live (not zombie) processes in session ``sid``."""
+    alive = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            stat = (entry / "stat").read_text()
+        except OSError:
+            continue
+        fields = stat[stat.rindex(")") + 2:].split()  # state ppid pgrp session ...
+        if int(fields[3]) == sid and fields[0] not in ("Z", "X"):
+            alive.append(int(entry.name))
+    return alive
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs /proc (Linux)")
+@pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGTERM], ids=["SIGKILL", "SIGTERM"])
+def test_killing_only_the_driver_leaves_no_worker_or_resource_tracker_running(tmp_path, sig):
+    # issue 16 item 11: the old test kills the whole process group; a scheduler or the OOM killer
+    # kills the driver's PID alone, which left the spawn workers and the resource tracker running
+    (tmp_path / "sleeper.py").write_text(_SLEEPER)
+    pids = tmp_path / "pids"
+    pids.mkdir()
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(tmp_path), os.environ.get("PYTHONPATH", "")])}
+    proc = subprocess.Popen([sys.executable, "-c", _DRIVER, str(pids)], stdout=subprocess.PIPE,
+                            stderr=subprocess.DEVNULL, start_new_session=True, env=env)
+    try:
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and len(list(pids.iterdir())) < 2:
+            time.sleep(0.05)
+        assert len(list(pids.iterdir())) == 2, "the workers did not start"
+        assert len(_session_alive(proc.pid)) >= 3  # driver, 2 workers (and the resource tracker)
+        os.kill(proc.pid, sig)  # the driver alone
+        proc.wait(timeout=10)
+        deadline = time.monotonic() + 5
+        while time.monotonic() < deadline and _session_alive(proc.pid):
+            time.sleep(0.1)
+        assert _session_alive(proc.pid) == [], "processes outlived the killed driver"
+        assert proc.stdout is not None and proc.stdout.read() == b"started\n"  # EOF: nobody holds stdout
+    finally:
+        for pid in _session_alive(proc.pid):  # only what this test started
+            os.kill(pid, signal.SIGKILL)
+        if proc.stdout is not None:
+            proc.stdout.close()

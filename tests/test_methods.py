@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from frames import plane_frame_files
 
 from vpp4dc.cli import main
 from vpp4dc.completion.methods import (
@@ -25,7 +26,7 @@ from vpp4dc.completion.methods import (
 )
 from vpp4dc.errors import InputError
 from vpp4dc.geometry.camera import Intrinsics
-from vpp4dc.io import read_depth, write_depth, write_image
+from vpp4dc.io import read_depth
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -48,9 +49,13 @@ def test_the_flags_of_complete_become_one_method_spec():
 def test_parsed_cli_arguments_give_the_same_spec_as_the_flags():
     from vpp4dc.cli import build_parser
 
-    args = build_parser().parse_args(["demo", "--pattern", "rgb", "--fusion", "nearest", "--seed", "3"])
+    args = build_parser().parse_args(["demo", "--matcher", "sgm", "--pattern", "rgb", "--fusion", "nearest",
+                                      "--seed", "3"])
     assert method_from_args(args, label="demo") == method_from_flags(pattern="rgb", fusion="nearest", seed=3,
                                                                      label="demo")
+    # an explicit matcher without --pattern keeps the random pattern
+    args = build_parser().parse_args(["complete", "--matcher", "bm", "-o", "x"])
+    assert method_from_args(args).pattern == "random"
 
 
 @pytest.mark.parametrize("kwargs,message", [
@@ -120,17 +125,7 @@ def test_file_safe_names_are_stable():
 def test_complete_on_one_frame_and_on_its_folder_write_the_same_files(tmp_path, capsys):
     """``complete --image`` and ``complete --input-folder`` go through one builder and one writer."""
     root = tmp_path / "data"
-    g = np.random.default_rng(3)
-    h, w = 48, 80
-    image = g.integers(0, 256, (h, w, 3), dtype=np.uint8)
-    depth = np.broadcast_to(3.0 + np.arange(w, dtype=np.float32)[None, :] / w, (h, w)).astype(np.float32)
-    sparse = np.zeros_like(depth)
-    idx = g.choice(depth.size, 150, replace=False)
-    sparse.flat[idx] = depth.flat[idx]
-    write_image(root / "image" / "frame0.png", image)
-    write_depth(root / "gt" / "frame0.png", depth, format="kitti")
-    write_depth(root / "sparse" / "frame0.png", sparse, format="kitti")
-    (root / "intrinsics.txt").write_text("100 0 40\n0 100 24\n0 0 1\n")
+    plane_frame_files(root)
     common = ["--matcher-options", '{"num_disparities": 16}', "--baseline", "0.2", "--pattern", "adaptive"]
     assert main(["complete", "--image", str(root / "image" / "frame0.png"), "--sparse",
                  str(root / "sparse" / "frame0.png"), "--intrinsics", str(root / "intrinsics.txt"),

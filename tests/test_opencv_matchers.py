@@ -485,6 +485,9 @@ def register_matchers(register):
 
 def test_a_leftover_vpp4dc_opencv_is_named_as_the_one_to_uninstall(site) -> None:
     make_dist(site, "vpp4dc-opencv", "vpp4dc_opencv", STALE_OPENCV_PLUGIN, ep_name="opencv", version="0.1.0")
-    with pytest.raises(PluginError, match=r"'sgm' is registered by two distributions: .*'vpp4dc' \(plugin 'core'\)"
-                                          r".*the core has its own 'sgm': uninstall 'vpp4dc-opencv'$"):
+    both = (r"'sgm' is registered by two distributions: .*'vpp4dc' \(plugin 'core'\)"
+            r".*the core has its own 'sgm': uninstall 'vpp4dc-opencv'")
+    with pytest.warns(RuntimeWarning, match=both):  # issue 16: only the clashing names are refused
         plugins.list_matchers()
+    with pytest.raises(PluginError, match=both + "$"):
+        plugins.create_matcher("sgm")

@@ -254,22 +254,20 @@ def test_fusion_fills_the_matchers_holes_from_the_interpolated_hints(plane_scene
 # --------------------------------------------------------------------------- degenerate matcher outputs
 
 
-@pytest.mark.parametrize("value", [1e-40, 3e38], ids=["tiny-1e-40", "huge-3e38"])
-def test_a_matcher_returning_degenerate_disparities_gives_nan_never_inf(plane_scene, value):
-    # 1e-40 px: b·f / d overflows float32 (would be inf); 3e38 px: a match far outside the target view
-    sparse, _ = sample_random_hints(plane_scene["depth"], count=50, seed=0)
-    m = RecordingMatcher(value=value)
-    with pytest.warns(RuntimeWarning, match="no usable disparity"):
-        out = Pipeline(rig=rig(160, 96), matcher=m).complete(plane_scene["image"], sparse)
-    assert len(m.calls) == 1
-    assert not np.isinf(out.depth).any() and np.isnan(out.depth).all()
-    assert not out.valid.any() and np.isnan(out.disparity).all()
-    # with fusion the interpolated hints take over: finite everywhere
+@pytest.mark.parametrize("value", [1e-40, 3e38, np.nan, 0.0], ids=["tiny-1e-40", "huge-3e38", "nan", "zero"])
+def test_a_matcher_returning_degenerate_disparities_is_an_error_not_an_invalid_map(plane_scene, value):
+    # 1e-40 px: b·f / d overflows float32 (would be inf); 3e38 px: a match far outside the target view.
+    # Issue 16 item 5: nothing usable left is an error (it used to be an all-NaN map + a warning,
+    # which `vpp4dc complete` wrote as an all-zero depth file with exit 0), with or without fusion.
     from vpp4dc.completion.fusion import Fusion
 
-    with pytest.warns(RuntimeWarning, match="no usable disparity"):
-        fused = Pipeline(rig=rig(160, 96), matcher=m, fusion=Fusion()).complete(plane_scene["image"], sparse)
-    assert np.isfinite(fused.depth).all() and (fused.depth > 0).all()
+    sparse, _ = sample_random_hints(plane_scene["depth"], count=50, seed=0)
+    m = RecordingMatcher(value=value)
+    for fusion in (None, Fusion()):
+        with pytest.raises(PluginError, match=r"matcher 'recording' gave no usable disparity for this frame: "
+                                              r".*nothing valid is left"):
+            Pipeline(rig=rig(160, 96), matcher=m, fusion=fusion).complete(plane_scene["image"], sparse)
+    assert len(m.calls) == 2
 
 
 def test_degenerate_pixels_are_holes_filled_from_the_usable_ones(plane_scene):

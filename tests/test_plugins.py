@@ -106,14 +106,19 @@ def register_matchers(register):
 def test_duplicate_names_are_an_error_naming_both_distributions(site):
     make_dist(site, "fake-one", "fake_one_plugin", FAKE_MATCHER.format(name="twin"))
     make_dist(site, "fake-two", "fake_two_plugin", FAKE_MATCHER.format(name="twin"))
-    with pytest.raises(PluginError, match=r"'twin'.*two distributions.*fake-(one|two).*fake-(one|two)"):
-        plugins.list_matchers()
+    both = r"'twin'.*two distributions.*fake-(one|two).*fake-(one|two)"
+    with pytest.warns(RuntimeWarning, match=both):  # issue 16: the name is refused, the rest works
+        assert "twin" not in {r.name for r in plugins.list_matchers()}
+    with pytest.raises(PluginError, match=both):
+        plugins.create_matcher("twin")
 
 
 def test_duplicate_with_a_builtin_name(site):
     make_dist(site, "fake-sgm", "fake_sgm_plugin", FAKE_MATCHER.format(name="sgm"))
-    with pytest.raises(PluginError, match="'vpp4dc'.*fake-sgm|fake-sgm.*'vpp4dc'"):
-        plugins.list_matchers()
+    with pytest.warns(RuntimeWarning, match="'vpp4dc'.*fake-sgm"):
+        assert "bm" in {r.name for r in plugins.list_matchers()}
+    with pytest.raises(PluginError, match="(fake-sgm.*'vpp4dc'|'vpp4dc'.*fake-sgm).*the core has its own 'sgm': uninstall 'fake-sgm'"):
+        plugins.create_matcher("sgm")
 
 
 def test_unknown_name_lists_what_is_installed():

@@ -12,8 +12,8 @@ from typing import Any
 import numpy as np
 
 from vpp4dc import __version__
-from vpp4dc.completion.methods import json_options, method_from_args
-from vpp4dc.errors import InputError, MissingFileError, VPP4DCError
+from vpp4dc.completion.methods import MethodChoice, choice_from_args, json_options
+from vpp4dc.errors import InputError, MissingFileError, OutputError, VPP4DCError
 
 
 def read_intrinsics(spec: str) -> Any:
@@ -22,10 +22,9 @@ def read_intrinsics(spec: str) -> Any:
 
     path = Path(spec)
     if path.exists():
-        try:
-            values = np.loadtxt(path, delimiter=None if "," not in path.read_text() else ",", dtype=np.float64)
-        except ValueError as exc:
-            raise InputError(f"--intrinsics {spec}: could not read a 3x3 matrix ({exc})") from None
+        from vpp4dc.io import read_matrix
+
+        values = read_matrix(path, "--intrinsics")  # a directory, words, NaN: DataFileError naming it
         return Intrinsics.from_matrix(values.reshape(-1) if values.size == 9 else values)
     parts = spec.split(",")
     if len(parts) == 4:
@@ -42,12 +41,16 @@ def _add_pipeline_options(p: argparse.ArgumentParser, *, baseline_required: bool
                    help="virtual baseline in metres (paper: KITTI 0.54, DDAD 0.30, NYU 0.15, VOID 0.10)")
     p.add_argument("--direction", default="right", choices=["right", "left", "below", "above"],
                    help="where the virtual target camera sits (default: right, as in the paper)")
-    p.add_argument("--matcher", default="sgm", help="registered matcher name (see `vpp4dc plugins`)")
-    p.add_argument("--matcher-options", default=None, help="JSON object of matcher options")
+    p.add_argument("--matcher", default=None,
+                   help="registered matcher name (see `vpp4dc plugins`; default: the shipped network vpp-synth "
+                        "through ONNX Runtime or torch, else sgm with a note)")
+    p.add_argument("--matcher-options", default=None, help="JSON object of options of --matcher")
     p.add_argument("--weights", default=None, help="local weights file of a learned matcher (same as the 'weights' option)")
     p.add_argument("--model", default=None,
                    help="local exported model of a runtime matcher, e.g. --matcher onnx (same as the 'model' option)")
-    p.add_argument("--pattern", default="random", help="pattern name: random, rgb, adaptive, or a plugin's")
+    p.add_argument("--pattern", default=None,
+                   help="pattern name: random, rgb, adaptive, or a plugin's (default: adaptive for the default "
+                        "network, random otherwise)")
     p.add_argument("--pattern-options", default=None, help='JSON object of pattern options, e.g. \'{"patch_size": 5}\'')
     p.add_argument("--fill", type=float, default=0.0, help="grey level 0..255 where nothing is painted")
     p.add_argument("--no-padding", action="store_true", help="do not extend the field of view on the left")
@@ -79,6 +82,36 @@ def cmd_plugins(args: argparse.Namespace) -> int:
     return 0
 
 
+#: The file of a ``complete --input-folder`` output folder that records its method's spec.
+FOLDER_METHOD_FILE = "method.json"
+
+
+def check_folder_method(out: Path, spec: Any, *, overwrite: bool) -> None:
+    """Refuse to resume ``complete --input-folder`` into ``out`` when its
+    :data:`FOLDER_METHOD_FILE` records another method (e.g. the default method changed since:
+    the frames already there would mix two methods) unless ``overwrite``; then record ``spec``
+    (a :class:`~vpp4dc.completion.methods.MethodSpec`).
+
+    Raises:
+        InputError: ``out`` was completed with another method and ``overwrite`` is False.
+    """
+    from vpp4dc.completion.methods import write_json
+
+    path = out / FOLDER_METHOD_FILE
+    try:
+        old = json.loads(path.read_text()) if path.is_file() else None
+    except (OSError, json.JSONDecodeError):
+        old = None
+    if old is not None and old != spec.as_json() and not overwrite:
+        raise InputError(f"{out} was completed with another method ({old.get('name')!r}, pattern "
+                         f"{old.get('pattern')!r}; this run: {spec.name!r}, pattern {spec.pattern!r}): resuming "
+                         "would mix them; pass --overwrite to recompute every frame, or another -o")
+    try:
+        write_json(path, spec.as_json())
+    except OutputError:  # an unwritable folder: the run's lock reports it, before any work
+        pass
+
+
 def cmd_complete_folder(args: argparse.Namespace) -> int:
     """``complete --input-folder DIR``: every frame of a dataset, resumable, through an executor."""
     from vpp4dc.runs.folder import complete_folder
@@ -90,7 +123,8 @@ def cmd_complete_folder(args: argparse.Namespace) -> int:
         raise InputError(f"--input-folder reads images, hints and intrinsics from the dataset; {', '.join(single)} "
                          "apply to a single --image only")
     check_output_outside_inputs(args.output, [args.input_folder])
-    method = method_from_args(args)  # option errors before the dataset is scanned
+    method = choice_from_args(args).announce().spec  # option errors before the dataset is scanned
+    check_folder_method(Path(args.output), method, overwrite=args.overwrite)
     dataset, _ = _open_dataset(argparse.Namespace(dataset=args.input_folder, kind=args.kind,
                                                   dataset_options=args.dataset_options))
     summary = complete_folder(dataset.loaders(args.limit), method, args.output, overwrite=args.overwrite,
@@ -118,7 +152,7 @@ def _read_single_frame(args: argparse.Namespace) -> tuple[np.ndarray, np.ndarray
         filter_occluded_points,
         project_points,
     )
-    from vpp4dc.io import read_depth, read_image
+    from vpp4dc.io import read_depth, read_image, read_matrix
 
     image = read_image(args.image)
     h, w = image.shape[:2]
@@ -131,12 +165,12 @@ def _read_single_frame(args: argparse.Namespace) -> tuple[np.ndarray, np.ndarray
     if (args.sparse is None) == (args.points is None):
         raise InputError("give exactly one of --sparse (a sparse depth map) or --points (3-D points)")
     if args.sparse is not None:
-        sparse = read_depth(args.sparse, format=args.sparse_format)
+        sparse = read_depth(args.sparse, format=args.sparse_format, invalid="error")
         inputs = [Path(args.image), Path(args.sparse)]
     else:
         path = Path(args.points)
         pts = read_points(path)
-        extr = Extrinsics.from_matrix(np.loadtxt(args.extrinsics)) if args.extrinsics else None
+        extr = Extrinsics.from_matrix(read_matrix(args.extrinsics, "--extrinsics")) if args.extrinsics else None
         sparse = project_points(pts, intrinsics, (h, w), extr)
         if not sparse.any():
             raise InputError(f"--points {path}: no point lands in the image ({describe_projection(pts, intrinsics, (h, w), extr)}); "
@@ -155,7 +189,7 @@ def cmd_complete(args: argparse.Namespace) -> int:
     from vpp4dc.completion.methods import build_method, output_paths, write_outputs
     from vpp4dc.runs.locks import OutputLock
 
-    spec = method_from_args(args)  # option errors before any file is read
+    choice = choice_from_args(args).announce()  # option errors before any file is read
     image, sparse, intrinsics, inputs = _read_single_frame(args)
     out = Path(args.output)
     stem = Path(args.image).stem
@@ -169,10 +203,13 @@ def cmd_complete(args: argparse.Namespace) -> int:
         for p in paths.values():
             if p.exists() and not args.overwrite:
                 raise InputError(f"output {p} exists; pass --overwrite to replace it")
-        result = build_method(spec).pipeline(intrinsics, args.baseline).complete(image, sparse)
+        method = build_method(choice.spec, matcher=choice.matcher)
+        result = method.pipeline(intrinsics, args.baseline).complete(image, sparse)
         outputs = write_outputs(paths, result.depth)
     summary = {
         "outputs": outputs,
+        "method": {"matcher": choice.spec.name, "options": choice.spec.options, "pattern": choice.spec.pattern,
+                   "reason": choice.reason},
         "hints": len(result.hints),
         "valid_fraction": float(result.valid.mean()),
         "timings_s": {k: round(v, 4) for k, v in result.timings.items()},
@@ -223,7 +260,22 @@ def _hint_grid(args: argparse.Namespace) -> list[dict[str, Any]]:
     return grid or [{}]
 
 
+#: The methods ``eval`` runs without ``--method``, after the default method (see
+#: :func:`default_eval_methods`).
 DEFAULT_EVAL_METHODS = ("vpp:sgm:random", "nearest", "linear", "ip_basic")
+
+
+def default_eval_methods() -> tuple[MethodChoice, list[Any]]:
+    """``eval`` without ``--method``: the default method
+    (:func:`~vpp4dc.completion.methods.default_method`, labelled ``vpp-synth-onnx`` /
+    ``vpp-synth-torch``) beside :data:`DEFAULT_EVAL_METHODS` (VPP + SGM and the baselines);
+    when the default falls back to SGM, just :data:`DEFAULT_EVAL_METHODS`. Returns the
+    choice and the :class:`~vpp4dc.completion.methods.MethodSpec` list."""
+    from vpp4dc.completion.methods import MethodSpec, default_method
+
+    choice = default_method()
+    rest = [MethodSpec.parse(m) for m in DEFAULT_EVAL_METHODS]
+    return choice, ([choice.spec] if choice.runtime else []) + rest
 
 
 def cmd_eval(args: argparse.Namespace) -> int:
@@ -232,9 +284,13 @@ def cmd_eval(args: argparse.Namespace) -> int:
     from vpp4dc.evaluation.runner import evaluate
     from vpp4dc.runs.locks import check_output_outside_inputs
 
-    methods = [MethodSpec.parse(m) for m in (args.method or DEFAULT_EVAL_METHODS)]
-    check_output_outside_inputs(args.output, [args.dataset])
     grid = _hint_grid(args)
+    check_output_outside_inputs(args.output, [args.dataset])
+    if args.method:
+        methods = [MethodSpec.parse(m) for m in args.method]
+    else:
+        choice, methods = default_eval_methods()
+        choice.announce()
     results: list[dict[str, Any]] = []
     for hint_options in grid:
         dataset, options = _open_dataset(args, **hint_options)
@@ -304,7 +360,8 @@ def _add_eval_parsers(sub: Any) -> None:
                    help="number of hints sampled from the GT; a comma-separated list runs each (OUT/count-N)")
     p.add_argument("--method", action="append", default=None,
                    help="a baseline name (nearest, linear, ip_basic), vpp:MATCHER[:PATTERN], or a JSON object "
-                        f"(repeatable; default: {' '.join(DEFAULT_EVAL_METHODS)})")
+                        "(repeatable; default: the default method of `complete`, the shipped network, then "
+                        f"{' '.join(DEFAULT_EVAL_METHODS)})")
     p.add_argument("--limit", type=int, default=None, help="evaluate only the first N frames")
     p.add_argument("-o", "--output", required=True, help="output folder (a rerun resumes it)")
     p.add_argument("--no-resume", action="store_true", help="recompute records that already exist")
@@ -379,9 +436,9 @@ def build_parser() -> argparse.ArgumentParser:
     add_test_matcher(sub)
 
     try:
-        from vpp4dc.matching.registry import get_plugin_manager
+        from vpp4dc.matching.registry import register_plugin_commands
 
-        get_plugin_manager().hook.register_commands(subparsers=sub)
+        register_plugin_commands(sub)  # one plugin at a time; a clashing command name is skipped
     except VPP4DCError as exc:  # a broken plugin must not make the CLI unusable
         print(f"vpp4dc: warning: plugin commands unavailable: {exc}", file=sys.stderr)
     return parser

@@ -43,6 +43,7 @@ __all__ = [
     "DEPTH_FORMATS",
     "read_depth",
     "read_image",
+    "read_matrix",
     "read_pfm",
     "write_depth",
     "write_image",
@@ -177,8 +178,9 @@ def _as_depth_array(depth: Any, name: str = "depth") -> NDArray[np.float64]:
     return out
 
 
-def _clean_depth(arr: NDArray[Any], p: Path, what: str) -> NDArray[np.float32]:
-    """Turn an array loaded from ``p`` into a float32 (H, W) depth map (NaN/inf/negative -> 0)."""
+def _clean_depth(arr: NDArray[Any], p: Path, what: str, invalid: str = "zero") -> NDArray[np.float32]:
+    """Turn an array loaded from ``p`` into a float32 (H, W) depth map: NaN/inf/negative -> 0
+    (``invalid="zero"``) or a :class:`DataFileError` counting them (``invalid="error"``)."""
     if arr.dtype == np.bool_ or arr.dtype.kind != "f":
         raise DataFileError(
             f"{p}: {what} holds dtype {arr.dtype}; depth files must hold float metres "
@@ -190,9 +192,46 @@ def _clean_depth(arr: NDArray[Any], p: Path, what: str) -> NDArray[np.float32]:
         raise DataFileError(f"{p}: {what} has shape {arr.shape}, expected a 2-D (H, W) depth map")
     if arr.size == 0:
         raise DataFileError(f"{p}: {what} is empty, shape {arr.shape}")
-    out = np.array(arr, dtype=np.float32)  # copy, native byte order
-    out[~np.isfinite(out) | (out < 0)] = 0.0
+    with np.errstate(over="ignore", invalid="ignore"):
+        out = np.array(arr, dtype=np.float32)  # copy, native byte order
+        bad = ~np.isfinite(out) | (out < 0)
+    if invalid == "error" and bad.any():
+        n_nan, n_inf = int(np.isnan(out).sum()), int(np.isinf(out).sum())
+        raise DataFileError(
+            f"{p}: {what} holds {int(bad.sum())} invalid depth value(s) ({n_nan} NaN, {n_inf} inf or beyond "
+            f"float32, {int(bad.sum()) - n_nan - n_inf} negative); a sparse depth uses 0 for 'no measurement' "
+            "(read_depth(..., invalid='zero') turns them into 0 explicitly)"
+        )
+    out[bad] = 0.0
     return out
+
+
+def read_matrix(path: str | os.PathLike[str], what: str = "matrix") -> NDArray[np.float64]:
+    """A 2-D float64 matrix from a text file (numbers separated by whitespace or commas, one row
+    per line), e.g. a 3x3 K or a 4x4 extrinsics file.
+
+    Args:
+        path: the text file.
+        what: what the file is, for the messages (e.g. ``"--extrinsics"``).
+
+    Raises:
+        MissingFileError: ``path`` does not exist.
+        DataFileError: a directory, an empty file, words instead of numbers, ragged rows,
+            NaN or inf.
+    """
+    p, data = _read_bytes(path)
+    if p.suffix.lower() in (".npy", ".npz"):
+        raise DataFileError(f"{what} {p}: expected a text file of numbers, got a {p.suffix} file")
+    text = data.decode("utf-8", errors="replace").replace(",", " ")
+    try:
+        values = np.loadtxt(_pyio.StringIO(text), dtype=np.float64, ndmin=2)
+    except ValueError as exc:
+        raise DataFileError(f"{what} {p}: could not read a matrix of numbers ({exc})") from None
+    if values.size == 0:
+        raise DataFileError(f"{what} {p}: holds no numbers")
+    if not np.isfinite(values).all():
+        raise DataFileError(f"{what} {p}: holds NaN or inf values")
+    return values
 
 
 # --------------------------------------------------------------------------- images
@@ -402,7 +441,9 @@ def write_pfm(
 # --------------------------------------------------------------------------- depth
 
 
-def read_depth(path: str | os.PathLike[str], *, format: str | None = None) -> NDArray[np.float32]:
+def read_depth(
+    path: str | os.PathLike[str], *, format: str | None = None, invalid: Literal["zero", "error"] = "zero"
+) -> NDArray[np.float32]:
     """Read a depth map in metres.
 
     Args:
@@ -410,32 +451,31 @@ def read_depth(path: str | os.PathLike[str], *, format: str | None = None) -> ND
         format: one of :data:`DEPTH_FORMATS` (``"kitti"``, ``"mm"``, ``"npy"``, ``"npz"``,
             ``"pfm"``); None picks it from the extension (``.png`` -> ``"kitti"``, ``.npy``,
             ``.npz``, ``.pfm``). NYU-style millimetre PNGs need ``format="mm"``.
+        invalid: what NaN, inf and negative values in a float file become: ``"zero"`` (0 =
+            no measurement; ground-truth files mark missing pixels so) or ``"error"`` (a
+            :class:`DataFileError` counting them, as the API refuses them in a sparse depth
+            array; ``vpp4dc complete --sparse`` and folder datasets' ``sparse/`` read so).
 
     Returns:
         float32 ``(H, W)`` depth in metres, ``0`` = no measurement. For ``"kitti"`` values
         are ``uint16 / 256``, for ``"mm"`` ``uint16 / 1000``. For the float formats, NaN, inf
-        and negative values are turned into ``0``. An npz file is read from key ``depth``, or
-        from its only array; a ``(H, W, 1)`` array is squeezed.
+        and negative values are turned into ``0`` (``invalid="zero"``). An npz file is read
+        from key ``depth``, or from its only array; a ``(H, W, 1)`` array is squeezed.
 
     Raises:
         InputError: ``format`` is not a known format name.
         MissingFileError: ``path`` does not exist.
         DataFileError: empty, truncated or undecodable file; unknown extension; a PNG that is
-            not 16-bit single-channel; a float file with an integer dtype or the wrong shape.
+            not 16-bit single-channel; a float file with an integer dtype or the wrong shape;
+            NaN/inf/negative values with ``invalid="error"``.
     """
+    if invalid not in ("zero", "error"):
+        raise InputError(f"invalid: expected 'zero' or 'error', got {invalid!r}")
     p = Path(os.fspath(path))
     fmt = _resolve_format(p, format, writing=False)
     p, data = _read_bytes(p)
     if fmt in _PNG_SCALES:
-        img = _decode_image(p, data)
-        if img.dtype != np.uint16 or _channels(img) != 1:
-            raise DataFileError(
-                f"{p}: declared format {fmt!r} needs a 16-bit single-channel PNG, but the file "
-                f"is {img.dtype} with {_channels(img)} channel(s)"
-            )
-        if img.ndim == 3:
-            img = img[:, :, 0]
-        return (img.astype(np.float32) / np.float32(_PNG_SCALES[fmt])).astype(np.float32)
+        return _read_png_depth(p, data, fmt)
     if fmt == "pfm":
         arr = _parse_pfm(p, data)
         if arr.ndim == 3:
@@ -443,7 +483,7 @@ def read_depth(path: str | os.PathLike[str], *, format: str | None = None) -> ND
                 f"{p}: declared format 'pfm' is a depth map, but the file is a colour 'PF' "
                 "PFM with 3 channels; expected grey 'Pf' (use read_pfm for colour files)"
             )
-        return _clean_depth(arr, p, "the PFM file")
+        return _clean_depth(arr, p, "the PFM file", invalid)
     if fmt == "npy":
         try:
             arr = np.load(_pyio.BytesIO(data), allow_pickle=False)
@@ -451,8 +491,25 @@ def read_depth(path: str | os.PathLike[str], *, format: str | None = None) -> ND
             raise DataFileError(f"{p}: cannot be read as a .npy array ({type(exc).__name__}: {exc})") from None
         if not isinstance(arr, np.ndarray):
             raise DataFileError(f"{p}: declared format 'npy' but the file is an .npz archive")
-        return _clean_depth(arr, p, "the array")
-    # npz
+        return _clean_depth(arr, p, "the array", invalid)
+    return _read_npz_depth(p, data, invalid)
+
+
+def _read_png_depth(p: Path, data: bytes, fmt: str) -> NDArray[np.float32]:
+    """:func:`read_depth` of a 16-bit PNG's bytes: ``uint16 / scale`` metres (``fmt`` kitti or mm)."""
+    img = _decode_image(p, data)
+    if img.dtype != np.uint16 or _channels(img) != 1:
+        raise DataFileError(
+            f"{p}: declared format {fmt!r} needs a 16-bit single-channel PNG, but the file "
+            f"is {img.dtype} with {_channels(img)} channel(s)"
+        )
+    if img.ndim == 3:
+        img = img[:, :, 0]
+    return (img.astype(np.float32) / np.float32(_PNG_SCALES[fmt])).astype(np.float32)
+
+
+def _read_npz_depth(p: Path, data: bytes, invalid: str) -> NDArray[np.float32]:
+    """:func:`read_depth` of an ``.npz`` file's bytes (key ``depth``, or its only array)."""
     try:
         loaded = np.load(_pyio.BytesIO(data), allow_pickle=False)
     except Exception as exc:
@@ -475,7 +532,7 @@ def read_depth(path: str | os.PathLike[str], *, format: str | None = None) -> ND
         except Exception as exc:  # a corrupt member: zlib.error, BadZipFile, TokenError, ValueError...
             why = f"array {key!r} in the archive is unreadable ({exc})"
             raise DataFileError(f"{p}: {why}") from None
-    return _clean_depth(arr, p, f"array {key!r}")
+    return _clean_depth(arr, p, f"array {key!r}", invalid)
 
 
 def _depth_png_bytes(depth: NDArray[np.float64], fmt: str) -> bytes:
@@ -569,3 +626,8 @@ _SHA256_CACHE: dict[tuple[str, int, int], str] = {}
 def write_text(path: str | os.PathLike[str], text: str) -> Path:
     """Write UTF-8 ``text`` to ``path`` atomically (temporary file + ``os.replace``)."""
     return _atomic_write(path, text.encode("utf-8"))
+
+
+def write_bytes(path: str | os.PathLike[str], data: bytes) -> Path:
+    """Write ``data`` to ``path`` atomically (temporary file + ``os.replace``; mode from the umask)."""
+    return _atomic_write(path, bytes(data))

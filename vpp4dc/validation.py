@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+import operator
 from typing import Any
 
 import numpy as np
@@ -15,7 +17,10 @@ def as_image(image: Any, name: str = "image") -> NDArray[np.float32]:
 
     Accepts ``(H, W)`` grey, ``(H, W, 1)``, ``(H, W, 3)`` RGB or ``(H, W, 4)`` RGBA (alpha is
     dropped); dtypes uint8 (0..255), uint16 (0..65535, rescaled to 0..255) or float
-    (values must lie in 0..255). NaN/inf are rejected.
+    (values must lie in 0..255). NaN/inf are rejected. A float image whose values all lie
+    in 0..1 (but not all 0) is refused: it is almost surely scaled to 0..1 (as
+    ``skimage.img_as_float`` or ``torchvision.ToTensor`` give), and reading it as 0..255
+    would paint a nearly black pair; multiply it by 255 (or pass uint8).
     The input array is never modified.
     """
     arr = np.asarray(image)
@@ -40,6 +45,11 @@ def as_image(image: Any, name: str = "image") -> NDArray[np.float32]:
         if out.min() < 0 or out.max() > 255:
             raise InputError(
                 f"{name}: float images must hold values in 0..255, got {out.min():g}..{out.max():g}"
+            )
+        if 0 < out.max() <= 1.0:
+            raise InputError(
+                f"{name}: float image with values in {out.min():g}..{out.max():g}, i.e. scaled to 0..1; "
+                "vpp4dc reads float images as 0..255: pass image * 255 (or a uint8 image)"
             )
     elif arr.dtype == np.bool_ or arr.dtype.kind in "iu":
         raise InputError(f"{name}: dtype {arr.dtype} is not supported; use uint8, uint16 or float32 0..255")
@@ -110,3 +120,40 @@ def round_up(value: int, divisor: int) -> int:
     if divisor < 1:
         raise InputError(f"divisor: an integer >= 1, got {divisor!r}")
     return -(-int(value) // int(divisor)) * int(divisor)
+
+
+def available_memory() -> int | None:
+    """Bytes of memory this machine can still give a process without swapping (Linux
+    ``MemAvailable``; elsewhere the free physical pages), or None when unknown."""
+    try:
+        with open("/proc/meminfo", encoding="ascii") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        return int(os.sysconf("SC_AVPHYS_PAGES")) * int(os.sysconf("SC_PAGE_SIZE"))
+    except (AttributeError, OSError, ValueError):
+        return None
+
+
+def check_memory(needed: int, what: str, advice: str) -> None:
+    """Raise :class:`InputError` when ``what`` needs more than the available memory (bytes),
+    with the estimate and ``advice`` (the option that helps), instead of an allocation failure
+    deep in a library or the out-of-memory killer; does nothing when the memory is unknown."""
+    available = available_memory()
+    if available is not None and needed > available:
+        raise InputError(f"{what} needs about {needed / 1e9:.3g} GB of memory, but {available / 1e9:.3g} GB are "
+                         f"available: {advice}")
+
+
+def integer_option(name: str, value: Any) -> int:
+    """``value`` as an ``int`` (any integer type, not ``bool`` or a float), else :class:`InputError`
+    naming the option ``name``: the check plugins use for integer options."""
+    if isinstance(value, bool):
+        raise InputError(f"{name}: expected an integer, got {value!r}")
+    try:
+        return operator.index(value)
+    except TypeError:
+        raise InputError(f"{name}: expected an integer, got {value!r}") from None

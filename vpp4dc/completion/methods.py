@@ -5,7 +5,9 @@ Every command goes through here: ``vpp4dc complete`` (one frame and ``--input-fo
 
 1. **Describe** a method: :class:`MethodSpec`, parsed from an ``eval --method`` string or
    JSON (:meth:`MethodSpec.parse`) or from the pipeline flags of ``complete`` / ``demo``
-   (:func:`method_from_flags`).
+   (:func:`method_from_flags`). Without ``--matcher`` those commands (and ``eval`` without
+   ``--method``) run :func:`default_method`: the shipped network through the fastest
+   installed runtime, else VPP + SGM with a one-line note (:func:`choose_method`).
 2. **Build** its parts once: :func:`build_method` -> :class:`Method` (the matcher, pattern,
    projector and fusion of a VPP method, or a registered baseline; learned weights are
    recorded by file name, size and sha256).
@@ -51,9 +53,17 @@ if TYPE_CHECKING:  # the parts are imported when a method is built
     from vpp4dc.projection.projector import VirtualPatternProjector
 
 __all__ = [
+    "DEFAULT_RUNTIMES",
+    "FALLBACK_METHOD",
+    "SHIPPED_NETWORK",
     "Method",
+    "MethodChoice",
     "MethodSpec",
+    "NETWORK_PATTERN",
     "build_method",
+    "choice_from_args",
+    "choose_method",
+    "default_method",
     "file_safe",
     "finite_depth",
     "gpus_per_worker",
@@ -226,11 +236,143 @@ PIPELINE_FLAGS: tuple[str, ...] = ("matcher", "matcher_options", "weights", "mod
                                    "baseline", "direction", "fill", "no_padding", "seed", "fusion", "fusion_radius")
 
 
-def method_from_args(args: Any, *, label: str = "complete") -> MethodSpec:
-    """:func:`method_from_flags` of the pipeline flags in parsed arguments (an
+#: The tag of the shipped network (RAFT-Stereo small trained for virtual patterns; see
+#: ``docs/training.md``): ``vpp4dc-onnx`` resolves it as ``model=``, ``vpp4dc-torch`` as ``weights=``.
+SHIPPED_NETWORK = "vpp-synth"
+
+#: The runtimes of the shipped network, fastest first (ONNX Runtime ran its graph about 2x
+#: faster than torch on a KITTI frame, and needs no torch): ``(runtime, matcher, options)``.
+DEFAULT_RUNTIMES: tuple[tuple[str, str, dict[str, Any]], ...] = (
+    ("onnx", "onnx", {"model": SHIPPED_NETWORK}),
+    ("torch", "raft-stereo", {"weights": SHIPPED_NETWORK}),
+)
+
+#: The pattern the shipped network was evaluated with (docs/training.md: "the adaptive
+#: pattern for the network").
+NETWORK_PATTERN = "adaptive"
+
+#: The default VPP method when no runtime of the network is installed (SGM is in the core).
+FALLBACK_METHOD = "vpp:sgm:random"
+
+
+@attrs.frozen
+class MethodChoice:
+    """What :func:`default_method` / :func:`choose_method` picked, and why.
+
+    Attributes:
+        spec: the method.
+        reason: one line on why this method (for summaries and logs).
+        runtime: ``"onnx"`` or ``"torch"`` when the default picked the shipped network, else
+            None (an explicit ``--matcher``, or the SGM fallback).
+        note: one line the command prints on standard error (the SGM fallback and what to
+            install, or a deprecated flag), else None.
+        matcher: the matcher built while probing the runtime, handed to
+            :func:`build_method` so it is not built twice (None when nothing was built).
+    """
+
+    spec: MethodSpec
+    reason: str
+    runtime: str | None = None
+    note: str | None = None
+    matcher: StereoMatcher | None = attrs.field(default=None, eq=False, repr=False)
+
+    def announce(self, stream: Any = None) -> MethodChoice:
+        """Print :attr:`note` (when there is one) as one line on ``stream`` (default: standard
+        error); return self."""
+        if self.note:
+            import sys
+
+            print(self.note, file=stream if stream is not None else sys.stderr)
+        return self
+
+
+def _first_line(exc: BaseException) -> str:
+    text = str(exc).strip().splitlines()
+    return f"{type(exc).__name__}: {text[0][:160]}" if text else type(exc).__name__
+
+
+def default_method(label: str | None = None) -> MethodChoice:
+    """The best shipped configuration per the project's evaluation table (docs/training.md):
+    VPP + the shipped network :data:`SHIPPED_NETWORK` with the adaptive pattern, through the
+    first runtime of :data:`DEFAULT_RUNTIMES` whose matcher builds (ONNX Runtime, then torch);
+    else :data:`FALLBACK_METHOD` (VPP + SGM, random pattern) with a one-line ``note`` naming
+    what to install. ``label`` defaults to ``vpp-synth-onnx`` / ``vpp-synth-torch`` /
+    ``vpp-sgm-random`` (distinct per runtime, so ``eval`` never reuses another runtime's records).
+    Probing builds the matcher (returned as :attr:`MethodChoice.matcher`)."""
+    from vpp4dc.errors import UnknownNameError
+    from vpp4dc.matching.registry import create_matcher
+
+    failed: list[str] = []
+    for runtime, name, options in DEFAULT_RUNTIMES:
+        try:
+            matcher = create_matcher(name, **options)
+        except UnknownNameError:
+            failed.append(f"{name}: not installed")
+            continue
+        except Exception as exc:  # installed but unusable (no shipped file yet, damaged, no torch): next one
+            failed.append(f"{name}: {_first_line(exc)}")
+            continue
+        spec = MethodSpec(label=label or f"{SHIPPED_NETWORK}-{runtime}", kind="vpp", name=name,
+                          options=dict(options), pattern=NETWORK_PATTERN)
+        through = {"onnx": "ONNX Runtime"}.get(runtime, runtime)
+        broken = [f for f in failed if not f.endswith(": not installed")]  # a faster runtime that failed
+        note = (f"vpp4dc: note: running {SHIPPED_NETWORK} through {through}; a faster runtime is installed "
+                f"but failed ({'; '.join(broken)})") if broken else None
+        return MethodChoice(spec, reason=f"default: the shipped network {SHIPPED_NETWORK} through {through}",
+                            runtime=runtime, note=note, matcher=matcher)
+    spec = MethodSpec.parse(FALLBACK_METHOD)
+    if label:
+        spec = attrs.evolve(spec, label=label)
+    note = (f"vpp4dc: note: using VPP + SGM; the shipped network {SHIPPED_NETWORK} (more accurate than SGM) needs "
+            f"`pip install vpp4dc-onnx` (light, no torch) or vpp4dc-torch ({'; '.join(failed)})")
+    return MethodChoice(spec, reason=f"default: VPP + SGM, no runtime of {SHIPPED_NETWORK} installed",
+                        note=note)
+
+
+def choose_method(flags: Mapping[str, Any], *, label: str = "complete") -> MethodChoice:
+    """The method of the pipeline flags of ``complete`` / ``demo`` (the keywords of
+    :func:`method_from_flags`; ``matcher`` / ``pattern`` None or missing = not given).
+
+    An explicit ``matcher`` always wins (its pattern defaults to ``random``). Without one:
+    ``matcher_options`` alone keeps meaning SGM options, as before the network was the
+    default (with a note to give ``--matcher sgm``); ``weights`` / ``model`` need a matcher;
+    otherwise :func:`default_method` picks the method, and the other flags (pattern, baseline,
+    direction, fill, padding, seed, fusion) apply to it.
+
+    Raises:
+        InputError: ``weights`` / ``model`` without ``matcher``, or bad flags (see
+            :func:`method_from_flags`).
+    """
+    given = {k: v for k, v in flags.items() if k in PIPELINE_FLAGS}
+    if given.get("matcher"):
+        return MethodChoice(method_from_flags(label=label, **{**given, "pattern": given.get("pattern") or "random"}),
+                            reason=f"--matcher {given['matcher']}")
+    for key in ("weights", "model"):
+        if given.get(key):
+            raise InputError(f"--{key} needs --matcher (e.g. --matcher raft-stereo --weights {SHIPPED_NETWORK}, "
+                             f"--matcher onnx --model FILE.onnx); without --matcher the default method runs")
+    if given.get("matcher_options"):
+        spec = method_from_flags(label=label, **{**given, "matcher": "sgm", "pattern": given.get("pattern") or "random"})
+        return MethodChoice(spec, reason="--matcher-options without --matcher: sgm",
+                            note="vpp4dc: note: --matcher-options without --matcher configures sgm, as before the "
+                                 "shipped network became the default; give --matcher sgm")
+    method_from_flags(label=label, **{**given, "matcher": "sgm", "pattern": "random"})  # flag errors before the probe
+    choice = default_method(label)
+    spec = method_from_flags(label=label, **{**given, "matcher": choice.spec.name,
+                                             "matcher_options": choice.spec.options,
+                                             "pattern": given.get("pattern") or choice.spec.pattern})
+    return attrs.evolve(choice, spec=spec)
+
+
+def choice_from_args(args: Any, *, label: str = "complete") -> MethodChoice:
+    """:func:`choose_method` of the pipeline flags in parsed arguments (an
     ``argparse.Namespace``; the attributes of :data:`PIPELINE_FLAGS` that it has)."""
-    given = vars(args)
-    return method_from_flags(label=label, **{k: given[k] for k in PIPELINE_FLAGS if k in given})
+    return choose_method(vars(args), label=label)
+
+
+def method_from_args(args: Any, *, label: str = "complete") -> MethodSpec:
+    """The spec of :func:`choice_from_args` (explicit flags, else the default method)."""
+    return choice_from_args(args, label=label).spec
 
 
 def gpus_per_worker(methods: Sequence[MethodSpec]) -> float:
@@ -261,19 +403,20 @@ class Method:
 
     Attributes:
         spec: the description.
-        weights: the record of the matcher's weights file (see :func:`weights_record`;
-            a shipped weights name is recorded with the file behind it), or None.
+        weights: the record of the matcher's weights or model file (see :func:`weights_record`;
+            a shipped name is recorded with the file behind it), or None.
         matcher, pattern, projector, fusion: the parts of a VPP method (None for a baseline).
         baseline: the completer of a baseline method (None for VPP).
     """
 
-    def __init__(self, spec: MethodSpec) -> None:
+    def __init__(self, spec: MethodSpec, matcher: StereoMatcher | None = None) -> None:
         from vpp4dc.completion.fusion import Fusion
         from vpp4dc.matching.registry import create_baseline, create_matcher, create_pattern
         from vpp4dc.projection.projector import VirtualPatternProjector
 
         self.spec = spec
-        self.weights = weights_record(spec.options.get("weights"))
+        learned = spec.options.get("weights") or spec.options.get("model")
+        self.weights = weights_record(learned)
         self.matcher: StereoMatcher | None = None
         self.pattern: Pattern | None = None
         self.projector: VirtualPatternProjector | None = None
@@ -282,10 +425,11 @@ class Method:
         if spec.kind == "baseline":
             self.baseline = create_baseline(spec.name, **spec.options)
             return
-        self.matcher = create_matcher(spec.name, **spec.options)
-        resolved = getattr(self.matcher, "weights_file", None)  # e.g. a shipped name -> its file
+        self.matcher = matcher if matcher is not None else create_matcher(spec.name, **spec.options)
+        # a shipped name -> the file behind it (torch: weights_file; onnx: the model's path)
+        resolved = getattr(self.matcher, "weights_file", None) or getattr(self.matcher, "path", None)
         if resolved is not None and self.weights is not None and self.weights.get("missing"):
-            self.weights = {"name": str(spec.options["weights"]), **(weights_record(resolved) or {})}
+            self.weights = {"name": str(learned), **(weights_record(resolved) or {})}
         self.pattern = create_pattern(spec.pattern, **spec.pattern_options)
         self.projector = VirtualPatternProjector(**spec.projector_options)
         self.fusion = Fusion(**spec.fusion) if spec.fusion is not None else None
@@ -351,14 +495,15 @@ class Method:
         return [results[i] for i in range(len(samples))]
 
 
-def build_method(spec: MethodSpec | str) -> Method:
-    """Build a method's parts once (a spec, or the text :meth:`MethodSpec.parse` reads).
+def build_method(spec: MethodSpec | str, matcher: StereoMatcher | None = None) -> Method:
+    """Build a method's parts once (a spec, or the text :meth:`MethodSpec.parse` reads);
+    ``matcher``: the spec's matcher when already built (e.g. :attr:`MethodChoice.matcher`).
 
     Raises:
         UnknownNameError: no matcher, pattern or baseline of that name is registered.
         InputError: bad options.
     """
-    return Method(MethodSpec.parse(spec) if isinstance(spec, str) else spec)
+    return Method(MethodSpec.parse(spec) if isinstance(spec, str) else spec, matcher)
 
 
 #: The files of one completed frame, in the order they are written (the preview last:

@@ -11,6 +11,9 @@ and the camera matrix ``K``::
 
 Depth <-> disparity goes through the rig (:meth:`VirtualRig.depth_to_disparity`,
 :meth:`VirtualRig.disparity_to_depth`), so a degenerate matcher output gives NaN, never inf.
+A matcher depth outside the plausible range of the frame's hints
+(:func:`plausible_depth_range`) is no estimate either, and a frame where the matcher leaves no
+usable estimate at all is an error, never an all-NaN or all-zero depth map.
 """
 
 from __future__ import annotations
@@ -43,8 +46,8 @@ class Completion:
         depth: ``(H, W)`` float32 dense depth in metres (NaN only where nothing could be
             estimated at all, e.g. no hints).
         disparity: ``(H, W)`` float32 disparity of the virtual rig in pixels, NaN where the
-            matcher gave no usable estimate (NaN, 0, beyond the padded pair's width, or so
-            small that ``b·f / d`` overflows float32).
+            matcher gave no usable estimate (NaN, 0, beyond the padded pair's width, so
+            small that ``b·f / d`` overflows float32, or a depth outside ``depth_range``).
         valid: ``(H, W)`` bool, pixels where the matcher itself gave a usable estimate
             (``== isfinite(disparity)``; the rest of ``depth`` was filled from the nearest
             estimate when ``fill_holes`` is on).
@@ -53,6 +56,9 @@ class Completion:
         timings: seconds per stage: ``hints``, ``project``, ``match``, ``total``.
         dropped_hints: hints not painted because their disparity exceeds the matcher's
             ``max_disparity`` or the image width along the baseline (a warning says so).
+        depth_range: ``(near, far)`` metres, the plausible depth range of this frame's hints
+            (:func:`plausible_depth_range`); matcher depths outside it are no estimate. None
+            when the matcher was not run (no hints).
     """
 
     depth: NDArray[np.float32]
@@ -62,6 +68,42 @@ class Completion:
     hints: Hints
     timings: dict[str, float]
     dropped_hints: int = 0
+    depth_range: tuple[float, float] | None = None
+
+
+#: :func:`plausible_depth_range` widens the hints' depth range by ``k = max(PLAUSIBLE_MIN_FACTOR,
+#: PLAUSIBLE_COUNT_FACTOR / n_hints)``. Chosen from real frames (KITTI DC, DDAD, NYU in
+#: docs/robustness.md): over 50 random draws of n hints from the ground truth, the farthest
+#: ground-truth depth was at most 34x the farthest hint for n = 5 (DDAD, lidar to 225 m),
+#: 8x for n = 20, 3.1x for n = 100 and 1.3x for n = 1000, and the nearest at most 3.5x nearer
+#: than the nearest hint (NYU, n = 5); k = 80, 20, 4 and 3 leave a margin of 2x or more.
+PLAUSIBLE_MIN_FACTOR = 3.0
+PLAUSIBLE_COUNT_FACTOR = 400.0
+
+
+def plausible_depth_range(hint_depths: Any) -> tuple[float, float]:
+    """``(near, far)`` metres: the depths a completion may hold, given the frame's hint depths.
+
+    ``near = min(hints) / k`` and ``far = max(hints) * k`` with ``k = max(3, 400 / n_hints)``
+    (see :data:`PLAUSIBLE_COUNT_FACTOR`): few hints say little about the scene's extent, so
+    the range is wide (``k = 80`` for 5 hints), many hints bound it to 3x their own range. A
+    matcher depth outside it (a near-zero disparity in the sky giving kilometres, 3e38 px
+    giving 1e-36 m) counts as no estimate.
+
+    Args:
+        hint_depths: the hints' depths in metres, any shape, every value finite and > 0.
+
+    Raises:
+        InputError: no hint, or a hint that is not finite and > 0.
+
+    >>> plausible_depth_range([2.0, 10.0])   # 2 hints: k = 200
+    (0.01, 2000.0)
+    """
+    z = np.asarray(hint_depths, dtype=np.float64).ravel()
+    if z.size == 0 or not np.isfinite(z).all() or (z <= 0).any():
+        raise InputError("hint_depths: need at least one hint, every depth finite and > 0")
+    k = max(PLAUSIBLE_MIN_FACTOR, PLAUSIBLE_COUNT_FACTOR / z.size)
+    return float(z.min() / k), float(z.max() * k)
 
 
 @attrs.define(eq=False)
@@ -77,6 +119,33 @@ class _Frame:
     context: NDArray[np.float32] | None = None
     hint_map: NDArray[np.float32] | None = None
     project_s: float = 0.0
+
+
+def _check_rig(instance: object, attribute: attrs.Attribute, value: object) -> None:
+    if not isinstance(value, VirtualRig):
+        raise InputError(f"rig: expected a VirtualRig(intrinsics, baseline), got {type(value).__name__} {value!r:.60}")
+
+
+def _check_matcher(instance: object, attribute: attrs.Attribute, value: object) -> None:
+    if isinstance(value, str):
+        raise InputError(f"matcher: expected a matcher object, got the string {value!r}; "
+                         f"use create_matcher({value!r})")
+    if not isinstance(getattr(value, "info", None), MatcherInfo) or not callable(getattr(value, "compute", None)):
+        raise InputError(f"matcher: {type(value).__name__} is not a StereoMatcher (it needs an `info` "
+                         "MatcherInfo and a `compute(left, right, *, context=None)` method); "
+                         "use create_matcher(name)")
+
+
+def _check_part(kind: type, what: str) -> Any:
+    def check(instance: object, attribute: attrs.Attribute, value: object) -> None:
+        if not isinstance(value, kind):
+            raise InputError(f"{attribute.name}: expected a {what}, got {type(value).__name__} {value!r:.60}")
+    return check
+
+
+def _check_fusion(instance: object, attribute: attrs.Attribute, value: object) -> None:
+    if value is not None and not isinstance(value, Fusion):
+        raise InputError(f"fusion: expected None or a Fusion(), got {type(value).__name__} {value!r:.60}")
 
 
 def _seed(instance: object, attribute: attrs.Attribute, value: int) -> None:
@@ -112,13 +181,14 @@ class Pipeline:
             also hands pixels farther than 2 px from every hint to the interpolation).
     """
 
-    rig: VirtualRig
-    matcher: StereoMatcher
-    pattern: Pattern = attrs.field(factory=RandomPattern)
-    projector: Projector = attrs.field(factory=VirtualPatternProjector)
+    rig: VirtualRig = attrs.field(validator=_check_rig)
+    matcher: StereoMatcher = attrs.field(validator=_check_matcher)
+    pattern: Pattern = attrs.field(factory=RandomPattern, validator=_check_part(Pattern, "Pattern (e.g. RandomPattern())"))
+    projector: Projector = attrs.field(factory=VirtualPatternProjector,
+                                       validator=_check_part(Projector, "Projector (e.g. VirtualPatternProjector())"))
     seed: int = attrs.field(default=0, validator=_seed)
     fill_holes: bool = True
-    fusion: Fusion | None = None
+    fusion: Fusion | None = attrs.field(default=None, validator=_check_fusion)
 
     def _inputs(
         self, image: Any, sparse_depth: Any
@@ -168,15 +238,17 @@ class Pipeline:
             with a warning and counted in ``dropped_hints``. A matcher disparity that gives no
             usable depth counts as no estimate (``valid`` False, NaN in ``disparity``): 0,
             NaN, one larger than the padded pair's width along the baseline (a match outside
-            the target view, e.g. 3e38) and one so small that ``b·f / d`` overflows float32
-            (e.g. 1e-40). The depth is therefore never inf; when no pixel is usable a warning
-            says so and the depth is NaN everywhere (unless ``fusion`` fills it).
+            the target view, e.g. 3e38), one so small that ``b·f / d`` overflows float32
+            (e.g. 1e-40) and one whose depth lies outside the plausible range of the hints
+            (``Completion.depth_range``, :func:`plausible_depth_range`). The depth is
+            therefore finite and within that range (or, with ``fusion``, from the hints).
 
         Raises:
             InputError: bad image or depth (shape, dtype, NaN/inf/negative depth), a principal
                 point outside the image, or a frame a fixed-size matcher does not accept.
-            PluginError: the matcher's output breaks the contract (names the matcher and its
-                distribution).
+            PluginError: the matcher's output breaks the contract, or leaves no usable
+                estimate at all (all NaN, 0, or implausible depths): names the matcher and its
+                distribution; an all-invalid depth map is never returned for a frame with hints.
         """
         frame = self._prepare(image, sparse_depth)
         if frame.pair is None:
@@ -301,14 +373,7 @@ class Pipeline:
         info = self.matcher.info
         disp_canon = check_disparity_output(raw, frame.pair.padded_shape, info.name, matcher_origin(info.name))
         disparity = np.array(self.rig.from_canonical(frame.pair.crop(disp_canon)), dtype=np.float32)
-        disparity[disparity > frame.pair.padded_shape[1]] = np.nan  # a match outside the target view
-        depth_out = self.rig.disparity_to_depth(disparity, dtype=np.float32, invalid=np.nan)
-        valid = np.isfinite(depth_out)
-        disparity[~valid] = np.nan
-        if not valid.any():
-            warnings.warn(f"matcher {info.name!r} gave no usable disparity (all NaN, 0, beyond the pair's width, "
-                          "or too small for a finite depth): the completion is all invalid", RuntimeWarning,
-                          stacklevel=3)
+        depth_out, valid, depth_range = self._usable_depth(disparity, frame)
         if self.fusion is not None:
             depth_out = self.fusion(depth_out, frame.depth)
         elif self.fill_holes and valid.any() and not valid.all():
@@ -316,7 +381,37 @@ class Pipeline:
         timings = {"hints": frame.hints_s, "project": frame.project_s, "match": match_s}
         timings["total"] = sum(timings.values()) + (time.perf_counter() - t0)
         return Completion(depth_out.astype(np.float32, copy=False), disparity, valid, frame.pair, frame.hints,
-                          timings, frame.dropped)
+                          timings, frame.dropped, depth_range)
+
+    def _usable_depth(
+        self, disparity: NDArray[np.float32], frame: _Frame
+    ) -> tuple[NDArray[np.float32], NDArray[np.bool_], tuple[float, float]]:
+        """``(depth (H, W) m, valid (H, W), (near, far) m)`` of the matcher's cropped disparity
+        (set to NaN in place where unusable); :class:`PluginError` when no pixel is usable."""
+        from vpp4dc.matching.registry import matcher_origin
+
+        width = frame.pair.padded_shape[1] if frame.pair is not None else disparity.shape[1]
+        hint_depth = self.rig.disparity_to_depth(frame.hints.disparity, dtype=np.float64)
+        near, far = plausible_depth_range(hint_depth)
+        raw_valid = np.isfinite(disparity) & (disparity > 0)
+        disparity[disparity > width] = np.nan  # a match outside the target view
+        with np.errstate(invalid="ignore"):
+            depth = self.rig.disparity_to_depth(disparity, dtype=np.float32, invalid=np.nan)
+            valid = np.isfinite(depth) & (depth >= near) & (depth <= far)
+        depth[~valid] = np.nan
+        disparity[~valid] = np.nan
+        if not valid.any():
+            info = self.matcher.info
+            origin = matcher_origin(info.name)
+            who = f"matcher {info.name!r}" + (f" (from distribution {origin!r})" if origin else "")
+            n_out = int(raw_valid.sum())
+            raise PluginError(
+                f"{who} gave no usable disparity for this frame: {disparity.size - n_out} of {disparity.size} pixels "
+                f"NaN or 0, {n_out} outside the plausible depth range {near:.3g}..{far:.3g} m of the "
+                f"{len(frame.hints)} hints ({hint_depth.min():.3g}..{hint_depth.max():.3g} m) or beyond the "
+                "pair's width; nothing valid is left (check the matcher, its weights and the baseline)"
+            )
+        return depth, valid, (near, far)
 
     def _drop_unreachable(self, hints: Hints, info: MatcherInfo) -> tuple[Hints, int]:
         """Drop hints the matcher cannot match: disparity above ``info.max_disparity`` or above

@@ -111,7 +111,8 @@ class FolderDataset(FrameDataset):
         if len(matches) > 1:
             raise DataFileError(f"{d}: several {folder} files for {name!r}: {[m.name for m in matches]}")
         p = matches[0]
-        depth = read_depth(p, format=self.png_format if p.suffix.lower() == ".png" else None)
+        depth = read_depth(p, format=self.png_format if p.suffix.lower() == ".png" else None,
+                           invalid="error" if folder == "sparse" else "zero")  # as the API refuses them
         check_shape(p, depth, shape, f"{folder} depth")
         return depth
 

@@ -239,8 +239,10 @@ def evaluate(
 
 def reusable_record(path: Path, method: MethodSpec) -> dict[str, Any] | None:
     """The record at ``path`` when it can stand for ``method``: readable, made with the same
-    options (records of older versions carry none and are trusted) and, for a weights file,
-    the same file (sha256). Otherwise None: the method runs again."""
+    options (records of older versions carry none and are trusted) and, for a weights or
+    model file, the same file (sha256). Otherwise None: the method runs again. The label
+    alone never makes a record reusable: a default method that changed (another runtime,
+    the SGM fallback) has another spec, so its records are recomputed."""
     try:
         rec = json.loads(path.read_text())
     except (OSError, json.JSONDecodeError):
@@ -249,7 +251,7 @@ def reusable_record(path: Path, method: MethodSpec) -> dict[str, Any] | None:
         return None
     if "spec" in rec and rec["spec"] != method.as_json():
         return None
-    weights = method.options.get("weights")
+    weights = method.options.get("weights") or method.options.get("model")
     old = rec.get("weights")
     if weights and isinstance(old, dict) and "sha256" in old and Path(str(weights)).is_file():
         if weights_record(weights) != {k: old.get(k) for k in ("file", "bytes", "sha256")}:

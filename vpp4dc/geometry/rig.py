@@ -33,6 +33,23 @@ Direction = Literal["right", "left", "below", "above"]
 DIRECTIONS: tuple[str, ...] = ("right", "left", "below", "above")
 
 
+def _to_metres(value: object) -> float:
+    """The baseline as a float; a string, bool, None or other non-number is an :class:`InputError`
+    (``"0.5"`` would be a unit-less guess, so strings are refused rather than parsed)."""
+    if isinstance(value, (str, bytes, bool, np.bool_)) or value is None:
+        raise InputError(f"baseline: expected a number of metres, got {type(value).__name__} {value!r}")
+    try:
+        return float(value)  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        raise InputError(f"baseline: expected a number of metres, got {type(value).__name__} {value!r}") from None
+
+
+def _check_intrinsics(instance: object, attribute: attrs.Attribute, value: object) -> None:
+    if not isinstance(value, Intrinsics):
+        raise InputError(f"intrinsics: expected a vpp4dc Intrinsics (e.g. Intrinsics.from_matrix(K)), got "
+                         f"{type(value).__name__} {value!r:.60}")
+
+
 def _check_baseline(instance: object, attribute: attrs.Attribute, value: float) -> None:
     if not np.isfinite(value) or value <= 0:
         raise InputError(f"baseline: must be a finite number of metres > 0, got {value!r}")
@@ -53,8 +70,8 @@ class VirtualRig:
         direction: where the target camera sits relative to the reference (see module doc).
     """
 
-    intrinsics: Intrinsics
-    baseline: float = attrs.field(converter=float, validator=_check_baseline)
+    intrinsics: Intrinsics = attrs.field(validator=_check_intrinsics)
+    baseline: float = attrs.field(converter=_to_metres, validator=_check_baseline)
     direction: Direction = attrs.field(default="right", validator=_check_direction)
 
     @property

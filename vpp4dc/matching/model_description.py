@@ -18,6 +18,15 @@ The value pipeline for each input image (vpp4dc's images are ``(H, W, C)`` float
 
 and the output: ``disparity_px = disparity_sign * disparity_scale * output``, left-referenced,
 at the input resolution.
+
+A model that reads the sparse hints (``hints`` names its input) takes them as the hints'
+virtual disparity map ``(N, 1, H, W)`` float32 pixels, in the same layout position as the
+images (NCHW: ``(N, 1, H, W)``; NHWC: ``(N, H, W, 1)``). The runtime first fills it as
+``hints_init`` says: ``"nearest"`` / ``"linear"`` interpolate the valid hints (finite and
+> 0) over the whole frame with :func:`vpp4dc.completion.baselines.nearest_interpolation` /
+``linear_interpolation`` (all zeros when there is no hint), None feeds the raw map with 0
+where there is no hint. The map is padded with edge replication (whatever ``pad_mode`` says
+for the images) and never normalised.
 """
 
 from __future__ import annotations
@@ -40,6 +49,7 @@ METADATA_KEY = "vpp4dc"
 _LAYOUTS = ("NCHW", "NHWC")
 _COLORS = ("rgb", "bgr", "grey")
 _PADS = ("replicate", "zeros")
+_HINTS_INIT = ("nearest", "linear")
 
 
 def _in(choices: Sequence[str]) -> Any:
@@ -47,6 +57,11 @@ def _in(choices: Sequence[str]) -> Any:
         if value not in choices:
             raise InputError(f"model description: {attribute.name} must be one of {list(choices)}, got {value!r}")
     return check
+
+
+def _hints_init(inst: Any, attribute: attrs.Attribute, value: Any) -> None:  # type: ignore[type-arg]
+    if value is not None and value not in _HINTS_INIT:
+        raise InputError(f"model description: hints_init must be one of {list(_HINTS_INIT)} or null, got {value!r}")
 
 
 def _positive_int(inst: Any, attribute: attrs.Attribute, value: Any) -> None:  # type: ignore[type-arg]
@@ -90,6 +105,11 @@ class ModelDescription:
         left: graph input name of the left (reference) view.
         right: graph input name of the right view.
         context: graph input name of the real RGB context image, or None if the model has none.
+        hints: graph input name of the hints' virtual disparity map (pixels, see the module
+            docstring), or None if the model does not read the hints.
+        hints_init: how the runtime fills the hints map before feeding it: ``"nearest"`` or
+            ``"linear"`` interpolation of the valid hints, or None (the raw map, 0 = no hint).
+            Only with ``hints``.
         output: graph output name of the disparity; its shape is ``(N, 1, H, W)``, ``(N, H, W)``
             or ``(H, W)`` (N = 1).
         layout: ``"NCHW"`` or ``"NHWC"`` of every image input.
@@ -115,6 +135,8 @@ class ModelDescription:
     left: str = "left"
     right: str = "right"
     context: str | None = None
+    hints: str | None = None
+    hints_init: str | None = attrs.field(default=None, validator=_hints_init)
     output: str = "disparity"
     layout: str = attrs.field(default="NCHW", validator=_in(_LAYOUTS))
     color: str = attrs.field(default="rgb", validator=_in(_COLORS))
@@ -149,9 +171,16 @@ class ModelDescription:
                     raise InputError(f"model description: a static model (dynamic=false) needs {key} >= 1, got {value!r}")
                 if value % self.divisor:
                     raise InputError(f"model description: {key}={value} is not a multiple of divisor={self.divisor}")
-        names = [self.left, self.right] + ([self.context] if self.context else [])
+        if self.hints_init is not None and not self.hints:
+            raise InputError(f"model description: hints_init={self.hints_init!r} needs a hints input (hints=...)")
+        names = self.input_names
         if len(set(names)) != len(names):
             raise InputError(f"model description: input names must differ, got {names}")
+
+    @property
+    def input_names(self) -> list[str]:
+        """The graph inputs the runtime feeds: left, right, then context and hints when present."""
+        return [self.left, self.right] + ([self.context] if self.context else []) + ([self.hints] if self.hints else [])
 
     @property
     def channels(self) -> int:

@@ -22,7 +22,6 @@ Both matchers follow :class:`vpp4dc.matching.matcher.StereoMatcher`:
 
 from __future__ import annotations
 
-import operator
 from typing import Any
 
 import cv2
@@ -31,6 +30,7 @@ from numpy.typing import NDArray
 
 from vpp4dc.errors import InputError
 from vpp4dc.matching.matcher import MatcherInfo
+from vpp4dc.validation import check_memory, integer_option
 
 __all__ = ["BMMatcher", "SGMMatcher"]
 
@@ -50,13 +50,7 @@ _BM_PREFILTERS: dict[str, int] = {
 # --------------------------------------------------------------------------- option checks
 
 
-def _int(name: str, value: Any) -> int:
-    if isinstance(value, bool):
-        raise ValueError(f"{name}: expected an integer, got {value!r}")
-    try:
-        return operator.index(value)
-    except TypeError:
-        raise ValueError(f"{name}: expected an integer, got {value!r}") from None
+_int = integer_option
 
 
 def _in_range(name: str, value: Any, lo: int | None = None, hi: int | None = None) -> int:
@@ -286,6 +280,16 @@ class SGMMatcher(_OpenCVMatcher):
             )
         return p1, p2
 
+    def memory_bytes(self, shape: tuple[int, int]) -> int:
+        """Estimated bytes OpenCV allocates to match an ``(H, W)`` pair: the full-image modes
+        (``hh``, ``hh4``) hold two 16-bit cost volumes, ``4 · H · (W + pad) · num_disparities``
+        (measured: 728 MB for 800x1200 at 192 disparities, estimate 819 MB; 36.9 GB at
+        6000x8000); the row-by-row modes (``sgbm``, ``3way``) a few rows of it."""
+        h, w = int(shape[0]), int(shape[1])
+        o = self._options
+        rows = h if o["mode"] in ("hh", "hh4") else 8 * o["block_size"]
+        return 4 * rows * (w + self._pad + o["block_size"]) * o["num_disparities"]
+
     def compute(
         self,
         left: NDArray[np.float32],
@@ -304,9 +308,15 @@ class SGMMatcher(_OpenCVMatcher):
 
         Returns:
             ``(H, W)`` float32 disparity in pixels, > 0, NaN where there is no estimate.
+
+        Raises:
+            InputError: the estimated memory (:meth:`memory_bytes`) exceeds what is available.
         """
         lu, ru = _as_uint8_views(left, right, grey=False)
         o = self._options
+        check_memory(self.memory_bytes(lu.shape[:2]), f"sgm (mode={o['mode']!r}, num_disparities="
+                     f"{o['num_disparities']}) on a {lu.shape[0]}x{lu.shape[1]} pair",
+                     "use mode='sgbm' (row by row, far less memory), lower num_disparities, or downscale the frame")
         p1, p2 = self.penalties(1 if lu.ndim == 2 else lu.shape[2])
         sgbm = cv2.StereoSGBM.create(
             minDisparity=o["min_disparity"],

@@ -9,18 +9,27 @@ registry function is first called.
 * A plugin that fails to import, or whose hook raises, is reported by
   :func:`broken_plugins` (name, distribution, error) and skipped with a warning; set the
   environment variable ``VPP4DC_STRICT_PLUGINS=1`` to make that an error.
-* Two distributions registering the same matcher or pattern name is always an error that
-  names both.
+* A plugin raising ``KeyboardInterrupt`` while it is imported or registers is reported and
+  skipped like any other broken plugin; a real Ctrl-C (SIGINT) during loading still stops
+  the program.
+* Two distributions registering the same matcher or pattern name: that name is refused
+  (:func:`create_matcher` raises a :class:`PluginError` naming both) with a warning at load,
+  every other name keeps working; ``VPP4DC_STRICT_PLUGINS=1`` makes it an error at load.
+* A plugin's sub-command named like an existing one is skipped with a warning
+  (:func:`register_plugin_commands`).
 """
 
 from __future__ import annotations
 
+import argparse
+import contextlib
 import importlib.metadata as metadata
 import os
+import signal
 import threading
 import traceback
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from typing import TYPE_CHECKING, Any, cast
 
 import attrs
@@ -84,6 +93,7 @@ class _Registry:
     baselines: dict[str, Registration]
     broken: list[BrokenPlugin]
     plugins: list[dict[str, str]]
+    conflicts: dict[tuple[str, str], str] = attrs.field(factory=dict)
 
 
 _lock = threading.Lock()
@@ -122,6 +132,31 @@ def _report(reg: _Registry, plugin: str, dist: str, version: str, exc: BaseExcep
     )
 
 
+@contextlib.contextmanager
+def _real_interrupts() -> Iterator[list[int]]:
+    """Record real SIGINTs (Ctrl-C) while plugins load, so that a ``KeyboardInterrupt`` a plugin
+    raises itself can be told from one the user sent (the first is reported as a broken plugin,
+    the second re-raised). Outside the main thread nothing can be recorded: the list stays empty."""
+    received: list[int] = []
+    if threading.current_thread() is not threading.main_thread():
+        yield received
+        return
+    previous = signal.getsignal(signal.SIGINT)
+
+    def handler(signum: int, frame: Any) -> None:
+        received.append(signum)
+        if callable(previous):
+            previous(signum, frame)
+        elif previous != signal.SIG_IGN:
+            raise KeyboardInterrupt
+
+    signal.signal(signal.SIGINT, handler)
+    try:
+        yield received
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
 def _make_register(
     kind: str, staged: dict[str, Registration], plugin: str, dist: str, version: str
 ) -> Callable[..., None]:
@@ -147,22 +182,38 @@ def _collect(reg: _Registry, kind: str, hook_name: str, table: dict[str, Registr
         dist, version = info.get(plugin, ("unknown", ""))
         staged: dict[str, Registration] = {}
         register = _make_register(kind, staged, plugin, dist, version)
-        try:
-            impl.function(register=register)
-        except (Exception, SystemExit) as exc:  # a plugin's bug (or sys.exit) must not take the others down
-            _report(reg, plugin, dist, version, exc, f"{hook_name} raised")
-            continue
+        with _real_interrupts() as real:
+            try:
+                impl.function(register=register)
+            except (Exception, SystemExit, KeyboardInterrupt) as exc:  # a plugin's bug must not take the others down
+                if isinstance(exc, KeyboardInterrupt) and real:
+                    raise  # the user's Ctrl-C
+                _report(reg, plugin, dist, version, exc, f"{hook_name} raised")
+                continue
         for name, entry in staged.items():
-            if name in table:
-                other = table[name]
-                foreign = dist if other.distribution == CORE_DISTRIBUTION else other.distribution
-                raise PluginError(
-                    f"{kind} name {name!r} is registered by two distributions: "
-                    f"{other.distribution!r} (plugin {other.plugin!r}) and {dist!r} (plugin {plugin!r}); "
-                    + (f"the core has its own {name!r}: uninstall {foreign!r}"
-                       if CORE_DISTRIBUTION in (dist, other.distribution) else "uninstall one of them")
-                )
-            table[name] = entry
+            if (kind, name) in reg.conflicts:
+                reg.conflicts[(kind, name)] += f"; also registered by {dist!r} (plugin {plugin!r})"
+            elif name in table:
+                _conflict(reg, table.pop(name), entry)
+            else:
+                table[name] = entry
+
+
+def _conflict(reg: _Registry, first: Registration, second: Registration) -> None:
+    """Refuse a name two distributions register (both entries are dropped); a warning, or a
+    :class:`PluginError` in strict mode."""
+    pair = (first.distribution, second.distribution)
+    foreign = second.distribution if first.distribution == CORE_DISTRIBUTION else first.distribution
+    message = (f"{first.kind} name {first.name!r} is registered by two distributions: "
+               f"{first.distribution!r} (plugin {first.plugin!r}) and {second.distribution!r} "
+               f"(plugin {second.plugin!r}); "
+               + (f"the core has its own {first.name!r}: uninstall {foreign!r}"
+                  if CORE_DISTRIBUTION in pair else "uninstall one of them"))
+    if _strict():
+        raise PluginError(message)
+    reg.conflicts[(first.kind, first.name)] = message
+    warnings.warn(f"vpp4dc: {message}; {first.kind} {first.name!r} is unavailable until then, the other "
+                  f"{first.kind}s work", RuntimeWarning, stacklevel=5)
 
 
 def _register_core_directly(reg: _Registry, info: dict[str, tuple[str, str]]) -> None:
@@ -202,12 +253,15 @@ def _load() -> _Registry:
         if key in seen:  # the same distribution found twice on sys.path
             continue
         seen.add(key)
-        try:
-            module = ep.load()
-            pm.register(module, name=ep.name)
-        except (Exception, SystemExit) as exc:  # SystemExit: a plugin calling sys.exit() at import
-            _report(reg, ep.name, dist, version, exc, f"import of {ep.value!r} failed")
-            continue
+        with _real_interrupts() as real:
+            try:
+                module = ep.load()
+                pm.register(module, name=ep.name)
+            except (Exception, SystemExit, KeyboardInterrupt) as exc:  # SystemExit: sys.exit() at import
+                if isinstance(exc, KeyboardInterrupt) and real:
+                    raise  # the user's Ctrl-C, not the plugin's
+                _report(reg, ep.name, dist, version, exc, f"import of {ep.value!r} failed")
+                continue
         info[ep.name] = (dist, version)
         reg.plugins.append({"plugin": ep.name, "distribution": dist, "version": version})
     _collect(reg, "matcher", "register_matchers", reg.matchers, info)
@@ -258,6 +312,9 @@ def broken_plugins() -> list[BrokenPlugin]:
 
 
 def _lookup(table: dict[str, Registration], kind: str, name: str) -> Registration:
+    conflict = get_registry().conflicts.get((kind, name))
+    if conflict is not None:
+        raise PluginError(conflict)
     if name not in table:
         known = ", ".join(sorted(table)) or "none"
         hint = ""
@@ -369,3 +426,45 @@ def report() -> dict[str, Any]:
             for b in reg.broken
         ],
     }
+
+
+class _CommandGuard:
+    """The sub-parser action handed to one plugin's ``register_commands``: ``add_parser`` of a
+    name (or alias) that exists already gives a detached parser (the command is skipped with a
+    warning) instead of argparse's conflict error, which would break every command."""
+
+    def __init__(self, subparsers: Any, plugin: str, dist: str) -> None:
+        self._subparsers = subparsers
+        self._plugin = plugin
+        self._dist = dist
+
+    def add_parser(self, name: str, **kwargs: Any) -> argparse.ArgumentParser:
+        taken = [n for n in (name, *kwargs.get("aliases", ())) if n in self._subparsers.choices]
+        if taken:
+            warnings.warn(f"vpp4dc: plugin {self._plugin!r} from distribution {self._dist!r} adds a sub-command "
+                          f"{taken[0]!r}, which exists already: the plugin's command is skipped", RuntimeWarning,
+                          stacklevel=2)
+            return argparse.ArgumentParser(prog=f"vpp4dc {name} (skipped)", add_help=False)
+        parser: argparse.ArgumentParser = self._subparsers.add_parser(name, **kwargs)
+        return parser
+
+    def __getattr__(self, attr: str) -> Any:
+        return getattr(self._subparsers, attr)
+
+
+def register_plugin_commands(subparsers: Any) -> None:
+    """Let every plugin add its sub-commands to ``subparsers`` (the CLI's sub-parser action),
+    one plugin at a time: a plugin whose hook raises is reported (:func:`broken_plugins`) and
+    skipped, a command named like an existing one is skipped with a warning; the core's
+    commands and the other plugins' keep working."""
+    reg = get_registry()
+    info = {p["plugin"]: (p["distribution"], p.get("version", "")) for p in reg.plugins}
+    for impl in reversed(reg.manager.hook.register_commands.get_hookimpls()):
+        dist, version = info.get(impl.plugin_name, ("unknown", ""))
+        with _real_interrupts() as real:
+            try:
+                impl.function(subparsers=_CommandGuard(subparsers, impl.plugin_name, dist))
+            except (Exception, SystemExit, KeyboardInterrupt) as exc:
+                if isinstance(exc, KeyboardInterrupt) and real:
+                    raise
+                _report(reg, impl.plugin_name, dist, version, exc, "register_commands raised")

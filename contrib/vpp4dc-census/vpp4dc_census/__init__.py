@@ -19,8 +19,6 @@ The output is NaN where no disparity with ``x - d >= 0`` exists or the left-righ
 
 from __future__ import annotations
 
-import operator
-from typing import Any
 
 import cv2
 import numpy as np
@@ -28,18 +26,13 @@ from numpy.typing import NDArray
 
 import vpp4dc
 from vpp4dc.matching.matcher import MatcherInfo
+from vpp4dc.validation import integer_option
 
 __all__ = ["CensusMatcher", "census_transform", "register_matchers"]
 __version__ = "0.1.0"
 
 
-def _int(name: str, value: Any) -> int:
-    if isinstance(value, bool):
-        raise ValueError(f"{name}: expected an integer, got {value!r}")
-    try:
-        return operator.index(value)
-    except TypeError:
-        raise ValueError(f"{name}: expected an integer, got {value!r}") from None
+_int = integer_option
 
 
 def _grey(image: NDArray) -> NDArray[np.float32]:

@@ -2,8 +2,9 @@
 
 Registers ``onnx``: ``create_matcher("onnx", model="model.onnx")`` runs any stereo model
 described by a :class:`vpp4dc.matching.model_description.ModelDescription` (beside the model as
-``model.json`` or in its metadata). onnxruntime is imported when the matcher is created, and
-torch never is.
+``model.json`` or in its metadata), or the network shipped inside this distribution by name:
+``create_matcher("onnx", model="vpp-synth")`` (:mod:`vpp4dc_onnx.shipped`). onnxruntime is
+imported when the matcher is created, and torch never is.
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ __version__ = "0.1.0"
 
 
 def _onnx(**options: Any) -> Any:
-    """Any stereo ONNX model with a vpp4dc model description; needs model=FILE."""
+    """Any stereo ONNX model with a vpp4dc model description; needs model=FILE or model=vpp-synth (shipped)."""
     from .matcher import ONNXMatcher
 
     return ONNXMatcher(**options)

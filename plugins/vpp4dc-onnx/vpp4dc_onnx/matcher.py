@@ -1,11 +1,21 @@
 """The ``onnx`` matcher: a stereo model exported to ONNX, run with ONNX Runtime.
 
 Everything the graph needs is read from its :class:`~vpp4dc.matching.model_description.ModelDescription`:
-input names, layout, colour order, value range and normalisation, context input, output
-sign and scale, divisor and whether sizes are dynamic. Padding (to the divisor, or up to a
+input names, layout, colour order, value range and normalisation, context input, hints
+input (and the interpolation that fills it), output sign and scale, divisor and whether sizes
+are dynamic. Padding (to the divisor, or up to a
 static model's size), cropping back and the float-pixel contract (NaN where the output is
 negative or not finite) happen here, so any stereo model fits vpp4dc's
 :class:`~vpp4dc.matching.matcher.StereoMatcher` protocol.
+
+Session options (why: ``docs/onnx.md``): full graph optimisation (``ORT_ENABLE_ALL``: constant
+folding, node fusions, layout transforms for the CPU kernels), intra-op threads = the CPUs this
+process may run on (``os.sched_getaffinity``; ONNX Runtime's own default counts the machine's
+cores, which oversubscribes a container or a ``taskset``), one inter-op thread with sequential
+execution (a stereo network is one chain of nodes), the CPU memory arena and memory-pattern
+planning on (the unrolled iterations allocate the same tensors again and again). The default
+provider ``"auto"`` takes CUDA when this onnxruntime has it (nodes it cannot run fall back to
+the CPU), else the CPU.
 """
 
 from __future__ import annotations
@@ -28,6 +38,8 @@ from vpp4dc.matching.model_description import (
     sidecar_path,
 )
 from vpp4dc.projection.pattern import luminance
+
+from .shipped import resolve_model
 
 #: Short provider names accepted by ``providers=`` (ONNX Runtime's full names work too).
 PROVIDERS = {
@@ -56,6 +68,27 @@ def _resolve_providers(providers: str | Sequence[str], available: Sequence[str])
     return out
 
 
+def process_cpus() -> int:
+    """CPUs this process may run on (its affinity mask where the OS has one, else ``os.cpu_count``)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):
+        return max(1, os.cpu_count() or 1)
+
+
+def session_options(ort: Any, threads: int | None) -> Any:
+    """The ``SessionOptions`` of every session (see the module docstring and docs/onnx.md for why)."""
+    options = ort.SessionOptions()
+    options.log_severity_level = 3
+    options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+    options.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+    options.intra_op_num_threads = process_cpus() if threads is None else threads
+    options.inter_op_num_threads = 1
+    options.enable_cpu_mem_arena = True
+    options.enable_mem_pattern = True
+    return options
+
+
 def _dims(shape: Sequence[Any]) -> list[int | None]:
     return [d if isinstance(d, int) and d > 0 else None for d in shape]
 
@@ -64,13 +97,16 @@ class ONNXMatcher:
     """vpp4dc matcher running a stereo ONNX model with ONNX Runtime.
 
     Args:
-        model: the local ``.onnx`` file.
+        model: the local ``.onnx`` file, or the name of a model shipped in this distribution
+            (``"vpp-synth"``: the network of vpp4dc-torch's ``vpp-synth`` weights, sha256-checked;
+            see :mod:`vpp4dc_onnx.shipped`).
         description: the model description: a JSON file path, a dict, or None to read
             ``model.json`` beside the model, else the model's ``"vpp4dc"`` metadata.
-        providers: execution provider(s), in order of preference: ``"cpu"`` (default),
-            ``"cuda"``, ``"tensorrt"``, ... or ONNX Runtime's full names. The CPU provider is
-            always appended as the fallback for nodes another provider cannot run.
-        threads: intra-op threads of the CPU provider (None: ONNX Runtime's default, all cores).
+        providers: execution provider(s), in order of preference: ``"auto"`` (default: CUDA
+            when this onnxruntime has it, else the CPU), ``"cpu"``, ``"cuda"``, ``"tensorrt"``, ...
+            or ONNX Runtime's full names. The CPU provider is always appended as the fallback
+            for nodes another provider cannot run.
+        threads: intra-op threads of the CPU provider (None: the CPUs this process may use).
         device_id: GPU index for the CUDA / TensorRT providers.
 
     Raises:
@@ -80,22 +116,21 @@ class ONNXMatcher:
     """
 
     def __init__(self, *, model: str | os.PathLike[str], description: str | os.PathLike[str] | Mapping[str, Any] | None = None,
-                 providers: str | Sequence[str] = "cpu", threads: int | None = None, device_id: int = 0) -> None:
+                 providers: str | Sequence[str] = "auto", threads: int | None = None, device_id: int = 0) -> None:
         import onnxruntime as ort  # type: ignore[import-untyped]  # ships no type information
 
         if model is None or str(model) == "":
-            raise InputError("onnx: model=... is required: the local path of a .onnx file (see `vpp4dc export`)")
-        path = Path(model)
+            raise InputError("onnx: model=... is required: the local path of a .onnx file (see `vpp4dc export`) "
+                             "or a shipped model name (vpp-synth)")
+        path = resolve_model(model)
         if not path.is_file():
             raise MissingFileError(f"onnx: model file {path} does not exist")
         if threads is not None and (isinstance(threads, bool) or not isinstance(threads, int) or threads < 1):
             raise InputError(f"onnx: threads must be an integer >= 1 or None, got {threads!r}")
-        chosen = _resolve_providers(providers, ort.get_available_providers())
-        options = ort.SessionOptions()
-        options.log_severity_level = 3
-        if threads is not None:
-            options.intra_op_num_threads = threads
-            options.inter_op_num_threads = 1
+        available = ort.get_available_providers()
+        wanted = (["cuda"] if "CUDAExecutionProvider" in available else ["cpu"]) if providers == "auto" else providers
+        chosen = _resolve_providers(wanted, available)
+        options = session_options(ort, threads)
         provider_options = [{"device_id": int(device_id)} if p in ("CUDAExecutionProvider", "TensorrtExecutionProvider")
                             else {} for p in chosen]
         try:
@@ -106,7 +141,7 @@ class ONNXMatcher:
             raise PluginError(f"onnx: {path} is not a model ONNX Runtime can load: {first}") from None
         self.path = path
         self.description = self._find_description(description)
-        self._init_args: dict[str, Any] = dict(model=str(path), description=self.description.to_dict(),
+        self._init_args: dict[str, Any] = dict(model=str(model), description=self.description.to_dict(),
                                                providers=providers, threads=threads, device_id=device_id)
         self._check_graph()
         self.providers = list(self.session.get_providers())
@@ -114,6 +149,7 @@ class ONNXMatcher:
         self._info = MatcherInfo(
             name="onnx", description=f"ONNX Runtime: {d.name} ({', '.join(self.providers)})",
             max_disparity=d.max_disparity, divisor=d.divisor, uses_context=d.context is not None,
+            uses_hints=d.hints is not None,
         )
 
     # ------------------------------------------------------------------ description and graph
@@ -140,7 +176,7 @@ class ONNXMatcher:
         d = self.description
         inputs = {i.name: i for i in self.session.get_inputs()}
         outputs = {o.name: o for o in self.session.get_outputs()}
-        wanted = [d.left, d.right] + ([d.context] if d.context else [])
+        wanted = d.input_names
         missing = [n for n in wanted if n not in inputs]
         if missing:
             raise PluginError(f"onnx: {self.path}: the description names input(s) {missing} the graph does not have "
@@ -148,11 +184,11 @@ class ONNXMatcher:
         extra = [n for n in inputs if n not in wanted]
         if extra:
             raise PluginError(f"onnx: {self.path}: graph input(s) {extra} are not described "
-                              f"(described: {wanted}); a stereo model takes left, right and optionally context")
+                              f"(described: {wanted}); a stereo model takes left, right and optionally "
+                              "context and hints")
         if d.output not in outputs:
             raise PluginError(f"onnx: {self.path}: output {d.output!r} is not in the graph (outputs: {list(outputs)})")
         channel_axis = 1 if d.layout == "NCHW" else 3
-        ref: list[int | None] | None = None
         for name in wanted:
             shape = inputs[name].shape
             if len(shape) != 4:
@@ -161,13 +197,12 @@ class ONNXMatcher:
             if "float" not in inputs[name].type:
                 raise PluginError(f"onnx: {self.path}: input {name!r} is {inputs[name].type}, expected a float tensor")
             dims = _dims(shape)
-            if dims[channel_axis] is not None and dims[channel_axis] != d.channels:
+            channels = 1 if name == d.hints else d.channels
+            if dims[channel_axis] is not None and dims[channel_axis] != channels:
+                what = "a hints map has one channel" if name == d.hints else f"the description says color={d.color!r}"
                 raise PluginError(f"onnx: {self.path}: input {name!r} has {dims[channel_axis]} channels "
-                                  f"({d.layout} {shape}) but the description says color={d.color!r} "
-                                  f"({d.channels} channel(s))")
+                                  f"({d.layout} {shape}) but {what} ({channels} channel(s))")
             spatial = [dims[2], dims[3]] if d.layout == "NCHW" else [dims[1], dims[2]]
-            if ref is None:
-                ref = spatial
             if d.dynamic and any(v is not None for v in spatial):
                 raise PluginError(f"onnx: {self.path}: input {name!r} has a fixed size {shape} but the "
                                   f"description says dynamic=true")
@@ -229,15 +264,39 @@ class ONNXMatcher:
             arr = arr.transpose(2, 0, 1)
         return np.ascontiguousarray(arr, dtype=np.float32)
 
+    def _prepare_hints(self, hints: NDArray[Any], size: tuple[int, int]) -> NDArray[np.float32]:
+        """The ``(H, W)`` hints map (px, NaN or 0 = no hint) as the graph's hints input: filled as
+        ``hints_init`` says (the same core interpolation the torch matcher uses), edge-padded."""
+        from vpp4dc.completion.baselines import linear_interpolation, nearest_interpolation
+
+        d = self.description
+        arr = np.asarray(hints, dtype=np.float32)
+        valid = np.isfinite(arr) & (arr > 0)
+        raw = np.where(valid, arr, np.float32(0.0)).astype(np.float32)
+        if d.hints_init is None:
+            filled = raw
+        elif not valid.any():
+            filled = np.zeros(arr.shape, np.float32)
+        else:
+            interp = linear_interpolation if d.hints_init == "linear" else nearest_interpolation
+            filled = np.asarray(interp(raw), dtype=np.float32)
+        h, w = filled.shape
+        ph, pw = size[0] - h, size[1] - w
+        if ph or pw:  # split evenly, edge-replicated, as the torch matchers pad the hints
+            filled = np.pad(filled, ((ph // 2, ph - ph // 2), (pw // 2, pw - pw // 2)), mode="edge")
+        out = filled[None] if d.layout == "NCHW" else filled[:, :, None]
+        return np.ascontiguousarray(out, dtype=np.float32)
+
     def compute(self, left: NDArray[np.float32], right: NDArray[np.float32], *,
                 context: NDArray[np.float32] | None = None,
                 hints: NDArray[np.float32] | None = None) -> NDArray[np.float32]:
         """Disparity (H, W) float32 pixels of ``left`` (H, W[, C]) 0..255 against ``right``.
 
-        ``context`` (H, W, 3) is fed to a graph with a context input; ``hints`` is ignored
-        (``info.uses_hints`` is False: an exported graph has no hint input).
+        ``context`` (H, W, 3) is fed to a graph with a context input, ``hints`` (H, W) px (NaN
+        or 0 where none) to a graph with a hints input (``info.uses_hints``); otherwise ignored.
         """
-        return self.compute_batch([left], [right], contexts=None if context is None else [context])[0]
+        return self.compute_batch([left], [right], contexts=None if context is None else [context],
+                                  hints=None if hints is None else [hints])[0]
 
     def compute_batch(self, lefts: Sequence[NDArray[np.float32]], rights: Sequence[NDArray[np.float32]],
                       contexts: Sequence[NDArray[np.float32]] | None = None, *,
@@ -245,22 +304,26 @@ class ONNXMatcher:
         """:meth:`compute` for several frames of one size (one run when the graph's batch is dynamic).
 
         ``lefts``/``rights`` (and ``contexts``): ``N`` images ``(H, W[, C])`` of one shape;
-        ``hints`` is checked for shape and otherwise ignored. Returns ``N`` ``(H, W)`` float32 maps.
+        ``hints``: ``N`` ``(H, W)`` maps, fed to a graph with a hints input, else only checked
+        for shape. Returns ``N`` ``(H, W)`` float32 maps.
         """
         d = self.description
         h, w = check_batch("onnx", lefts, rights, contexts, hints)
         if d.context is not None and contexts is None:
             raise InputError(f"onnx: {d.name} reads the RGB context image (info.uses_context); pass context=")
+        if d.hints is not None and (hints is None or len(hints) != len(lefts)):
+            raise InputError(f"onnx: {d.name} reads the hints map of every frame (info.uses_hints); pass hints=")
         size = self._target_size(h, w)
-        feeds: dict[str, list[NDArray[np.float32]]] = {d.left: [], d.right: []}
-        if d.context is not None:
-            feeds[d.context] = []
+        feeds: dict[str, list[NDArray[np.float32]]] = {name: [] for name in d.input_names}
         for i in range(len(lefts)):
             feeds[d.left].append(self._prepare(lefts[i], size, "left"))
             feeds[d.right].append(self._prepare(rights[i], size, "right"))
             if d.context is not None:
                 assert contexts is not None
                 feeds[d.context].append(self._prepare(contexts[i], size, "context"))
+            if d.hints is not None:
+                assert hints is not None
+                feeds[d.hints].append(self._prepare_hints(hints[i], size))
         step = len(lefts) if self._max_batch is None else self._max_batch
         outputs: list[NDArray[np.float32]] = []
         for start in range(0, len(lefts), step):

@@ -7,6 +7,7 @@ the exported model also runs at a second size.
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -66,8 +67,11 @@ def exported(tmp_path_factory):
     def get(case: str) -> tuple[Path, dict]:
         if case not in out:
             matcher, weights, options = CASES[case]
+            # verify=False: these tests compare with torch themselves (the verification's own
+            # tests: test_export_vpp_synth.py and test_cli_export_static_model)
             res = export_onnx(matcher, weights=_weights(weights), height=64, width=128, dynamic=True,
-                              iters=ITERS, options=options, output=folder / f"{case}.onnx")
+                              iters=ITERS, options=options, output=folder / f"{case}.onnx", verify=False)
+            assert res.verification is None
             out[case] = (res.model, {"weights": str(_weights(weights)), "iters": ITERS, "device": "cpu", **options})
         return out[case]
     return get
@@ -122,7 +126,8 @@ def test_exported_graph_is_clean_and_described(exported):
     side = ModelDescription.from_json(path.with_suffix(".json").read_text())
     assert desc == side
     assert desc.name == "raft-stereo-default" and desc.dynamic and desc.divisor == 32 and desc.context is None
-    assert "weights sha256" in desc.source and f'"iters": {ITERS}' in desc.source
+    assert re.search(r"weights raftstereo-default\.random\.pth sha256 [0-9a-f]{64};", desc.source), desc.source
+    assert f'"iters": {ITERS}' in desc.source and "/" not in desc.source.split(";")[1]  # a file name, no path
     igev = ModelDescription.from_json(exported("igev")[0].with_suffix(".json").read_text())
     assert "ScatterND" not in {n.op_type for n in onnx.load(str(exported("igev")[0])).graph.node}
     assert igev.name == "igev-stereo"
@@ -136,7 +141,11 @@ def test_cli_export_static_model(tmp_path, capsys):
     rc = main(["export", "raft-stereo", "--config", "realtime", "--weights", str(weights), "--height", "64",
                "--width", "96", "--iters", "2", "-o", str(out)])
     assert rc == 0
-    assert "vpp4dc complete --matcher onnx --model" in capsys.readouterr().out
+    text = capsys.readouterr().out
+    assert "vpp4dc complete --matcher onnx --model" in text
+    # verified after writing; the random weights fail the accuracy checks with torch as well (a note)
+    assert "verified: conformance kit" in text and "max difference" in text, text
+    assert "inputs: left, right\n" in text
     desc = ModelDescription.from_json(out.with_suffix(".json").read_text())
     assert not desc.dynamic and (desc.height, desc.width) == (64, 96)
     inputs = ort.InferenceSession(str(out), providers=["CPUExecutionProvider"]).get_inputs()

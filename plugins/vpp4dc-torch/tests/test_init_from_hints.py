@@ -11,7 +11,7 @@ from vpp4dc_torch.raft_stereo import RAFTStereo  # noqa: E402
 
 from vpp4dc.completion.baselines import nearest_interpolation  # noqa: E402
 from vpp4dc.geometry.camera import Intrinsics  # noqa: E402
-from vpp4dc.errors import InputError  # noqa: E402
+from vpp4dc.errors import InputError, PluginError  # noqa: E402
 from vpp4dc.projection.pattern import RandomPattern  # noqa: E402
 from vpp4dc.completion.pipeline import Pipeline, hint_map  # noqa: E402
 from vpp4dc.matching.registry import create_matcher  # noqa: E402
@@ -52,7 +52,8 @@ def test_pipeline_hands_the_hints_to_a_matcher_that_uses_them(still_weights):
     assert np.nanmedian(np.abs(out.disparity[inner] - disp[inner])) < 1.0
     # without the hints the same network stays at zero (no positive disparity anywhere)
     zero = Pipeline(rig=rig, matcher=_matcher(still_weights), pattern=RandomPattern(), fill_holes=False)
-    assert not (zero.complete(image, depth).disparity > 0.5).any()
+    with pytest.raises(PluginError, match="gave no usable disparity"):  # issue 16: all 0 is an error now
+        zero.complete(image, depth)
 
 
 def test_hint_map_is_aligned_with_the_padded_reference_view():

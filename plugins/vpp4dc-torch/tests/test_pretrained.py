@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import shutil
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -81,14 +82,41 @@ def test_a_damaged_file_is_refused(tmp_path, monkeypatch):
         create_matcher("raft-stereo", weights="vpp-synth")
 
 
-def test_a_local_file_named_like_a_tag_wins(tmp_path, monkeypatch):
+def test_a_local_file_named_like_a_tag_never_shadows_the_shipped_weights(tmp_path, monkeypatch):
+    # issue 16 item 7: a file `vpp-synth` in the working directory used to replace the shipped,
+    # sha256-checked weights silently (and without their options)
     from safetensors.torch import load_file
 
     entry = pretrained.get_weights("raft-stereo", "vpp-synth")
-    torch.save(load_file(str(entry.path)), tmp_path / "vpp-synth")
+    state = load_file(str(entry.path))
+    torch.save({k: torch.zeros_like(v) for k, v in state.items()}, tmp_path / "vpp-synth")  # hostile stand-in
     monkeypatch.chdir(tmp_path)
-    m = create_matcher("raft-stereo", weights="vpp-synth", config="small", context_variant=True, device="cpu")
-    assert not m.init_from_hints and not m.normalize  # the file as given: nothing filled in
+    resolved = pretrained.resolve_options("raft-stereo", {"weights": "vpp-synth"})
+    assert Path(resolved["weights"]) == entry.path and resolved["init_from_hints"] and resolved["normalize"]
+    m = create_matcher("raft-stereo", weights="vpp-synth", device="cpu")
+    assert m.init_from_hints and m.normalize  # the shipped weights and their card's options
+    # the local file is reachable, but only as a path (given as ./vpp-synth): loaded as given
+    local = pretrained.resolve_options("raft-stereo", {"weights": "./vpp-synth", "config": "small"})
+    assert local == {"weights": "./vpp-synth", "config": "small"}
+    # an unknown bare word that names a local file says how to give the file
+    (tmp_path / "mine").write_bytes(b"x")
+    with pytest.raises(InputError, match=r"a bare word is a tag, never a file: give the file 'mine' here as ./mine"):
+        pretrained.resolve_options("raft-stereo", {"weights": "mine"})
+
+
+def test_the_shipped_file_given_by_its_path_gets_its_cards_options(tmp_path):
+    # issue 16 item 7: the shipped file given by path used to load without its options (MAE 6.8e8 m)
+    entry = pretrained.get_weights("raft-stereo", "vpp-synth")
+    copy = tmp_path / "renamed.safetensors"
+    shutil.copyfile(entry.path, copy)
+    for path in (entry.path, copy):
+        resolved = pretrained.resolve_options("raft-stereo", {"weights": str(path)})
+        assert resolved["weights"] == str(path)
+        assert {k: resolved[k] for k in entry.options} == dict(entry.options)
+        m = create_matcher("raft-stereo", weights=str(path), device="cpu")
+        assert m.init_from_hints and m.normalize
+        with pytest.raises(InputError, match="trained with normalize=True"):
+            create_matcher("raft-stereo", weights=str(path), normalize=False)
 
 
 def test_the_shipped_network_beats_the_hints_it_starts_from_on_held_out_procedural_scenes():

@@ -38,12 +38,12 @@ def test_complete_with_raft_stereo_random_weights(tmp_path, capsys):
                  "--intrinsics", str(FRAME / "intrinsics.txt"), "--baseline", "0.54",
                  "--matcher", "raft-stereo", "--weights", str(RAFT), "--matcher-options", '{"iters": 2}',
                  "-o", str(tmp_path / "out")])
-    assert code == 0
-    summary = json.loads(capsys.readouterr().out)
-    depth = np.load(tmp_path / "out" / "image_depth.npy")
-    assert depth.shape == (375, 1242) and depth.dtype == np.float32
-    # random weights: the depth is meaningless, but the conventions hold
-    assert np.isfinite(depth).all() and (depth >= 0).all() and summary["hints"] == 3000
+    # random weights: the disparities are meaningless (99 % NaN/0, the rest outside the hints' plausible
+    # depth range): issue 16 item 5 makes that an error naming the matcher, not a written depth map
+    assert code == 1
+    err = capsys.readouterr().err
+    assert "matcher 'raft-stereo' (from distribution 'vpp4dc-torch') gave no usable disparity" in err
+    assert "of the 3000 hints" in err and not (tmp_path / "out" / "image_depth.npy").exists()
 
 
 @pytest.mark.skipif(not (FRAME.exists() and PSM.exists()), reason=f"needs {FRAME} and {PSM} (not present here)")

@@ -47,7 +47,12 @@ def load_state_dict(
             from safetensors.torch import load_file
         except ImportError:
             raise PluginError(f"{network}: {p} is a safetensors file; pip install safetensors to read it") from None
-        obj: Any = load_file(str(p))
+        try:
+            obj: Any = load_file(str(p))
+        except Exception as exc:  # SafetensorError (corrupt header, a pickle renamed), OSError: nothing ran
+            first = (str(exc).strip().splitlines() or ["(no message)"])[0][:200]
+            raise PluginError(f"{network}: refused to load {p}: it is not a valid safetensors file "
+                              f"(truncated, corrupt or another format; {type(exc).__name__}: {first})") from None
     else:
         try:
             obj = torch.load(p, map_location="cpu", weights_only=True)

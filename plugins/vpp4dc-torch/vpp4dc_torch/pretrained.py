@@ -24,7 +24,8 @@ import attrs
 
 from vpp4dc.errors import InputError, PluginError
 
-__all__ = ["PretrainedWeights", "check_file", "get_weights", "list_weights", "resolve_options"]
+__all__ = ["PretrainedWeights", "check_file", "get_weights", "list_weights", "looks_like_path", "resolve_options",
+           "shipped_entry_of_file"]
 
 WEIGHTS_DIR = Path(__file__).parent / "weights"
 
@@ -105,12 +106,48 @@ def check_file(entry: PretrainedWeights) -> Path:
     return p
 
 
+def looks_like_path(weights: str) -> bool:
+    """True when ``weights`` names a file: it holds a path separator or has a suffix
+    (``./vpp-synth``, ``ckpt/raft.pth``, ``raft.safetensors``); a bare word is a tag."""
+    return os.sep in weights or "/" in weights or (os.altsep or "/") in weights or bool(Path(weights).suffix)
+
+
+def shipped_entry_of_file(matcher: str, path: str | os.PathLike[str]) -> PretrainedWeights | None:
+    """The shipped entry of ``matcher`` whose file ``path`` is (the installed file itself, or a
+    copy: same size and sha256), or None."""
+    from vpp4dc.io import file_sha256
+
+    p = Path(path)
+    try:
+        size = p.stat().st_size
+    except OSError:
+        return None
+    for entry in list_weights(matcher):
+        try:
+            if entry.path.is_file() and (p.resolve() == entry.path.resolve() or (
+                    size == entry.path.stat().st_size and file_sha256(p) == entry.sha256)):
+                return entry
+        except OSError:
+            continue
+    return None
+
+
+def _entry_options(matcher: str, entry: PretrainedWeights, out: dict[str, Any]) -> dict[str, Any]:
+    for key in entry.fixed:
+        if key in out and out[key] != entry.options[key]:
+            raise InputError(f"{matcher}: weights={entry.name!r} were trained with {key}={entry.options[key]!r}; "
+                             f"{key}={out[key]!r} cannot run them (leave {key} out)")
+    return {**entry.options, **out}
+
+
 def resolve_options(matcher: str, options: Mapping[str, Any]) -> dict[str, Any]:
     """``options`` with a registered ``weights=`` tag replaced by its file and its options filled in.
 
-    A ``weights`` value that is an existing file, or not a registered tag, is left alone (the
-    matcher reports a missing file). A tag-looking name (no path separator, no suffix) that is
-    not registered raises, listing the registered ones.
+    Tags and paths are never confused: a bare word (no path separator, no suffix) is a tag,
+    even when a file of that name exists in the working directory (give ``./NAME`` for the
+    file); an unregistered bare word raises, listing the registered tags. A path is left
+    alone (the matcher reports a missing file), except a path to a shipped weights file (the
+    installed file or a copy with its sha256), which gets its card's options as the tag does.
 
     Raises:
         InputError: an unknown tag, or an option that contradicts the weights (e.g. ``config``).
@@ -118,19 +155,20 @@ def resolve_options(matcher: str, options: Mapping[str, Any]) -> dict[str, Any]:
     """
     out = dict(options)
     weights = out.get("weights")
-    if not isinstance(weights, str) or not weights or os.path.exists(weights):
+    if isinstance(weights, os.PathLike):
+        weights = os.fspath(weights)
+    if not isinstance(weights, str) or not weights:
         return out
+    if looks_like_path(weights):
+        shipped = shipped_entry_of_file(matcher, weights)
+        return out if shipped is None else _entry_options(matcher, shipped, out)
     entry = get_weights(matcher, weights)
     if entry is None:
-        if os.sep not in weights and "/" not in weights and not Path(weights).suffix:
-            names = [w.name for w in list_weights(matcher)] or ["(none)"]
-            raise InputError(f"{matcher}: weights={weights!r} is neither a file nor a shipped name; shipped: "
-                             f"{', '.join(names)} (or give the local path of a checkpoint)")
-        return out
-    for key in entry.fixed:
-        if key in out and out[key] != entry.options[key]:
-            raise InputError(f"{matcher}: weights={entry.name!r} were trained with {key}={entry.options[key]!r}; "
-                             f"{key}={out[key]!r} cannot run them (leave {key} out)")
-    merged = {**entry.options, **out}
+        names = [w.name for w in list_weights(matcher)] or ["(none)"]
+        local = (f" (a bare word is a tag, never a file: give the file {weights!r} here as ./{weights})"
+                 if os.path.exists(weights) else " (or give the local path of a checkpoint)")
+        raise InputError(f"{matcher}: weights={weights!r} is neither a file nor a shipped name; shipped: "
+                         f"{', '.join(names)}{local}")
+    merged = _entry_options(matcher, entry, out)
     merged["weights"] = str(check_file(entry))
     return merged

@@ -335,13 +335,14 @@ class RAFTStereo(nn.Module):
                 trunk = self.cnet.trunk(torch.cat([left, right], dim=0))
                 cnet_out = self.cnet.heads(trunk[: left.shape[0]], self.n_gru_layers)
                 fmaps = self.conv2(trunk)
-                fmap1, fmap2 = fmaps.split(left.shape[0], dim=0)
+                # slices, not split(): an exported graph then keeps a symbolic batch size
+                fmap1, fmap2 = fmaps[: left.shape[0]], fmaps[left.shape[0]:]
                 if record is not None:
                     record["conv2_left"], record["conv2_right"] = fmap1.float(), fmap2.float()
             else:
                 cnet_out = self.cnet.heads(self.cnet.trunk(left if context is None else context), self.n_gru_layers)
                 fmaps = self.fnet(torch.cat([left, right], dim=0))
-                fmap1, fmap2 = fmaps.split(left.shape[0], dim=0)
+                fmap1, fmap2 = fmaps[: left.shape[0]], fmaps[left.shape[0]:]
                 if record is not None:
                     record["fnet_left"] = fmap1.float()
             if record is not None:
@@ -410,22 +411,27 @@ def prepare_images(images: torch.Tensor, *, normalize: bool) -> torch.Tensor:
 
 
 class RAFTStereoExport(nn.Module):
-    """The matcher as a plain module for graph export: ``(left, right[, context])``, each
-    (N, 3, H, W) float32 RGB 0..255 with H, W multiples of 32, -> (N, 1, H, W) disparity in
-    pixels (``-flow_up``; padding, cropping and NaN for negative values stay outside)."""
+    """The matcher as a plain module for graph export: ``(left, right[, context][, hints])``,
+    images (N, 3, H, W) float32 RGB 0..255 with H, W multiples of 32, ``hints`` (N, 1, H, W) the
+    interpolated hints in px (``init_from_hints`` only: the refinement's start), -> (N, 1, H, W)
+    disparity in pixels (``-flow_up``; padding, cropping, the hints' interpolation and NaN for
+    negative values stay outside)."""
 
     def __init__(self, matcher: RAFTStereoMatcher, iters: int) -> None:
         super().__init__()
         self.net = matcher.model
         self.context_variant = matcher.context_variant
         self.normalize = matcher.input_normalize
+        self.init_from_hints = matcher.init_from_hints
         self.iters = iters
 
-    def forward(self, left: torch.Tensor, right: torch.Tensor, context: torch.Tensor | None = None) -> torch.Tensor:
+    def forward(self, left: torch.Tensor, right: torch.Tensor, context: torch.Tensor | None = None,
+                hints: torch.Tensor | None = None) -> torch.Tensor:
         n = self.normalize
         ctx = prepare_images(context, normalize=n) if (self.context_variant and context is not None) else None
+        init = hints if self.init_from_hints else None
         _, flow_up = self.net(prepare_images(left, normalize=n), prepare_images(right, normalize=n),
-                              iters=self.iters, context=ctx)
+                              iters=self.iters, context=ctx, init_disparity=init)
         return -flow_up
 
 
@@ -499,7 +505,9 @@ class RAFTStereoMatcher:
         """What :mod:`vpp4dc.matching.model_description` needs to know of the exported module."""
         name = f"raft-stereo-{self.config}" + ("-context" if self.context_variant else "")
         return dict(name=name, context="context" if self.context_variant else None, divisor=self.divisor,
-                    pad_mode="zeros" if self.context_variant else "replicate")
+                    pad_mode="zeros" if self.context_variant else "replicate",
+                    hints="hints" if self.init_from_hints else None,
+                    hints_init=self.init if self.init_from_hints else None)
 
     @property
     def input_normalize(self) -> bool:

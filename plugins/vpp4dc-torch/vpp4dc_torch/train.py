@@ -41,7 +41,7 @@ from vpp4dc.training.augmentation import (
     VPPAugmentation,
     sample_rng,
 )
-from vpp4dc.errors import InputError
+from vpp4dc.errors import InputError, OutputError, PluginError
 
 from .adapters import (
     ADAPTERS,
@@ -316,6 +316,42 @@ def _checkpoints(run: Path) -> list[Path]:
     return sorted((run / "checkpoints").glob("step_*.pt"))
 
 
+#: What every training checkpoint holds (see ``checkpoint()`` in :func:`train`).
+CHECKPOINT_KEYS: tuple[str, ...] = ("model", "optimizer", "scheduler", "scaler", "rng", "step")
+
+
+def load_resume_checkpoint(ckpts: Sequence[Path], device: torch.device,
+                           say: Callable[[str], None]) -> tuple[dict[str, Any], Path]:
+    """``(state, path)`` of the newest readable checkpoint among ``ckpts`` (oldest first).
+
+    Each is read with ``torch.load(weights_only=True)`` (a pickle that would run code is
+    refused, never run); one that is truncated, corrupt, a foreign pickle or lacks
+    :data:`CHECKPOINT_KEYS` is skipped with a warning naming it and the previous one is
+    tried, so a run killed while a checkpoint was copied in resumes from the last good one.
+
+    Raises:
+        PluginError: no checkpoint is readable (names each file and why).
+    """
+    problems: list[str] = []
+    for path in reversed(list(ckpts)):
+        try:
+            state = torch.load(path, map_location=device, weights_only=True)
+        except Exception as exc:  # EOFError, RuntimeError (bad zip), UnpicklingError: refused, nothing ran
+            first = (str(exc).strip().splitlines() or ["(no message)"])[0][:160]
+            problem = f"{path.name}: unreadable ({type(exc).__name__}: {first})"
+        else:
+            missing = [k for k in CHECKPOINT_KEYS if not isinstance(state, dict) or k not in state]
+            if not missing:
+                if problems:
+                    say(f"resume: warning: skipped {len(problems)} bad checkpoint(s) ({'; '.join(problems)}); "
+                        f"resuming from {path.name}")
+                return state, path
+            problem = f"{path.name}: not a training checkpoint (missing {missing})"
+        problems.append(problem)
+    raise PluginError(f"resume: no readable checkpoint in {Path(ckpts[0]).parent}: {'; '.join(problems)}; "
+                      "delete the bad files to restart from the previous one, or start a new --out")
+
+
 def _rng_state() -> dict[str, Any]:
     state: dict[str, Any] = {"torch": torch.get_rng_state()}
     if torch.cuda.is_available():
@@ -404,18 +440,26 @@ def train(cfg: TrainConfig, run_dir: str | os.PathLike[str], *, resume: bool = F
         torch.set_num_threads(int(threads))
     dev = resolve_device(device)
     run = Path(os.fspath(run_dir))
+    if run.exists() and not run.is_dir():
+        raise InputError(f"--out {run}: is a file, not a run folder; choose a new --out (the file is left untouched)")
     ckpts = _checkpoints(run)
     if resume:
         if not (run / "config.json").is_file():
             raise InputError(f"{run}: nothing to resume (no config.json)")
-        saved = TrainConfig.from_json(json.loads((run / "config.json").read_text()))
+        try:
+            saved = TrainConfig.from_json(json.loads((run / "config.json").read_text()))
+        except (ValueError, TypeError, KeyError) as exc:  # a truncated or edited config.json
+            raise InputError(f"{run / 'config.json'}: not a training config ({type(exc).__name__}: {exc})") from None
         if saved != cfg:
             diff = {k: (v, getattr(cfg, k)) for k, v in attrs.asdict(saved).items() if getattr(cfg, k) != v}
             say(f"resume: using the run's config.json (differs from the given options in {sorted(diff)})")
         cfg = saved
     elif ckpts or (run / "config.json").is_file():
         raise InputError(f"{run}: holds a run already; pass --resume to continue it or choose a new --out")
-    (run / "checkpoints").mkdir(parents=True, exist_ok=True)
+    try:
+        (run / "checkpoints").mkdir(parents=True, exist_ok=True)
+    except OSError as exc:  # a file in the path, no permission, read-only file system
+        raise OutputError(f"--out {run}: cannot create the run folder ({exc.strerror or exc})") from None
     if not resume:
         (run / "config.json").write_text(json.dumps(cfg.to_json(), indent=2) + "\n")
 
@@ -431,7 +475,7 @@ def train(cfg: TrainConfig, run_dir: str | os.PathLike[str], *, resume: bool = F
     scaler = torch.amp.GradScaler("cuda", enabled=amp)
     step = 0
     if resume and ckpts:
-        state = torch.load(ckpts[-1], map_location=dev, weights_only=True)
+        state, used = load_resume_checkpoint(ckpts, dev, say)
         model.load_state_dict(state["model"])
         opt.load_state_dict(state["optimizer"])
         sched.load_state_dict(state["scheduler"])
@@ -440,7 +484,7 @@ def train(cfg: TrainConfig, run_dir: str | os.PathLike[str], *, resume: bool = F
         if "cuda" in state["rng"] and torch.cuda.is_available():
             torch.cuda.set_rng_state_all([s.cpu() for s in state["rng"]["cuda"]])
         step = int(state["step"])
-        say(f"resumed {run} at step {step} from {ckpts[-1].name}")
+        say(f"resumed {run} at step {step} from {used.name}")
     rows = _read_csv(run / "losses.csv", step)
     val_rows = _read_csv(run / "val.csv", step)
     params = sum(p.numel() for p in model.parameters())

@@ -4,7 +4,9 @@ Workers are started with the ``spawn`` method (safe with the threads OpenCV, tor
 ONNX Runtime start; the same on Linux, macOS and Windows). Each one receives the task
 once through the pool's initializer, limits its libraries to one thread each
 (:func:`~vpp4dc.runs.executors.base.limit_threads`, so N workers on N cores do not
-oversubscribe) and builds its matchers once. Items are streamed: at most
+oversubscribe), builds its matchers once and watches its parent: a worker exits within
+:data:`PARENT_POLL_S` seconds of the driver's death (:func:`watch_parent`), so killing only
+the driver leaves no process behind. Items are streamed: at most
 ``2 * workers`` are in flight, so a 90 000-frame run does not queue 90 000 futures.
 """
 
@@ -12,6 +14,8 @@ from __future__ import annotations
 
 import multiprocessing
 import os
+import threading
+import time
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
@@ -31,9 +35,32 @@ __all__ = ["ProcessExecutor"]
 _WORKER_FN: Callable[[Any], Any] | None = None
 
 
-def _init_worker(task: FrameTask, threads: int | None) -> None:
-    """Pool initializer: limit threads, build the task's state once per process."""
+#: Seconds between two checks of a worker that its parent (the driver) is still alive.
+PARENT_POLL_S = 0.5
+
+
+def watch_parent(parent_pid: int, poll_s: float = PARENT_POLL_S) -> threading.Thread:
+    """Start a daemon thread that ends this process (``os._exit(1)``) once ``parent_pid`` is
+    no longer its parent: the driver was killed (SIGKILL, SIGTERM, the OOM killer, a
+    scheduler's timeout) and this process was re-parented. Without it, spawn workers outlive a
+    killed driver and hold its stdout open (a wrapper waiting for EOF hangs); once they are
+    gone the resource tracker sees its pipe close and exits too. Polls ``os.getppid()`` every
+    ``poll_s`` seconds, so it also works while the worker is deep in a long frame."""
+
+    def watch() -> None:
+        while os.getppid() == parent_pid:
+            time.sleep(poll_s)
+        os._exit(1)
+
+    thread = threading.Thread(target=watch, name="vpp4dc-parent-watch", daemon=True)
+    thread.start()
+    return thread
+
+
+def _init_worker(task: FrameTask, threads: int | None, parent_pid: int | None = None) -> None:
+    """Pool initializer: watch the parent, limit threads, build the task's state once per process."""
     global _WORKER_FN
+    watch_parent(parent_pid if parent_pid is not None else os.getppid())
     if threads is not None:
         limit_threads(threads)
     _WORKER_FN = task.setup()
@@ -71,11 +98,14 @@ class ProcessExecutor(Executor):
         self.start_method = start_method
 
     def _pool(self, task: FrameTask) -> ProcessPoolExecutor:
+        # spawn workers are children of this process; forkserver ones of the fork server, which
+        # exits itself when this process dies: either way the worker watches its own parent
+        parent = os.getpid() if self.start_method == "spawn" else None  # None: the worker's parent at start
         return ProcessPoolExecutor(
             max_workers=self.workers,
             mp_context=multiprocessing.get_context(self.start_method),
             initializer=_init_worker,
-            initargs=(task, self.threads_per_worker),
+            initargs=(task, self.threads_per_worker, parent),
         )
 
     def map(self, task: FrameTask, items: Sequence[Any]) -> Iterator[tuple[int, Any]]:
