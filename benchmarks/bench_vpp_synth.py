@@ -1,7 +1,7 @@
 """Seconds per frame of the VPP networks (v1 `vpp-synth` and v2 candidates) on this CPU, in one process.
 
     python benchmarks/bench_vpp_synth.py [--v2 RUN_DIR] [--v2-config fast] [--v2-iters 6]
-        [--threads 2] [--repeat 3] [--ddad]
+        [--threads 2] [--repeat 3] [--ddad] [--onnx [--v2-onnx FILE]]
 
 Every row times ``matcher.compute`` (the network only) on the same virtual pair: the KITTI DC
 frame of ``../shared/data/kitti_dc`` cut to the benchmark's 1216x352 crop, 5 % of its ground
@@ -10,7 +10,8 @@ frame with its real LiDAR, baseline 0.30 m, one timed run per network since v1 t
 there). VPP + SGM on the same pair is the same-process baseline: each row prints its median
 seconds and its ratio to SGM and to v1, so rows compare across machines and loads.
 
-``--v2 RUN_DIR`` takes a `vpp4dc train` run folder (its newest checkpoint; speed does not
+``--onnx`` adds ONNX Runtime rows: v1 by its shipped tag and v2 from ``--v2-onnx FILE``
+(``vpp4dc export raft-stereo --weights CKPT --config fast ...``). ``--v2 RUN_DIR`` takes a `vpp4dc train` run folder (its newest checkpoint; speed does not
 depend on how far it trained) or an exported weights file with ``--v2-config`` /
 ``--v2-iters``. Nothing asserts on time.
 """
@@ -79,6 +80,9 @@ def main() -> None:
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--repeat", type=int, default=3)
     p.add_argument("--ddad", action="store_true", help="the DDAD-like frame instead of KITTI (one run each)")
+    p.add_argument("--onnx", action="store_true",
+                   help="also ONNX Runtime rows (vpp4dc-onnx): v1 by its tag, v2 from --v2-onnx")
+    p.add_argument("--v2-onnx", default=None, help="v2 exported by vpp4dc export (an .onnx file)")
     args = p.parse_args()
     import torch
 
@@ -108,6 +112,12 @@ def main() -> None:
             v2 = create_matcher("raft-stereo", weights=str(src), config=args.v2_config, context_variant=True,
                                 normalize=True, init_from_hints=True, iters=args.v2_iters)
         rows.append((f"v2 {args.v2_config}, {args.v2_iters} iters", time_matcher(v2, pair, hints, context, repeat)))
+    if args.onnx:
+        rows.append(("v1 vpp-synth, ONNX Runtime", time_matcher(
+            create_matcher("onnx", model="vpp-synth", threads=args.threads), pair, hints, context, repeat)))
+        if args.v2_onnx:
+            rows.append(("v2, ONNX Runtime", time_matcher(
+                create_matcher("onnx", model=args.v2_onnx, threads=args.threads), pair, hints, context, repeat)))
     base, first = rows[0][1], rows[1][1]
     print(f"frame {pair.left.shape[1]}x{pair.left.shape[0]} (padded pair), torch {torch.__version__}, "
           f"{args.threads} threads, load average {os.getloadavg()[0]:.2f}, median of {repeat}")
