@@ -214,3 +214,27 @@ def test_core_factories_return_their_protocols():
     assert isinstance(plugins.create_pattern("random"), Pattern)
     assert isinstance(plugins.create_baseline("nearest"), Baseline)
     assert plugins.create_matcher("sgm").info.name == "sgm"
+
+
+WRONG_PARTS = '''
+import vpp4dc
+
+
+@vpp4dc.hookimpl
+def register_patterns(register):
+    register("not-a-pattern", lambda **kw: object())
+
+
+@vpp4dc.hookimpl
+def register_baselines(register):
+    register("not-a-baseline", lambda **kw: 42)
+'''
+
+
+def test_a_factory_returning_no_pattern_or_baseline_is_a_plugin_error_naming_it(site):
+    make_dist(site, "fake-wrong-parts", "fake_wrong_parts", WRONG_PARTS)
+    with pytest.raises(PluginError, match=r"fake-wrong-parts.*object, which is not a vpp4dc\.projection\.pattern\.Pattern"):
+        plugins.create_pattern("not-a-pattern")
+    with pytest.raises(PluginError, match=r"fake-wrong-parts.*int, which is not a vpp4dc\.completion\.baselines\.Baseline"):
+        plugins.create_baseline("not-a-baseline")
+    assert plugins.create_pattern("random") is not None  # the core's own still build

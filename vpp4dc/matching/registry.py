@@ -345,6 +345,15 @@ def _checked_matcher(entry: Registration, built: object) -> StereoMatcher:
     return cast(StereoMatcher, built)  # checked above: info and compute are there
 
 
+def _checked_part(entry: Registration, built: object, protocol: Any) -> Any:
+    """``built`` if it satisfies the runtime-checkable ``protocol``, else a :class:`PluginError`
+    naming the plugin that registered ``entry``."""
+    if not isinstance(built, protocol):
+        raise PluginError(f"{_who(entry)}: the factory returned {type(built).__name__}, which is not a "
+                          f"{protocol.__module__}.{protocol.__qualname__}")
+    return built
+
+
 def create_matcher(name: str, **options: Any) -> StereoMatcher:
     """Build the matcher registered as ``name`` with ``options``.
 
@@ -372,11 +381,7 @@ def create_pattern(name: str, **options: Any) -> Pattern:
             :class:`~vpp4dc.projection.pattern.Pattern` (names the plugin).
     """
     entry = _lookup(get_registry().patterns, "pattern", name)
-    built = entry.factory(**options)
-    if not isinstance(built, Pattern):
-        raise PluginError(f"{_who(entry)}: the factory returned {type(built).__name__}, which is not a "
-                          "vpp4dc.projection.pattern.Pattern")
-    return built
+    return _checked_part(entry, entry.factory(**options), Pattern)
 
 
 def create_baseline(name: str, **options: Any) -> Baseline:
@@ -390,11 +395,7 @@ def create_baseline(name: str, **options: Any) -> Baseline:
     from vpp4dc.completion.baselines import Baseline
 
     entry = _lookup(get_registry().baselines, "baseline", name)
-    built = entry.factory(**options)
-    if not isinstance(built, Baseline):
-        raise PluginError(f"{_who(entry)}: the factory returned {type(built).__name__}, which is not a "
-                          "vpp4dc.completion.baselines.Baseline")
-    return built
+    return _checked_part(entry, entry.factory(**options), Baseline)
 
 
 def matcher_origin(name: str) -> str | None:
