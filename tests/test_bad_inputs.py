@@ -385,13 +385,16 @@ def test_garbage_intrinsics_file_is_a_data_file_error(tmp_path):
 
 
 def _folder_dataset(root: Path, frames: dict[str, str]) -> Path:
-    """A FolderDataset on disk; ``frames`` maps a name to 'good', 'truncated', '8bit' or 'missing'."""
+    """A FolderDataset on disk; ``frames`` maps a name to 'good', 'truncated', '8bit' or 'missing'
+    (every frame has the plane's dense ground truth: without one there is nothing to evaluate)."""
     for sub in ("image", "sparse"):
         (root / sub).mkdir(parents=True)
     (root / "intrinsics.txt").write_text(f"{F} {F} {W / 2} {H / 2}\n")
+    plane = np.broadcast_to(2.0 + np.arange(W, dtype=np.float32)[None, :] / W, (H, W)).astype(np.float32)
     for i, (name, kind) in enumerate(frames.items()):
         image, sparse = scene(i, count=150)
         png(root / "image" / f"{name}.png", image)
+        write_depth(root / "gt" / f"{name}.png", plane)
         if kind == "good":
             write_depth(root / "sparse" / f"{name}.png", sparse)
         elif kind == "truncated":
@@ -678,7 +681,7 @@ def test_eval_output_inside_the_dataset_is_refused(tmp_path, capsys):
     for out in (data, data / "results"):
         rc = main(["eval", str(data), "--method", "nearest", "-o", str(out), "--no-images", "--no-report"])
         assert rc == 1 and "a run never writes into its inputs" in capsys.readouterr().err
-    assert sorted(p.name for p in data.iterdir()) == ["image", "intrinsics.txt", "sparse"]
+    assert sorted(p.name for p in data.iterdir()) == ["gt", "image", "intrinsics.txt", "sparse"]
 
 
 def test_write_text_is_atomic_and_creates_parents(tmp_path):

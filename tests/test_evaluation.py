@@ -219,10 +219,11 @@ def test_a_rerun_recomputes_records_made_with_other_options_or_another_weights_f
     assert rerun.computed == 2 and rerun.skipped == 0
     rec = json.loads((tmp_path / "frames" / "frame0" / f"{sgm.label}.json").read_text())
     assert rec["spec"]["options"]["block_size"] == 7
-    # a record of an older version (no spec) is trusted
-    del rec["spec"]
+    assert reusable_record(tmp_path / "frames" / "frame0" / f"{sgm.label}.json", changed) is not None
+    # a record of an older version (no determinants) is recomputed: nothing proves its settings
+    del rec["determinants"]
     (tmp_path / "frames" / "frame0" / f"{sgm.label}.json").write_text(json.dumps(rec))
-    assert reusable_record(tmp_path / "frames" / "frame0" / f"{sgm.label}.json", sgm) is not None
+    assert reusable_record(tmp_path / "frames" / "frame0" / f"{sgm.label}.json", changed) is None
     # weights: the record names the file's sha256; a changed file makes it stale
     w = tmp_path / "net.pth"
     w.write_bytes(b"first")
@@ -230,7 +231,10 @@ def test_a_rerun_recomputes_records_made_with_other_options_or_another_weights_f
     path = tmp_path / "rec.json"
     from vpp4dc.completion.methods import weights_record
 
-    path.write_text(json.dumps({"spec": learned.as_json(), "weights": weights_record(str(w))}))
+    from vpp4dc.evaluation.runner import record_determinants
+
+    path.write_text(json.dumps({"spec": learned.as_json(), "weights": weights_record(str(w)), "metrics": {},
+                                "determinants": record_determinants(learned)}))
     assert reusable_record(path, learned) is not None
     w.write_bytes(b"second version")
     assert reusable_record(path, learned) is None

@@ -169,7 +169,7 @@ def test_nan_inf_or_negative_values_in_a_sparse_file_are_an_error_naming_file_an
 
 def test_nan_in_a_folder_datasets_sparse_file_fails_that_frame_naming_it(tmp_path, capsys):
     root = tmp_path / "data"
-    for sub in ("image", "sparse"):
+    for sub in ("image", "sparse", "gt"):  # with ground truth: frame a is evaluated (no NaN metrics)
         (root / sub).mkdir(parents=True)
     (root / "intrinsics.txt").write_text(f"{F} {F} {W / 2} {H / 2}\n")
     for name, bad in (("a", False), ("b", True)):
@@ -178,6 +178,7 @@ def test_nan_in_a_folder_datasets_sparse_file_fails_that_frame_naming_it(tmp_pat
             sparse[0, 0] = np.nan
         png(root / "image" / f"{name}.png", image)
         np.save(root / "sparse" / f"{name}.npy", sparse)
+        np.save(root / "gt" / f"{name}.npy", np.broadcast_to(np.linspace(2, 3, W, dtype=np.float32), (H, W)).copy())
     rc = main(["eval", str(root), "--method", "nearest", "-o", str(tmp_path / "out"), "--no-images", "--no-report"])
     result = json.loads(capsys.readouterr().out)
     assert rc == 0 and set(result["failures"]) == {"b"}

@@ -258,3 +258,13 @@ def test_side_by_side_composes_with_colorizers():
     rgb = np.zeros((12, 16, 3), dtype=np.uint8)
     out = side_by_side([rgb, colorize_depth(depth), colorize_disparity(1 / depth)])
     assert out.shape == (12, 16 + 16 + 16, 3)
+
+
+def test_a_flat_scene_range_vmin_equal_vmax_is_painted_not_refused() -> None:
+    # eval passes the ground truth's 2nd / 98th percentiles: a wall facing the camera gives equal ones
+    depth = np.full((4, 5), 11.0)
+    depth[0, 0] = 0.0
+    out = colorize_depth(depth, vmin=11.0, vmax=11.0)
+    assert out.shape == (4, 5, 3)
+    assert (out[0, 0] == 0).all()
+    assert (out[1:] == out[1, 1]).all() and out[1, 1].any()

@@ -13,7 +13,7 @@ import numpy as np
 
 from vpp4dc import __version__
 from vpp4dc.completion.methods import MethodChoice, choice_from_args, json_options
-from vpp4dc.errors import InputError, MissingFileError, OutputError, VPP4DCError
+from vpp4dc.errors import InputError, MissingFileError, VPP4DCError
 
 
 def read_intrinsics(spec: str) -> Any:
@@ -82,53 +82,25 @@ def cmd_plugins(args: argparse.Namespace) -> int:
     return 0
 
 
-#: The file of a ``complete --input-folder`` output folder that records its method's spec.
-FOLDER_METHOD_FILE = "method.json"
-
-
-def check_folder_method(out: Path, spec: Any, *, overwrite: bool) -> None:
-    """Refuse to resume ``complete --input-folder`` into ``out`` when its
-    :data:`FOLDER_METHOD_FILE` records another method (e.g. the default method changed since:
-    the frames already there would mix two methods) unless ``overwrite``; then record ``spec``
-    (a :class:`~vpp4dc.completion.methods.MethodSpec`).
-
-    Raises:
-        InputError: ``out`` was completed with another method and ``overwrite`` is False.
-    """
-    from vpp4dc.completion.methods import write_json
-
-    path = out / FOLDER_METHOD_FILE
-    try:
-        old = json.loads(path.read_text()) if path.is_file() else None
-    except (OSError, json.JSONDecodeError):
-        old = None
-    if old is not None and old != spec.as_json() and not overwrite:
-        raise InputError(f"{out} was completed with another method ({old.get('name')!r}, pattern "
-                         f"{old.get('pattern')!r}; this run: {spec.name!r}, pattern {spec.pattern!r}): resuming "
-                         "would mix them; pass --overwrite to recompute every frame, or another -o")
-    try:
-        write_json(path, spec.as_json())
-    except OutputError:  # an unwritable folder: the run's lock reports it, before any work
-        pass
-
-
 def cmd_complete_folder(args: argparse.Namespace) -> int:
     """``complete --input-folder DIR``: every frame of a dataset, resumable, through an executor."""
     from vpp4dc.runs.folder import complete_folder
     from vpp4dc.runs.locks import check_output_outside_inputs
 
-    single = [f"--{k.replace('_', '-')}" for k in ("image", "sparse", "points", "extrinsics", "intrinsics", "focal")
+    single = [f"--{k.replace('_', '-')}" for k in ("image", "sparse", "points", "extrinsics", "intrinsics", "focal", "points_unit")
               if getattr(args, k) is not None]
     if single:
         raise InputError(f"--input-folder reads images, hints and intrinsics from the dataset; {', '.join(single)} "
                          "apply to a single --image only")
     check_output_outside_inputs(args.output, [args.input_folder])
     method = choice_from_args(args).announce().spec  # option errors before the dataset is scanned
-    check_folder_method(Path(args.output), method, overwrite=args.overwrite)
-    dataset, _ = _open_dataset(argparse.Namespace(dataset=args.input_folder, kind=args.kind,
-                                                  dataset_options=args.dataset_options))
+    dataset, options = _open_dataset(argparse.Namespace(dataset=args.input_folder, kind=args.kind,
+                                                        dataset_options=args.dataset_options))
+    identity = dataset.identity() if hasattr(dataset, "identity") else {
+        "kind": type(dataset).__name__, "root": str(Path(args.input_folder).resolve()), "options": options}
+    # the run's whole configuration is checked against OUT/config.json inside the folder lock
     summary = complete_folder(dataset.loaders(args.limit), method, args.output, overwrite=args.overwrite,
-                              **_executor_options(args))
+                              inputs={"dataset": identity}, **_executor_options(args))
     print(json.dumps(summary.as_dict(), indent=2))
     return 1 if summary.failures and len(summary.failures) == len(summary.frames) else 0
 
@@ -152,6 +124,7 @@ def _read_single_frame(args: argparse.Namespace) -> tuple[np.ndarray, np.ndarray
         filter_occluded_points,
         project_points,
     )
+    from vpp4dc.geometry.units import points_in_metres
     from vpp4dc.io import read_depth, read_image, read_matrix
 
     image = read_image(args.image)
@@ -162,6 +135,7 @@ def _read_single_frame(args: argparse.Namespace) -> tuple[np.ndarray, np.ndarray
         intrinsics = Intrinsics.from_focal(args.focal, w, h)
     else:
         raise InputError("give --intrinsics (3x3 K file or fx,fy,cx,cy) or --focal (px)")
+    intrinsics.check_image((h, w), f"--intrinsics {args.intrinsics}" if args.intrinsics else "--focal")
     if (args.sparse is None) == (args.points is None):
         raise InputError("give exactly one of --sparse (a sparse depth map) or --points (3-D points)")
     if args.sparse is not None:
@@ -169,7 +143,7 @@ def _read_single_frame(args: argparse.Namespace) -> tuple[np.ndarray, np.ndarray
         inputs = [Path(args.image), Path(args.sparse)]
     else:
         path = Path(args.points)
-        pts = read_points(path)
+        pts = points_in_metres(read_points(path), args.points_unit, f"--points {path}")
         extr = Extrinsics.from_matrix(read_matrix(args.extrinsics, "--extrinsics")) if args.extrinsics else None
         sparse = project_points(pts, intrinsics, (h, w), extr)
         if not sparse.any():
@@ -181,13 +155,30 @@ def _read_single_frame(args: argparse.Namespace) -> tuple[np.ndarray, np.ndarray
     return image, sparse, intrinsics, inputs
 
 
+def _check_single_outputs(paths: dict[str, Path], *, overwrite: bool) -> None:
+    """Under the image's lock: refuse outputs that exist (unless ``overwrite``), except those of
+    a write that was killed mid-way (they are vpp4dc's: recomputed, with a note); delete that
+    write's temporaries."""
+    from vpp4dc.completion.methods import outputs_state, remove_leftovers
+
+    state = outputs_state(paths)
+    if state == "interrupted":
+        print(f"vpp4dc complete: note: replacing the outputs of an interrupted earlier run "
+              f"({', '.join(p.name for p in paths.values())})", file=sys.stderr)
+        remove_leftovers(paths)
+    elif state != "absent" and not overwrite:
+        p = next(p for p in paths.values() if p.exists())
+        raise InputError(f"output {p} exists; pass --overwrite to replace it")
+
+
 def cmd_complete(args: argparse.Namespace) -> int:
     """``complete --image``: one frame (``--input-folder``: :func:`cmd_complete_folder`)."""
     if args.input_folder is not None:
         return cmd_complete_folder(args)
     _check_single_frame_flags(args)
     from vpp4dc.completion.methods import build_method, output_paths, write_outputs
-    from vpp4dc.runs.locks import OutputLock
+    from vpp4dc.completion.pipeline import require_depth
+    from vpp4dc.runs.locks import OutputLock, image_lock_name
 
     choice = choice_from_args(args).announce()  # option errors before any file is read
     image, sparse, intrinsics, inputs = _read_single_frame(args)
@@ -198,13 +189,12 @@ def cmd_complete(args: argparse.Namespace) -> int:
     for p in paths.values():
         if p.resolve() in resolved_inputs:
             raise InputError(f"output {p} would overwrite an input file; choose another -o")
-    # one run per output stem (other images may share the folder); fails here if unwritable
-    with OutputLock(out, what=f"vpp4dc complete {stem}", name=f".{stem}.vpp4dc.lock"):
-        for p in paths.values():
-            if p.exists() and not args.overwrite:
-                raise InputError(f"output {p} exists; pass --overwrite to replace it")
+    # one run per output stem (other images may share the folder, not a folder run); fails here if unwritable
+    with OutputLock(out, what=f"vpp4dc complete {stem}", name=image_lock_name(stem)):
+        _check_single_outputs(paths, overwrite=args.overwrite)
         method = build_method(choice.spec, matcher=choice.matcher)
         result = method.pipeline(intrinsics, args.baseline).complete(image, sparse)
+        require_depth(result, f"--image {args.image}")  # never an all-zero depth file
         outputs = write_outputs(paths, result.depth)
     summary = {
         "outputs": outputs,
@@ -219,7 +209,8 @@ def cmd_complete(args: argparse.Namespace) -> int:
 
 
 def read_points(path: Path) -> np.ndarray:
-    """``(N, >=3)`` points in metres from ``.npy`` or ``.npz`` (key ``data``, else the only array)."""
+    """``(N, >=3)`` points from ``.npy`` or ``.npz`` (key ``data``, else the only array), as stored:
+    ``complete`` converts them with ``--points-unit`` (metres by default; integer arrays need it)."""
     if not path.exists():
         raise MissingFileError(f"--points: {path} does not exist")
     try:
@@ -260,6 +251,26 @@ def _hint_grid(args: argparse.Namespace) -> list[dict[str, Any]]:
     return grid or [{}]
 
 
+def _check_hints_apply(dataset: Any, hint_options: dict[str, Any]) -> None:
+    """Refuse ``--hints`` / ``--density`` that the reader would ignore: its first frame has
+    real sparse input that it uses as it is (``sampling`` None). A first frame that cannot be
+    read is left to the run (it fails alone, with its message)."""
+    if not hint_options or not len(dataset):
+        return
+    try:
+        sample = dataset.load(dataset.names()[0])
+    except Exception:  # noqa: BLE001 - reported by the run itself, frame by frame
+        return
+    if getattr(sample, "sampling", None) is None:
+        (key, value), = hint_options.items()
+        flag = "--hints" if key == "count" else "--density"
+        source = (getattr(sample, "info", None) or {}).get("hints_from", "the dataset's sparse input")
+        raise InputError(f"{flag} {value:g}: the frames of {dataset.root} have real sparse input ({source}) that "
+                         f"{type(dataset).__name__} uses as it is, so {flag} would be ignored; drop {flag}, or make "
+                         "the reader sample hints from the ground truth (e.g. --dataset-options "
+                         "'{\"use_velodyne\": false}' for KITTI DC)")
+
+
 #: The methods ``eval`` runs without ``--method``, after the default method (see
 #: :func:`default_eval_methods`).
 DEFAULT_EVAL_METHODS = ("vpp:sgm:random", "nearest", "linear", "ip_basic")
@@ -294,6 +305,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
     results: list[dict[str, Any]] = []
     for hint_options in grid:
         dataset, options = _open_dataset(args, **hint_options)
+        _check_hints_apply(dataset, hint_options)
         out = Path(args.output)
         if len(grid) > 1:  # one sub-folder per hint setting, e.g. OUT/count-500
             (key, value), = hint_options.items()
@@ -305,13 +317,16 @@ def cmd_eval(args: argparse.Namespace) -> int:
                            total=total, dataset_note=note, save_depth=args.save_depth, batch_size=args.batch_size,
                            **_executor_options(args))
         if not args.no_report:
-            write_report(out, title=f"vpp4dc eval: {Path(args.dataset).name} {json.dumps(hint_options)}")
+            write_report(out, title=f"vpp4dc eval: {Path(args.dataset).name}, hints {summary.hints or 'none'}")
         results.append({
             "output": str(summary.out),
             "hints": hint_options,
             "frames": len(summary.frames),
             "computed": summary.computed,
             "skipped": summary.skipped,
+            "recomputed": summary.recomputed,
+            "changes": list(summary.changes),
+            "hints_used": summary.hints,
             "failures": summary.failures,
             "non_hint_mae_m": {k: v["non_hint"]["mae"] for k, v in summary.aggregate.items()},
             "non_hint_rmse_m": {k: v["non_hint"]["rmse"] for k, v in summary.aggregate.items()},
@@ -331,6 +346,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 
     check_output_outside_inputs(args.output, [args.dataset])
     dataset, _ = _open_dataset(args, **grid[0])
+    _check_hints_apply(dataset, grid[0])
     total = len(dataset) if args.limit is None else min(len(dataset), args.limit)
     samples = dataset.loaders(total)
     baselines = [float(v) for v in args.baselines.split(",")]
@@ -357,12 +373,13 @@ def _add_eval_parsers(sub: Any) -> None:
     p.add_argument("--density", default=None,
                    help="fraction of GT pixels sampled as hints; a comma-separated list runs each (OUT/density-X)")
     p.add_argument("--hints", default=None,
-                   help="number of hints sampled from the GT; a comma-separated list runs each (OUT/count-N)")
+                   help="number of hints sampled from the GT (or kept of a folder dataset's real sparse/ points); "
+                        "a comma-separated list runs each (OUT/count-N)")
     p.add_argument("--method", action="append", default=None,
                    help="a baseline name (nearest, linear, ip_basic), vpp:MATCHER[:PATTERN], or a JSON object "
                         "(repeatable; default: the default method of `complete`, the shipped network, then "
                         f"{' '.join(DEFAULT_EVAL_METHODS)})")
-    p.add_argument("--limit", type=int, default=None, help="evaluate only the first N frames")
+    p.add_argument("--limit", type=int, default=None, help="evaluate only the first N frames (N >= 1)")
     p.add_argument("-o", "--output", required=True, help="output folder (a rerun resumes it)")
     p.add_argument("--no-resume", action="store_true", help="recompute records that already exist")
     p.add_argument("--no-images", action="store_true", help="write no per-frame pictures")
@@ -411,6 +428,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="format of --sparse (default: by extension; mm = uint16 millimetres)")
     p.add_argument("--points", help="3-D points (.npy or .npz key 'data', N x >=3 metres) instead of --sparse")
     p.add_argument("--extrinsics", help="4x4 camera-from-sensor matrix (text) for --points")
+    p.add_argument("--points-unit", default=None, choices=["m", "cm", "mm"],
+                   help="unit of --points (default: metres for float arrays; integer arrays need it)")
     p.add_argument("--filter-occluded", action="store_true", help="drop LiDAR points seen through foreground (7x7, 1 m)")
     p.add_argument("--focal", type=float, help="focal length in px (principal point at the centre)")
     p.add_argument("--intrinsics", help="3x3 K file or fx,fy,cx,cy")

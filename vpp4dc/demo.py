@@ -74,6 +74,8 @@ def demo_choices(args: argparse.Namespace) -> list[MethodChoice]:
 
 def run_demo(args: argparse.Namespace) -> int:
     """Run the demo for parsed CLI ``args`` (see ``vpp4dc demo --help``); returns the exit code."""
+    from vpp4dc.completion.pipeline import require_depth
+
     sample = motorcycle(density=args.density, count=args.hints, seed=args.hint_seed)
     baseline = args.baseline if args.baseline is not None else sample.baseline
     choices = demo_choices(args)
@@ -81,6 +83,7 @@ def run_demo(args: argparse.Namespace) -> int:
     for choice in choices:
         pipe = build_method(choice.spec, matcher=choice.matcher).pipeline(sample.intrinsics, baseline)
         results[row_label(choice)] = pipe.complete(sample.image, sample.sparse_depth)
+        require_depth(results[row_label(choice)], f"demo {row_label(choice)}")  # never a NaN row with exit 0
     nearest = nearest_interpolation(sample.sparse_depth)
     rows = {label: r.depth for label, r in results.items()}
     rows |= {"nearest interpolation": nearest, "linear interpolation": linear_interpolation(sample.sparse_depth)}

@@ -22,14 +22,17 @@ unknown extension or of the wrong bit depth / layout (the message names the path
 (folder not writable, disk full: the temporary file is removed, the target is untouched).
 No function here modifies the caller's arrays. Writers are atomic: they write a temporary
 file in the target's directory and ``os.replace`` it onto the target, so a reader never sees
-a half-written file, and they create missing parent directories.
+a half-written file, and they create missing parent directories. :func:`write_files_atomically`
+does the same for a set of files (one frame's outputs): all are replaced, or none.
 """
 
 from __future__ import annotations
 
 import io as _pyio
 import os
+import re
 import secrets
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, Literal, overload
 
@@ -80,43 +83,132 @@ def _read_bytes(path: str | os.PathLike[str]) -> tuple[Path, bytes]:
 
 def _atomic_write(path: str | os.PathLike[str], data: bytes) -> Path:
     """Write ``data`` to ``path`` through a temporary file in the same directory + os.replace."""
+    return write_files_atomically([(path, data)])[0]
+
+
+#: Suffix of the temporaries of :func:`write_files_atomically` (``.<name>.<12 hex>.tmp``, and
+#: ``.<name>.<12 hex>.old.tmp`` for a replaced file moved aside); a run cleans them up.
+TEMP_SUFFIX = ".tmp"
+
+
+def _temporary(p: Path, kind: str = "") -> tuple[Path, int]:
+    """A new temporary file beside ``p`` (created with ``O_EXCL``) and its descriptor."""
+    flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_BINARY", 0)
+    for _ in range(100):
+        tmp = p.with_name(f".{p.name}.{secrets.token_hex(6)}{kind}{TEMP_SUFFIX}")
+        try:
+            # Mode 0o666 filtered by the umask: the final file gets ordinary permissions.
+            return tmp, os.open(tmp, flags, 0o666)
+        except FileExistsError:
+            continue
+        except OSError as exc:
+            raise OutputError(f"{p}: cannot create a file there ({exc.strerror or exc})") from None
+    raise OutputError(f"{p}: could not create a temporary file next to it")  # pragma: no cover
+
+
+def leftover_temporaries(path: str | os.PathLike[str]) -> list[Path]:
+    """The temporaries that an interrupted :func:`write_files_atomically` (a killed process)
+    left beside ``path`` (its own names only, never another file's), sorted."""
     p = Path(os.fspath(path))
+    pattern = re.compile(rf"\.{re.escape(p.name)}\.[0-9a-f]{{12}}(\.old)?{re.escape(TEMP_SUFFIX)}")
+    try:
+        names = os.listdir(p.parent)
+    except OSError:
+        return []
+    return sorted(p.parent / n for n in names if pattern.fullmatch(n))
+
+
+def _prepare(p: Path) -> None:
     if p.is_dir():
         raise OutputError(f"{p}: is a directory, cannot write a file there")
     try:
         p.parent.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        why = exc.strerror or exc
-        raise OutputError(f"{p}: cannot create parent directory ({why})") from None
-    flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_BINARY", 0)
-    for _ in range(100):
-        tmp = p.with_name(f".{p.name}.{secrets.token_hex(6)}.tmp")
-        try:
-            # Mode 0o666 filtered by the umask: the final file gets ordinary permissions.
-            fd = os.open(tmp, flags, 0o666)
-        except FileExistsError:
-            continue
-        except OSError as exc:
-            why = exc.strerror or exc
-            raise OutputError(f"{p}: cannot create a file there ({why})") from None
-        break
-    else:  # pragma: no cover - 100 random-name collisions in a row
-        raise OutputError(f"{p}: could not create a temporary file next to it")
+        raise OutputError(f"{p}: cannot create parent directory ({exc.strerror or exc})") from None
+
+
+def write_files_atomically(files: Sequence[tuple[str | os.PathLike[str], bytes]]) -> list[Path]:
+    """Write several files as one set: all of them, or (on a failure) none.
+
+    1. every ``data`` goes to a temporary ``.<name>.<12 hex>.tmp`` beside its target and is
+       flushed to disk (a full disk fails here, before any target is touched);
+    2. with more than one file, the targets that exist are moved aside (``.<name>.<hex>.old.tmp``),
+       the **last** one first;
+    3. the temporaries are renamed onto their targets in the given order, the **last** one
+       last, and the moved-aside files are deleted.
+
+    So while the last target exists the set on disk is whole (all old or all new): a process
+    killed between two renames leaves the last target missing and its temporary beside it
+    (:func:`leftover_temporaries`), never a mix that looks complete. An error in 1-3 removes
+    the temporaries and puts the old files back.
+
+    Returns:
+        The target paths, in order.
+
+    Raises:
+        InputError: the same target twice.
+        OutputError: a target is a directory, or a file cannot be created or written (the
+            message names it; the old files are untouched).
+    """
+    targets = [Path(os.fspath(p)) for p, _ in files]
+    if len({t.resolve() for t in targets}) != len(targets):
+        raise InputError(f"write_files_atomically: the same target twice in {[str(t) for t in targets]}")
+    temps: list[Path] = []
+    moved: list[tuple[Path, Path]] = []  # (moved-aside file, its target)
+    placed: list[Path] = []
+    current = targets[0] if targets else Path()
     try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, p)
+        for (_, data), target in zip(files, targets):
+            current = target
+            _prepare(target)
+            tmp, fd = _temporary(target)
+            temps.append(tmp)
+            with os.fdopen(fd, "wb") as fh:
+                fh.write(data)
+                fh.flush()
+                os.fsync(fh.fileno())
+        if len(targets) > 1:
+            for target in reversed(targets):
+                current = target
+                if os.path.lexists(target):
+                    aside, fd = _temporary(target, ".old")
+                    os.close(fd)
+                    os.replace(target, aside)
+                    moved.append((aside, target))
+        for tmp, target in zip(temps, targets):
+            current = target
+            os.replace(tmp, target)
+            placed.append(target)
     except BaseException as exc:
+        _undo(temps, placed, moved)
+        if isinstance(exc, OSError) and not isinstance(exc, OutputError):
+            raise OutputError(f"{current}: cannot be written ({exc.strerror or exc})") from None
+        raise
+    for aside, _ in moved:
+        try:
+            os.unlink(aside)
+        except OSError:
+            pass
+    return targets
+
+
+def _undo(temps: list[Path], placed: list[Path], moved: list[tuple[Path, Path]]) -> None:
+    """Best effort after a failed :func:`write_files_atomically`: old files back, temporaries gone."""
+    for target in placed:
+        try:
+            os.unlink(target)
+        except OSError:
+            pass
+    for aside, target in reversed(moved):  # moved last-first: restored in reverse, the last target last
+        try:
+            os.replace(aside, target)
+        except OSError:
+            pass
+    for tmp in temps:
         try:
             os.unlink(tmp)
         except OSError:
             pass
-        if isinstance(exc, OSError):
-            raise OutputError(f"{p}: cannot be written ({exc.strerror or exc})") from None
-        raise
-    return p
 
 
 def _decode_image(p: Path, data: bytes) -> NDArray[Any]:
@@ -297,6 +389,8 @@ def read_image(
 def write_image(path: str | os.PathLike[str], rgb: NDArray[Any], *, jpeg_quality: int = 95) -> Path:
     """Write an RGB uint8 image atomically as PNG or JPEG (chosen by the extension).
 
+    The bytes are those of :func:`image_file_bytes` (same arguments, same errors).
+
     Args:
         path: target file, ending in ``.png``, ``.jpg`` or ``.jpeg``.
         rgb: ``(H, W, 3)`` RGB or ``(H, W)`` / ``(H, W, 1)`` grey, uint8.
@@ -310,6 +404,11 @@ def write_image(path: str | os.PathLike[str], rgb: NDArray[Any], *, jpeg_quality
             yourself: no silent rescaling happens here), or an unknown extension.
         DataFileError: the file cannot be written.
     """
+    return _atomic_write(path, image_file_bytes(path, rgb, jpeg_quality=jpeg_quality))
+
+
+def image_file_bytes(path: str | os.PathLike[str], rgb: NDArray[Any], *, jpeg_quality: int = 95) -> bytes:
+    """The bytes :func:`write_image` writes to ``path`` (PNG or JPEG by its extension; see there)."""
     p = Path(os.fspath(path))
     ext = _IMAGE_EXTENSIONS.get(p.suffix.lower())
     if ext is None:
@@ -333,7 +432,7 @@ def write_image(path: str | os.PathLike[str], rgb: NDArray[Any], *, jpeg_quality
     ok, buf = cv2.imencode(ext, bgr, params)
     if not ok:  # pragma: no cover - OpenCV encodes every uint8 1/3-channel image
         raise DataFileError(f"{p}: OpenCV failed to encode the image as {ext}")
-    return _atomic_write(p, buf.tobytes())
+    return bytes(buf.tobytes())
 
 
 # --------------------------------------------------------------------------- PFM
@@ -584,21 +683,26 @@ def write_depth(
             depth too large for the PNG encoding.
         DataFileError: unknown extension with ``format=None``, or the file cannot be written.
     """
+    return _atomic_write(path, depth_file_bytes(path, depth, format=format))
+
+
+def depth_file_bytes(path: str | os.PathLike[str], depth: NDArray[Any], *, format: str | None = None) -> bytes:
+    """The bytes :func:`write_depth` writes to ``path`` (same arguments, encoding and errors)."""
     p = Path(os.fspath(path))
     fmt = _resolve_format(p, format, writing=True)
     d = _as_depth_array(depth)
     if fmt in _PNG_SCALES:
-        return _atomic_write(p, _depth_png_bytes(d, fmt))
+        return _depth_png_bytes(d, fmt)
     f32 = d.astype(np.float32)
     f32[~np.isfinite(f32)] = 0.0  # values beyond the float32 range
     if fmt == "pfm":
-        return _atomic_write(p, _pfm_bytes(f32, "depth", little_endian=True))
+        return _pfm_bytes(f32, "depth", little_endian=True)
     buf = _pyio.BytesIO()
     if fmt == "npy":
         np.save(buf, f32, allow_pickle=False)
     else:
         np.savez_compressed(buf, depth=f32)
-    return _atomic_write(p, buf.getvalue())
+    return buf.getvalue()
 
 
 def file_sha256(path: str | os.PathLike[str]) -> str:

@@ -121,7 +121,8 @@ def colorize_depth(
 
     Raises:
         InputError: wrong shape or dtype, unknown ``cmap``, ``vmin``/``vmax`` not > 0, or
-            ``vmin >= vmax``.
+            ``vmin > vmax`` (``vmin == vmax``, e.g. the range of a flat wall, paints every
+            valid pixel the middle colour).
     """
     lut = _lut(_check_cmap(cmap))
     d = _as_map(depth, "depth")
@@ -137,8 +138,8 @@ def colorize_depth(
             lo = p_lo if hi is None else min(p_lo, hi)
         if hi is None:
             hi = max(p_hi, lo)
-    elif lo >= hi:
-        raise InputError(f"vmin ({lo:g}) must be smaller than vmax ({hi:g})")
+    elif lo > hi:
+        raise InputError(f"vmin ({lo:g}) must not exceed vmax ({hi:g})")
     return _paint(_depth_unit(d, valid, lo, hi), valid, lut)
 
 

@@ -40,7 +40,6 @@ from numpy.typing import NDArray
 
 from vpp4dc.errors import InputError
 from vpp4dc.geometry.rig import DIRECTIONS, Direction
-from vpp4dc.io import write_depth, write_image
 from vpp4dc.visualize import colorize_depth
 
 if TYPE_CHECKING:  # the parts are imported when a method is built
@@ -71,6 +70,9 @@ __all__ = [
     "method_from_args",
     "method_from_flags",
     "output_paths",
+    "outputs_state",
+    "remove_leftovers",
+    "remove_outputs",
     "weights_record",
     "write_json",
     "write_outputs",
@@ -217,7 +219,8 @@ def method_from_flags(
     is in metres (None = each frame's suggestion).
 
     Raises:
-        InputError: options that are not a JSON object, or an unknown ``direction``.
+        InputError: options that are not a JSON object, an unknown ``direction``, or a
+            ``fusion_radius`` without ``fusion``.
     """
     options = dict(matcher_options) if isinstance(matcher_options, Mapping) else json_options(matcher_options, "matcher")
     if weights:
@@ -225,6 +228,8 @@ def method_from_flags(
     if model:
         options["model"] = model
     popts = dict(pattern_options) if isinstance(pattern_options, Mapping) else json_options(pattern_options, "pattern")
+    if fusion is None and fusion_radius != float("inf"):  # a radius alone would silently do nothing
+        raise InputError(f"--fusion-radius {fusion_radius:g} applies with --fusion (linear or nearest); give --fusion too")
     return MethodSpec(label=label, kind="vpp", name=matcher, options=options, pattern=pattern,
                       pattern_options=popts, baseline_m=baseline, seed=seed,
                       projector_options={"fill": fill, "pad": not no_padding},
@@ -529,22 +534,65 @@ def finite_depth(depth: Any) -> NDArray[np.float32]:
 
 def write_outputs(paths: Mapping[str, Path], depth: Any) -> dict[str, str]:
     """Write one frame's depth (``(H, W)`` metres, NaN / inf / 0 = none) to the roles of
-    ``paths`` that are present, in the order of :data:`OUTPUT_ROLES`: ``png`` (KITTI uint16,
-    m × 256, capped at 255 m), ``npy`` (float32 m) and ``preview`` (a coloured PNG); every
-    file is written atomically. Returns ``{role: path}`` as strings.
+    ``paths`` that are present, as **one set**: ``png`` (KITTI uint16, m × 256, capped at
+    255 m), ``npy`` (float32 m) and ``preview`` (a coloured PNG) are all encoded and written to
+    temporaries first, then renamed onto the targets in the order of :data:`OUTPUT_ROLES`, the
+    preview last (:func:`vpp4dc.io.write_files_atomically`): a failure (a full disk) leaves the
+    old set whole and no partial new one; a process killed between two renames leaves the
+    preview missing and its temporary beside it (see :func:`outputs_state`). Returns
+    ``{role: path}`` as strings.
 
     Raises:
         InputError: an unknown role.
-        OutputError: a file cannot be written.
+        OutputError: a file cannot be written (nothing of the set was replaced).
     """
+    from vpp4dc.io import depth_file_bytes, image_file_bytes, write_files_atomically
+
     unknown = set(paths) - set(OUTPUT_ROLES)
     if unknown:
         raise InputError(f"write_outputs: unknown roles {sorted(unknown)}; expected some of {OUTPUT_ROLES}")
     d = finite_depth(depth)
-    if "png" in paths:
-        write_depth(paths["png"], np.minimum(d, 255.0), format="kitti")
-    if "npy" in paths:
-        write_depth(paths["npy"], d, format="npy")
-    if "preview" in paths:
-        write_image(paths["preview"], colorize_depth(d))
-    return {k: str(paths[k]) for k in OUTPUT_ROLES if k in paths}
+    encoders = {
+        "png": lambda p: depth_file_bytes(p, np.minimum(d, 255.0), format="kitti"),
+        "npy": lambda p: depth_file_bytes(p, d, format="npy"),
+        "preview": lambda p: image_file_bytes(p, colorize_depth(d)),
+    }
+    roles = [k for k in OUTPUT_ROLES if k in paths]
+    write_files_atomically([(paths[k], encoders[k](paths[k])) for k in roles])
+    return {k: str(paths[k]) for k in roles}
+
+
+def outputs_state(paths: Mapping[str, Path]) -> str:
+    """Where one frame's outputs (:func:`output_paths`) stand on disk:
+
+    * ``"complete"``: every file exists and no write of them was interrupted (the set is whole);
+    * ``"interrupted"``: a :func:`write_outputs` was killed mid-way (its temporaries are
+      still there): whatever exists is vpp4dc's, safe to recompute;
+    * ``"partial"``: some files exist, with no sign of an interrupted write (maybe not vpp4dc's);
+    * ``"absent"``: none exists.
+    """
+    from vpp4dc.io import leftover_temporaries
+
+    if any(leftover_temporaries(p) for p in paths.values()):
+        return "interrupted"
+    present = [p.is_file() for p in paths.values()]
+    return "complete" if all(present) else "partial" if any(present) else "absent"
+
+
+def remove_leftovers(paths: Mapping[str, Path]) -> list[Path]:
+    """Delete the temporaries an interrupted :func:`write_outputs` left beside ``paths``
+    (only those of these files); return them."""
+    from vpp4dc.io import leftover_temporaries
+
+    removed = [t for p in paths.values() for t in leftover_temporaries(p)]
+    for t in removed:
+        t.unlink(missing_ok=True)
+    return removed
+
+
+def remove_outputs(paths: Mapping[str, Path]) -> None:
+    """Delete one frame's outputs, the last role (the preview, whose presence means the set
+    is complete) first, so a failure part-way leaves a set that reads as incomplete."""
+    for role in reversed(OUTPUT_ROLES):
+        if role in paths:
+            paths[role].unlink(missing_ok=True)

@@ -35,6 +35,7 @@ from vpp4dc.matching.matcher import BatchStereoMatcher, MatcherInfo, StereoMatch
 from vpp4dc.projection.pattern import Pattern, RandomPattern
 from vpp4dc.projection.projector import Projector, VirtualPair, VirtualPatternProjector
 from vpp4dc.geometry.rig import VirtualRig
+from vpp4dc.geometry.units import MIN_DISPARITY_PX, HintFit, check_depth_scale, hint_fit
 from vpp4dc.validation import as_depth_map, as_image, same_shape
 
 
@@ -59,6 +60,9 @@ class Completion:
         depth_range: ``(near, far)`` metres, the plausible depth range of this frame's hints
             (:func:`plausible_depth_range`); matcher depths outside it are no estimate. None
             when the matcher was not run (no hints).
+        issues: the warnings this frame raised about its inputs (dropped hints, hints out of
+            the rig's range with the baselines that would fit, a suspicious depth unit), as
+            issued with ``RuntimeWarning``; :func:`require_depth` quotes them.
     """
 
     depth: NDArray[np.float32]
@@ -69,6 +73,7 @@ class Completion:
     timings: dict[str, float]
     dropped_hints: int = 0
     depth_range: tuple[float, float] | None = None
+    issues: tuple[str, ...] = ()
 
 
 #: :func:`plausible_depth_range` widens the hints' depth range by ``k = max(PLAUSIBLE_MIN_FACTOR,
@@ -119,6 +124,7 @@ class _Frame:
     context: NDArray[np.float32] | None = None
     hint_map: NDArray[np.float32] | None = None
     project_s: float = 0.0
+    issues: list[str] = attrs.Factory(list)
 
 
 def _check_rig(instance: object, attribute: attrs.Attribute, value: object) -> None:
@@ -245,7 +251,13 @@ class Pipeline:
 
         Raises:
             InputError: bad image or depth (shape, dtype, NaN/inf/negative depth), a principal
-                point outside the image, or a frame a fixed-size matcher does not accept.
+                point outside the image, a focal length no pinhole camera has for the image
+                (e.g. in mm), hint depths no sensor measures (a median or any hint beyond
+                100 km, see :mod:`vpp4dc.geometry.units`), a rig where every hint's virtual
+                disparity is below 1 px (the message names the baselines that fit), or a
+                frame a fixed-size matcher does not accept. Suspicious units (a median depth
+                outside 1 mm .. 1000 m, most hints below 1 px or beyond the matcher's range)
+                are a ``RuntimeWarning``, also kept in ``Completion.issues``.
             PluginError: the matcher's output breaks the contract, or leaves no usable
                 estimate at all (all NaN, 0, or implausible depths): names the matcher and its
                 distribution; an all-invalid depth map is never returned for a frame with hints.
@@ -324,13 +336,23 @@ class Pipeline:
         t_start = time.perf_counter()
         img, depth = self._inputs(image, sparse_depth)
         info = self.matcher.info
-        hints, dropped = self._drop_unreachable(self.hints_from_depth(depth), info)
+        caught: list[warnings.WarningMessage] = []
+        try:
+            with warnings.catch_warnings(record=True) as caught:
+                warnings.simplefilter("always")
+                hints, dropped = self._checked_hints(depth, info)
+        finally:  # re-issued from here (error or not), so that they point at the caller
+            for w in caught:
+                warnings.warn(w.message, w.category, stacklevel=3)
+        issues = [str(w.message) for w in caught if issubclass(w.category, RuntimeWarning)]
         t_hints = time.perf_counter()
-        frame = _Frame(depth=depth, hints=hints, dropped=dropped, t_start=t_start, hints_s=t_hints - t_start)
+        frame = _Frame(depth=depth, hints=hints, dropped=dropped, t_start=t_start, hints_s=t_hints - t_start,
+                       issues=issues)
         if len(hints) == 0:
             why = "all zero" if not dropped else f"all {dropped} beyond the matcher's range"
-            warnings.warn(f"sparse_depth has no valid hint ({why}): the completion is all invalid",
-                          RuntimeWarning, stacklevel=3)
+            message = f"sparse_depth has no valid hint ({why}): the completion is all invalid"
+            frame.issues.append(message)
+            warnings.warn(message, RuntimeWarning, stacklevel=3)
             return frame
         pair = self._project(img, hints)
         if info.uses_context:
@@ -362,7 +384,8 @@ class Pipeline:
         nan = np.full((h, w), np.nan, dtype=np.float32)
         timings = {"hints": frame.hints_s, "project": 0.0, "match": 0.0,
                    "total": time.perf_counter() - frame.t_start}
-        return Completion(nan, nan.copy(), np.zeros((h, w), bool), None, frame.hints, timings, frame.dropped)
+        return Completion(nan, nan.copy(), np.zeros((h, w), bool), None, frame.hints, timings, frame.dropped,
+                          issues=tuple(frame.issues))
 
     def _finish(self, frame: _Frame, raw: Any, match_s: float) -> Completion:
         """Check the matcher's output, crop it back, convert it to depth and fill or fuse."""
@@ -381,7 +404,7 @@ class Pipeline:
         timings = {"hints": frame.hints_s, "project": frame.project_s, "match": match_s}
         timings["total"] = sum(timings.values()) + (time.perf_counter() - t0)
         return Completion(depth_out.astype(np.float32, copy=False), disparity, valid, frame.pair, frame.hints,
-                          timings, frame.dropped, depth_range)
+                          timings, frame.dropped, depth_range, tuple(frame.issues))
 
     def _usable_depth(
         self, disparity: NDArray[np.float32], frame: _Frame
@@ -413,7 +436,37 @@ class Pipeline:
             )
         return depth, valid, (near, far)
 
-    def _drop_unreachable(self, hints: Hints, info: MatcherInfo) -> tuple[Hints, int]:
+    def _checked_hints(self, depth: NDArray[np.float32], info: MatcherInfo) -> tuple[Hints, int]:
+        """The frame's hints after the unit checks, without those the matcher cannot reach.
+
+        The hint depths must look like metres (:func:`~vpp4dc.geometry.units.check_depth_scale`);
+        a frame where every hint's disparity is below
+        :data:`~vpp4dc.geometry.units.MIN_DISPARITY_PX` (a baseline of 1e-4 m, depths in mm)
+        is an :class:`InputError` naming the baselines that would fit, one where most are a
+        warning; hints above the matcher's reach are dropped (:meth:`_drop_unreachable`).
+        """
+        check_depth_scale(depth[depth > 0], "sparse_depth")
+        hints = self.hints_from_depth(depth)
+        if len(hints) == 0 and (depth > 0).any():
+            raise InputError(f"sparse_depth: none of the {int((depth > 0).sum())} hints has a representable virtual "
+                             f"disparity (baseline x focal = {self.rig.bf:.3g} m px underflows): check the baseline "
+                             "and the focal length")
+        width = float(hints.shape[1])
+        limit = min(width, float(info.max_disparity)) if info.max_disparity is not None else width
+        fit = hint_fit(hints.disparity, self.rig.focal, self.rig.baseline, limit)
+        if len(hints) and fit.below == 1.0:
+            raise InputError(
+                f"sparse_depth: every one of the {len(hints)} hints has a virtual disparity below "
+                f"{MIN_DISPARITY_PX:g} px (the largest {fit.max_disparity:.3g} px, baseline {self.rig.baseline:g} m, "
+                f"focal {self.rig.focal:g} px): no matcher can resolve them; {fit.advice()}"
+            )
+        if fit.below > 0.5:
+            warnings.warn(f"{fit.below:.0%} of the {len(hints)} hints have a virtual disparity below "
+                          f"{MIN_DISPARITY_PX:g} px (the matcher cannot resolve them); {fit.advice()}",
+                          RuntimeWarning, stacklevel=2)
+        return self._drop_unreachable(hints, info, fit)
+
+    def _drop_unreachable(self, hints: Hints, info: MatcherInfo, fit: HintFit) -> tuple[Hints, int]:
         """Drop hints the matcher cannot match: disparity above ``info.max_disparity`` or above
         the canonical image width (a point so near that its target position lies left of the
         whole target view; painting it would pad the pair by more than the image width)."""
@@ -426,12 +479,29 @@ class Pipeline:
         if not dropped:
             return hints, 0
         nearer, nearest = self.rig.disparity_to_depth(np.array([limit, hints.disparity.max()]), dtype=np.float64)
+        advice = (f"; {fit.advice()}" if fit.above > 0.5 else
+                  "; lower the baseline or raise the matcher's range (or check the depth units)")
         warnings.warn(
             f"{dropped} of {len(hints)} hints have a disparity above {what} (nearer than "
-            f"{nearer:.3g} m, nearest {nearest:.3g} m): they are "
-            "dropped, not painted; lower the baseline or raise the matcher's range (or check the depth units)",
+            f"{nearer:.3g} m, nearest {nearest:.3g} m): they are dropped, not painted{advice}",
             RuntimeWarning,
-            stacklevel=4,
+            stacklevel=2,
         )
         keep = ~far
         return Hints(y=hints.y[keep], x=hints.x[keep], disparity=hints.disparity[keep], shape=hints.shape), dropped
+
+
+def require_depth(result: Completion, what: str = "the completion") -> None:
+    """Raise :class:`InputError` when ``result`` holds no usable depth (no finite depth > 0, as
+    for a frame whose hints were all dropped), quoting the frame's :attr:`Completion.issues`.
+
+    :meth:`Pipeline.complete` returns such an all-invalid completion with a warning;
+    ``vpp4dc complete`` calls this before writing, so it exits 1 and writes nothing instead of
+    an all-zero depth file.
+    """
+    depth = np.asarray(result.depth)
+    if (np.isfinite(depth) & (depth > 0)).any():
+        return
+    why = "; ".join(result.issues) if result.issues else "every pixel is NaN or 0"
+    raise InputError(f"{what} has no valid depth ({len(result.hints)} hints used, {result.dropped_hints} dropped): "
+                     f"{why}")

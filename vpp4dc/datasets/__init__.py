@@ -30,13 +30,17 @@ from vpp4dc.datasets.base import (
     read_intrinsics_file,
 )
 from vpp4dc.datasets.ddad import DDAD
+from vpp4dc.datasets.ddad_devkit import is_scene_folder as is_ddad_scene
 from vpp4dc.datasets.embedded import Sample, motorcycle
 from vpp4dc.datasets.folder import FolderDataset, looks_like_folder
 from vpp4dc.datasets.hint_sampling import HintSampling, sample_random_hints, sample_scanline_hints
 from vpp4dc.datasets.kitti_dc import KittiDC
+from vpp4dc.datasets.kitti_dc_official import is_official_layout as is_kitti_official
+from vpp4dc.datasets.kitti_dc_official import submission_paths, write_submission
 from vpp4dc.datasets.middlebury import Middlebury, middlebury_version
 from vpp4dc.datasets.nyu import NYUv2
 from vpp4dc.datasets.nyu import is_frame as is_nyu_frame
+from vpp4dc.datasets.nyu_h5 import is_h5_layout as is_nyu_h5
 from vpp4dc.datasets.sample import DatasetSample
 from vpp4dc.datasets.void import VOID, looks_like_void
 from vpp4dc.errors import DataFileError, MissingFileError
@@ -61,6 +65,8 @@ __all__ = [
     "read_intrinsics_file",
     "sample_random_hints",
     "sample_scanline_hints",
+    "submission_paths",
+    "write_submission",
 ]
 
 #: The dataset kinds :func:`open_dataset` knows.
@@ -74,6 +80,31 @@ READERS: dict[str, type[FrameDataset]] = {
     "ddad": DDAD,
     "folder": FolderDataset,
 }
+
+
+#: The layouts :func:`detect_kind` recognises, for its error message (details in docs/datasets.md).
+KNOWN_LAYOUTS: tuple[str, ...] = (
+    "kitti_dc: depth_selection/val_selection_cropped or test_depth_completion_anonymous "
+    "({image,velodyne_raw,groundtruth_depth,intrinsics}/), data_depth_velodyne/{train,val}/<drive>/"
+    "proj_depth/ (+ data_depth_annotated, raw images), or FRAME/{image,groundtruth_depth}.png",
+    "nyu: nyudepthv2/{train,val}/<scene>/<n>.h5, nyu_depth_v2_labeled.mat, or FRAME/{rgb.jpg,depth.png}",
+    "ddad: a devkit scene folder (scene_*.json, calibration/, rgb/CAMERA_XX/, point_cloud/LIDAR/) "
+    "or FRAME/{rgb_CAMERA_01.jpg,lidar_points.npz}",
+    "void: the VOID release (image/, sparse_depth/, ground_truth/ ...)",
+    "middlebury: a scene folder (imL.png/imR.png, im0.png/im1.png, view1.png/view5.png ...)",
+    "folder: image/ + sparse/ and/or gt/",
+)
+
+
+def _tree_kind(path: Path) -> str | None:
+    """The kind of one of the benchmarks' own trees (KITTI DC, NYU .h5, DDAD devkit), or None."""
+    if is_kitti_official(path):
+        return "kitti_dc"
+    if is_ddad_scene(path) or (path.is_dir() and any(is_ddad_scene(p) for p in path.iterdir())):
+        return "ddad"
+    if is_nyu_h5(path):
+        return "nyu"
+    return None
 
 
 def _frame_kind(path: Path) -> str | None:
@@ -99,13 +130,17 @@ def detect_kind(path: str | os.PathLike[str]) -> str:
     root = Path(os.fspath(path))
     if not root.exists():
         raise MissingFileError(f"{root}: dataset folder does not exist")
+    if root.is_file() and root.suffix.lower() in (".mat", ".h5"):
+        return "nyu"
     if not root.is_dir():
-        raise DataFileError(f"{root}: a dataset must be a folder, found a file")
+        raise DataFileError(
+            f"{root}: a dataset must be a folder (or an NYU .h5 / nyu_depth_v2_labeled.mat file), found a file"
+        )
     if looks_like_void(root):
         return "void"
     if looks_like_folder(root):
         return "folder"
-    kind = _frame_kind(root)
+    kind = _frame_kind(root) or _tree_kind(root)
     if kind is not None:
         return kind
     kinds: dict[str, list[str]] = {}
@@ -118,8 +153,10 @@ def detect_kind(path: str | os.PathLike[str]) -> str:
     if len(kinds) > 1:
         mixed = "; ".join(f"{k}: {', '.join(v[:3])}" for k, v in kinds.items())
         raise DataFileError(f"{root}: sub-folders of several dataset kinds ({mixed}); open one of them")
+    known = "".join(f"\n  - {layout}" for layout in KNOWN_LAYOUTS)
     raise DataFileError(
-        f"{root}: not a known dataset layout {DATASET_KINDS} (see docs/datasets.md); found {listing(root)}"
+        f"{root}: not a known dataset layout {DATASET_KINDS} (see docs/datasets.md); found {listing(root)}. "
+        f"Known layouts:{known}"
     )
 
 

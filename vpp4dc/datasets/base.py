@@ -195,9 +195,12 @@ def sample_hints(
         if count is not None or density is not None:
             raise InputError("count= / density= apply to random hints; scan-line hints are set by lines=")
         return sample_scanline_hints(gt, lines=lines, intrinsics=intrinsics, seed=seed)
-    if count is not None:
-        return sample_random_hints(gt, count=count, seed=seed)
-    return sample_random_hints(gt, density=density if density is not None else default_density, seed=seed)
+    try:
+        if count is not None:
+            return sample_random_hints(gt, count=count, seed=seed)
+        return sample_random_hints(gt, density=density if density is not None else default_density, seed=seed)
+    except InputError as exc:  # e.g. more hints than valid GT pixels: name the frame
+        raise DataFileError(f"{where or 'frame'}: ground truth: {exc}") from None
 
 
 def crop(array: NDArray[Any], left: int, top: int, width: int, height: int) -> NDArray[Any]:
@@ -263,6 +266,15 @@ class FrameDataset:
         )
 
     # -- public
+    def identity(self) -> dict[str, Any]:
+        """What determines this reader's frames: ``{"kind", "root" (absolute), "options"}``, the
+        options being every reader attribute (hint sampling, seed, crop, ...) as JSON values.
+        :func:`vpp4dc.evaluation.runner.evaluate` stores it with each record and reuses a
+        record only when it is equal."""
+        options = {a.name: getattr(self, a.name) for a in attrs.fields(type(self)) if a.init and a.name != "root"}
+        return json.loads(json.dumps({"kind": self.kind, "root": str(self.root.resolve()), "options": options},
+                                     sort_keys=True, default=repr))
+
     def names(self) -> list[str]:
         """The frame names, in reading order."""
         return list(self._frames)
@@ -276,8 +288,14 @@ class FrameDataset:
         return self._load(name, self._frames[name])
 
     def loaders(self, limit: int | None = None) -> list[FrameLoader]:
-        """One :class:`FrameLoader` per frame (the first ``limit`` ones), in reading order."""
-        names = self.names() if limit is None else self.names()[: max(int(limit), 0)]
+        """One :class:`FrameLoader` per frame (the first ``limit`` ones, ``limit`` >= 1), in reading order.
+
+        Raises:
+            InputError: ``limit`` is not an integer >= 1 (0 or a negative number would run nothing).
+        """
+        if limit is not None and (isinstance(limit, bool) or not isinstance(limit, (int, np.integer)) or limit < 1):
+            raise InputError(f"limit: the number of frames to run must be an integer >= 1, got {limit!r}")
+        names = self.names() if limit is None else self.names()[: int(limit)]
         return [FrameLoader(name, self) for name in names]
 
     def __len__(self) -> int:

@@ -1,6 +1,10 @@
-"""DDAD-style frames (the ``ddad_like`` layout): one camera image and one raw LiDAR sweep.
+"""DDAD: scenes as its devkit lays them out, or the per-frame ``ddad_like`` layout.
 
-Layout (a frame folder, or a folder of frame folders)::
+The devkit's scene folders (``scene_*.json``, ``calibration/*.json``, ``rgb/CAMERA_XX/``,
+``point_cloud/LIDAR/``) are described in :mod:`vpp4dc.datasets.ddad_devkit`; the reader
+detects them, any camera (``camera=``), and builds the accumulated ground truth from the
+``sweeps`` nearest sweeps with the scene's poses. The per-frame layout (a frame folder, or a
+folder of frame folders), one camera image and one raw LiDAR sweep::
 
     FRAME/rgb_CAMERA_01.jpg               RGB (1936x1216 for DDAD)
     FRAME/lidar_points.npz                key "data": float (N, >=3) x, y, z[, intensity], LiDAR frame, m
@@ -17,7 +21,8 @@ The sparse input is the raw sweep projected with :func:`vpp4dc.geometry.conversi
   the hints, the other 95 % the ground truth (disjoint); ``sampling`` records
   ``HintSampling("holdout", hints, hints / projected pixels, seed)``.
 * ``"accumulated"``: the whole sweep is the input (``sampling`` None) and the 3-sweep map the
-  ground truth; frames without ``accumulated_3sweeps_depth.png`` are skipped. The 3-sweep
+  ground truth (per-frame layout: ``accumulated_3sweeps_depth.png``, frames without it are
+  skipped; devkit layout: the ``sweeps`` nearest sweeps projected, nearest point per pixel). The 3-sweep
   map contains every pixel of the single sweep (at the nearest depth over the sweeps), so
   ``exclude_hints_from_gt=True`` drops those pixels from the ground truth.
 
@@ -41,10 +46,11 @@ from vpp4dc.datasets.base import (
     read_intrinsics_file,
     require_file,
 )
+from vpp4dc.datasets.ddad_devkit import DevkitFrame, discover_scenes, is_scene_folder
 from vpp4dc.datasets.hint_sampling import HintSampling, sample_random_hints
 from vpp4dc.datasets.sample import DatasetSample
 from vpp4dc.errors import DataFileError, InputError
-from vpp4dc.geometry.camera import Extrinsics
+from vpp4dc.geometry.camera import Extrinsics, Intrinsics
 from vpp4dc.geometry.conversions import filter_occluded_points, project_points
 from vpp4dc.io import read_depth, read_image
 
@@ -93,7 +99,9 @@ class DDAD(FrameDataset):
         filter_occlusions: drop see-through LiDAR points before anything else (off by default).
         occlusion_window, occlusion_threshold: parameters of that filter (7 px, 1 m).
         exclude_hints_from_gt: for ``"accumulated"``, remove the hint pixels from the GT.
-        camera: camera name in the file names.
+        camera: camera name (in the file names, or the devkit's sensor name), any camera.
+        sweeps: devkit layout, ``gt="accumulated"``: how many sweeps (the nearest samples,
+            this one included) make the ground truth (3).
         baseline: suggested virtual baseline in metres (0.30).
     """
 
@@ -107,7 +115,9 @@ class DDAD(FrameDataset):
     occlusion_threshold: float = 1.0
     exclude_hints_from_gt: bool = False
     camera: str = "CAMERA_01"
+    sweeps: int = 3
     baseline: float = DDAD_BASELINE
+    _devkit: dict[str, DevkitFrame] = attrs.field(factory=dict, init=False, repr=False)
 
     kind = "ddad"
 
@@ -122,6 +132,8 @@ class DDAD(FrameDataset):
             raise InputError(f"count: an integer >= 1, got {self.count!r}")
         if self.density is not None and self.count is not None:
             raise InputError("give density or count, not both")
+        if isinstance(self.sweeps, bool) or not isinstance(self.sweeps, int) or self.sweeps < 2:
+            raise InputError(f"sweeps: an integer >= 2 (this sweep and its neighbours), got {self.sweeps!r}")
         if self.gt != "holdout" and (self.density is not None or self.count is not None):
             raise InputError(f"density / count choose the hints of gt='holdout'; gt={self.gt!r} uses every LiDAR pixel")
 
@@ -129,6 +141,11 @@ class DDAD(FrameDataset):
         return (path / "lidar_points.npz").is_file() and (path / f"rgb_{self.camera}.jpg").is_file()
 
     def _discover(self) -> list[tuple[str, Path]]:
+        if self.root.is_dir() and not self._is_frame(self.root) and (
+            is_scene_folder(self.root) or any(is_scene_folder(p) for p in self.root.iterdir())
+        ):
+            self._devkit = dict(discover_scenes(self.root, self.camera, sweeps=self.sweeps))
+            return [(name, f.image) for name, f in self._devkit.items()]
         dirs = frame_dirs(
             self.root, self._is_frame, f"DDAD frame folder (with rgb_{self.camera}.jpg and lidar_points.npz)"
         )
@@ -141,9 +158,9 @@ class DDAD(FrameDataset):
                 )
         return [(d.name, d) for d in dirs]
 
-    def _load(self, name: str, path: Path) -> DatasetSample:
+    def _read_frame(self, path: Path) -> tuple[NDArray[np.uint8], Intrinsics, NDArray[np.float32], int]:
+        """``(image, K, projected sweep (H, W) m, number of points)`` of a per-frame folder."""
         image = read_image(path / f"rgb_{self.camera}.jpg")
-        shape = image.shape[:2]
         K = read_intrinsics_file(path / f"K_{self.camera}.txt")
         t_path = require_file(path / "T_cam_from_lidar.txt", "camera-from-LiDAR transform")
         try:
@@ -152,10 +169,39 @@ class DDAD(FrameDataset):
             raise DataFileError(f"{t_path}: expected a 4x4 or 3x4 [R|T] matrix ({exc})") from None
         points = read_lidar_points(path / "lidar_points.npz")
         try:
-            projected = project_points(points, K, shape, T)
+            projected = project_points(points, K, image.shape[:2], T)
         except InputError as exc:
             raise DataFileError(f"{path / f'K_{self.camera}.txt'}: {exc}") from None
-        info: dict[str, object] = {"gt": self.gt, "lidar_points": int(points.shape[0])}
+        return image, K, projected, int(points.shape[0])
+
+    def _read_devkit(self, frame: DevkitFrame) -> tuple[NDArray[np.uint8], NDArray[np.float32], NDArray[np.float32] | None, int]:
+        """``(image, projected sweep, accumulated GT or None, number of points)`` of a devkit frame."""
+        image = read_image(frame.image)
+        shape = image.shape[:2]
+        points = read_lidar_points(frame.lidar)
+        try:
+            projected = project_points(points, frame.intrinsics, shape, frame.cam_from_lidar)
+        except InputError as exc:
+            raise DataFileError(f"{frame.image}: {exc} (with the calibration's K)") from None
+        if self.gt != "accumulated":
+            return image, projected, None, int(points.shape[0])
+        if len(frame.sweeps) < 2:
+            raise DataFileError(f"{frame.image}: gt='accumulated' needs the scene's poses and >= 2 samples")
+        clouds = [points] + [read_lidar_points(p) for p, _ in frame.sweeps[1:]]
+        moved = [np.c_[c[:, :3], np.ones(len(c))] @ m.T for c, (_, m) in zip(clouds, frame.sweeps)]
+        acc = project_points(np.concatenate([p[:, :3] for p in moved]), frame.intrinsics, shape)
+        return image, projected, acc, int(points.shape[0])
+
+    def _load(self, name: str, path: Path) -> DatasetSample:
+        acc: NDArray[np.float32] | None = None
+        if name in self._devkit:
+            frame = self._devkit[name]
+            image, projected, acc, n_points = self._read_devkit(frame)
+            K = frame.intrinsics
+        else:
+            image, K, projected, n_points = self._read_frame(path)
+        shape = image.shape[:2]
+        info: dict[str, object] = {"gt": self.gt, "lidar_points": n_points, "camera": self.camera}
         if self.filter_occlusions:
             projected = filter_occluded_points(
                 projected, window=self.occlusion_window, threshold=self.occlusion_threshold
@@ -179,10 +225,13 @@ class DDAD(FrameDataset):
             sampling = HintSampling("holdout", rec.count, rec.density, rec.seed)
             info.update({"hint_pixels": rec.count, "gt_pixels": int((gt > 0).sum())})
         else:
-            acc_path = path / ACCUMULATED
-            gt = read_depth(acc_path, format="kitti")
-            check_shape(acc_path, gt, shape, "accumulated depth")
-            sparse, sampling = projected, None
+            if acc is None:
+                acc_path = path / ACCUMULATED
+                acc = read_depth(acc_path, format="kitti")
+                check_shape(acc_path, acc, shape, "accumulated depth")
+            else:
+                info["sweeps"] = len(self._devkit[name].sweeps)
+            gt, sparse, sampling = acc, projected, None
             if self.exclude_hints_from_gt:
                 gt = np.where(sparse > 0, np.float32(0.0), gt).astype(np.float32)
             info.update({"hint_pixels": n_proj, "gt_pixels": int((gt > 0).sum())})

@@ -11,9 +11,12 @@
 Units: a depth PNG is uint16 with metres = value / 256 (KITTI convention; pass
 ``png_format="mm"`` for value / 1000); ``.npy`` / ``.npz`` (key ``depth``) / ``.pfm`` hold float
 metres. 0 (or NaN/inf) = no measurement. At least one of ``sparse/`` and ``gt/`` must exist.
-With ``sparse/`` the file of every image must be there; without it the hints are drawn from
-``gt/`` with a seed (random, 5 % of the valid pixels by default; recorded in ``sampling``).
-Without ``gt/`` the ground truth is all zeros (nothing to evaluate).
+With ``sparse/`` the file of every image must be there and its points are the hints
+(``sampling`` None); ``count=`` / ``density=`` (``vpp4dc eval --hints`` / ``--density``) then
+keep a random subset of them, with a seed (``sampling.source == "sparse"``; asking for more
+points than a frame has fails that frame, naming both numbers). Without ``sparse/`` the hints
+are drawn from ``gt/`` with a seed (random, 5 % of the valid pixels by default; recorded in
+``sampling``). Without ``gt/`` the ground truth is all zeros (nothing to evaluate).
 """
 
 from __future__ import annotations
@@ -32,8 +35,9 @@ from vpp4dc.datasets.base import (
     read_intrinsics_file,
     require_dir,
 )
+from vpp4dc.datasets.hint_sampling import HintSampling, sample_random_hints
 from vpp4dc.datasets.sample import DatasetSample
-from vpp4dc.errors import DataFileError, MissingFileError
+from vpp4dc.errors import DataFileError, InputError, MissingFileError
 from vpp4dc.geometry.camera import Intrinsics
 from vpp4dc.io import read_depth, read_image
 
@@ -54,8 +58,10 @@ class FolderDataset(FrameDataset):
     Attributes:
         root: the dataset folder.
         png_format: ``"kitti"`` (value / 256, default) or ``"mm"`` (value / 1000) for depth PNGs.
-        hints: ``"random"`` or ``"scanlines"``, used when there is no ``sparse/`` folder.
-        count, density: random hints, number or fraction of valid GT pixels (default 0.05).
+        hints: ``"random"`` or ``"scanlines"`` (only without a ``sparse/`` folder: scan lines are
+            drawn from the ground truth).
+        count, density: random hints, number or fraction of valid GT pixels (default 0.05); with
+            ``sparse/``, number or fraction of the real sparse points kept (default: all).
         lines: scan lines for ``hints="scanlines"``.
         seed: seed of the hint sampling.
         baseline: suggested virtual baseline in metres (default 0.1; pick ~ the scene's scale).
@@ -87,6 +93,9 @@ class FolderDataset(FrameDataset):
                 f"{self.root / 'sparse'}: neither sparse/ nor gt/ exists; at least one is needed "
                 f"(found {listing(self.root)})"
             )
+        if self.hints == "scanlines" and (self.root / "sparse").is_dir():
+            raise InputError(f"hints='scanlines' draws scan lines from the ground truth, but {self.root / 'sparse'} "
+                             "holds the real sparse input (used as it is, or sub-sampled with count= / density=)")
         frames: list[tuple[str, Path]] = []
         seen: dict[str, Path] = {}
         for p in sorted(image_dir.iterdir()):
@@ -116,6 +125,14 @@ class FolderDataset(FrameDataset):
         check_shape(p, depth, shape, f"{folder} depth")
         return depth
 
+    def _subsample(self, sparse: np.ndarray, name: str) -> tuple[np.ndarray, HintSampling]:
+        """A random subset (``count`` / ``density``, ``seed``) of a frame's real sparse points."""
+        try:
+            kept, rec = sample_random_hints(sparse, count=self.count, density=self.density, seed=self.seed)
+        except InputError as exc:  # e.g. more hints asked than the frame has sparse points
+            raise DataFileError(f"{self.root / 'sparse' / name}.*: real sparse points of frame {name!r}: {exc}") from None
+        return kept, attrs.evolve(rec, source="sparse")
+
     def _intrinsics(self, name: str) -> Intrinsics:
         if self.intrinsics is not None:
             return self.intrinsics
@@ -140,6 +157,9 @@ class FolderDataset(FrameDataset):
         if sparse is None:
             sparse, sampling = self._sample_hints(gt, K, path, default_density=0.05)
             info["hints_from"] = "gt (sampled)"
+        elif self.count is not None or self.density is not None:
+            sparse, sampling = self._subsample(sparse, name)
+            info["hints_from"] = "sparse (random subset)"
         else:
             info["hints_from"] = "sparse"
         return DatasetSample(

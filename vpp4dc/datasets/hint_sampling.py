@@ -1,4 +1,5 @@
-"""Sampling sparse hints from dense ground truth (when a dataset has no real sparse input)."""
+"""Sampling sparse hints from dense ground truth (when a dataset has no real sparse input), or a
+random subset of a real sensor's sparse points (``source="sparse"``)."""
 
 from __future__ import annotations
 
@@ -14,16 +15,21 @@ class HintSampling:
     """How hints were drawn, recorded next to every result that uses them.
 
     Attributes:
-        method: ``"random"`` (uniform over valid pixels, without replacement).
+        method: ``"random"`` (uniform over valid pixels, without replacement), ``"scanlines"``
+            or a reader's own (``"holdout"``).
         count: number of hints drawn.
-        density: ``count`` / number of valid ground-truth pixels.
+        density: ``count`` / number of pixels they were drawn from (valid ground-truth pixels,
+            or the real sparse points when ``source`` is ``"sparse"``).
         seed: seed of the ``numpy.random.Generator`` used.
+        source: what they were drawn from: ``"gt"`` (the ground truth, default) or
+            ``"sparse"`` (a random subset of a dataset's real sparse input).
     """
 
     method: str
     count: int
     density: float
     seed: int
+    source: str = "gt"
 
 
 def sample_random_hints(
@@ -37,12 +43,17 @@ def sample_random_hints(
 
     Args:
         depth: ``(H, W)`` ground-truth depth in metres, 0/NaN/inf = invalid.
-        count: number of hints; or
+        count: number of hints (at most the number of valid pixels); or
         density: fraction (0, 1] of the valid pixels to keep.
         seed: seed of the generator.
 
     Returns:
         ``(H, W)`` float32 sparse depth (0 elsewhere) and the :class:`HintSampling` record.
+
+    Raises:
+        InputError: not ``(H, W)``, not exactly one of ``count`` / ``density``, one out of
+            range, no valid pixel, or more hints asked than there are valid pixels (the
+            message names both numbers: the hints are never silently fewer than asked).
     """
     d = np.asarray(depth, dtype=np.float32)
     if d.ndim != 2:
@@ -57,9 +68,11 @@ def sample_random_hints(
             raise InputError(f"density: must lie in (0, 1], got {density!r}")
         count = max(1, int(round(density * valid.size)))
     assert count is not None
-    if count < 1:
-        raise InputError(f"count: must be >= 1, got {count}")
-    count = min(count, valid.size)
+    if isinstance(count, bool) or not isinstance(count, (int, np.integer)) or count < 1:
+        raise InputError(f"count: must be an integer >= 1, got {count!r}")
+    if count > valid.size:
+        raise InputError(f"count: {count} hints asked for, but there are only {valid.size} valid pixels to draw "
+                         "them from; ask for fewer hints")
     rng = np.random.default_rng(seed)
     chosen = np.sort(rng.choice(valid, size=count, replace=False))
     out = np.zeros(d.size, dtype=np.float32)

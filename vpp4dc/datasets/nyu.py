@@ -1,6 +1,9 @@
-"""NYU Depth V2 frames stored one folder per frame.
+"""NYU Depth V2: frames stored one folder per frame, or the HDF5 files completion papers use.
 
-Layout (a frame folder, or a folder of frame folders)::
+The ``nyudepthv2/{train,val}/<scene>/<n>.h5`` tree and the official labelled
+``nyu_depth_v2_labeled.mat`` are described in :mod:`vpp4dc.datasets.nyu_h5` (they need
+``pip install 'vpp4dc[h5]'``); the reader detects them. The per-frame layout (a frame folder,
+or a folder of frame folders)::
 
     FRAME/rgb.jpg          RGB 640x480 (any format OpenCV reads, the name must be rgb.jpg/.png)
     FRAME/depth.png        uint16, metres = value / 1000 (raw Kinect, 0 = hole)
@@ -11,7 +14,7 @@ Layout (a frame folder, or a folder of frame folders)::
 depth and no depth is invented between a surface and its background), halve K with
 ``Intrinsics.scaled(0.5)``, centre-crop 304x228 (``cx -= 8``, ``cy -= 6``), then draw 500
 random hints from the ground truth with a seed (``count=``). ``protocol="full"`` keeps the
-640x480 frame. Suggested baseline 0.15 m.
+640x480 frame. The same protocol applies to every layout. Suggested baseline 0.15 m.
 """
 
 from __future__ import annotations
@@ -21,6 +24,7 @@ from pathlib import Path
 import attrs
 import cv2
 import numpy as np
+from numpy.typing import NDArray
 
 from vpp4dc.datasets.base import (
     FrameDataset,
@@ -32,8 +36,9 @@ from vpp4dc.datasets.base import (
     read_intrinsics_file,
     sample_hints,
 )
+from vpp4dc.datasets.nyu_h5 import NYU_K, discover_h5, is_h5_layout, read_h5_frame
 from vpp4dc.datasets.sample import DatasetSample
-from vpp4dc.errors import DataFileError
+from vpp4dc.errors import DataFileError, InputError
 from vpp4dc.geometry.camera import Intrinsics
 from vpp4dc.io import read_depth, read_image
 
@@ -70,7 +75,9 @@ class NYUv2(FrameDataset):
         lines: scan lines for ``hints="scanlines"``.
         seed: seed of the hint sampling (recorded in ``sampling``).
         baseline: suggested virtual baseline in metres (0.15).
-        intrinsics: use these (for the 640x480 frame) instead of each ``intrinsics.txt``.
+        intrinsics: use these (for the 640x480 frame) instead of each ``intrinsics.txt``
+            (or, for the HDF5 layouts, instead of :data:`~vpp4dc.datasets.nyu_h5.NYU_K`).
+        split: for a ``nyudepthv2`` tree holding both, ``"val"`` (default) or ``"train"``.
     """
 
     protocol: str = "paper"
@@ -81,6 +88,8 @@ class NYUv2(FrameDataset):
     seed: int = 0
     baseline: float = NYU_BASELINE
     intrinsics: Intrinsics | None = None
+    split: str | None = None
+    _index: dict[str, int | None] = attrs.field(factory=dict, init=False, repr=False)
 
     kind = "nyu"
 
@@ -89,17 +98,34 @@ class NYUv2(FrameDataset):
         check_hint_options(self.hints, self.count, self.density)
 
     def _discover(self) -> list[tuple[str, Path]]:
-        dirs = frame_dirs(self.root, is_frame, "NYU frame folder (with rgb.jpg and depth.png)")
+        if self.root.exists() and not is_frame(self.root) and is_h5_layout(self.root):
+            found = discover_h5(self.root, self.split)
+            self._index = {name: index for name, _, index in found}
+            return [(name, path) for name, path, _ in found]
+        if self.split is not None:
+            raise InputError("split= applies to the nyudepthv2 .h5 tree only")
+        dirs = frame_dirs(self.root, is_frame, "NYU frame folder (with rgb.jpg and depth.png) nor NYU "
+                          ".h5 files (nyudepthv2/{train,val}/<scene>/<n>.h5) nor nyu_depth_v2_labeled.mat")
         return [(d.name, d) for d in dirs]
 
-    def _load(self, name: str, path: Path) -> DatasetSample:
+    def _read(self, name: str, path: Path) -> tuple[NDArray[np.uint8], NDArray[np.float32], Intrinsics, Path]:
+        """``(rgb, depth m, K, file named in errors)`` of a frame, as stored."""
+        if path.is_file():
+            image, gt = read_h5_frame(path, self._index.get(name))
+            return image, gt, self.intrinsics or NYU_K, path
         rgb_path = _rgb_path(path) or path / "rgb.jpg"
         image = read_image(rgb_path)
         depth_path = path / "depth.png"
         gt = read_depth(depth_path, format="mm")
         check_shape(depth_path, gt, image.shape[:2], "depth")
         K = self.intrinsics or read_intrinsics_file(path / "intrinsics.txt")
+        return image, gt, K, rgb_path
+
+    def _load(self, name: str, path: Path) -> DatasetSample:
+        image, gt, K, rgb_path = self._read(name, path)
         info: dict[str, object] = {"protocol": self.protocol}
+        if path.is_file():
+            info["file"] = path.name if self._index.get(name) is None else f"{path.name}[{self._index[name]}]"
         if self.protocol == "paper":
             h, w = image.shape[:2]
             if (w, h) != FULL_SIZE:

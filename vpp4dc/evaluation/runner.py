@@ -3,8 +3,8 @@
 Layout of an output folder (everything written atomically; a rerun skips what exists and
 removes temporary files a killed run left behind)::
 
-    OUT/run.json                       the methods and options of the run
-    OUT/frames/<frame>/<method>.json   one record per frame and method (metrics, time)
+    OUT/run.json                       the methods and options of the run, the hints used
+    OUT/frames/<frame>/<method>.json   one record per frame and method (metrics, time, determinants)
     OUT/frames/<frame>/*.png           RGB, hints, virtual pair, depth and error maps
     OUT/metrics_frames.csv             every record, one row each
     OUT/metrics.csv, OUT/metrics.json  the mean over frames per method
@@ -13,11 +13,21 @@ removes temporary files a killed run left behind)::
 Errors are reported on pixels with valid ground truth (the paper's protocol), on all of
 them and on those that are not hints; ``coverage`` is the share of valid-GT pixels given a
 value. Metrics are averaged over frames (each frame weighs the same, as KITTI does).
+
+A record is reused by a rerun only when everything that determined it is equal: its
+``determinants`` (see :func:`record_determinants`) hold the frame's data (the dataset reader, its
+root and every option, hint sampling and seed included, or a hash of an in-memory sample's
+arrays), the method's spec, its weights or model file (sha256) and :data:`METRICS_VERSION`.
+Otherwise the record is recomputed and counted in :attr:`EvalSummary.recomputed`, with what
+changed. A frame whose metrics cannot be computed (no ground truth left outside the hints, a
+method that gave no depth, values that are not finite) fails with a message: a NaN is never
+averaged away silently.
 """
 
 from __future__ import annotations
 
 import csv
+import hashlib
 import io as _io
 import json
 import math
@@ -44,22 +54,123 @@ from vpp4dc.completion.methods import (
 from vpp4dc.errors import InputError, OutputError
 from vpp4dc.evaluation.metrics import depth_metrics
 
-__all__ = ["METRIC_KEYS", "SPLITS", "EvalSummary", "EvalTask", "MethodSpec", "Progress", "evaluate", "reusable_record"]
+__all__ = ["METRICS_VERSION", "METRIC_KEYS", "SPLITS", "EvalSummary", "EvalTask", "MethodSpec", "Progress",
+           "evaluate", "frame_identity", "record_determinants", "reusable_record", "stale_reason"]
 
 METRIC_KEYS: tuple[str, ...] = ("mae", "rmse", "imae", "irmse", "rel", "coverage")
 SPLITS: tuple[str, ...] = ("all", "non_hint")
 
+#: Version of the code that turns a depth map into a record's metrics (the splits, the metric
+#: definitions, what counts as valid). Bump it when that changes: records of another version
+#: are recomputed, never mixed with new ones.
+METRICS_VERSION = 2
 
-def _metrics(depth: NDArray, sample: Any) -> dict[str, dict[str, float]]:
+
+def _metrics(depth: NDArray, sample: Any, label: str) -> dict[str, dict[str, float]]:
+    """The record's metrics per split; InputError when a split has nothing to evaluate, the
+    method gave no depth there, or a value is not finite (a frame never yields NaN metrics)."""
     holes = sample.sparse_depth == 0
     result = {}
     for split, mask in (("all", None), ("non_hint", holes)):
         try:
             m = depth_metrics(depth, sample.gt_depth, mask=mask)
-            result[split] = {k: float(getattr(m, k)) for k in METRIC_KEYS} | {"n": int(m.n)}
-        except InputError:  # no evaluable pixel in this split
-            result[split] = {k: float("nan") for k in METRIC_KEYS} | {"n": 0}
+        except InputError as exc:  # no evaluable pixel in this split
+            gt = np.asarray(sample.gt_depth)
+            n_gt = int((np.isfinite(gt) & (gt > 0)).sum())
+            if split == "all" or n_gt == 0:
+                raise InputError(f"no valid ground-truth pixel to evaluate ({exc})") from None
+            raise InputError(f"all {n_gt} valid ground-truth pixels are hints ({int((~holes).sum())} hints): "
+                             "nothing is left to evaluate outside them; use fewer hints (--hints / --density)") from None
+        if m.coverage == 0:
+            raise InputError(f"method {label!r} gave no depth on any of the {m.n} evaluated pixels ({split})")
+        values = {k: float(getattr(m, k)) for k in METRIC_KEYS}
+        if not all(math.isfinite(v) for v in values.values()):
+            finite = np.asarray(depth)[np.isfinite(depth)]
+            span = f"{finite.min():.3g}..{finite.max():.3g} m" if finite.size else "none finite"
+            raise InputError(f"method {label!r}: metrics are not finite ({split}: {values}); its depth spans {span}")
+        result[split] = values | {"n": int(m.n)}
     return result
+
+
+def _sample_digest(sample: Any) -> str:
+    """sha256 of an in-memory sample's arrays, camera, baseline and hint record."""
+    h = hashlib.sha256()
+    for part in (getattr(sample, k, None) for k in ("image", "sparse_depth", "gt_depth")):
+        try:
+            a = np.ascontiguousarray(part)
+            h.update(f"{a.dtype.str}{a.shape}".encode())
+            h.update(a.tobytes() if a.dtype != object else repr(part).encode())
+        except Exception:  # not an array: its text (the frame fails later, in its own try)
+            h.update(repr(part).encode())
+    for k in ("intrinsics", "baseline", "sampling", "metric"):
+        h.update(repr(getattr(sample, k, None)).encode())
+    return h.hexdigest()
+
+
+def frame_identity(item: Any) -> dict[str, Any]:
+    """What determines a frame's data: ``{"frame", "dataset"}`` for a
+    :class:`~vpp4dc.datasets.base.FrameLoader` (its reader's
+    :meth:`~vpp4dc.datasets.base.FrameDataset.identity`: kind, absolute root, every option, hint
+    sampling and seed included; the frame is not read), ``{"frame", "sha256"}`` of the arrays of
+    an in-memory sample."""
+    from vpp4dc.datasets.base import FrameLoader
+
+    name = file_safe(item.name)
+    if isinstance(item, FrameLoader):
+        return {"frame": name, "dataset": item.dataset.identity()}
+    return {"frame": name, "sha256": _sample_digest(item)}
+
+
+def _weights_key(spec: MethodSpec) -> dict[str, Any] | None:
+    """A method's weights or model: the file's record (sha256), or a shipped tag with the
+    distribution (and version) that provides it."""
+    learned = spec.options.get("weights") or spec.options.get("model")
+    if not learned:
+        return None
+    if Path(str(learned)).is_file():
+        return weights_record(learned)
+    from vpp4dc.matching.registry import list_matchers
+
+    try:
+        provider = next((f"{r.distribution} {r.version}" for r in list_matchers() if r.name == spec.name), None)
+    except Exception:  # a broken registry: the tag alone (building the method reports the problem)
+        provider = None
+    return {"name": str(learned), "provider": provider}
+
+
+def record_determinants(method: MethodSpec, frame: Any | None = None, *, weights: Any = "auto") -> dict[str, Any]:
+    """Everything that determines a record of ``method`` on ``frame`` (a sample or loader; None:
+    the method's part only): ``{"metrics_version", "method": {"spec", "weights"}, "data"}``
+    (see :func:`frame_identity`), as JSON values. ``weights`` passes a precomputed weights part."""
+    key = _weights_key(method) if isinstance(weights, str) and weights == "auto" else weights
+    dets: dict[str, Any] = {"metrics_version": METRICS_VERSION, "method": {"spec": method.as_json(), "weights": key}}
+    if frame is not None:
+        dets["data"] = frame_identity(frame)
+    return json.loads(json.dumps(dets, sort_keys=True, default=str))
+
+
+def _first_difference(old: Any, new: Any, where: str = "") -> str | None:
+    """``"dataset option count: 100 -> 5000"``: the first place two JSON values differ."""
+    if isinstance(old, dict) and isinstance(new, dict):
+        for key in sorted(set(old) | set(new), key=str):
+            found = _first_difference(old.get(key), new.get(key), f"{where}.{key}" if where else str(key))
+            if found:
+                return found
+        return None
+    if old == new:
+        return None
+    for prefix, words in _CHANGE_WORDS:
+        if where.startswith(prefix):
+            where = words + where[len(prefix):]
+            break
+    return f"{where or 'record'}: {json.dumps(old, default=str)[:80]} -> {json.dumps(new, default=str)[:80]}"
+
+
+#: How :func:`stale_reason` names the parts of the determinants.
+_CHANGE_WORDS: tuple[tuple[str, str], ...] = (
+    ("data.dataset.options.", "dataset option "), ("data.dataset.", "dataset "), ("data.sha256", "sample data sha256"),
+    ("method.spec.", "method "), ("method.weights", "weights"), ("metrics_version", "metrics code version"),
+)
 
 
 def _check_sample(sample: Any) -> None:
@@ -89,9 +200,11 @@ class Progress:
             text = f"\r{self.label} {self.done} frames {rate:.2f} frames/s {note}"
         print(text[:160].ljust(60), end="", file=self.stream, flush=True)
 
-    def close(self) -> str:
+    def close(self, note: str = "") -> str:
+        """Print and return the throughput line (``note`` appended)."""
         elapsed = time.perf_counter() - self.start
-        line = f"{self.label}: {self.done} frames in {elapsed:.1f} s ({self.done / elapsed if elapsed else 0:.2f} frames/s)"
+        line = (f"{self.label}: {self.done} frames in {elapsed:.1f} s "
+                f"({self.done / elapsed if elapsed else 0:.2f} frames/s){note}")
         print("\r" + line.ljust(60), file=self.stream, flush=True)
         return line
 
@@ -147,9 +260,15 @@ class EvalSummary:
         out: the output folder.
         frames: frame names in order.
         computed: number of (frame, method) records computed in this run.
-        skipped: number of records found complete on disk and reused.
+        skipped: number of records found complete on disk, made with the same settings, and reused.
         failures: ``{frame: error}`` for frames that failed (the run goes on).
         aggregate: ``{method: {split: {metric: mean}}}``.
+        recomputed: how many of ``computed`` replaced a record on disk made with other settings
+            (dataset or reader options, hint sampling, method, weights, metrics version).
+        changes: what differed, one line per kind of change (e.g.
+            ``"dataset option count: 100 -> 5000"``).
+        hints: the hints the records actually hold, in words (e.g. "100 per frame, random from
+            the ground truth, seed 0"), for titles and ``run.json``.
     """
 
     out: Path
@@ -158,6 +277,9 @@ class EvalSummary:
     skipped: int
     failures: dict[str, str]
     aggregate: dict[str, dict[str, dict[str, float]]]
+    recomputed: int = 0
+    changes: tuple[str, ...] = ()
+    hints: str = ""
 
 
 def evaluate(
@@ -237,33 +359,53 @@ def evaluate(
                          save_depth=save_depth, batch_size=batch_size)
 
 
-def reusable_record(path: Path, method: MethodSpec) -> dict[str, Any] | None:
-    """The record at ``path`` when it can stand for ``method``: readable, made with the same
-    options (records of older versions carry none and are trusted) and, for a weights or
-    model file, the same file (sha256). Otherwise None: the method runs again. The label
-    alone never makes a record reusable: a default method that changed (another runtime,
-    the SGM fallback) has another spec, so its records are recomputed."""
+def _check_record(path: Path, determinants: dict[str, Any]) -> tuple[dict[str, Any] | None, str | None]:
+    """``(record, None)`` when the record at ``path`` was made with ``determinants`` (the
+    ``"data"`` part compared only when given); ``(None, what differs)`` when it was made
+    otherwise; ``(None, None)`` when it is missing or unreadable."""
     try:
         rec = json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError):
-        return None
-    if not isinstance(rec, dict):
-        return None
-    if "spec" in rec and rec["spec"] != method.as_json():
-        return None
-    weights = method.options.get("weights") or method.options.get("model")
-    old = rec.get("weights")
-    if weights and isinstance(old, dict) and "sha256" in old and Path(str(weights)).is_file():
-        if weights_record(weights) != {k: old.get(k) for k in ("file", "bytes", "sha256")}:
-            return None
-    return rec
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError, RecursionError):
+        return None, None
+    if not isinstance(rec, dict) or not isinstance(rec.get("metrics"), dict):
+        return None, None
+    old = rec.get("determinants")
+    if not isinstance(old, dict):
+        return None, "made by an older vpp4dc that recorded no determinants"
+    if "data" not in determinants:
+        old = {k: v for k, v in old.items() if k != "data"}
+    diff = _first_difference(old, determinants)
+    return (rec, None) if diff is None else (None, diff)
 
 
-def _read_records(frame_dir: Path, methods: Sequence[MethodSpec]) -> list[dict[str, Any]] | None:
+def reusable_record(path: Path, method: MethodSpec, frame: Any | None = None) -> dict[str, Any] | None:
+    """The record at ``path`` when it can stand for ``method`` on ``frame``: readable and made
+    with the same :func:`record_determinants` (method spec, weights or model file sha256,
+    metrics version and, when ``frame`` is given, the frame's data: dataset, reader options,
+    hint sampling). Otherwise None: the method runs again. The label alone never makes a
+    record reusable, and a record of an older version (no determinants) is recomputed."""
+    return _check_record(path, record_determinants(method, frame))[0]
+
+
+def stale_reason(path: Path, method: MethodSpec, frame: Any | None = None) -> str | None:
+    """What differs between the record at ``path`` and ``method`` on ``frame`` (e.g.
+    ``"dataset option count: 100 -> 5000"``); None when it can be reused, is missing or
+    is unreadable."""
+    return _check_record(path, record_determinants(method, frame))[1]
+
+
+def _read_records(frame_dir: Path, methods: Sequence[MethodSpec], item: Any,
+                  weights: dict[str, Any]) -> list[dict[str, Any]] | None:
     """Every method's reusable record of a frame, or None when one is missing, unreadable or stale."""
     records = []
+    identity = None
     for method in methods:
-        rec = reusable_record(frame_dir / f"{file_safe(method.label)}.json", method)
+        path = frame_dir / f"{file_safe(method.label)}.json"
+        if not path.is_file():
+            return None
+        identity = identity if identity is not None else frame_identity(item)
+        dets = record_determinants(method, weights=weights[method.label]) | {"data": identity}
+        rec, _ = _check_record(path, json.loads(json.dumps(dets, sort_keys=True, default=str)))
         if rec is None:
             return None
         records.append(rec)
@@ -275,11 +417,12 @@ class EvalTask:
     """Consecutive frames of :func:`evaluate`, run by an executor's worker (picklable).
 
     Each item is a tuple of frames (loaders or samples; one frame unless ``evaluate`` got
-    ``batch_size > 1``). The worker reads them, runs the methods it has no record of (a VPP
-    method on the frames of one rig at once, through
+    ``batch_size > 1``). The worker reads them, runs the methods it has no reusable record of
+    (see :func:`reusable_record`; a VPP method on the frames of one rig at once, through
     :meth:`~vpp4dc.completion.methods.Method.run_batch`), writes pictures, depth maps and
     records (records last: a record on disk means its frame is complete) and returns one
-    ``{"frame", "records", "computed", "skipped", "failure"}`` per frame: metrics only, no pixels.
+    ``{"frame", "records", "computed", "skipped", "recomputed", "changes", "failure"}`` per
+    frame: metrics only, no pixels.
     """
 
     methods: tuple[MethodSpec, ...]
@@ -299,9 +442,11 @@ class _FrameState:
 
     name: str
     folder: Path
+    identity: dict[str, Any] = attrs.field(factory=dict)  # frame_identity(): what determined its data
     sample: Any = None
     failure: str | None = None
     records: list[dict[str, Any]] = attrs.field(factory=list)  # reused from disk
+    changes: list[str] = attrs.field(factory=list)  # records on disk made otherwise: what differed
     pending: list[tuple[Path, dict[str, Any]]] = attrs.field(factory=list)  # computed, not written yet
     outputs: dict[str, NDArray] = attrs.field(factory=dict)
     completion: Any = None
@@ -315,6 +460,13 @@ class _EvalWorker:
     def __init__(self, task: EvalTask) -> None:
         self.task = task
         self.methods: dict[str, Method] = {}
+        self.weights: dict[str, Any] = {}  # label -> the weights part of its determinants (hashed once)
+
+    def _determinants(self, spec: MethodSpec, frame: _FrameState) -> dict[str, Any]:
+        if spec.label not in self.weights:
+            self.weights[spec.label] = _weights_key(spec)
+        dets = record_determinants(spec, weights=self.weights[spec.label]) | {"data": frame.identity}
+        return json.loads(json.dumps(dets, sort_keys=True, default=str))
 
     def __call__(self, chunk: Sequence[Any]) -> list[dict[str, Any]]:
         frames = [self._open(item) for item in chunk]
@@ -323,14 +475,18 @@ class _EvalWorker:
             for frame, outcome in zip(todo, self._compute(spec, [f.sample for f in todo])):
                 if isinstance(outcome, Exception):  # this frame failed; its computed records are dropped
                     frame.failure = f"{type(outcome).__name__}: {outcome}"
-                else:
+                    continue
+                try:
                     self._record(frame, spec, outcome)
+                except InputError as exc:  # metrics that cannot be computed: the frame fails, saying why
+                    frame.failure = f"InputError: {exc}"
         return [self._finish(f) for f in frames]
 
     def _open(self, item: Any) -> _FrameState:
         from vpp4dc.datasets.base import FrameLoader
 
-        frame = _FrameState(file_safe(item.name), self.task.out / "frames" / file_safe(item.name))
+        frame = _FrameState(file_safe(item.name), self.task.out / "frames" / file_safe(item.name),
+                            frame_identity(item))
         try:
             frame.folder.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
@@ -345,12 +501,22 @@ class _EvalWorker:
         return frame
 
     def _reuse(self, frame: _FrameState, spec: MethodSpec) -> bool:
-        """Take the frame's record of ``spec`` from disk when it can stand (True), else False."""
+        """Take the frame's record of ``spec`` from disk when it was made with the same
+        determinants (True), else False. A record made otherwise is removed with the method's
+        pictures (the folder never shows results of other settings) and what differed is noted."""
         path = frame.folder / f"{file_safe(spec.label)}.json"
-        old = reusable_record(path, spec) if self.task.resume and path.exists() else None
-        if old is not None:  # unreadable or made otherwise: recomputed
+        if not self.task.resume or not path.exists():
+            return False
+        old, change = _check_record(path, self._determinants(spec, frame))
+        if old is not None:
             frame.records.append(old)
-        return old is not None
+            return True
+        if change is not None:
+            frame.changes.append(change)
+            for stale in (path, frame.folder / f"{file_safe(spec.label)}_depth.png",
+                          frame.folder / f"{file_safe(spec.label)}_error.png"):
+                stale.unlink(missing_ok=True)
+        return False
 
     def _compute(self, spec: MethodSpec, samples: list[Any]) -> list[_Outcome]:
         """Run ``spec`` on the samples: together when there are several, one by one when
@@ -397,7 +563,8 @@ class _EvalWorker:
             "metric": bool(getattr(sample, "metric", True)),
             "weights": self.methods[spec.label].weights,
             "spec": spec.as_json(),
-            "metrics": _metrics(depth, sample),
+            "determinants": self._determinants(spec, frame),
+            "metrics": _metrics(depth, sample, spec.label),
         }))
 
     def _finish(self, frame: _FrameState) -> dict[str, Any]:
@@ -416,12 +583,13 @@ class _EvalWorker:
         if frame.failure is not None:
             write_json(frame.folder / "error.json", {"frame": frame.name, "error": frame.failure})
             return {"frame": frame.name, "records": records, "computed": 0, "skipped": len(records),
-                    "failure": frame.failure}
+                    "recomputed": 0, "changes": frame.changes, "failure": frame.failure}
         for path, rec in frame.pending:
             write_json(path, rec)
         (frame.folder / "error.json").unlink(missing_ok=True)  # a frame that failed before and now works
         return {"frame": frame.name, "records": records + [rec for _, rec in frame.pending],
-                "computed": len(frame.pending), "skipped": len(records), "failure": None}
+                "computed": len(frame.pending), "skipped": len(records), "recomputed": len(frame.changes),
+                "changes": frame.changes, "failure": None}
 
 
 def _save_depths(out: Path, frame: str, outputs: dict[str, NDArray]) -> None:
@@ -454,25 +622,22 @@ def _evaluate(
         raise OutputError(f"{out / 'frames'}: cannot be created ({exc.strerror or exc})") from None
     for stale in out.rglob(".*.tmp"):  # left by a run that was killed mid-write
         stale.unlink(missing_ok=True)
-    write_json(out / "run.json", {"methods": [m.as_dict() for m in methods], "dataset": dataset_note})
     if hasattr(samples, "loaders"):  # a dataset reader: load each frame inside its own try
         samples = samples.loaders()  # type: ignore[union-attr]
     items = list(samples)
+    if not items:
+        raise InputError("no frame to evaluate (an empty dataset, or a limit that keeps none)")
     frames = [file_safe(item.name) for item in items]
     if len(set(frames)) != len(frames):
         dup = sorted({f for f in frames if frames.count(f) > 1})
         raise InputError(f"frame names must be unique (after making them file-safe), got duplicates {dup[:5]}")
+    run = {"methods": [m.as_dict() for m in methods], "dataset": dataset_note, "metrics_version": METRICS_VERSION}
+    write_json(out / "run.json", run)
     by_frame: dict[int, list[dict[str, Any]]] = {}
-    computed = skipped = 0
+    counts = {"computed": 0, "skipped": 0, "recomputed": 0}
+    changes: dict[str, None] = {}  # what differed, in order, once each
     failures: dict[int, str] = {}
-    todo: list[int] = []
-    for i, name in enumerate(frames):  # a frame with every record on disk is not read again
-        found = _read_records(out / "frames" / name, methods) if resume else None
-        if found is None:
-            todo.append(i)
-        else:
-            by_frame[i] = found
-            skipped += len(found)
+    todo = _frames_to_run(out, items, frames, methods, by_frame, counts) if resume else list(range(len(items)))
     bar = Progress(len(todo), label=f"eval ({executor.describe()})") if progress else None
     from vpp4dc.runs.executors import WorkerFailure
 
@@ -486,20 +651,68 @@ def _evaluate(
             else:
                 result = chunk_result[j]
                 by_frame[i] = result["records"]
-                computed += result["computed"]
-                skipped += result["skipped"]
+                for key in counts:
+                    counts[key] += result.get(key, 0)
+                changes.update(dict.fromkeys(_change_kind(c) for c in result.get("changes", ())))
                 if result["failure"] is not None:
                     failures[i] = result["failure"]
             if bar:
-                bar.step(frames[i])
+                bar.step(frames[i] + (f" recomputed {counts['recomputed']} (settings changed)" if counts["recomputed"] else ""))
             if on_frame:
                 on_frame(frames[i])
     if bar:
-        bar.close()
+        bar.close(f"; {counts['recomputed']} record(s) recomputed (settings changed: {'; '.join(list(changes)[:5])})"
+                  if counts["recomputed"] else "")
     records = [rec for i in sorted(by_frame) for rec in by_frame[i]]  # frame order, not completion order
     aggregate = _aggregate(records, labels)
     _write_tables(out, records, aggregate)
-    return EvalSummary(out, frames, computed, skipped, {frames[i]: failures[i] for i in sorted(failures)}, aggregate)
+    hints = _describe_hints(records)
+    write_json(out / "run.json", run | {"hints": hints, "records": counts | {"failed_frames": len(failures)}})
+    return EvalSummary(out, frames, counts["computed"], counts["skipped"],
+                       {frames[i]: failures[i] for i in sorted(failures)}, aggregate,
+                       recomputed=counts["recomputed"], changes=tuple(changes), hints=hints)
+
+
+def _change_kind(change: str) -> str:
+    """One line per kind of change: ``"dataset option count: 100 -> 5000"`` as it stands,
+    a hash that differs (each frame's own) as ``"sample data sha256 changed"``."""
+    key = change.split(": ", 1)[0]
+    return f"{key} changed" if key.endswith("sha256") else change
+
+
+def _frames_to_run(out: Path, items: list[Any], frames: list[str], methods: Sequence[MethodSpec],
+                   by_frame: dict[int, list[dict[str, Any]]], counts: dict[str, int]) -> list[int]:
+    """The indices of the frames to run; a frame whose every record on disk was made with the
+    same determinants is not read again (its records go to ``by_frame``, counted as skipped)."""
+    weights = {m.label: _weights_key(m) for m in methods}  # a weights file is hashed once
+    todo: list[int] = []
+    for i, name in enumerate(frames):
+        found = _read_records(out / "frames" / name, methods, items[i], weights)
+        if found is None:
+            todo.append(i)
+        else:
+            by_frame[i] = found
+            counts["skipped"] += len(found)
+    return todo
+
+
+def _describe_hints(records: Sequence[dict[str, Any]]) -> str:
+    """The hints records hold, in words: ``"100 per frame, random from the ground truth, seed 0"``,
+    ``"2741..2802 per frame, the real sparse input"``; ``""`` without records."""
+    if not records:
+        return ""
+    counts = sorted({int(r.get("hints", 0)) for r in records})
+    how = set()
+    for r in records:
+        s = r.get("sampling")
+        if not isinstance(s, dict):
+            how.add("the real sparse input")
+        else:
+            source = "a random subset of the real sparse input" if s.get("source") == "sparse" else "from the ground truth"
+            how.add(f"{s.get('method')} {source}, seed {s.get('seed')}" if s.get("source") != "sparse"
+                    else f"{source}, seed {s.get('seed')}")
+    span = f"{counts[0]}" if len(counts) == 1 else f"{counts[0]}..{counts[-1]}"
+    return f"{span} per frame, {'; '.join(sorted(how))}"
 
 
 def _aggregate(records: list[dict[str, Any]], labels: Sequence[str]) -> dict[str, dict[str, dict[str, float]]]:

@@ -99,7 +99,11 @@ def run_sweep(
     total: int | None = None,
     progress: bool = True,
 ) -> dict[str, Any]:
-    """Run the ``"baseline"`` or ``"patch"`` sweep; write ``table.csv``, ``table.md`` (and ``curve.png``)."""
+    """Run the ``"baseline"`` or ``"patch"`` sweep; write ``table.csv``, ``table.md`` (and ``curve.png``).
+
+    Returns ``{"rows", "failures", "hints" (the hints the records hold, in words), "recomputed"
+    (records on disk made with other settings, recomputed)}``; see
+    :func:`~vpp4dc.evaluation.runner.evaluate` for what a rerun reuses."""
     from vpp4dc.io import write_text
 
     out = Path(out)
@@ -133,4 +137,4 @@ def run_sweep(
     if kind == "baseline":
         plot_curve([r["baseline_m"] for r in rows], [r["relative_mae"] for r in rows], out / "curve.png",
                    xlabel="virtual baseline (m)", ylabel="MAE / best MAE", title=f"VPP + {matcher}: baseline sweep")
-    return {"rows": rows, "failures": summary.failures}
+    return {"rows": rows, "failures": summary.failures, "hints": summary.hints, "recomputed": summary.recomputed}

@@ -9,6 +9,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from vpp4dc.errors import InputError
+from vpp4dc.geometry.units import check_focal
 
 
 def _finite(name: str):
@@ -66,11 +67,14 @@ class Intrinsics:
         return cls(fx=focal, fy=focal, cx=(width - 1) / 2.0, cy=(height - 1) / 2.0)
 
     def check_image(self, shape: tuple[int, ...], name: str = "intrinsics") -> None:
-        """Raise :class:`InputError` unless the principal point lies inside an ``(H, W)`` image.
+        """Raise :class:`InputError` unless these intrinsics can belong to an ``(H, W)`` image.
 
-        Pixel centres are at integer coordinates, so inside means ``-0.5 <= cx <= W - 0.5``
-        and ``-0.5 <= cy <= H - 0.5``. A principal point outside the image almost always
-        means intrinsics of another resolution or crop (whose focal length is wrong too).
+        The principal point must lie inside it: pixel centres are at integer coordinates, so
+        ``-0.5 <= cx <= W - 0.5`` and ``-0.5 <= cy <= H - 0.5`` (outside almost always means
+        intrinsics of another resolution or crop). The focal lengths must be a pinhole
+        camera's (:func:`vpp4dc.geometry.units.check_focal`): below 0.05 x the image side
+        (a field of view over 174 deg, e.g. ``--focal 4``, millimetres typed as pixels) is an
+        error naming the fix, an unusual one a ``RuntimeWarning``.
         """
         h, w = int(shape[0]), int(shape[1])
         if not (-0.5 <= self.cx <= w - 0.5 and -0.5 <= self.cy <= h - 0.5):
@@ -79,6 +83,7 @@ class Intrinsics:
                 "image; are these the intrinsics of another resolution or crop? (scale them with "
                 "Intrinsics.scaled / .cropped)"
             )
+        check_focal(self.fx, self.fy, (h, w), name)
 
     @property
     def matrix(self) -> NDArray[np.float64]:

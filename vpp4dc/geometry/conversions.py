@@ -26,6 +26,7 @@ from numpy.typing import DTypeLike, NDArray
 
 from vpp4dc.geometry.camera import Extrinsics, Intrinsics
 from vpp4dc.errors import InputError
+from vpp4dc.geometry.units import points_in_metres
 from vpp4dc.validation import positive_finite
 
 
@@ -114,20 +115,88 @@ def disparity_to_depth(
     return _reciprocal_scaled(disparity, bf, dtype=dtype, invalid=invalid, name="disparity")
 
 
+def _camera_xyz(points: Any, extrinsics: Extrinsics | None) -> NDArray[np.float64]:
+    """``(N, 3)`` camera-frame coordinates of ``(N, >=3)`` sensor points (float64)."""
+    xyz = np.asarray(points, dtype=np.float64)[:, :3]
+    return xyz @ extrinsics.R.T + extrinsics.T if extrinsics is not None else xyz
+
+
+def _landing(
+    xyz: NDArray[np.float64], intrinsics: Intrinsics, shape: tuple[int, int]
+) -> tuple[NDArray[np.bool_], NDArray[np.bool_], NDArray[np.bool_], NDArray[np.float64], NDArray[np.float64]]:
+    """``(finite, front, inside, u, v)`` of camera-frame points ``xyz`` ``(N, 3)``: finite rows,
+    in front of the camera (z > 0), landing inside the ``(H, W)`` image, and their pixel
+    ``u = round(fx X/Z + cx)``, ``v = round(fy Y/Z + cy)`` (meaningful where ``front``)."""
+    finite = np.asarray(np.isfinite(xyz).all(axis=1), dtype=bool)
+    front = finite & (np.where(finite, xyz[:, 2], 0.0) > 0)
+    z = np.where(front, xyz[:, 2], 1.0)
+    with np.errstate(invalid="ignore", over="ignore"):
+        u = np.floor(intrinsics.fx * np.where(front, xyz[:, 0], 0.0) / z + intrinsics.cx + 0.5)
+        v = np.floor(intrinsics.fy * np.where(front, xyz[:, 1], 0.0) / z + intrinsics.cy + 0.5)
+    h, w = int(shape[0]), int(shape[1])
+    inside = front & (u >= 0) & (u < w) & (v >= 0) & (v < h)
+    return finite, front, inside, u.astype(np.float64), v.astype(np.float64)
+
+
+#: :func:`check_extrinsics_direction` calls extrinsics inverted when their inverse lands this many
+#: times more points in the image (and at least :data:`INVERTED_MIN_FRACTION` of the points).
+INVERTED_RATIO = 4.0
+#: The fraction of the points the inverse must land in the image to call the extrinsics inverted.
+INVERTED_MIN_FRACTION = 0.05
+
+
+def check_extrinsics_direction(
+    points: Any, intrinsics: Intrinsics, shape: tuple[int, int], extrinsics: Extrinsics | None
+) -> None:
+    """Raise :class:`InputError` when ``extrinsics`` look inverted (sensor-from-camera given
+    for camera-from-sensor): their inverse lands :data:`INVERTED_RATIO` times more of the
+    ``(N, >=3)`` ``points`` (metres) in the ``(H, W)`` image, and at least
+    :data:`INVERTED_MIN_FRACTION` of them.
+
+    A forward-looking cloud (a depth camera, LiDAR points cropped to the camera) given the
+    inverse lands few or no points in the image, while the right transform lands them all.
+    A 360 deg LiDAR sweep lands about as many either way (DDAD: 11.8 % with the right
+    transform, 9.5 % with its inverse), so it passes, and an inverted transform of such a
+    sweep cannot be told from the numbers alone.
+    """
+    if extrinsics is None:
+        return
+    pts = np.asarray(points, dtype=np.float64)
+    n = pts.shape[0]
+    if n == 0:
+        return
+    inverse = Extrinsics.from_matrix(np.linalg.inv(extrinsics.matrix))
+    given = int(_landing(_camera_xyz(pts, extrinsics), intrinsics, shape)[2].sum())
+    flipped = int(_landing(_camera_xyz(pts, inverse), intrinsics, shape)[2].sum())
+    if flipped >= INVERTED_RATIO * max(given, 1) and flipped >= INVERTED_MIN_FRACTION * n:
+        raise InputError(
+            f"extrinsics: they land {given} of {n} points in the image, their inverse {flipped}: they look "
+            "inverted (sensor-from-camera instead of camera-from-sensor); pass the inverse matrix "
+            "(numpy.linalg.inv), or, if they are right, project with check_extrinsics=False"
+        )
+
+
 def project_points(
     points: NDArray[np.floating],
     intrinsics: Intrinsics,
     shape: tuple[int, int],
     extrinsics: Extrinsics | None = None,
+    *,
+    unit: str | None = None,
+    check_extrinsics: bool = True,
 ) -> NDArray[np.float32]:
     """Project 3-D sensor points into the camera with ``K [R|T]``, keeping the nearest per pixel.
 
     Args:
-        points: ``(N, 3)`` or ``(N, >=3)`` (extra columns, e.g. intensity, are ignored), metres,
-            in the sensor frame.
+        points: ``(N, 3)`` or ``(N, >=3)`` (extra columns, e.g. intensity, are ignored), in
+            ``unit``, in the sensor frame.
         intrinsics: the camera's K.
         shape: ``(H, W)`` of the image.
         extrinsics: camera-from-sensor transform; identity if None.
+        unit: ``"m"``, ``"cm"`` or ``"mm"``; None means metres for a float array and is an
+            error for an integer one (see :func:`vpp4dc.geometry.units.points_in_metres`).
+        check_extrinsics: refuse extrinsics that look inverted
+            (:func:`check_extrinsics_direction`).
 
     Returns:
         ``(H, W)`` float32 depth in metres (camera z), 0 where no point lands. Points behind
@@ -135,30 +204,33 @@ def project_points(
         Pixel ``(u, v)`` is ``round(fx X/Z + cx), round(fy Y/Z + cy)``.
 
     Raises:
-        InputError: ``points`` is not ``(N, >=3)``, ``shape`` is not positive, or the
-            principal point lies outside the image (see :meth:`Intrinsics.check_image`).
+        InputError: ``intrinsics`` / ``extrinsics`` of the wrong type (a raw matrix),
+            ``points`` is not ``(N, >=3)``, an integer array without ``unit``,
+            ``shape`` is not positive, the intrinsics do not fit the image (see
+            :meth:`Intrinsics.check_image`), or the extrinsics look inverted.
     """
-    pts = np.asarray(points, dtype=np.float64)
+    if not isinstance(intrinsics, Intrinsics):
+        raise InputError(f"intrinsics: expected a vpp4dc Intrinsics (e.g. Intrinsics.from_matrix(K)), got "
+                         f"{type(intrinsics).__name__}")
+    if extrinsics is not None and not isinstance(extrinsics, Extrinsics):
+        raise InputError(f"extrinsics: expected None or a vpp4dc Extrinsics (e.g. Extrinsics.from_matrix(T)), got "
+                         f"{type(extrinsics).__name__}")
+    pts = points_in_metres(points, unit)
     if pts.ndim != 2 or pts.shape[1] < 3:
         raise InputError(f"points: expected an (N, 3) array of metres, got shape {np.shape(points)}")
     h, w = int(shape[0]), int(shape[1])
     if h < 1 or w < 1:
         raise InputError(f"shape: must be positive (H, W), got {shape}")
     intrinsics.check_image((h, w))
-    xyz = pts[:, :3]
-    if extrinsics is not None:
-        xyz = xyz @ extrinsics.R.T + extrinsics.T
-    finite = np.isfinite(xyz).all(axis=1)
-    xyz = xyz[finite & (xyz[:, 2] > 0)] if finite.any() else xyz[:0]
+    if check_extrinsics:
+        check_extrinsics_direction(pts, intrinsics, (h, w), extrinsics)
+    xyz = _camera_xyz(pts, extrinsics)
+    _, _, inside, u, v = _landing(xyz, intrinsics, (h, w))
     depth = np.zeros((h, w), dtype=np.float32)
-    if xyz.shape[0] == 0:
+    if not inside.any():
         return depth
-    z = xyz[:, 2]
-    u = np.floor(intrinsics.fx * xyz[:, 0] / z + intrinsics.cx + 0.5)
-    v = np.floor(intrinsics.fy * xyz[:, 1] / z + intrinsics.cy + 0.5)
-    inside = (u >= 0) & (u < w) & (v >= 0) & (v < h)
     idx = v[inside].astype(np.int64) * w + u[inside].astype(np.int64)
-    zz = z[inside].astype(np.float32)
+    zz = xyz[inside, 2].astype(np.float32)
     flat = np.full(h * w, np.inf, dtype=np.float32)
     np.minimum.at(flat, idx, zz)
     flat[~np.isfinite(flat)] = 0.0
@@ -171,27 +243,24 @@ def describe_projection(
     shape: tuple[int, int],
     extrinsics: Extrinsics | None = None,
 ) -> str:
-    """Where :func:`project_points` puts ``points``: how many are non-finite, behind the camera,
-    outside the ``(H, W)`` image and inside it (one line, for error messages)."""
+    """Where :func:`project_points` puts ``points`` (metres): how many are non-finite, behind the
+    camera, outside the ``(H, W)`` image and inside it (one line, for error messages)."""
     pts = np.asarray(points, dtype=np.float64)
     if pts.ndim != 2 or pts.shape[1] < 3:
         return f"points of shape {pts.shape}, expected (N, 3)"
-    xyz = pts[:, :3]
-    if extrinsics is not None:
-        xyz = xyz @ extrinsics.R.T + extrinsics.T
-    finite = np.isfinite(xyz).all(axis=1)
-    front = finite & (xyz[:, 2] > 0)
+    finite, front, inside_mask, _, _ = _landing(_camera_xyz(pts, extrinsics), intrinsics, shape)
     h, w = int(shape[0]), int(shape[1])
-    inside = 0
-    if front.any():
-        f = xyz[front]
-        u = np.floor(intrinsics.fx * f[:, 0] / f[:, 2] + intrinsics.cx + 0.5)
-        v = np.floor(intrinsics.fy * f[:, 1] / f[:, 2] + intrinsics.cy + 0.5)
-        inside = int(((u >= 0) & (u < w) & (v >= 0) & (v < h)).sum())
+    inside = int(inside_mask.sum())
     n = pts.shape[0]
     behind = int((finite & ~front).sum())
-    return (f"{n} point(s): {n - int(finite.sum())} non-finite, {behind} behind the camera (z <= 0), "
+    text = (f"{n} point(s): {n - int(finite.sum())} non-finite, {behind} behind the camera (z <= 0), "
             f"{int(front.sum()) - inside} outside the {w}x{h} image, {inside} inside")
+    if extrinsics is not None and inside == 0:
+        inverse = Extrinsics.from_matrix(np.linalg.inv(extrinsics.matrix))
+        flipped = int(_landing(_camera_xyz(pts, inverse), intrinsics, shape)[2].sum())
+        if flipped:
+            text += f"; the inverse extrinsics would land {flipped} inside: are they sensor-from-camera?"
+    return text
 
 
 def filter_occluded_points(

@@ -32,6 +32,8 @@ for the images) and never normalised.
 from __future__ import annotations
 
 import json
+import math
+import numbers
 import os
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -50,6 +52,40 @@ _LAYOUTS = ("NCHW", "NHWC")
 _COLORS = ("rgb", "bgr", "grey")
 _PADS = ("replicate", "zeros")
 _HINTS_INIT = ("nearest", "linear")
+#: Largest ``divisor`` a description may give (networks use 8..128).
+MAX_DIVISOR = 1024
+#: Largest fixed ``height`` / ``width`` (px) of a static model, and largest ``max_disparity`` (px).
+MAX_SIDE = 16384
+#: Bounds on the normalised images: every value within +-MAX_NORMALISED, and the 0..255 pixel
+#: range spanning at least MIN_SPAN after ``input_range``/``mean``/``std`` (else the images
+#: reach the graph as huge numbers or as a constant).
+MAX_NORMALISED = 1e4
+MIN_SPAN = 1e-3
+#: Bounds on ``disparity_scale`` (pixels per output unit).
+SCALE_RANGE = (1e-4, 1e4)
+#: Longest description text parsed (bytes): a description is a few hundred bytes.
+MAX_TEXT = 1_000_000
+
+
+def _name(inst: Any, attribute: attrs.Attribute, value: Any) -> None:  # type: ignore[type-arg]
+    if not isinstance(value, str) or not value.strip() or len(value) > 256:
+        raise InputError(f"model description: {attribute.name} must be a non-empty name (a string of at most "
+                         f"256 characters), got {value!r}")
+
+
+def _optional_name(inst: Any, attribute: attrs.Attribute, value: Any) -> None:  # type: ignore[type-arg]
+    if value is not None:
+        _name(inst, attribute, value)
+
+
+def _text(inst: Any, attribute: attrs.Attribute, value: Any) -> None:  # type: ignore[type-arg]
+    if not isinstance(value, str):
+        raise InputError(f"model description: {attribute.name} must be a string, got {type(value).__name__}")
+
+
+def _bool(inst: Any, attribute: attrs.Attribute, value: Any) -> None:  # type: ignore[type-arg]
+    if not isinstance(value, bool):
+        raise InputError(f"model description: {attribute.name} must be true or false, got {value!r}")
 
 
 def _in(choices: Sequence[str]) -> Any:
@@ -64,17 +100,25 @@ def _hints_init(inst: Any, attribute: attrs.Attribute, value: Any) -> None:  # t
         raise InputError(f"model description: hints_init must be one of {list(_HINTS_INIT)} or null, got {value!r}")
 
 
-def _positive_int(inst: Any, attribute: attrs.Attribute, value: Any) -> None:  # type: ignore[type-arg]
-    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-        raise InputError(f"model description: {attribute.name} must be an integer >= 1, got {value!r}")
+def _divisor(inst: Any, attribute: attrs.Attribute, value: Any) -> None:  # type: ignore[type-arg]
+    if isinstance(value, bool) or not isinstance(value, int) or not 1 <= value <= MAX_DIVISOR:
+        raise InputError(f"model description: {attribute.name} must be an integer >= 1 and <= {MAX_DIVISOR}, "
+                         f"got {value!r}")
+
+
+def _finite(values: Sequence[float], name: str) -> None:
+    if not all(math.isfinite(v) for v in values):
+        raise InputError(f"model description: {name} must be finite numbers, got {list(values)}")
 
 
 def _one_or_three(value: Any, name: str) -> tuple[float, ...]:
-    if isinstance(value, (int, float)):
+    if isinstance(value, numbers.Real) and not isinstance(value, bool):
         return (float(value),)
+    if isinstance(value, (str, bytes, bool, Mapping)):
+        raise InputError(f"model description: {name} must be a number or a list of numbers, got {value!r}")
     try:
-        out = tuple(float(v) for v in value)
-    except (TypeError, ValueError):
+        out = tuple(_number(v) for v in value)
+    except (TypeError, ValueError, OverflowError):
         raise InputError(f"model description: {name} must be a number or a list of numbers, got {value!r}") from None
     if len(out) not in (1, 3):
         raise InputError(f"model description: {name} must have 1 or 3 values, got {len(out)}")
@@ -89,10 +133,24 @@ def _std(value: Any) -> tuple[float, ...]:
     return _one_or_three(value, "std")
 
 
+def _number(value: Any) -> float:
+    """``float(value)`` for a real number only (not a string, a bool or a list)."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise TypeError(f"{value!r} is not a number")
+    return float(value)
+
+
+def _as_float(value: Any) -> Any:
+    """A real number (numpy's included) as a Python float; anything else unchanged (then refused)."""
+    return float(value) if isinstance(value, numbers.Real) and not isinstance(value, bool) else value
+
+
 def _float_pair(value: Any) -> tuple[float, ...]:
     try:
-        return tuple(float(x) for x in value)
-    except (TypeError, ValueError):
+        if isinstance(value, (str, bytes, Mapping)):
+            raise TypeError("not a pair")
+        return tuple(_number(x) for x in value)
+    except (TypeError, ValueError, OverflowError):
         raise InputError(f"model description: input_range must be two numbers, got {value!r}") from None
 
 
@@ -131,51 +189,92 @@ class ModelDescription:
         source: free text: what the model was exported from (network, weights sha256, iters).
     """
 
-    name: str = "stereo-model"
-    left: str = "left"
-    right: str = "right"
-    context: str | None = None
-    hints: str | None = None
+    name: str = attrs.field(default="stereo-model", validator=_name)
+    left: str = attrs.field(default="left", validator=_name)
+    right: str = attrs.field(default="right", validator=_name)
+    context: str | None = attrs.field(default=None, validator=_optional_name)
+    hints: str | None = attrs.field(default=None, validator=_optional_name)
     hints_init: str | None = attrs.field(default=None, validator=_hints_init)
-    output: str = "disparity"
+    output: str = attrs.field(default="disparity", validator=_name)
     layout: str = attrs.field(default="NCHW", validator=_in(_LAYOUTS))
     color: str = attrs.field(default="rgb", validator=_in(_COLORS))
     input_range: tuple[float, float] = attrs.field(default=(0.0, 255.0), converter=_float_pair)
     mean: tuple[float, ...] = attrs.field(default=(0.0,), converter=_mean)
     std: tuple[float, ...] = attrs.field(default=(1.0,), converter=_std)
     disparity_sign: int = 1
-    disparity_scale: float = 1.0
-    divisor: int = attrs.field(default=1, validator=_positive_int)
-    dynamic: bool = True
+    disparity_scale: float = attrs.field(default=1.0, converter=_as_float)
+    divisor: int = attrs.field(default=1, validator=_divisor)
+    dynamic: bool = attrs.field(default=True, validator=_bool)
     height: int | None = None
     width: int | None = None
     pad_mode: str = attrs.field(default="replicate", validator=_in(_PADS))
-    max_disparity: float | None = None
-    source: str = ""
+    max_disparity: float | None = attrs.field(default=None, converter=_as_float)
+    source: str = attrs.field(default="", validator=_text)
 
     def __attrs_post_init__(self) -> None:
-        if len(self.input_range) != 2 or not self.input_range[0] < self.input_range[1]:
-            raise InputError(f"model description: input_range must be (low, high) with low < high, got {self.input_range}")
-        if any(s == 0 for s in self.std):
-            raise InputError(f"model description: std must not contain 0, got {self.std}")
-        if self.color == "grey" and (len(self.mean) != 1 or len(self.std) != 1):
-            raise InputError("model description: a grey model takes one mean and one std value")
-        if self.disparity_sign not in (1, -1):
-            raise InputError(f"model description: disparity_sign must be 1 or -1, got {self.disparity_sign!r}")
-        if not self.disparity_scale > 0:
-            raise InputError(f"model description: disparity_scale must be > 0, got {self.disparity_scale!r}")
+        self._check_values()
+        self._check_output()
         if not self.dynamic:
             for key in ("height", "width"):
                 value = getattr(self, key)
-                if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                    raise InputError(f"model description: a static model (dynamic=false) needs {key} >= 1, got {value!r}")
+                if isinstance(value, bool) or not isinstance(value, int) or not 1 <= value <= MAX_SIDE:
+                    raise InputError(f"model description: a static model (dynamic=false) needs {key} in "
+                                     f"1..{MAX_SIDE} px, got {value!r}")
                 if value % self.divisor:
                     raise InputError(f"model description: {key}={value} is not a multiple of divisor={self.divisor}")
+        else:
+            for key in ("height", "width"):  # informative for a dynamic model, but a size when given
+                value = getattr(self, key)
+                if value is not None and (isinstance(value, bool) or not isinstance(value, int) or value < 1):
+                    raise InputError(f"model description: {key} must be an integer >= 1 or null, got {value!r}")
         if self.hints_init is not None and not self.hints:
             raise InputError(f"model description: hints_init={self.hints_init!r} needs a hints input (hints=...)")
         names = self.input_names
         if len(set(names)) != len(names):
             raise InputError(f"model description: input names must differ, got {names}")
+        if self.output in names:
+            raise InputError(f"model description: output {self.output!r} is also named as an input")
+
+    def _check_values(self) -> None:
+        """Normalisation: finite, low < high, std > 0, and images neither huge nor constant."""
+        if len(self.input_range) != 2 or not self.input_range[0] < self.input_range[1]:
+            raise InputError(f"model description: input_range must be (low, high) with low < high, got {self.input_range}")
+        _finite(self.input_range, "input_range")
+        _finite(self.mean, "mean")
+        _finite(self.std, "std")
+        if any(s == 0 for s in self.std):
+            raise InputError(f"model description: std must not contain 0, got {list(self.std)}")
+        if any(s < 0 for s in self.std):
+            raise InputError(f"model description: std must be > 0 (a negative std inverts the image), "
+                             f"got {list(self.std)}")
+        if self.color == "grey" and (len(self.mean) != 1 or len(self.std) != 1):
+            raise InputError("model description: a grey model takes one mean and one std value")
+        low, high = self.input_range
+        channels = max(len(self.mean), len(self.std))
+        for c in range(channels):
+            m, sd = self.mean[c % len(self.mean)], self.std[c % len(self.std)]
+            extremes = max(abs(low - m), abs(high - m)) / sd
+            span = (high - low) / sd
+            if not (math.isfinite(extremes) and extremes <= MAX_NORMALISED and span >= MIN_SPAN):
+                raise InputError(
+                    f"model description: input_range={list(self.input_range)}, mean={list(self.mean)}, "
+                    f"std={list(self.std)} map the 0..255 images to {(low - m) / sd:.3g}..{(high - m) / sd:.3g} "
+                    f"(channel {c}); a network takes values within +-{MAX_NORMALISED:g} that span at least "
+                    f"{MIN_SPAN:g}: check the mean and std (they apply after input_range)")
+
+    def _check_output(self) -> None:
+        if isinstance(self.disparity_sign, bool) or self.disparity_sign not in (1, -1):
+            raise InputError(f"model description: disparity_sign must be 1 or -1, got {self.disparity_sign!r}")
+        scale = self.disparity_scale
+        lo, hi = SCALE_RANGE
+        if isinstance(scale, bool) or not isinstance(scale, numbers.Real) or not lo <= scale <= hi:
+            raise InputError(f"model description: disparity_scale must be > 0, a number of pixels per output unit "
+                             f"in {lo:g}..{hi:g}, got {scale!r}")
+        md = self.max_disparity
+        if md is not None:
+            if isinstance(md, bool) or not isinstance(md, numbers.Real) or not 0 < md <= MAX_SIDE:
+                raise InputError(f"model description: max_disparity must be null or a number of pixels in "
+                                 f"(0, {MAX_SIDE}], got {md!r}")
 
     @property
     def input_names(self) -> list[str]:
@@ -218,11 +317,43 @@ class ModelDescription:
 
     @classmethod
     def from_json(cls, text: str, *, where: str = "model description") -> ModelDescription:
+        """Parse a JSON document (at most :data:`MAX_TEXT` characters, nesting at most 64 deep)."""
+        if not isinstance(text, str):
+            raise InputError(f"{where}: expected JSON text, got {type(text).__name__}")
+        if len(text) > MAX_TEXT:
+            raise InputError(f"{where}: {len(text)} characters; a model description is a small JSON object "
+                             f"(at most {MAX_TEXT})")
+        if _nesting(text) > 64:
+            raise InputError(f"{where}: JSON nested more than 64 levels deep; a model description is a flat object")
         try:
             data = json.loads(text)
-        except json.JSONDecodeError as exc:
+        except (json.JSONDecodeError, RecursionError) as exc:
             raise InputError(f"{where}: not valid JSON ({exc})") from None
+        except ValueError as exc:  # e.g. an integer literal longer than Python's limit
+            raise InputError(f"{where}: not a usable JSON document ({exc})") from None
         return cls.from_dict(data, where=where)
+
+
+def _nesting(text: str) -> int:
+    """Deepest bracket nesting of a JSON text, brackets inside strings ignored (no recursion)."""
+    depth = deepest = 0
+    in_string = escaped = False
+    for ch in text:
+        if in_string:
+            if escaped:
+                escaped = False
+            elif ch == "\\":
+                escaped = True
+            elif ch == '"':
+                in_string = False
+        elif ch == '"':
+            in_string = True
+        elif ch in "[{":
+            depth += 1
+            deepest = max(deepest, depth)
+        elif ch in "]}":
+            depth -= 1
+    return deepest
 
 
 def sidecar_path(model: str | os.PathLike[str]) -> Path:

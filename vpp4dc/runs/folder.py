@@ -6,17 +6,31 @@ Layout of the output folder (every file written atomically)::
     OUT/<frame>_depth.npy        float32 depth in metres (0 = no estimate)
     OUT/<frame>_depth_color.png  a coloured preview
     OUT/<frame>_error.json       only for a frame that failed: its error (removed once it works)
+    OUT/config.json              what determines the outputs (see :func:`run_config`)
+    OUT/method.json              the method's spec alone (as before config.json)
     OUT/summary.json             the run: frames, computed, skipped, failures, throughput
 
-A frame is complete when its three outputs exist; a rerun skips complete frames (unless
-``overwrite``), recomputes the others and retries failed ones. The workers read the frames,
-write the outputs and return only paths and numbers to the driver.
+A frame's three outputs are written as one set (:func:`~vpp4dc.completion.methods.write_outputs`:
+temporaries first, then renamed, the preview last), so a frame is complete when its three
+outputs exist; a rerun (under the folder lock: temporaries a killed run left are deleted first)
+skips complete frames (unless ``overwrite``), recomputes the others and retries failed ones.
+
+The run's configuration (method, weights file hash, matcher distribution and version, vpp4dc
+version, the dataset's identity: kind, absolute root and reader options) is recorded in
+``config.json`` inside the lock before any frame is computed. A rerun whose configuration
+differs refuses, naming each difference (``key: old -> new``), instead of mixing two
+configurations' frames; with ``overwrite`` the old outputs of this run's frames are deleted
+first (so an interrupted or failing rerun never leaves old-configuration frames beside new
+ones), and a folder holding frames this run does not recompute (e.g. a smaller ``--limit``)
+is refused. The workers read the frames, write the outputs and return only paths and numbers
+to the driver.
 """
 
 from __future__ import annotations
 
+import json
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -29,13 +43,32 @@ from vpp4dc.completion.methods import (
     file_safe,
     gpus_per_worker,
     output_paths,
+    remove_outputs,
+    weights_record,
     write_json,
     write_outputs,
 )
 from vpp4dc.errors import InputError, OutputError
 from vpp4dc.evaluation.runner import Progress
 
-__all__ = ["CompleteSummary", "CompleteTask", "complete_folder", "output_paths"]
+__all__ = [
+    "CONFIG_FILE",
+    "METHOD_FILE",
+    "CompleteSummary",
+    "CompleteTask",
+    "check_run_config",
+    "complete_folder",
+    "config_differences",
+    "output_paths",
+    "run_config",
+]
+
+#: The record of what determines a folder run's outputs (see :func:`run_config`).
+CONFIG_FILE = "config.json"
+
+#: The method's spec alone, as recorded before :data:`CONFIG_FILE` (still written; an old
+#: folder with only this file is checked against it).
+METHOD_FILE = "method.json"
 
 
 @attrs.frozen
@@ -65,6 +98,10 @@ def _complete_one(method: Method, out: Path, item: Any) -> dict[str, Any]:
         t0 = time.perf_counter()
         depth, completion = method.run(sample)
         seconds = time.perf_counter() - t0
+        if completion is not None:  # no hint left (all dropped or zero): a failure, never an all-zero file
+            from vpp4dc.completion.pipeline import require_depth
+
+            require_depth(completion, f"frame {name!r}")
         write_outputs(paths, depth)  # the preview last: the three files present mean the frame is complete
         error_file.unlink(missing_ok=True)
     except OutputError:  # disk full, folder gone: stop the run
@@ -81,6 +118,128 @@ def _complete_one(method: Method, out: Path, item: Any) -> dict[str, Any]:
         "seconds": seconds,
         "failure": None,
     }
+
+
+def _matcher_provider(name: str) -> dict[str, str] | None:
+    """``{"distribution", "version"}`` of the registered matcher ``name`` (None when unknown)."""
+    try:
+        from vpp4dc.matching.registry import list_matchers
+
+        for entry in list_matchers():
+            if entry.name == name:
+                return {"distribution": entry.distribution, "version": entry.version}
+    except Exception:  # a broken registry is reported when the matcher is built
+        return None
+    return None
+
+
+def run_config(method: MethodSpec, inputs: Mapping[str, Any] | None = None) -> dict[str, Any]:
+    """Everything that determines the outputs of :func:`complete_folder` (JSON values):
+    ``method`` (the spec, baseline included), ``weights`` (file name, bytes and sha256 of a
+    ``weights`` / ``model`` file; a shipped tag is identified by the matcher's distribution
+    version), ``matcher`` (distribution and version), ``vpp4dc`` (the core version) and
+    ``inputs`` (e.g. the dataset's identity: kind, absolute root, reader options)."""
+    from vpp4dc import __version__
+
+    learned = method.options.get("weights") or method.options.get("model") if method.kind == "vpp" else None
+    config = {"method": method.as_json(), "weights": weights_record(learned),
+              "matcher": _matcher_provider(method.name) if method.kind == "vpp" else None,
+              "vpp4dc": __version__, "inputs": dict(inputs or {})}
+    return json.loads(json.dumps(config, sort_keys=True, default=repr))
+
+
+def _short(value: Any) -> str:
+    text = json.dumps(value, sort_keys=True, default=repr)
+    return text if len(text) <= 80 else text[:77] + "..."
+
+
+def config_differences(old: Any, new: Any, key: str = "") -> list[str]:
+    """``["key: old -> new", ...]`` for every leaf where two JSON records differ (nested keys
+    joined by ``.``; a missing key shows as ``(none)``)."""
+    if isinstance(old, dict) and isinstance(new, dict):
+        out: list[str] = []
+        for k in sorted(set(old) | set(new), key=str):
+            sub = f"{key}.{k}" if key else str(k)
+            if k not in old or k not in new:
+                out.append(f"{sub}: {_short(old[k]) if k in old else '(none)'} -> "
+                           f"{_short(new[k]) if k in new else '(none)'}")
+            else:
+                out += config_differences(old[k], new[k], sub)
+        return out
+    return [] if old == new else [f"{key or '(record)'}: {_short(old)} -> {_short(new)}"]
+
+
+def _read_record(path: Path) -> tuple[bool, Any]:
+    """``(exists, value)``; an unreadable or corrupt file is ``(True, None)``."""
+    if not path.exists():
+        return False, None
+    try:
+        return True, json.loads(path.read_text())
+    except (OSError, ValueError):
+        return True, None
+
+
+def _frames_present(out: Path) -> set[str]:
+    """Frames with any output (or error record) in ``out``."""
+    suffixes = [p.name[1:] for p in output_paths(Path(), "x").values()] + ["_error.json"]
+    suffixes.sort(key=len, reverse=True)  # _depth_color.png before _depth.png
+    found = set()
+    for p in out.iterdir():
+        for suffix in suffixes:
+            if p.name.endswith(suffix) and len(p.name) > len(suffix):
+                found.add(p.name[: -len(suffix)])
+                break
+    return found
+
+
+def _config_change(out: Path, config: dict[str, Any]) -> list[str]:
+    """The differences between ``out``'s record and ``config`` (empty: same, or a new folder)."""
+    exists, old = _read_record(out / CONFIG_FILE)
+    if exists:
+        return config_differences(old, config) if isinstance(old, dict) else [f"{CONFIG_FILE}: unreadable"]
+    exists, legacy = _read_record(out / METHOD_FILE)
+    if exists:  # written by an older vpp4dc: only the method is known
+        return config_differences(legacy, config["method"], "method") if isinstance(legacy, dict) \
+            else [f"{METHOD_FILE}: unreadable"]
+    done = sorted(f for f in _frames_present(out))
+    return [f"{CONFIG_FILE}: (none, yet {len(done)} frames such as {done[0]!r} are there) -> this run"] if done else []
+
+
+def check_run_config(out: Path, config: dict[str, Any], frames: Sequence[str], *, overwrite: bool) -> list[str]:
+    """Compare the record in ``out`` with ``config`` (:func:`run_config`), then record it
+    (``config.json`` and ``method.json``); call it holding ``out``'s lock. Returns the differences.
+
+    A difference refuses unless ``overwrite``; with it, the outputs of ``frames`` made with the
+    old configuration are deleted before any is recomputed.
+
+    Raises:
+        InputError: the configuration differs and ``overwrite`` is False (the message names each
+            difference), or ``overwrite`` with ``out`` holding frames that are not in ``frames``.
+    """
+    diffs = _config_change(out, config)
+    if diffs and not overwrite:
+        old = _read_record(out / CONFIG_FILE)[1]
+        old_method = old.get("method") if isinstance(old, dict) else _read_record(out / METHOD_FILE)[1]
+        what = "configuration"
+        if isinstance(old_method, dict) and old_method != config["method"]:
+            new = config["method"]
+            what = (f"method ({old_method.get('name')!r}, pattern {old_method.get('pattern')!r}; this run: "
+                    f"{new['name']!r}, pattern {new['pattern']!r})")
+        raise InputError(f"{out} was completed with another {what}: {'; '.join(diffs[:8])}"
+                         f"{' ...' if len(diffs) > 8 else ''}. Resuming would mix them; pass --overwrite to "
+                         "recompute every frame, or another -o")
+    if diffs:
+        extra = sorted(_frames_present(out) - set(frames))
+        if extra:
+            raise InputError(f"{out} holds {len(extra)} frames of another configuration that this run does not "
+                             f"recompute ({', '.join(extra[:5])}{', ...' if len(extra) > 5 else ''}): they would be "
+                             "mixed with this run's; delete them or choose another -o")
+        for frame in frames:  # old-configuration outputs never survive beside new ones
+            remove_outputs(output_paths(out, frame))
+            (out / f"{frame}_error.json").unlink(missing_ok=True)
+    write_json(out / CONFIG_FILE, config)
+    write_json(out / METHOD_FILE, config["method"])
+    return diffs
 
 
 @attrs.frozen
@@ -129,6 +288,7 @@ def complete_folder(
     address: str | None = None,
     progress: bool = True,
     on_frame: Callable[[str], None] | None = None,
+    inputs: Mapping[str, Any] | None = None,
 ) -> CompleteSummary:
     """Complete every frame of a dataset and write ``OUT/<frame>_depth.png|.npy|_color.png``.
 
@@ -145,9 +305,12 @@ def complete_folder(
         address: ``ray`` only: None (a local instance), ``"auto"`` or ``"ray://HOST:PORT"``.
         progress: print a progress line (frames/s, ETA) and a throughput line on stderr.
         on_frame: called in this process with each frame name as it finishes.
+        inputs: what else determines the outputs, recorded in ``config.json`` (``vpp4dc
+            complete --input-folder``: the dataset's identity, kind, absolute root, options).
 
     Raises:
-        InputError: a baseline method, duplicate frame names or a bad executor option.
+        InputError: a baseline method, duplicate frame names or a bad executor option; ``out``
+            was completed with another configuration (see :func:`check_run_config`).
         OutputError: ``out`` cannot be written or another run holds it; a write fails mid-run.
     """
     if method.kind != "vpp":
@@ -162,9 +325,11 @@ def complete_folder(
     if len(set(frames)) != len(frames):
         dup = sorted({f for f in frames if frames.count(f) > 1})
         raise InputError(f"frame names must be unique (after making them file-safe), got duplicates {dup[:5]}")
+    config = run_config(method, inputs)
     with OutputLock(out, what="vpp4dc complete --input-folder"):
         for stale in out.glob(".*.tmp"):  # left by a run that was killed mid-write
             stale.unlink(missing_ok=True)
+        check_run_config(out, config, frames, overwrite=overwrite)
         todo = [i for i, f in enumerate(frames)
                 if overwrite or not all(p.is_file() for p in output_paths(out, f).values())]
         bar = Progress(len(todo), label=f"complete ({runner.describe()})") if progress else None

@@ -101,7 +101,9 @@ def test_description_from_metadata_when_no_sidecar(tmp_path):
 
 def test_explicit_description_wins_over_the_sidecar(tmp_path):
     path = build_sad_model(tmp_path / "m.onnx", output_factor=2.0)  # sidecar says scale 0.5
-    m = create_matcher("onnx", model=str(path), description={"name": "given", "disparity_scale": 1.0})
+    # scale 1.0 is wrong for this graph (the self-check would refuse it): this tests precedence only
+    m = create_matcher("onnx", model=str(path), description={"name": "given", "disparity_scale": 1.0},
+                       self_check=False)
     left, right = shifted_pair(32, 64, SHIFT)
     assert np.all(_interior(m.compute(left, right)) == 2 * SHIFT)
     side = tmp_path / "other.json"
@@ -113,7 +115,7 @@ def test_explicit_description_wins_over_the_sidecar(tmp_path):
 def test_negative_outputs_become_nan(tmp_path):
     # the graph returns -d but the description claims positive disparities
     path = build_sad_model(tmp_path / "neg.onnx", output_factor=-1.0, description={"disparity_sign": 1})
-    m = create_matcher("onnx", model=str(path))
+    m = create_matcher("onnx", model=str(path), self_check=False)  # (the self-check refuses it at load)
     left, right = shifted_pair(32, 64, SHIFT)
     disp = m.compute(left, right)
     assert np.all(np.isnan(_interior(disp)))
@@ -206,7 +208,7 @@ def test_wrong_output_shape_is_reported_at_run_time(tmp_path):
     del proto.graph.output[:]
     proto.graph.output.append(helper.make_tensor_value_info(out, TensorProto.FLOAT, ["batch", 1, None, None]))
     onnx.save(proto, str(path))
-    m = create_matcher("onnx", model=str(path))
+    m = create_matcher("onnx", model=str(path), self_check=False)  # (the self-check would refuse it at load)
     left, right = shifted_pair(32, 64, SHIFT)
     with pytest.raises(PluginError, match=r"returned 'disparity' of shape \(1, 1, 16, 32\).*\(1, 1, 32, 64\)"):
         m.compute(left, right)
@@ -262,7 +264,7 @@ def test_normalisation_and_colour_order_reach_the_graph(tmp_path):
     img = np.zeros((4, 6, 3), np.float32)
     img[..., 0], img[..., 2] = 200.0, 51.0
     m = create_matcher("onnx", model=str(path), description=dict(
-        color="bgr", input_range=(0, 1), mean=[0.1, 0.2, 0.3], std=[0.5, 0.5, 0.5]))
+        color="bgr", input_range=(0, 1), mean=[0.1, 0.2, 0.3], std=[0.5, 0.5, 0.5]), self_check=False)  # an echo
     # channel 0 of a BGR input is blue: ((51 / 255) - 0.1) / 0.5 = 0.2
     np.testing.assert_allclose(m.compute(img, img), 0.2, atol=1e-6)
 

@@ -83,7 +83,8 @@ def test_hints_reach_the_graph_interpolated_as_described(tmp_path, layout):
 
 
 def test_raw_hints_without_interpolation(tmp_path):
-    m = create_matcher("onnx", model=str(_hint_echo_model(tmp_path / "raw.onnx", hints_init=None)))
+    m = create_matcher("onnx", model=str(_hint_echo_model(tmp_path / "raw.onnx", hints_init=None)),
+                       self_check=False)  # an echo, not a stereo model
     hints = _sparse(16, 24, seed=1)
     rgb = np.zeros((16, 24, 3), np.float32)
     out = m.compute(rgb, rgb, context=rgb, hints=hints)

@@ -20,7 +20,7 @@ the CPU), else the CPU.
 
 from __future__ import annotations
 
-import json
+import math
 import os
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -38,8 +38,17 @@ from vpp4dc.matching.model_description import (
     sidecar_path,
 )
 from vpp4dc.projection.pattern import luminance
+from vpp4dc.validation import check_memory, round_up
 
+from .external_data import check_external_data
 from .shipped import resolve_model
+
+#: Estimated runtime memory per padded input pixel and frame (bytes): the peak RSS growth of the
+#: shipped RAFT-Stereo small was 1800, 1675 and 1320 B/px at 128x160, 256x320 and 384x512.
+BYTES_PER_PIXEL = 2000
+#: Disparity (px) of the synthetic pair of the self-check, and the largest static model it runs.
+SELF_CHECK_SHIFT = 4
+SELF_CHECK_MAX_PIXELS = 512 * 512
 
 #: Short provider names accepted by ``providers=`` (ONNX Runtime's full names work too).
 PROVIDERS = {
@@ -89,6 +98,34 @@ def session_options(ort: Any, threads: int | None) -> Any:
     return options
 
 
+def diagnose_self_check(shift: int, median: Any) -> str:
+    """What a self-check shows to be wrong with a description, or "" when nothing is shown.
+
+    ``median(disparity, swap=False)`` is the median signed output (px, NaN when under half of it
+    is finite) on a synthetic pair of that disparity, the views swapped with ``swap``. A result
+    within half of ``shift`` passes. Otherwise the description is blamed only on evidence: the
+    output is a consistent multiple ``k`` != 1 of the disparity at ``shift`` and at twice it
+    (sign or scale wrong), or swapping the views gives the right disparity (left/right swapped).
+    A model that is merely inaccurate on the synthetic pairs (untrained weights, a network that
+    follows its hints) is not refused: that is the weights' property, not the description's.
+    """
+    m1 = median(shift)
+    if math.isfinite(m1) and abs(m1 - shift) <= 0.5 * shift:
+        return ""
+    m2 = median(2 * shift)
+    if math.isfinite(m1) and math.isfinite(m2) and abs(m1) > 0.1 * shift:
+        k1, k2 = m1 / shift, m2 / (2 * shift)
+        if abs(k2 - k1) <= 0.2 * abs(k1) and abs(k1 - 1) > 0.5:
+            what = "disparity_sign is probably wrong" if k1 < 0 else "disparity_scale is probably wrong"
+            return (f"its output is {k1:.3g} x the disparity ({m1:.3g} px for {shift} px, {m2:.3g} px for "
+                    f"{2 * shift} px): {what} (multiply disparity_sign * disparity_scale by {1 / k1:.3g})")
+    ms = median(shift, swap=True)
+    if math.isfinite(ms) and abs(ms - shift) <= 0.5 * shift:
+        return (f"with the views swapped it returns {ms:.3g} px for {shift} px (as given: {m1:.3g} px): left and "
+                f"right are probably swapped in the description")
+    return ""
+
+
 def _dims(shape: Sequence[Any]) -> list[int | None]:
     return [d if isinstance(d, int) and d > 0 else None for d in shape]
 
@@ -108,6 +145,17 @@ class ONNXMatcher:
             for nodes another provider cannot run.
         threads: intra-op threads of the CPU provider (None: the CPUs this process may use).
         device_id: GPU index for the CUDA / TensorRT providers.
+        self_check: after loading, run the model on a small synthetic pair with a known
+            disparity (:data:`SELF_CHECK_SHIFT` px; the hints at that disparity when the model
+            reads them) and refuse it when the result shows the description to be wrong: a
+            consistent wrong sign or scale, or left/right swapped (:func:`diagnose_self_check`;
+            a merely inaccurate model is loaded). Costs one inference at about 64 x 96 (three
+            when it fails; 0.45 s for the shipped vpp-synth on one CPU thread); False skips it.
+
+    Before ONNX Runtime opens the file, every external-data reference in it is checked
+    (:func:`vpp4dc_onnx.external_data.check_external_data`: nothing outside the model's folder).
+    Before each run the memory it needs is estimated (:meth:`memory_bytes`) and a run that does
+    not fit the available memory is refused with the estimate.
 
     Raises:
         MissingFileError: the model or description file does not exist.
@@ -116,7 +164,8 @@ class ONNXMatcher:
     """
 
     def __init__(self, *, model: str | os.PathLike[str], description: str | os.PathLike[str] | Mapping[str, Any] | None = None,
-                 providers: str | Sequence[str] = "auto", threads: int | None = None, device_id: int = 0) -> None:
+                 providers: str | Sequence[str] = "auto", threads: int | None = None, device_id: int = 0,
+                 self_check: bool = True) -> None:
         import onnxruntime as ort  # type: ignore[import-untyped]  # ships no type information
 
         if model is None or str(model) == "":
@@ -125,6 +174,9 @@ class ONNXMatcher:
         path = resolve_model(model)
         if not path.is_file():
             raise MissingFileError(f"onnx: model file {path} does not exist")
+        if not isinstance(self_check, bool):
+            raise InputError(f"onnx: self_check must be true or false, got {self_check!r}")
+        check_external_data(path)  # before the runtime reads any file the model names
         if threads is not None and (isinstance(threads, bool) or not isinstance(threads, int) or threads < 1):
             raise InputError(f"onnx: threads must be an integer >= 1 or None, got {threads!r}")
         available = ort.get_available_providers()
@@ -142,7 +194,8 @@ class ONNXMatcher:
         self.path = path
         self.description = self._find_description(description)
         self._init_args: dict[str, Any] = dict(model=str(model), description=self.description.to_dict(),
-                                               providers=providers, threads=threads, device_id=device_id)
+                                               providers=providers, threads=threads, device_id=device_id,
+                                               self_check=self_check)
         self._check_graph()
         self.providers = list(self.session.get_providers())
         d = self.description
@@ -151,6 +204,8 @@ class ONNXMatcher:
             max_disparity=d.max_disparity, divisor=d.divisor, uses_context=d.context is not None,
             uses_hints=d.hints is not None,
         )
+        if self_check:
+            self._self_check()
 
     # ------------------------------------------------------------------ description and graph
     def _find_description(self, given: str | os.PathLike[str] | Mapping[str, Any] | None) -> ModelDescription:
@@ -163,11 +218,7 @@ class ONNXMatcher:
             return read_description(side)
         meta = self.session.get_modelmeta().custom_metadata_map
         if METADATA_KEY in meta:
-            try:
-                data = json.loads(meta[METADATA_KEY])
-            except json.JSONDecodeError as exc:
-                raise PluginError(f"onnx: {self.path}: metadata {METADATA_KEY!r} is not JSON ({exc})") from None
-            return ModelDescription.from_dict(data, where=f"onnx: {self.path} metadata {METADATA_KEY!r}")
+            return ModelDescription.from_json(meta[METADATA_KEY], where=f"onnx: {self.path} metadata {METADATA_KEY!r}")
         raise PluginError(
             f"onnx: {self.path} has no vpp4dc model description: write {side.name} beside it "
             f"(see docs/onnx.md) or pass description=...; is it a stereo model exported with `vpp4dc export`?")
@@ -215,6 +266,48 @@ class ONNXMatcher:
         if out_rank not in (2, 3, 4):
             raise PluginError(f"onnx: {self.path}: output {d.output!r} has shape {outputs[d.output].shape}; "
                               f"a disparity is (N, 1, H, W), (N, H, W) or (H, W)")
+
+    def _self_check(self) -> None:
+        """Run the model on synthetic pairs of known disparity; :class:`PluginError` when the result
+        shows that the description is wrong (see :func:`diagnose_self_check`)."""
+        d = self.description
+        if d.dynamic:
+            h, w = round_up(48, d.divisor), round_up(96, d.divisor)
+        else:
+            assert d.height is not None and d.width is not None
+            h, w = d.height, d.width
+        if h * w > SELF_CHECK_MAX_PIXELS:
+            return  # a static model too large to check cheaply (docs/onnx.md)
+        shift = SELF_CHECK_SHIFT if d.max_disparity is None else max(1, min(SELF_CHECK_SHIFT, int(d.max_disparity // 4)))
+
+        def median(disparity: int, swap: bool = False) -> float:
+            tex = np.random.default_rng(0).uniform(0, 255, (h, w + disparity)).astype(np.float32)
+            left = np.repeat(tex[:, :w, None], 3, axis=2)  # left x sees what right shows at x - disparity
+            right = np.repeat(tex[:, disparity:, None], 3, axis=2)
+            mask = np.random.default_rng(1).random((h, w)) < 0.05
+            hints = np.where(mask, np.float32(disparity), np.float32(np.nan)).astype(np.float32)
+            a, b = (right, left) if swap else (left, right)
+            (out,) = self._signed_batch([a], [b], [left] if d.context else None, [hints] if d.hints else None)
+            centre = out[h // 8: h - h // 8, 2 * disparity + w // 8: w - w // 8]
+            finite = centre[np.isfinite(centre)]
+            return float(np.median(finite)) if finite.size >= 0.5 * centre.size else float("nan")
+
+        problem = diagnose_self_check(shift, median)
+        if problem:
+            raise PluginError(
+                f"onnx: {self.path.name} fails its self-check on {h}x{w} synthetic pairs of known disparity: "
+                f"{problem}. Fix the model description (docs/onnx.md), or pass self_check=False to load it anyway")
+
+    def memory_bytes(self, shape: tuple[int, int], batch: int = 1) -> int:
+        """Estimated peak memory (bytes) of one run on ``batch`` frames of ``shape`` (H, W) px:
+        :data:`BYTES_PER_PIXEL` per padded pixel and frame (the runtime's tensors, measured on the
+        shipped RAFT-Stereo small) plus the float32 inputs prepared here, twice."""
+        th, tw = self._target_size(*shape) if self.description.dynamic else (
+            max(shape[0], self.description.height or 0), max(shape[1], self.description.width or 0))
+        pixels = th * tw * batch
+        channels = sum(1 if n == self.description.hints else self.description.channels
+                       for n in self.description.input_names)
+        return pixels * (BYTES_PER_PIXEL + 2 * 4 * channels)
 
     @property
     def info(self) -> MatcherInfo:
@@ -307,6 +400,15 @@ class ONNXMatcher:
         ``hints``: ``N`` ``(H, W)`` maps, fed to a graph with a hints input, else only checked
         for shape. Returns ``N`` ``(H, W)`` float32 maps.
         """
+        out = self._signed_batch(lefts, rights, contexts, hints)
+        for disp in out:
+            disp[~(np.isfinite(disp) & (disp >= 0))] = np.nan
+        return out
+
+    def _signed_batch(self, lefts: Sequence[NDArray[np.float32]], rights: Sequence[NDArray[np.float32]],
+                      contexts: Sequence[NDArray[np.float32]] | None,
+                      hints: Sequence[NDArray[np.float32]] | None) -> list[NDArray[np.float32]]:
+        """:meth:`compute_batch` before negative and non-finite values become NaN (sign kept)."""
         d = self.description
         h, w = check_batch("onnx", lefts, rights, contexts, hints)
         if d.context is not None and contexts is None:
@@ -314,6 +416,10 @@ class ONNXMatcher:
         if d.hints is not None and (hints is None or len(hints) != len(lefts)):
             raise InputError(f"onnx: {d.name} reads the hints map of every frame (info.uses_hints); pass hints=")
         size = self._target_size(h, w)
+        step = len(lefts) if self._max_batch is None else self._max_batch
+        check_memory(self.memory_bytes((h, w), len(lefts)),
+                     f"onnx: {d.name} on {len(lefts)} frame(s) of {h}x{w} (padded to {size[0]}x{size[1]})",
+                     "downscale the frames, run fewer frames per batch, or use a smaller model")
         feeds: dict[str, list[NDArray[np.float32]]] = {name: [] for name in d.input_names}
         for i in range(len(lefts)):
             feeds[d.left].append(self._prepare(lefts[i], size, "left"))
@@ -324,7 +430,6 @@ class ONNXMatcher:
             if d.hints is not None:
                 assert hints is not None
                 feeds[d.hints].append(self._prepare_hints(hints[i], size))
-        step = len(lefts) if self._max_batch is None else self._max_batch
         outputs: list[NDArray[np.float32]] = []
         for start in range(0, len(lefts), step):
             batch = {k: np.stack(v[start:start + step]) for k, v in feeds.items()}
@@ -338,9 +443,7 @@ class ONNXMatcher:
         top, left_pad = ph // 2, pw // 2
         out = []
         for disp in outputs:
-            disp = np.ascontiguousarray(disp[top: top + h, left_pad: left_pad + w], dtype=np.float32)
-            disp[~(np.isfinite(disp) & (disp >= 0))] = np.nan
-            out.append(disp)
+            out.append(np.array(disp[top: top + h, left_pad: left_pad + w], dtype=np.float32, order="C"))
         return out
 
     def _read_output(self, raw: NDArray[Any], n: int, size: tuple[int, int]) -> list[NDArray[np.float32]]:

@@ -88,3 +88,29 @@ def test_the_kit_passes_with_hints(still_weights):
     failed = {r.check: r.message for r in results if r.status == "fail"}
     assert not failed, failed
     assert {r.check for r in results if r.status == "pass"} >= {"constant_shift", "virtual_pattern_plane"}
+
+
+def test_the_residual_head_keeps_the_full_resolution_start_where_the_refinement_adds_nothing() -> None:
+    """``fast-residual``: the output is the full-resolution start plus the upsampled correction,
+    so with a flow head that predicts no motion the start comes back exactly (``fast``, same
+    weights, can only return its 1/8-resolution average, convexly upsampled)."""
+    import torch
+
+    from vpp4dc_torch.raft_stereo import RAFTStereo
+
+    torch.manual_seed(0)
+    residual = RAFTStereo("fast-residual").eval()
+    plain = RAFTStereo("fast").eval()
+    plain.load_state_dict(residual.state_dict())
+    for model in (residual, plain):
+        head = model.update_block.flow_head.conv2
+        torch.nn.init.zeros_(head.weight)
+        torch.nn.init.zeros_(head.bias)
+    left, right = torch.rand(1, 3, 64, 96) * 2 - 1, torch.rand(1, 3, 64, 96) * 2 - 1
+    yy, xx = torch.meshgrid(torch.arange(64.0), torch.arange(96.0), indexing="ij")
+    start = (5 + 3 * torch.sin(xx / 3) + (yy > 30) * 4.0)[None, None]  # detail finer than 8 px
+    with torch.no_grad():
+        _, up_res = residual(left, right, iters=3, init_disparity=start)
+        _, up_plain = plain(left, right, iters=3, init_disparity=start)
+    torch.testing.assert_close(-up_res, start, atol=1e-5, rtol=0)
+    assert (-up_plain - start).abs().mean() > 0.5  # the plain head loses the fine detail

@@ -50,6 +50,7 @@ from numpy.typing import NDArray
 from vpp4dc.errors import DataFileError, InputError, PluginError
 from vpp4dc.io import file_sha256, write_bytes, write_text
 from vpp4dc.matching.model_description import METADATA_KEY, ModelDescription, sidecar_path
+from vpp4dc.validation import check_memory
 
 #: Registry names of the matchers that can be exported.
 EXPORTABLE = ("raft-stereo", "igev-stereo")
@@ -61,6 +62,10 @@ TOLERANCE_PX = 1e-3
 UNREPRESENTABLE = {
     "mixed_precision": "the exported graph runs in float32 (CUDA autocast is not part of it); leave it out",
 }
+#: Estimated peak memory of tracing (bytes): a fixed part plus a part per traced pixel; the peak RSS
+#: growth of exporting raft-stereo vpp-synth was 155, 246 and 625 MB at 64x96, 256x320 and 512x640.
+EXPORT_OVERHEAD_BYTES = 300_000_000
+EXPORT_BYTES_PER_PIXEL = 2000
 #: Conformance checks that measure the weights' accuracy rather than the runtime's contract.
 ACCURACY_CHECKS = ("constant_shift", "virtual_pattern_plane")
 
@@ -161,6 +166,12 @@ def _check_size(divisor: int, height: int, width: int) -> None:
             raise InputError(f"export: {key}={value!r} must be a positive multiple of {divisor} (e.g. {up})")
 
 
+def export_memory_bytes(height: int, width: int) -> int:
+    """Estimated peak memory (bytes) of tracing a matcher at ``height`` x ``width`` px (one frame):
+    :data:`EXPORT_OVERHEAD_BYTES` + :data:`EXPORT_BYTES_PER_PIXEL` per pixel."""
+    return EXPORT_OVERHEAD_BYTES + EXPORT_BYTES_PER_PIXEL * int(height) * int(width)
+
+
 def _describe(m: Any, matcher: str, weights: Path, opts: dict[str, Any], *, dynamic: bool, height: int,
               width: int) -> ModelDescription:
     """The description of the export of ``m``; raises if the export would drop an input ``m`` reads."""
@@ -258,7 +269,8 @@ def export_onnx(
         tolerance_px: the largest |ONNX - torch| disparity difference ``verify`` accepts.
 
     Raises:
-        InputError: unknown matcher, sizes not multiples of 32, bad or unrepresentable options.
+        InputError: unknown matcher, sizes not multiples of 32, bad or unrepresentable options, or a
+            traced size whose estimated memory (:func:`export_memory_bytes`) exceeds the available.
         DataFileError: the output exists (without ``overwrite``) or would replace the weights.
         PluginError: the verification failed (the files are removed).
     """
@@ -273,6 +285,9 @@ def export_onnx(
     if not isinstance(m, ExportableMatcher):
         raise PluginError(f"export: matcher {matcher!r} ({type(m).__name__}) has no export_module/export_description")
     _check_size(int(m.info.divisor), height, width)
+    check_memory(export_memory_bytes(height, width), f"export: tracing {matcher} at {height}x{width}",
+                 "trace at a smaller --height/--width; with --dynamic the traced size is only the example and "
+                 "the model runs at any size (multiples of 32)")
     desc = _describe(m, matcher, weights_file, opts, dynamic=dynamic, height=height, width=width)
     t0 = time.perf_counter()
     data = _trace(m.export_module(), desc, height, width)

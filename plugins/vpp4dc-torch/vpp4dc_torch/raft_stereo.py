@@ -60,6 +60,13 @@ CONFIGS: dict[str, dict[str, Any]] = {
     "faster": dict(hidden_dims=(48, 48, 48), shared_backbone=False, corr_levels=4, corr_radius=4,
                    n_downsample=3, context_norm="batch", slow_fast_gru=False, n_gru_layers=2,
                    encoder_dims=(24, 32, 48), fnet_dim=96, motion_dim=96, head_dim=96),
+    # completion-specific head (design 2 at 1/8): the refinement's correction is upsampled and
+    # added to the full-resolution start, so the detail of the interpolated hints survives the
+    # 1/8 grid (same weights as "fast": it warm-starts from it)
+    "fast-residual": dict(hidden_dims=(64, 64, 64), shared_backbone=False, corr_levels=4, corr_radius=4,
+                          n_downsample=3, context_norm="batch", slow_fast_gru=False, n_gru_layers=2,
+                          encoder_dims=(32, 48, 64), fnet_dim=128, motion_dim=128, head_dim=128,
+                          residual_init=True),
     "tiny": dict(hidden_dims=(32, 32, 32), shared_backbone=False, corr_levels=2, corr_radius=3,
                  n_downsample=2, context_norm="batch", slow_fast_gru=False, n_gru_layers=2,
                  encoder_dims=(16, 24, 32), fnet_dim=64, motion_dim=64, head_dim=64),
@@ -310,6 +317,15 @@ class RAFTStereo(nn.Module):
         up = torch.sum(mask * nb, dim=2)  # (n, d, f, f, h, w)
         return up.permute(0, 1, 4, 2, 5, 3).reshape(n, d, f * h, f * w)
 
+    def _full_res(self, flow: torch.Tensor, mask: torch.Tensor, start_low: torch.Tensor | None,
+                  start_full: torch.Tensor | None) -> torch.Tensor:
+        """``(B, 1, H, W)`` full-resolution horizontal flow of the low-resolution ``flow``: its
+        convex upsampling, or (residual head) the full-resolution start plus the upsampled
+        correction ``flow - start_low``."""
+        if start_low is None or start_full is None:
+            return self._upsample(flow, mask.float())[:, :1]
+        return start_full + self._upsample(flow - start_low, mask.float())[:, :1]
+
     def forward(self, left: torch.Tensor, right: torch.Tensor, iters: int = 12, context: torch.Tensor | None = None,
                 record: dict[str, torch.Tensor] | None = None, corr: str | None = None,
                 init_disparity: torch.Tensor | None = None, predictions: list[torch.Tensor] | None = None,
@@ -357,15 +373,19 @@ class RAFTStereo(nn.Module):
         b, _, h, w = net[0].shape
         coords0 = _coords_grid(b, h, w, net[0].device)
         coords1 = coords0.clone()
+        start_low = start_full = None  # the start, for a residual head (config residual_init)
         if init_disparity is not None:
-            coords1 = coords1 + _low_res_flow(init_disparity, 2 ** self.n_downsample, (h, w))
+            low = _low_res_flow(init_disparity, 2 ** self.n_downsample, (h, w))
+            coords1 = coords1 + low
+            if self.cfg.get("residual_init", False):
+                start_low, start_full = low, -init_disparity.float()
         three = self.n_gru_layers == 3
         two = self.n_gru_layers >= 2
         mask = coords1.new_zeros(0)  # (the upsampling weights, set by every iteration)
         flow_up = coords1[:, :1]
         for itr in range(iters):
             if predictions is not None and itr > 0:
-                predictions.append(self._upsample(coords1 - coords0, mask.float())[:, :1])
+                predictions.append(self._full_res(coords1 - coords0, mask, start_low, start_full))
             coords1 = coords1.detach()
             sampled = corr_fn(coords1)
             if record is not None and itr == 0:
@@ -381,7 +401,7 @@ class RAFTStereo(nn.Module):
             delta = torch.cat([delta[:, :1].float(), torch.zeros_like(delta[:, 1:], dtype=torch.float32)], dim=1)
             coords1 = coords1 + delta
             if itr == iters - 1:
-                flow_up = self._upsample(coords1 - coords0, mask.float())[:, :1]
+                flow_up = self._full_res(coords1 - coords0, mask, start_low, start_full)
         if predictions is not None:
             predictions.append(flow_up)
         return coords1 - coords0, flow_up

@@ -4,7 +4,10 @@ Needs the optional extra ``vpp4dc[ray]``; :mod:`ray` is imported only when this 
 runs. With ``address=None`` a local Ray instance is started for the run (``num_cpus`` =
 ``workers``) and shut down at its end; ``address="auto"`` or ``"ray://HOST:10001"``
 connects to an existing cluster, which is left running. When Ray is already initialised
-in this process (a notebook, a test fixture) that instance is used as it is.
+in this process (a notebook, a test fixture) that instance is used as it is. A local instance
+started here is watched by :class:`~vpp4dc.runs.executors.ray_watchdog.RayWatchdog`: when the
+driver dies (SIGKILL, SIGTERM, the OOM killer) its Ray processes, agents included, are ended
+within seconds instead of being left running.
 
 Each actor reserves ``num_cpus`` CPUs and ``num_gpus`` GPUs (give ``num_gpus=1`` for a
 learned matcher on CUDA so Ray places one actor per GPU), limits its libraries to that
@@ -29,6 +32,7 @@ from vpp4dc.runs.executors.base import (
     describe_error,
     limit_threads,
 )
+from vpp4dc.runs.executors.ray_watchdog import RayWatchdog
 
 __all__ = ["RayExecutor", "import_ray"]
 
@@ -87,6 +91,7 @@ class RayExecutor(Executor):
         self.num_cpus = num_cpus
         self.num_gpus = num_gpus
         self.init_options = dict(init_options or {})
+        self._watchdog: RayWatchdog | None = None
 
     def _connect(self, ray: Any) -> bool:
         """Initialise Ray when needed; True when this run started it (and must shut it down)."""
@@ -98,10 +103,21 @@ class RayExecutor(Executor):
         if self.address is None:  # a local instance sized for the run (all CPUs when workers is None)
             if self.requested:
                 options.setdefault("num_cpus", math.ceil(self.requested * self.num_cpus))
-            ray.init(**options)
+            self._watchdog = RayWatchdog()  # ends the instance's processes if this driver dies
+            try:
+                ray.init(**options)
+            except BaseException:
+                self._stop_watchdog()
+                raise
+            self._watchdog.scan()
         else:
             ray.init(address=self.address, **options)
         return True
+
+    def _stop_watchdog(self) -> None:
+        if self._watchdog is not None:
+            self._watchdog.close()
+            self._watchdog = None
 
     def _actor_count(self, ray: Any) -> int:
         if self.requested:
@@ -158,3 +174,4 @@ class RayExecutor(Executor):
                 ray.kill(actor)
             if started:
                 ray.shutdown()
+                self._stop_watchdog()
