@@ -5,7 +5,8 @@
 #   make test-core  the suite in a fresh core-only venv (a built wheel of vpp4dc[demo,testing]:
 #               no plugins, no torch, no onnxruntime), as after a plain `pip install vpp4dc`
 #   make typecheck  mypy on vpp4dc/ and the plugins (0 errors)
-#   make docs   build the documentation site (mkdocs --strict) into build/site
+#   make docs   build the documentation site (mkdocs --strict) into build/site and check it
+#   make figures  redraw the documentation's figures (docs/img) with vpp4dc itself
 PYTHON ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
@@ -19,7 +20,7 @@ DEMO_STAMP := $(VENV)/.installed-demo
 # tree) and a venv, both under build/
 CORE_ONLY := build/core-only
 
-.PHONY: demo test test-core typecheck docs install bench lint clean
+.PHONY: demo test test-core typecheck docs figures install bench lint clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -60,9 +61,18 @@ typecheck: $(DEV_STAMP)
 	$(PIP) install --quiet "mypy>=1.10"
 	$(BIN)/python -m mypy vpp4dc plugins/vpp4dc-torch/vpp4dc_torch plugins/vpp4dc-onnx/vpp4dc_onnx
 
+# --strict fails on broken links and cross-references; check_site.py on literal Sphinx roles in
+# the HTML, home-page links to missing pages and missing images (drop --allow-roles once
+# tools/docstring_roles.py has converted the docstrings)
+SITE_CHECK ?= --allow-roles
 docs: $(CORE_STAMP)
 	$(PIP) install --quiet -e ".[docs]"
 	NO_MKDOCS_2_WARNING=1 $(BIN)/mkdocs build --strict
+	$(BIN)/python tools/check_site.py build/site $(SITE_CHECK)
+
+# the documentation's figures (docs/img), drawn by vpp4dc on the embedded sample with the shipped network
+figures: $(DEMO_STAMP)
+	$(BIN)/python docs/make_figures.py
 
 bench: $(DEV_STAMP)
 	$(BIN)/python benchmarks/bench_projector.py
