@@ -30,7 +30,7 @@ $(CORE_STAMP): $(BIN)/python pyproject.toml
 	touch $(CORE_STAMP)
 
 $(DEV_STAMP): $(CORE_STAMP) plugins/vpp4dc-torch/pyproject.toml plugins/vpp4dc-onnx/pyproject.toml contrib/vpp4dc-census/pyproject.toml
-	$(PIP) install --quiet "$(TORCH)" -e ".[testing,ray]" -e "plugins/vpp4dc-torch[export,safetensors]" -e "plugins/vpp4dc-onnx[testing]" -e contrib/vpp4dc-census
+	$(PIP) install --quiet "$(TORCH)" -e ".[testing,ray,h5]" -e "plugins/vpp4dc-torch[export,safetensors]" -e "plugins/vpp4dc-onnx[testing]" -e contrib/vpp4dc-census
 	touch $(DEV_STAMP)
 
 # the demo's light path: the core and the ONNX Runtime plugin with the shipped network, no torch
@@ -62,9 +62,9 @@ typecheck: $(DEV_STAMP)
 	$(BIN)/python -m mypy vpp4dc plugins/vpp4dc-torch/vpp4dc_torch plugins/vpp4dc-onnx/vpp4dc_onnx
 
 # --strict fails on broken links and cross-references; check_site.py on literal Sphinx roles in
-# the HTML, home-page links to missing pages and missing images (drop --allow-roles once
-# tools/docstring_roles.py has converted the docstrings)
-SITE_CHECK ?= --allow-roles
+# the HTML, home-page links to missing pages and missing images (docstrings are Markdown with
+# autorefs links: tools/docstring_roles.py converts any Sphinx role that comes back)
+SITE_CHECK ?=
 docs: $(CORE_STAMP)
 	$(PIP) install --quiet -e ".[docs]"
 	NO_MKDOCS_2_WARNING=1 $(BIN)/mkdocs build --strict

@@ -1,4 +1,5 @@
-"""Build the optional compiled projector loops (vpp4dc/projection/_kernels.c); everything else is in pyproject.toml.
+"""Build the optional compiled loops (vpp4dc/projection/_kernels.c, vpp4dc/completion/_nearest.c); everything else
+is in pyproject.toml.
 
 Without a C compiler the extension is skipped (optional=True) and the projector uses its numpy
 implementation, which gives the same results.
@@ -14,6 +15,9 @@ setup(
             # no fused multiply-add: the results must equal the numpy implementation bit for bit
             extra_compile_args=["-O3", "-ffp-contract=off", "-fno-fast-math"],
             optional=True,
-        )
+        ),
+        # exact nearest-valid-pixel transform of nearest_interpolation (numpy fallback in baselines.py)
+        Extension("vpp4dc.completion._nearest", sources=["vpp4dc/completion/_nearest.c"],
+                  extra_compile_args=["-O3"], optional=True),
     ]
 )

@@ -1,17 +1,18 @@
 """Steady-state cost of ``VirtualPatternProjector.project`` (see benchmarks/README.md).
 
-Run from the repository root::
+Run from any folder (the checkout is found from this file's path)::
 
     python benchmarks/bench_projector.py               # the checked-out vpp4dc
     python benchmarks/bench_projector.py --runs 50     # more runs per case
-    python benchmarks/bench_projector.py --synthetic   # synthetic frame even if KITTI is there
+    python benchmarks/bench_projector.py --synthetic   # a synthetic frame instead (it says so)
     PYTHONPATH=/old python benchmarks/bench_projector.py --package oldcopy  # another copy
 
 Cases (each for ``AdaptivePattern()`` 5x5 and ``RandomPattern()`` 5x5, padding on):
 
 a. a KITTI-DC frame 1216x352 with 18 000 hints (the real frame from
-   ``../shared/data/kitti_dc/metric3d_kitti_demo_0000000005/`` when present, else a
-   synthetic KITTI-like frame);
+   ``../shared/data/kitti_dc/metric3d_kitti_demo_0000000005/``, or under ``$VPP4DC_DATA``;
+   without it the script stops unless ``--synthetic`` asks for a synthetic KITTI-like frame,
+   which a warning and the header then name);
 b. the same 18 000 hints in a frame of 4x the area (2432x704): the cost should follow the
    hints, not the area;
 c. a Middlebury-size frame 741x500 with 500 hints.
@@ -27,6 +28,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import statistics
 import sys
 import time
@@ -35,12 +37,15 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+ROOT = Path(__file__).resolve().parents[1]  # the checkout, wherever the script is run from
+sys.path.insert(0, str(ROOT))  # benchmark this checkout's vpp4dc, not another installed copy
 
+import vpp4dc  # noqa: E402
 from vpp4dc.geometry.hints import Hints  # noqa: E402
 
-KITTI_DIR = ROOT / ".." / "shared" / "data" / "kitti_dc" / "metric3d_kitti_demo_0000000005"
+#: The shared evaluation data: $VPP4DC_DATA, else ../shared/data beside the checkout.
+DATA_DIR = Path(os.environ.get("VPP4DC_DATA", ROOT.parent / "shared" / "data"))
+KITTI_DIR = DATA_DIR / "kitti_dc" / "metric3d_kitti_demo_0000000005"
 BASELINE_M = 0.54
 FOCAL_PX = 707.0493
 N_HINTS = 18_000
@@ -69,11 +74,19 @@ def _time_ms(fn: Callable[[], object], runs: int, warmup: int = 3) -> tuple[floa
     return 1e3 * statistics.median(times), 1e3 * min(times), (_minor_faults() - faults) / runs
 
 
+def describe_setup() -> str:
+    """One line naming what is measured: the vpp4dc imported (its folder), the load average."""
+    load = " ".join(f"{v:.2f}" for v in os.getloadavg()) if hasattr(os, "getloadavg") else "n/a"
+    return f"vpp4dc {getattr(vpp4dc, '__version__', '?')} from {Path(vpp4dc.__file__).parent}; load average {load}"
+
+
 def kitti_frame(synthetic: bool = False) -> tuple[np.ndarray, np.ndarray, str]:
     """``(image (352, 1216, 3) float32 RGB, depth (352, 1216) metres, 0 = none, source)``.
 
     The real frame: ground truth uint16 / 256 m and RGB, both cropped to the bottom 352 rows
-    and columns 13..1228 (the usual KITTI-DC 1216x352 crop).
+    and columns 13..1228 (the usual KITTI-DC 1216x352 crop). When it is missing the benchmark
+    stops (SystemExit naming the folder) unless ``synthetic`` is True: then the synthetic frame
+    is used and a warning says so on stderr, so that no figure silently comes from it.
     """
     gt_path, rgb_path = KITTI_DIR / "groundtruth_depth.png", KITTI_DIR / "image.png"
     if not synthetic and gt_path.is_file() and rgb_path.is_file():
@@ -86,8 +99,12 @@ def kitti_frame(synthetic: bool = False) -> tuple[np.ndarray, np.ndarray, str]:
             depth = gt[rows, cols].astype(np.float64) / 256.0
             rgb = bgr[rows, cols, ::-1].astype(np.float32)
             return np.ascontiguousarray(rgb), depth, f"real KITTI-DC frame ({KITTI_DIR.name})"
-    why = "as asked" if synthetic else "real frame not found"
-    return (*synthetic_kitti(), f"synthetic KITTI-like frame ({why})")
+    if not synthetic:
+        raise SystemExit(f"the KITTI-DC frame is not at {KITTI_DIR} (set VPP4DC_DATA to the shared data folder); "
+                         "pass --synthetic to measure on a synthetic frame instead (its figures are not KITTI's)")
+    print("WARNING: SYNTHETIC KITTI-like frame, not the real one: the figures are not comparable to KITTI's",
+          file=sys.stderr)
+    return (*synthetic_kitti(), "SYNTHETIC KITTI-like frame (as asked)")
 
 
 def synthetic_kitti(h: int = 352, w: int = 1216) -> tuple[np.ndarray, np.ndarray]:
@@ -156,6 +173,7 @@ def main(argv: list[str] | None = None) -> int:
 
     base_ms, _, _ = _time_ms(lambda: np.copy(rgb_a), max(args.runs, 50))
     print(f"vpp4dc projector benchmark ({args.package}); case a: {source}")
+    print(describe_setup())
     print(f"baseline: np.copy of the {w}x{h}x3 float32 RGB frame = {base_ms:.3f} ms (median)")
     print(f"median of {args.runs} runs after 3 warm-up runs; 'x copy' and 'x case a' are ratios of medians")
     print()

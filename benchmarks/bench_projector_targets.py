@@ -1,11 +1,15 @@
 """The projector's performance targets, each as a ratio against the plain implementation.
 
-    python benchmarks/bench_projector_targets.py [--runs 30] [--plot scaling.png] [--no-reference]
+    python benchmarks/bench_projector_targets.py [--runs 30] [--plot scaling.png] [--no-reference] [--synthetic]
+
+Runs from any folder; stops when the real KITTI-DC frame (``../shared/data`` beside the
+checkout, or ``$VPP4DC_DATA``) is missing, unless ``--synthetic`` (then it says so).
 
 Rows (adaptive 5x5 pattern, occlusion handling and left padding on, paper defaults):
 
-1. KITTI-DC 1216x352, 18 000 hints sampled from the real frame's ground truth (synthetic
-   road scene when ../shared is missing): steady state per frame.
+1. KITTI-DC 1216x352, 18 000 hints sampled from the real frame's ground truth: steady state
+   per frame.
+1b. The same frame with 500 hints, and with every ground-truth point (~90 000).
 2. Middlebury size 741x500, 500 hints: steady state per frame.
 3. A fresh process: interpreter start -> import -> first completed KITTI-DC frame with SGM
    (``Pipeline.complete``), median of 3 fresh processes.
@@ -18,6 +22,11 @@ it takes seconds) in the same process, absolute ms and ratios. Then a stage brea
 row 1 and, with ``--plot``, a scaling plot (time against the number of hints, and against
 the image area for a fixed set of hints), with the data as CSV beside it. The machine's load
 average is printed at the start and the end. Nothing asserts on time.
+
+The authors' numba projection (occlusion heuristic + bilateral fill + scan projection) is not
+part of this repository; the ``authors ms`` column repeats the medians issue 21 measured for it
+on the project's 2-core VM (:data:`AUTHORS_MS`), so ``x authors`` is against a documented
+figure, not a run in this process: compare it only on that machine.
 """
 
 from __future__ import annotations
@@ -44,6 +53,11 @@ from vpp4dc.geometry.hints import Hints  # noqa: E402
 from vpp4dc.projection.pattern import AdaptivePattern  # noqa: E402
 from vpp4dc.projection.projector import VirtualPatternProjector  # noqa: E402
 from vpp4dc.projection.reference_projector import ReferenceProjector  # noqa: E402
+
+
+#: Medians (ms) of the authors' numba projection measured in issue 21 on the project's 2-core VM,
+#: KITTI-DC 1216x352, adaptive 5x5 pattern, their README's flags (not re-run here).
+AUTHORS_MS = {500: 6.1, 18000: 41.4, 90000: 175.0}
 
 
 def _ms(fn: Callable[[], object], runs: int, warmup: int = 3) -> float:
@@ -85,7 +99,7 @@ FRESH = textwrap.dedent("""
     sys.path.insert(0, {bench!r})
     import bench_projector as bp
     t_import = time.perf_counter() - t0
-    rgb, depth, _ = bp.kitti_frame()
+    rgb, depth, _ = bp.kitti_frame({synthetic!r})
     sparse = np.where(np.random.default_rng(0).random(depth.shape) < 0.05, depth, 0.0).astype(np.float32)
     t1 = time.perf_counter()
     pipe = Pipeline(rig=VirtualRig(Intrinsics(fx=bp.FOCAL_PX, fy=bp.FOCAL_PX, cx=608.0, cy=176.0), baseline=0.54),
@@ -97,9 +111,9 @@ FRESH = textwrap.dedent("""
 """)
 
 
-def _fresh(backend: str, wall0: float | None = None) -> tuple[float, float, float, float]:
+def _fresh(backend: str, synthetic: bool = False) -> tuple[float, float, float, float]:
     """``(total s from interpreter start, import s, first frame s, projection s)`` of one fresh process."""
-    code = FRESH.format(bench=str(ROOT / "benchmarks"), backend=backend)
+    code = FRESH.format(bench=str(ROOT / "benchmarks"), backend=backend, synthetic=synthetic)
     t = time.perf_counter()
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     total = time.perf_counter() - t
@@ -195,30 +209,39 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--plot", type=Path, default=None, help="write the scaling plot (PNG) and its CSV here")
     p.add_argument("--no-reference", action="store_true", help="skip the (slow) plain implementation")
     p.add_argument("--fresh-runs", type=int, default=3)
+    p.add_argument("--synthetic", action="store_true", help="measure on the synthetic frame (says so)")
     args = p.parse_args(argv)
     print(f"load average at start: {' '.join(f'{v:.2f}' for v in os.getloadavg())}; "
           f"compiled backend {'built' if VirtualPatternProjector().native else 'NOT built'}")
-    rgb_a, depth_a, source = bp.kitti_frame()
+    print(bp.describe_setup())
+    rgb_a, depth_a, source = bp.kitti_frame(args.synthetic)
     hints_a = bp.sample_hints(depth_a, bp.N_HINTS)
     rgb_c, hints_c = _middlebury_case(rgb_a)
     pattern = AdaptivePattern()
     copy_ms = _ms(lambda: np.copy(rgb_a), 50)
     print(f"case 1 frame: {source}; baseline np.copy of the 1216x352x3 float32 frame = {copy_ms:.3f} ms")
     print()
-    print(f"{'row':<44} {'native ms':>9} {'numpy ms':>9} {'plain ms':>9} {'x plain':>8} {'x numpy':>8} {'target':>8}")
-    for label, rgb, hints, target in (("1 KITTI-DC 1216x352, 18k hints", rgb_a, hints_a, "<= 5 ms"),
-                                      ("2 Middlebury 741x500, 500 hints", rgb_c, hints_c, "<= 0.5 ms")):
+    print(f"{'row':<44} {'native ms':>9} {'numpy ms':>9} {'plain ms':>9} {'x plain':>8} {'x numpy':>8} {'target':>8}"
+          f" {'authors ms':>10} {'x authors':>9}")
+    hints_all = bp.sample_hints(depth_a, int((depth_a > 0).sum()))
+    for label, rgb, hints, target in (("1 KITTI-DC 1216x352, 18k hints", rgb_a, hints_a, "<= 7 ms"),
+                                      ("1b KITTI-DC 1216x352, 500 hints", rgb_a, bp.sample_hints(depth_a, 500), "<= 1 ms"),
+                                      (f"1b KITTI-DC 1216x352, all {len(hints_all)} GT", rgb_a, hints_all, ""),
+                                      ("2 Middlebury 741x500, 500 hints", rgb_c, hints_c, "")):
         nat = _project_ms("native", hints, pattern, rgb, args.runs)
         num = _project_ms("numpy", hints, pattern, rgb, args.runs)
         ref = float("nan")
         if not args.no_reference:
             reference = ReferenceProjector()
             ref = _ms(lambda p=reference, h=hints, r=rgb: p.project(h, pattern, r, np.random.default_rng(0)), 1, warmup=0)
-        print(f"{label:<44} {nat:9.2f} {num:9.2f} {ref:9.0f} {ref / nat:8.0f} {num / nat:8.2f} {target:>8}", flush=True)
-    fresh = {b: [_fresh(b) for _ in range(args.fresh_runs)] for b in ("native", "numpy")}
+        authors = AUTHORS_MS.get(min(AUTHORS_MS, key=lambda k: abs(k - len(hints)))) if label.startswith("1") else None
+        theirs = f"{authors:10.1f} {authors / nat:9.2f}" if authors else f"{'':>10} {'':>9}"
+        print(f"{label:<44} {nat:9.2f} {num:9.2f} {ref:9.0f} {ref / nat:8.0f} {num / nat:8.2f} {target:>8} {theirs}",
+              flush=True)
+    fresh = {b: [_fresh(b, args.synthetic) for _ in range(args.fresh_runs)] for b in ("native", "numpy")}
     med = {b: [statistics.median(v[i] for v in fresh[b]) for i in range(4)] for b in fresh}
     n, u = med["native"], med["numpy"]
-    print(f"{'3 fresh process -> first KITTI frame (SGM), s':<44} {n[0]:9.2f} {u[0]:9.2f} {'':>9} {'':>8} {u[0] / n[0]:8.2f} {'<= 1.5 s':>8}")
+    print(f"{'3 fresh process -> first KITTI frame (SGM), s':<44} {n[0]:9.2f} {u[0]:9.2f} {'':>9} {'':>8} {u[0] / n[0]:8.2f} {'<= 1.0 s':>8}")
     print(f"    of which: import {n[1]:.2f} s, first frame {n[2]:.2f} s (projection in it {n[3] * 1e3:.1f} ms; numpy "
           f"backend {u[3] * 1e3:.1f} ms), interpreter start and the rest {n[0] - n[1] - n[2]:.2f} s")
     print()

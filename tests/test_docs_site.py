@@ -46,7 +46,6 @@ def site(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return out
 
 
-@pytest.mark.xfail(strict=True, reason="docstrings not converted yet")
 def test_no_literal_sphinx_roles_in_the_rendered_html(site: Path) -> None:
     found = check_site.literal_roles(site)
     assert not found, f"{len(found)} literal roles, e.g. {found[:3]}"

@@ -250,15 +250,18 @@ class _Batching:
     def info(self):
         return self.inner.info
 
-    def compute(self, left, right, *, context=None, hints=None):
+    def compute(self, left, right, *, context=None, hints=None, disparity_range=None):
         if self.fail_on_mean is not None and abs(float(left.mean()) - self.fail_on_mean) < 1e-6:
             raise RuntimeError("this frame breaks the matcher")
-        return self.inner.compute(left, right, context=context, hints=hints)
+        # the inner matcher's info is forwarded, so are the keywords it declares (adapts_range)
+        extra = {"disparity_range": disparity_range} if disparity_range is not None else {}
+        return self.inner.compute(left, right, context=context, hints=hints, **extra)
 
-    def compute_batch(self, lefts, rights, *, contexts=None, hints=None):
+    def compute_batch(self, lefts, rights, *, contexts=None, hints=None, disparity_ranges=None):
         self.calls.append(len(lefts))
-        return [self.compute(lf, rt, hints=None if hints is None else hints[i]) for i, (lf, rt) in
-                enumerate(zip(lefts, rights))]
+        return [self.compute(lf, rt, hints=None if hints is None else hints[i],
+                             disparity_range=None if disparity_ranges is None else disparity_ranges[i])
+                for i, (lf, rt) in enumerate(zip(lefts, rights))]
 
 
 def _batching_builder(monkeypatch, **kwargs):

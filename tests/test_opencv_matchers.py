@@ -254,6 +254,7 @@ def test_sgm_info_and_penalties() -> None:
         divisor=1,
         uses_context=False,
         needs_gpu=False,
+        adapts_range=True,  # adapt_range=True by default: the search follows the frame's hints
     )
     assert m.penalties(1) == (2 * 25, 32 * 25)
     assert m.penalties(3) == (2 * 3 * 25, 32 * 3 * 25)

@@ -281,13 +281,13 @@ def register_commands(subparsers):
         (lambda: VirtualRig(None, baseline=0.2), r"intrinsics: expected a vpp4dc Intrinsics .* got NoneType"),
         (lambda: VirtualRig(Intrinsics(F, F, 32, 24), baseline=None), "baseline: expected a number of metres, got NoneType"),
         (lambda: Pipeline(rig=rig(), matcher=object()), r"matcher: object is not a StereoMatcher .*create_matcher"),
-        (lambda: Pipeline(rig=rig(), matcher="sgm"), r"matcher: expected a matcher object, got the string 'sgm'; use create_matcher\('sgm'\)"),
+        (lambda: Pipeline(rig=rig(), matcher=42), r"matcher: int is not a StereoMatcher .*create_matcher\(name\)"),
         (lambda: Pipeline(rig=None, matcher=create_matcher("bm")), "rig: expected a VirtualRig"),
-        (lambda: Pipeline(rig=rig(), matcher=create_matcher("bm"), pattern="random"), "pattern: expected a Pattern"),
+        (lambda: Pipeline(rig=rig(), matcher=create_matcher("bm"), pattern=42), "pattern: expected a Pattern"),
         (lambda: Pipeline(rig=rig(), matcher=create_matcher("bm"), fusion=2), r"fusion: expected None or a Fusion\(\)"),
     ],
-    ids=["string-baseline", "none-intrinsics", "none-baseline", "object-matcher", "string-matcher", "none-rig",
-         "string-pattern", "int-fusion"],
+    ids=["string-baseline", "none-intrinsics", "none-baseline", "object-matcher", "int-matcher", "none-rig",
+         "int-pattern", "int-fusion"],
 )
 def test_python_api_wrong_argument_types_raise_input_error_naming_the_argument(build, problem):
     with pytest.raises(InputError, match=problem):

@@ -1,8 +1,10 @@
 """vpp4dc: depth completion as virtual stereo (VPP4DC, Bartolomei et al., 3DV 2024).
 
-The public API, one import away::
+The public API, one import away:
 
-    from vpp4dc import Pipeline, VirtualRig, Intrinsics, AdaptivePattern, create_matcher
+```python
+from vpp4dc import Pipeline, VirtualRig, Intrinsics, AdaptivePattern, create_matcher
+```
 
 The subpackages follow the data, one way: ``geometry`` (cameras, rig, hints, conversions) ->
 ``projection`` (patterns, projector) -> ``matching`` (protocol, registry) -> ``completion``
@@ -30,13 +32,15 @@ from vpp4dc.errors import (  # noqa: E402
     OutputError,
     PluginError,
     UnknownNameError,
+    UnknownOptionError,
     VPP4DCError,
 )
+from vpp4dc.evaluation.metrics import depth_metrics  # noqa: E402
 from vpp4dc.geometry.camera import Extrinsics, Intrinsics  # noqa: E402
 from vpp4dc.geometry.conversions import depth_to_disparity, disparity_to_depth  # noqa: E402
 from vpp4dc.geometry.hints import Hints  # noqa: E402
 from vpp4dc.geometry.rig import VirtualRig  # noqa: E402
-from vpp4dc.io import read_depth, read_image, write_depth  # noqa: E402
+from vpp4dc.io import read_depth, read_image, read_intrinsics, write_depth, write_intrinsics  # noqa: E402
 from vpp4dc.matching.hookspecs import hookimpl  # noqa: E402
 from vpp4dc.matching.matcher import BatchStereoMatcher, MatcherInfo, StereoMatcher  # noqa: E402
 from vpp4dc.matching.registry import (  # noqa: E402
@@ -71,6 +75,7 @@ __all__ = [
     "RandomPattern",
     "StereoMatcher",
     "UnknownNameError",
+    "UnknownOptionError",
     "VPP4DCError",
     "VirtualPair",
     "VirtualPatternProjector",
@@ -80,6 +85,7 @@ __all__ = [
     "create_baseline",
     "create_matcher",
     "create_pattern",
+    "depth_metrics",
     "depth_to_disparity",
     "disparity_to_depth",
     "hookimpl",
@@ -90,5 +96,7 @@ __all__ = [
     "nearest_interpolation",
     "read_depth",
     "read_image",
+    "read_intrinsics",
     "write_depth",
+    "write_intrinsics",
 ]

@@ -17,15 +17,14 @@ from vpp4dc.errors import InputError, MissingFileError, VPP4DCError
 
 
 def read_intrinsics(spec: str) -> Any:
-    """Intrinsics from a file holding a 3×3 K (whitespace/comma separated) or from ``fx,fy,cx,cy``."""
+    """Intrinsics from a file ([`vpp4dc.io.read_intrinsics`][vpp4dc.io.read_intrinsics]) or from the string ``fx,fy,cx,cy``."""
     from vpp4dc.geometry.camera import Intrinsics
 
     path = Path(spec)
     if path.exists():
-        from vpp4dc.io import read_matrix
+        from vpp4dc.io import read_intrinsics as read_intrinsics_text
 
-        values = read_matrix(path, "--intrinsics")  # a directory, words, NaN: DataFileError naming it
-        return Intrinsics.from_matrix(values.reshape(-1) if values.size == 9 else values)
+        return read_intrinsics_text(path, "--intrinsics")  # a directory, words, NaN: DataFileError naming it
     parts = spec.split(",")
     if len(parts) == 4:
         try:
@@ -172,7 +171,7 @@ def _check_single_outputs(paths: dict[str, Path], *, overwrite: bool) -> None:
 
 
 def cmd_complete(args: argparse.Namespace) -> int:
-    """``complete --image``: one frame (``--input-folder``: :func:`cmd_complete_folder`)."""
+    """``complete --image``: one frame (``--input-folder``: `cmd_complete_folder`)."""
     if args.input_folder is not None:
         return cmd_complete_folder(args)
     _check_single_frame_flags(args)
@@ -278,10 +277,10 @@ DEFAULT_EVAL_METHODS = ("vpp:sgm:random", "nearest", "linear", "ip_basic")
 
 def default_eval_methods() -> tuple[MethodChoice, list[Any]]:
     """``eval`` without ``--method``: the default method
-    (:func:`~vpp4dc.completion.methods.default_method`, labelled ``vpp-synth-onnx`` /
-    ``vpp-synth-torch``) beside :data:`DEFAULT_EVAL_METHODS` (VPP + SGM and the baselines);
-    when the default falls back to SGM, just :data:`DEFAULT_EVAL_METHODS`. Returns the
-    choice and the :class:`~vpp4dc.completion.methods.MethodSpec` list."""
+    ([`default_method`][vpp4dc.completion.methods.default_method], labelled ``vpp-synth-onnx`` /
+    ``vpp-synth-torch``) beside `DEFAULT_EVAL_METHODS` (VPP + SGM and the baselines);
+    when the default falls back to SGM, just `DEFAULT_EVAL_METHODS`. Returns the
+    choice and the [`MethodSpec`][vpp4dc.completion.methods.MethodSpec] list."""
     from vpp4dc.completion.methods import MethodSpec, default_method
 
     choice = default_method()

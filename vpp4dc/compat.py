@@ -2,7 +2,7 @@
 
 ``import vpp4dc.pipeline`` still works and is the very module ``vpp4dc.completion.pipeline``
 (the same objects, so ``isinstance`` and monkey-patching behave), with a
-:class:`DeprecationWarning` naming the new path. :data:`MOVED` is the whole table; new code
+`DeprecationWarning` naming the new path. `MOVED` is the whole table; new code
 imports the new paths or the top-level API (``from vpp4dc import Pipeline, ...``).
 """
 
@@ -68,7 +68,7 @@ class _Alias(importlib.abc.Loader):
 
 
 class MovedModuleFinder(importlib.abc.MetaPathFinder):
-    """Resolves the old module paths in :data:`MOVED` to their new modules."""
+    """Resolves the old module paths in `MOVED` to their new modules."""
 
     def find_spec(self, fullname: str, path: Sequence[str] | None = None,
                   target: ModuleType | None = None) -> importlib.machinery.ModuleSpec | None:
@@ -79,6 +79,6 @@ class MovedModuleFinder(importlib.abc.MetaPathFinder):
 
 
 def install() -> None:
-    """Put :class:`MovedModuleFinder` on ``sys.meta_path`` (once; done by ``import vpp4dc``)."""
+    """Put `MovedModuleFinder` on ``sys.meta_path`` (once; done by ``import vpp4dc``)."""
     if not any(isinstance(f, MovedModuleFinder) for f in sys.meta_path):
         sys.meta_path.insert(0, MovedModuleFinder())

@@ -2,7 +2,7 @@
 linear interpolation of the same hints.
 
 Without ``--matcher`` the demo runs the default method
-(:func:`~vpp4dc.completion.methods.default_method`: the shipped network through ONNX Runtime
+([`default_method`][vpp4dc.completion.methods.default_method]: the shipped network through ONNX Runtime
 or torch) beside VPP + SGM; with neither runtime installed, VPP + SGM alone and a one-line note
 on what to install."""
 

@@ -23,7 +23,7 @@ class DataFileError(VPP4DCError, OSError):
 class OutputError(DataFileError):
     """An output could not be written (folder not writable, disk full, locked by another run).
 
-    Raised by the atomic writers of :mod:`vpp4dc.io` and by :mod:`vpp4dc.runs.locks`; a long run
+    Raised by the atomic writers of [`vpp4dc.io`][vpp4dc.io] and by [`vpp4dc.runs.locks`][vpp4dc.runs.locks]; a long run
     stops on it instead of recording every following frame as failed.
     """
 
@@ -41,3 +41,11 @@ class UnknownNameError(VPP4DCError, KeyError):
 
 class MissingFileError(DataFileError, FileNotFoundError):
     """A file or folder the caller named does not exist."""
+
+
+class UnknownOptionError(InputError, TypeError):
+    """An option (keyword argument) that a matcher, pattern or baseline factory does not take.
+
+    The message lists the valid options; it is a ``TypeError`` too, as Python's own
+    "unexpected keyword argument" is.
+    """

@@ -14,15 +14,15 @@ Depth maps in memory are always float32 ``(H, W)`` arrays in **metres**, with ``
 Reading float formats (npy, npz, pfm) turns NaN, inf and negative values into ``0`` (no
 measurement); writing does the same for every format. Images are uint8 ``(H, W, 3)`` RGB.
 
-Errors: :class:`~vpp4dc.errors.MissingFileError` when a path does not exist,
-:class:`~vpp4dc.errors.DataFileError` when a file is empty, truncated, undecodable, of an
+Errors: [`MissingFileError`][vpp4dc.errors.MissingFileError] when a path does not exist,
+[`DataFileError`][vpp4dc.errors.DataFileError] when a file is empty, truncated, undecodable, of an
 unknown extension or of the wrong bit depth / layout (the message names the path), and
-:class:`~vpp4dc.errors.InputError` for bad arrays or arguments handed to the writers, and
-:class:`~vpp4dc.errors.OutputError` (a ``DataFileError``) when a file cannot be written
+[`InputError`][vpp4dc.errors.InputError] for bad arrays or arguments handed to the writers, and
+[`OutputError`][vpp4dc.errors.OutputError] (a ``DataFileError``) when a file cannot be written
 (folder not writable, disk full: the temporary file is removed, the target is untouched).
 No function here modifies the caller's arrays. Writers are atomic: they write a temporary
 file in the target's directory and ``os.replace`` it onto the target, so a reader never sees
-a half-written file, and they create missing parent directories. :func:`write_files_atomically`
+a half-written file, and they create missing parent directories. [`write_files_atomically`][vpp4dc.io.write_files_atomically]
 does the same for a set of files (one frame's outputs): all are replaced, or none.
 """
 
@@ -34,7 +34,7 @@ import re
 import secrets
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Literal, overload
+from typing import TYPE_CHECKING, Any, Literal, overload
 
 import cv2
 import numpy as np
@@ -42,14 +42,19 @@ from numpy.typing import NDArray
 
 from vpp4dc.errors import DataFileError, InputError, MissingFileError, OutputError
 
+if TYPE_CHECKING:  # the geometry is a later stage than the shared ground: imported where used
+    from vpp4dc.geometry.camera import Intrinsics
+
 __all__ = [
     "DEPTH_FORMATS",
     "read_depth",
     "read_image",
+    "read_intrinsics",
     "read_matrix",
     "read_pfm",
     "write_depth",
     "write_image",
+    "write_intrinsics",
     "write_pfm",
 ]
 
@@ -107,7 +112,7 @@ def _temporary(p: Path, kind: str = "") -> tuple[Path, int]:
 
 
 def leftover_temporaries(path: str | os.PathLike[str]) -> list[Path]:
-    """The temporaries that an interrupted :func:`write_files_atomically` (a killed process)
+    """The temporaries that an interrupted [`write_files_atomically`][vpp4dc.io.write_files_atomically] (a killed process)
     left beside ``path`` (its own names only, never another file's), sorted."""
     p = Path(os.fspath(path))
     pattern = re.compile(rf"\.{re.escape(p.name)}\.[0-9a-f]{{12}}(\.old)?{re.escape(TEMP_SUFFIX)}")
@@ -139,7 +144,7 @@ def write_files_atomically(files: Sequence[tuple[str | os.PathLike[str], bytes]]
 
     So while the last target exists the set on disk is whole (all old or all new): a process
     killed between two renames leaves the last target missing and its temporary beside it
-    (:func:`leftover_temporaries`), never a mix that looks complete. An error in 1-3 removes
+    ([`leftover_temporaries`][vpp4dc.io.leftover_temporaries]), never a mix that looks complete. An error in 1-3 removes
     the temporaries and puts the old files back.
 
     Returns:
@@ -193,7 +198,7 @@ def write_files_atomically(files: Sequence[tuple[str | os.PathLike[str], bytes]]
 
 
 def _undo(temps: list[Path], placed: list[Path], moved: list[tuple[Path, Path]]) -> None:
-    """Best effort after a failed :func:`write_files_atomically`: old files back, temporaries gone."""
+    """Best effort after a failed [`write_files_atomically`][vpp4dc.io.write_files_atomically]: old files back, temporaries gone."""
     for target in placed:
         try:
             os.unlink(target)
@@ -272,7 +277,7 @@ def _as_depth_array(depth: Any, name: str = "depth") -> NDArray[np.float64]:
 
 def _clean_depth(arr: NDArray[Any], p: Path, what: str, invalid: str = "zero") -> NDArray[np.float32]:
     """Turn an array loaded from ``p`` into a float32 (H, W) depth map: NaN/inf/negative -> 0
-    (``invalid="zero"``) or a :class:`DataFileError` counting them (``invalid="error"``)."""
+    (``invalid="zero"``) or a [`DataFileError`][vpp4dc.errors.DataFileError] counting them (``invalid="error"``)."""
     if arr.dtype == np.bool_ or arr.dtype.kind != "f":
         raise DataFileError(
             f"{p}: {what} holds dtype {arr.dtype}; depth files must hold float metres "
@@ -314,7 +319,12 @@ def read_matrix(path: str | os.PathLike[str], what: str = "matrix") -> NDArray[n
     p, data = _read_bytes(path)
     if p.suffix.lower() in (".npy", ".npz"):
         raise DataFileError(f"{what} {p}: expected a text file of numbers, got a {p.suffix} file")
-    text = data.decode("utf-8", errors="replace").replace(",", " ")
+    return _matrix_from_text(p, data.decode("utf-8", errors="replace"), what)
+
+
+def _matrix_from_text(p: Path, text: str, what: str) -> NDArray[np.float64]:
+    """[`read_matrix`][vpp4dc.io.read_matrix]'s parsing of the text of file ``p``."""
+    text = text.replace(",", " ")
     try:
         values = np.loadtxt(_pyio.StringIO(text), dtype=np.float64, ndmin=2)
     except ValueError as exc:
@@ -324,6 +334,102 @@ def read_matrix(path: str | os.PathLike[str], what: str = "matrix") -> NDArray[n
     if not np.isfinite(values).all():
         raise DataFileError(f"{what} {p}: holds NaN or inf values")
     return values
+
+
+_NUMBER = re.compile(r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?|[-+]?(?:nan|inf|infinity)", re.IGNORECASE)
+
+
+def read_intrinsics(path: str | os.PathLike[str], what: str = "intrinsics") -> Intrinsics:
+    """Pinhole intrinsics from a text file, in any of the layouts docs/formats.md lists.
+
+    Accepted: the 3x3 camera matrix ``K`` (three lines, or KITTI DC's one line of 9 numbers
+    ``fx 0 cx 0 fy cy 0 0 1``, row-major), 4 numbers ``fx fy cx cy``, numbers separated by
+    whitespace or commas (``[`` ``]`` ``;`` are ignored, so ``[[fx, 0, cx], ...]`` reads too),
+    or a VOID-style ``calibration.json`` (``camera`` with ``f_x, f_y, c_x, c_y``; distortion is
+    ignored). Values are pixels. [`write_intrinsics`][vpp4dc.io.write_intrinsics] writes the first two layouts.
+
+    Args:
+        path: the text file.
+        what: what the file is, for the messages (e.g. ``"--intrinsics"``).
+
+    Returns:
+        [`Intrinsics`][vpp4dc.geometry.camera.Intrinsics] (``fx``, ``fy``, ``cx``, ``cy`` in px).
+
+    Raises:
+        MissingFileError: ``path`` does not exist.
+        DataFileError: a directory, binary junk, words instead of numbers, a count other than
+            9 or 4, or values no camera has (skew, ``K[2,2] != 1``, a focal length <= 0, NaN).
+
+    ```pycon
+    >>> import pathlib, tempfile
+    >>> path = pathlib.Path(tempfile.mkdtemp()) / "intrinsics.txt"
+    >>> _ = path.write_text("721.5 0 609.6 0 721.5 172.9 0 0 1")   # KITTI DC's one line
+    >>> read_intrinsics(path)
+    Intrinsics(fx=721.5, fy=721.5, cx=609.6, cy=172.9)
+
+    ```
+    """
+    from vpp4dc.geometry.camera import Intrinsics
+
+    p, data = _read_bytes(path)
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError:
+        raise DataFileError(f"{what} {p}: cannot be read as text (binary data)") from None
+    try:
+        if text.lstrip().startswith("{"):
+            return _intrinsics_from_json(p, text, what)
+        tokens = re.sub(r"[\[\];]", " ", text).replace(",", " ").split()
+        bad = next((t for t in tokens if not _NUMBER.fullmatch(t)), None)
+        if bad is not None:
+            raise DataFileError(f"{what} {p}: intrinsics must be numbers, found {bad!r} "
+                                "(could not read a matrix of numbers)")
+        values = _matrix_from_text(p, " ".join(tokens), what).ravel()
+        if values.size == 9:
+            return Intrinsics.from_matrix(values)
+        if values.size == 4:
+            return Intrinsics(*values)
+    except InputError as exc:
+        raise DataFileError(f"{what} {p}: bad intrinsics ({exc})") from None
+    raise DataFileError(f"{what} {p}: expected a 3x3 camera matrix (9 numbers) or fx fy cx cy (4 numbers), "
+                        f"found {values.size} number(s)")
+
+
+def _intrinsics_from_json(p: Path, text: str, what: str) -> Intrinsics:
+    """The ``camera`` block (``f_x, f_y, c_x, c_y``) of a VOID-style calibration.json."""
+    import json
+
+    from vpp4dc.geometry.camera import Intrinsics
+
+    try:
+        cam = json.loads(text)["camera"]
+        return Intrinsics(fx=cam["f_x"], fy=cam["f_y"], cx=cam["c_x"], cy=cam["c_y"])
+    except (ValueError, KeyError, TypeError) as exc:  # InputError is a ValueError: named here too
+        raise DataFileError(f"{what} {p}: JSON intrinsics need camera.f_x, f_y, c_x, c_y ({exc!r})") from None
+
+
+def write_intrinsics(path: str | os.PathLike[str], intrinsics: Intrinsics, *, one_line: bool = False) -> Path:
+    """Write ``intrinsics`` as the text [`read_intrinsics`][vpp4dc.io.read_intrinsics] reads back exactly.
+
+    Args:
+        path: the text file (written atomically; parent folders are created).
+        intrinsics: an [`Intrinsics`][vpp4dc.geometry.camera.Intrinsics] (px).
+        one_line: the 9 numbers of ``K`` on one line, row-major (KITTI DC's ``intrinsics.txt``);
+            default: three lines of 3.
+
+    Returns:
+        The path written.
+
+    Raises:
+        InputError: ``intrinsics`` is not an ``Intrinsics``.
+        OutputError: the file cannot be written.
+    """
+    from vpp4dc.geometry.camera import Intrinsics
+
+    if not isinstance(intrinsics, Intrinsics):
+        raise InputError(f"intrinsics: expected an Intrinsics(fx, fy, cx, cy), got {type(intrinsics).__name__}")
+    rows = [" ".join(repr(float(v)) for v in row) for row in intrinsics.matrix]
+    return write_text(path, (" ".join(rows) if one_line else "\n".join(rows)) + "\n")
 
 
 # --------------------------------------------------------------------------- images
@@ -389,7 +495,7 @@ def read_image(
 def write_image(path: str | os.PathLike[str], rgb: NDArray[Any], *, jpeg_quality: int = 95) -> Path:
     """Write an RGB uint8 image atomically as PNG or JPEG (chosen by the extension).
 
-    The bytes are those of :func:`image_file_bytes` (same arguments, same errors).
+    The bytes are those of [`image_file_bytes`][vpp4dc.io.image_file_bytes] (same arguments, same errors).
 
     Args:
         path: target file, ending in ``.png``, ``.jpg`` or ``.jpeg``.
@@ -408,7 +514,7 @@ def write_image(path: str | os.PathLike[str], rgb: NDArray[Any], *, jpeg_quality
 
 
 def image_file_bytes(path: str | os.PathLike[str], rgb: NDArray[Any], *, jpeg_quality: int = 95) -> bytes:
-    """The bytes :func:`write_image` writes to ``path`` (PNG or JPEG by its extension; see there)."""
+    """The bytes [`write_image`][vpp4dc.io.write_image] writes to ``path`` (PNG or JPEG by its extension; see there)."""
     p = Path(os.fspath(path))
     ext = _IMAGE_EXTENSIONS.get(p.suffix.lower())
     if ext is None:
@@ -485,7 +591,7 @@ def read_pfm(path: str | os.PathLike[str]) -> NDArray[np.float32]:
 
     Both byte orders are read (negative scale = little-endian, positive = big-endian); rows,
     stored bottom-to-top in the file, are returned top-to-bottom. Values are returned as
-    stored, NaN and inf included (use :func:`read_depth` for a cleaned depth map).
+    stored, NaN and inf included (use [`read_depth`][vpp4dc.io.read_depth] for a cleaned depth map).
 
     Returns:
         float32 ``(H, W)`` for a grey ``Pf`` file, ``(H, W, 3)`` for a colour ``PF`` file.
@@ -547,12 +653,12 @@ def read_depth(
 
     Args:
         path: the depth file.
-        format: one of :data:`DEPTH_FORMATS` (``"kitti"``, ``"mm"``, ``"npy"``, ``"npz"``,
+        format: one of `DEPTH_FORMATS` (``"kitti"``, ``"mm"``, ``"npy"``, ``"npz"``,
             ``"pfm"``); None picks it from the extension (``.png`` -> ``"kitti"``, ``.npy``,
             ``.npz``, ``.pfm``). NYU-style millimetre PNGs need ``format="mm"``.
         invalid: what NaN, inf and negative values in a float file become: ``"zero"`` (0 =
             no measurement; ground-truth files mark missing pixels so) or ``"error"`` (a
-            :class:`DataFileError` counting them, as the API refuses them in a sparse depth
+            [`DataFileError`][vpp4dc.errors.DataFileError] counting them, as the API refuses them in a sparse depth
             array; ``vpp4dc complete --sparse`` and folder datasets' ``sparse/`` read so).
 
     Returns:
@@ -595,7 +701,7 @@ def read_depth(
 
 
 def _read_png_depth(p: Path, data: bytes, fmt: str) -> NDArray[np.float32]:
-    """:func:`read_depth` of a 16-bit PNG's bytes: ``uint16 / scale`` metres (``fmt`` kitti or mm)."""
+    """[`read_depth`][vpp4dc.io.read_depth] of a 16-bit PNG's bytes: ``uint16 / scale`` metres (``fmt`` kitti or mm)."""
     img = _decode_image(p, data)
     if img.dtype != np.uint16 or _channels(img) != 1:
         raise DataFileError(
@@ -608,7 +714,7 @@ def _read_png_depth(p: Path, data: bytes, fmt: str) -> NDArray[np.float32]:
 
 
 def _read_npz_depth(p: Path, data: bytes, invalid: str) -> NDArray[np.float32]:
-    """:func:`read_depth` of an ``.npz`` file's bytes (key ``depth``, or its only array)."""
+    """[`read_depth`][vpp4dc.io.read_depth] of an ``.npz`` file's bytes (key ``depth``, or its only array)."""
     try:
         loaded = np.load(_pyio.BytesIO(data), allow_pickle=False)
     except Exception as exc:
@@ -659,14 +765,14 @@ def _depth_png_bytes(depth: NDArray[np.float64], fmt: str) -> bytes:
 def write_depth(
     path: str | os.PathLike[str], depth: NDArray[Any], *, format: str | None = None
 ) -> Path:
-    """Write a depth map in metres atomically; the inverse of :func:`read_depth`.
+    """Write a depth map in metres atomically; the inverse of [`read_depth`][vpp4dc.io.read_depth].
 
     Args:
         path: target file, written exactly there (no extension is appended); missing parent
             directories are created.
         depth: ``(H, W)`` (or ``(H, W, 1)``) depth in metres, any real numeric dtype, ``0`` =
             no measurement. NaN, inf and negative values are written as ``0``.
-        format: as in :func:`read_depth`; None picks it from the extension.
+        format: as in [`read_depth`][vpp4dc.io.read_depth]; None picks it from the extension.
 
     Encoding:
         ``"kitti"`` stores ``round(depth * 256)`` and ``"mm"`` ``round(depth * 1000)`` as
@@ -687,7 +793,7 @@ def write_depth(
 
 
 def depth_file_bytes(path: str | os.PathLike[str], depth: NDArray[Any], *, format: str | None = None) -> bytes:
-    """The bytes :func:`write_depth` writes to ``path`` (same arguments, encoding and errors)."""
+    """The bytes [`write_depth`][vpp4dc.io.write_depth] writes to ``path`` (same arguments, encoding and errors)."""
     p = Path(os.fspath(path))
     fmt = _resolve_format(p, format, writing=True)
     d = _as_depth_array(depth)

@@ -1,4 +1,4 @@
-"""Small checks shared by the public functions: each raises :class:`InputError` naming the argument."""
+"""Small checks shared by the public functions: each raises [`InputError`][vpp4dc.errors.InputError] naming the argument."""
 
 from __future__ import annotations
 
@@ -40,13 +40,12 @@ def as_image(image: Any, name: str = "image") -> NDArray[np.float32]:
         out = arr.astype(np.float32) * np.float32(255.0 / 65535.0)
     elif arr.dtype.kind == "f":
         out = arr.astype(np.float32)
-        if not np.isfinite(out).all():
+        lo, hi = out.min(), out.max()  # NaN when any value is NaN; +-inf when any is infinite
+        if not (np.isfinite(lo) and np.isfinite(hi)):
             raise InputError(f"{name}: contains NaN or inf values")
-        if out.min() < 0 or out.max() > 255:
-            raise InputError(
-                f"{name}: float images must hold values in 0..255, got {out.min():g}..{out.max():g}"
-            )
-        if 0 < out.max() <= 1.0:
+        if lo < 0 or hi > 255:
+            raise InputError(f"{name}: float images must hold values in 0..255, got {lo:g}..{hi:g}")
+        if 0 < hi <= 1.0:
             raise InputError(
                 f"{name}: float image with values in {out.min():g}..{out.max():g}, i.e. scaled to 0..1; "
                 "vpp4dc reads float images as 0..255: pass image * 255 (or a uint8 image)"
@@ -78,6 +77,8 @@ def as_depth_map(depth: Any, name: str = "sparse_depth") -> NDArray[np.float32]:
         )
     with np.errstate(over="ignore", under="ignore"):
         out = arr.astype(np.float32)
+    if out.size and arr.dtype == np.float32 and out.min() >= 0 and out.max() < np.inf:
+        return out  # the common case in two reductions (min is NaN when any value is NaN)
     n_nan = int(np.isnan(out).sum())
     if n_nan:
         raise InputError(f"{name}: {n_nan} NaN value(s); use 0 for 'no measurement'")
@@ -99,7 +100,7 @@ def as_depth_map(depth: Any, name: str = "sparse_depth") -> NDArray[np.float32]:
 
 
 def positive_finite(value: Any, name: str) -> float:
-    """Return ``value`` as a float, raising :class:`InputError` unless it is finite and > 0."""
+    """Return ``value`` as a float, raising [`InputError`][vpp4dc.errors.InputError] unless it is finite and > 0."""
     try:
         v = float(value)
     except (TypeError, ValueError):
@@ -110,7 +111,7 @@ def positive_finite(value: Any, name: str) -> float:
 
 
 def same_shape(a_shape: tuple[int, ...], b_shape: tuple[int, ...], a: str, b: str) -> None:
-    """Raise :class:`InputError` unless the first two dimensions agree."""
+    """Raise [`InputError`][vpp4dc.errors.InputError] unless the first two dimensions agree."""
     if tuple(a_shape[:2]) != tuple(b_shape[:2]):
         raise InputError(f"{a} has shape {tuple(a_shape[:2])} but {b} has shape {tuple(b_shape[:2])}; they must match")
 
@@ -139,7 +140,7 @@ def available_memory() -> int | None:
 
 
 def check_memory(needed: int, what: str, advice: str) -> None:
-    """Raise :class:`InputError` when ``what`` needs more than the available memory (bytes),
+    """Raise [`InputError`][vpp4dc.errors.InputError] when ``what`` needs more than the available memory (bytes),
     with the estimate and ``advice`` (the option that helps), instead of an allocation failure
     deep in a library or the out-of-memory killer; does nothing when the memory is unknown."""
     available = available_memory()
@@ -149,7 +150,7 @@ def check_memory(needed: int, what: str, advice: str) -> None:
 
 
 def integer_option(name: str, value: Any) -> int:
-    """``value`` as an ``int`` (any integer type, not ``bool`` or a float), else :class:`InputError`
+    """``value`` as an ``int`` (any integer type, not ``bool`` or a float), else [`InputError`][vpp4dc.errors.InputError]
     naming the option ``name``: the check plugins use for integer options."""
     if isinstance(value, bool):
         raise InputError(f"{name}: expected an integer, got {value!r}")

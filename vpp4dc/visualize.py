@@ -1,9 +1,9 @@
 """Pictures for people: colour-coded depth, disparity and error maps, and side-by-side panels.
 
 Every function returns a uint8 ``(H, W, 3)`` **RGB** array (write it with
-:func:`vpp4dc.io.write_image`). Pixels without a value are pure black ``(0, 0, 0)``.
+[`vpp4dc.io.write_image`][vpp4dc.io.write_image]). Pixels without a value are pure black ``(0, 0, 0)``.
 Colour maps are OpenCV's (``cv2.applyColorMap``); the names accepted are the keys of
-:data:`COLORMAPS`. Inputs are never modified.
+`COLORMAPS`. Inputs are never modified.
 """
 
 from __future__ import annotations
@@ -112,7 +112,7 @@ def colorize_depth(
             Default: the 2nd percentile of the valid depths.
         vmax: depth that gets the coldest colour; farther pixels saturate. Default: the 98th
             percentile of the valid depths.
-        cmap: a name from :data:`COLORMAPS`. Note that the cold end of ``inferno``/``magma``
+        cmap: a name from `COLORMAPS`. Note that the cold end of ``inferno``/``magma``
             is itself nearly black.
 
     Returns:
@@ -157,7 +157,7 @@ def colorize_disparity(
             disparity (a point at infinity) and gets the coldest colour.
         vmax: disparity (pixels) that gets the warmest colour; larger values saturate.
             Default: the 98th percentile of the valid disparities.
-        cmap: a name from :data:`COLORMAPS`.
+        cmap: a name from `COLORMAPS`.
 
     Returns:
         uint8 ``(H, W, 3)`` RGB, linear in disparity over ``0..vmax``; invalid pixels black.
@@ -202,7 +202,7 @@ def colorize_error(
             "no ground truth".
         max_error: error (same unit as the inputs) that is fully red; larger errors saturate.
             Default: the 98th percentile of the errors over pixels with ground truth.
-        cmap: None for the green-yellow-red scale, or a name from :data:`COLORMAPS` (low
+        cmap: None for the green-yellow-red scale, or a name from `COLORMAPS` (low
             error = cold end).
 
     Returns:
@@ -236,7 +236,7 @@ def colorize_error(
 
 
 def pair_images(pair: Any) -> tuple[NDArray[np.uint8], NDArray[np.uint8]]:
-    """The left and right views of a :class:`~vpp4dc.projection.projector.VirtualPair` as
+    """The left and right views of a [`VirtualPair`][vpp4dc.projection.projector.VirtualPair] as
     uint8 ``(Hp, Wp, 3)`` RGB pictures (grey views repeated to three channels, clipped to 0..255)."""
     views = []
     for side in (pair.left, pair.right):

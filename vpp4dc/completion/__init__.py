@@ -1,2 +1,2 @@
-"""Completion: the VPP :class:`~vpp4dc.completion.pipeline.Pipeline`, fusion with the
+"""Completion: the VPP [`Pipeline`][vpp4dc.completion.pipeline.Pipeline], fusion with the
 interpolated hints (``fusion``) and the interpolation baselines (``baselines``, ``ip_basic``)."""

@@ -1,10 +1,10 @@
 """Classical, learning-free densification baselines for sparse maps (depth, disparity, ...).
 
-* :func:`nearest_interpolation`: every pixel takes the value of the nearest valid pixel
+* [`nearest_interpolation`][vpp4dc.completion.baselines.nearest_interpolation]: every pixel takes the value of the nearest valid pixel
   (exact Euclidean distance; ties go to the valid pixel first in row-major order).
-* :func:`linear_interpolation`: piecewise-linear interpolation over the Delaunay triangulation
+* [`linear_interpolation`][vpp4dc.completion.baselines.linear_interpolation]: piecewise-linear interpolation over the Delaunay triangulation
   of the valid pixels; outside their convex hull, nearest interpolation.
-* Named :class:`Baseline` objects (``nearest``, ``linear``, ``ip_basic``) registered like
+* Named [`Baseline`][vpp4dc.completion.baselines.Baseline] objects (``nearest``, ``linear``, ``ip_basic``) registered like
   matchers (``vpp4dc.matching.registry.create_baseline``), so evaluations can name them.
 
 Both use OpenCV only (no SciPy). A sparse map is a float ``(H, W)`` array in which 0 and NaN
@@ -22,6 +22,11 @@ from numpy.typing import NDArray
 
 from vpp4dc.errors import InputError
 
+try:  # the exact O(pixels) transform (vpp4dc/completion/_nearest.c), built at install time with a C compiler
+    from vpp4dc.completion import _nearest
+except ImportError:  # pragma: no cover - no compiler at install time: the numpy version below
+    _nearest = None  # type: ignore[assignment]
+
 __all__ = [
     "Baseline",
     "IPBasicBaseline",
@@ -29,6 +34,7 @@ __all__ = [
     "NearestBaseline",
     "linear_interpolation",
     "nearest_interpolation",
+    "nearest_valid_pixel",
 ]
 
 # Largest number of (triangle, pixel) candidate pairs tested at once by linear_interpolation.
@@ -71,6 +77,35 @@ def _sparse_and_valid(
             "inf or outside `valid`)"
         )
     return s, v
+
+
+def nearest_valid_pixel(valid: NDArray[np.bool_], *, native: bool | None = None) -> NDArray[np.int64]:
+    """For every pixel, the row-major flat index ``r * W + c`` of its nearest valid pixel.
+
+    Exact Euclidean distance; ties go to the valid pixel first in row-major order. The compiled
+    transform (two O(H·W) passes, ``vpp4dc/completion/_nearest.c``) is used when it was built,
+    else the numpy version (same result, slower: ~10x at KITTI size).
+
+    Args:
+        valid: ``(H, W)`` boolean mask with at least one True pixel.
+        native: force the compiled (True) or the numpy (False) version; None = compiled if built.
+
+    Returns:
+        ``(H, W)`` int64 flat indices into ``valid``.
+
+    Raises:
+        InputError: ``native=True`` but the compiled transform is not built.
+    """
+    v = np.ascontiguousarray(valid, dtype=np.bool_)
+    if native is None:
+        native = _nearest is not None
+    if native:
+        if _nearest is None:
+            raise InputError("native=True: vpp4dc.completion._nearest was not built here (no C compiler at install)")
+        out = np.empty(v.shape, np.int64)
+        _nearest.nearest(v.view(np.uint8), out, v.shape[0], v.shape[1])
+        return out
+    return np.flatnonzero(v)[_nearest_index(v)]
 
 
 def _nearest_index(valid: NDArray[np.bool_]) -> NDArray[np.int64]:
@@ -147,8 +182,7 @@ def nearest_interpolation(
         InputError: bad shape or dtype, or no valid pixel at all.
     """
     s, v = _sparse_and_valid(sparse, valid)
-    values = s[v]  # row-major, matching the label ranks
-    return values[_nearest_index(v)].astype(np.float32, copy=False)
+    return s.ravel()[nearest_valid_pixel(v)].astype(np.float32, copy=False)
 
 
 def _delaunay_triangles(
@@ -216,12 +250,12 @@ def linear_interpolation(
     planar field is reproduced exactly (up to float rounding) inside the convex hull of the
     valid pixels, and valid pixels keep their value. When the valid pixels are collinear the
     hull is a segment, interpolated linearly along its length. Pixels outside the hull take
-    the nearest valid value (:func:`nearest_interpolation`).
+    the nearest valid value ([`nearest_interpolation`][vpp4dc.completion.baselines.nearest_interpolation]).
 
     Args:
         sparse: ``(H, W)`` map (float; any units). Empty pixels are 0 or NaN.
         valid: optional boolean ``(H, W)`` mask of the pixels to interpolate from (see
-            :func:`nearest_interpolation`).
+            [`nearest_interpolation`][vpp4dc.completion.baselines.nearest_interpolation]).
 
     Returns:
         ``(H, W)`` float32 dense map, in the units of ``sparse``.

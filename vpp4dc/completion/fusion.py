@@ -15,9 +15,10 @@ both with the interpolation of the hints themselves, by a per-pixel weight on th
 and ``fused = w * matcher + (1 - w) * interpolated``; hint pixels keep the hint value
 (``keep_hints``). With ``radius=inf`` the rule reduces to "fill the matcher's holes from the
 interpolation instead of the nearest estimate". The interpolation is
-:func:`vpp4dc.completion.baselines.linear_interpolation` (Delaunay, nearest outside the hull) or
-:func:`~vpp4dc.completion.baselines.nearest_interpolation`, in depth.
+[`vpp4dc.completion.baselines.linear_interpolation`][vpp4dc.completion.baselines.linear_interpolation] (Delaunay, nearest outside the hull) or
+[`nearest_interpolation`][vpp4dc.completion.baselines.nearest_interpolation], in depth.
 
+```pycon
 >>> import numpy as np
 >>> sparse_depth = np.zeros((4, 4), np.float32)
 >>> sparse_depth[0, 0], sparse_depth[3, 3] = 2.0, 4.0           # two hints, metres
@@ -27,6 +28,8 @@ interpolation instead of the nearest estimate". The interpolation is
 (True, 2.0, 4.0)
 >>> bool(np.array_equal(Fusion()(matcher_depth, sparse_depth), fused))   # the same, as an object
 True
+
+```
 
 The default (``radius=inf``: keep every matcher estimate, fill only its holes from the linear
 interpolation) is the measured choice of ``docs/tuning.md``: it lowers VPP + SGM's error on
@@ -110,7 +113,7 @@ def confidence(
     interpolated: Any = None,
     max_rel_diff: float | None = None,
 ) -> NDArray[np.float32]:
-    """The matcher's weight ``w`` in ``[0, 1]`` used by :func:`fuse` (see the module docs).
+    """The matcher's weight ``w`` in ``[0, 1]`` used by [`fuse`][vpp4dc.completion.fusion.fuse] (see the module docs).
 
     Args:
         matcher_depth: ``(H, W)`` matcher depth in metres, NaN (or 0) = no estimate.
@@ -174,10 +177,10 @@ def fuse(
             gave no estimate (``Completion.disparity`` converted, *before* hole filling).
         sparse_depth: ``(H, W)`` hints in metres, 0 = none (the pipeline's input).
         method: ``"linear"`` or ``"nearest"`` interpolation of the hints.
-        radius: see :func:`confidence` (the matcher's weight).
-        falloff: see :func:`confidence`.
-        valid: see :func:`confidence`.
-        max_rel_diff: see :func:`confidence`.
+        radius: see [`confidence`][vpp4dc.completion.fusion.confidence] (the matcher's weight).
+        falloff: see [`confidence`][vpp4dc.completion.fusion.confidence].
+        valid: see [`confidence`][vpp4dc.completion.fusion.confidence].
+        max_rel_diff: see [`confidence`][vpp4dc.completion.fusion.confidence].
         keep_hints: hint pixels take the hint value exactly.
         interpolated: a precomputed interpolation of ``sparse_depth`` (skips recomputing it).
 
@@ -215,7 +218,7 @@ def fuse(
 
 @attrs.frozen
 class Fusion:
-    """:func:`fuse` with fixed options, as one object a pipeline can hold.
+    """[`fuse`][vpp4dc.completion.fusion.fuse] with fixed options, as one object a pipeline can hold.
 
     ``Fusion(radius=2.0)(matcher_depth, sparse_depth)`` equals
     ``fuse(matcher_depth, sparse_depth, radius=2.0)``.

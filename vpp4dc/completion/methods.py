@@ -3,20 +3,21 @@
 Every command goes through here: ``vpp4dc complete`` (one frame and ``--input-folder``),
 ``demo``, ``eval``, ``sweep`` and the executors' workers.
 
-1. **Describe** a method: :class:`MethodSpec`, parsed from an ``eval --method`` string or
-   JSON (:meth:`MethodSpec.parse`) or from the pipeline flags of ``complete`` / ``demo``
-   (:func:`method_from_flags`). Without ``--matcher`` those commands (and ``eval`` without
-   ``--method``) run :func:`default_method`: the shipped network through the fastest
-   installed runtime, else VPP + SGM with a one-line note (:func:`choose_method`).
-2. **Build** its parts once: :func:`build_method` -> :class:`Method` (the matcher, pattern,
+1. **Describe** a method: [`MethodSpec`][vpp4dc.completion.methods.MethodSpec], parsed from an ``eval --method`` string or
+   JSON ([`MethodSpec.parse`][vpp4dc.completion.methods.MethodSpec.parse]) or from the pipeline flags of ``complete`` / ``demo``
+   ([`method_from_flags`][vpp4dc.completion.methods.method_from_flags]). Without ``--matcher`` those commands (and ``eval`` without
+   ``--method``) run [`default_method`][vpp4dc.completion.methods.default_method]: the shipped network through the fastest
+   installed runtime, else VPP + SGM with a one-line note ([`choose_method`][vpp4dc.completion.methods.choose_method]).
+2. **Build** its parts once: [`build_method`][vpp4dc.completion.methods.build_method] -> [`Method`][vpp4dc.completion.methods.Method] (the matcher, pattern,
    projector and fusion of a VPP method, or a registered baseline; learned weights are
    recorded by file name, size and sha256).
-3. **Run** one frame: :meth:`Method.pipeline` is the :class:`~vpp4dc.completion.pipeline.Pipeline`
-   for the frame's intrinsics and baseline; :meth:`Method.complete` / :meth:`Method.run`
+3. **Run** one frame: [`Method.pipeline`][vpp4dc.completion.methods.Method.pipeline] is the [`Pipeline`][vpp4dc.completion.pipeline.Pipeline]
+   for the frame's intrinsics and baseline; [`Method.complete`][vpp4dc.completion.methods.Method.complete] / [`Method.run`][vpp4dc.completion.methods.Method.run]
    complete one frame (a sample: ``image``, ``sparse_depth``, ``intrinsics``, ``baseline``).
-4. **Write** one frame's outputs as one set: :func:`output_paths` and :func:`write_outputs`
+4. **Write** one frame's outputs as one set: [`output_paths`][vpp4dc.completion.methods.output_paths] and [`write_outputs`][vpp4dc.completion.methods.write_outputs]
    (KITTI uint16 PNG, float32 ``.npy`` in metres, a coloured preview written last).
 
+```pycon
 >>> spec = MethodSpec.parse("vpp:sgm:adaptive")
 >>> spec.label, spec.kind, spec.name, spec.pattern
 ('vpp-sgm-adaptive', 'vpp', 'sgm', 'adaptive')
@@ -24,6 +25,8 @@ Every command goes through here: ``vpp4dc complete`` (one frame and ``--input-fo
 'baseline'
 >>> file_safe("2011_09_26/frame 0005")
 '2011_09_26_frame_0005'
+
+```
 """
 
 from __future__ import annotations
@@ -121,9 +124,9 @@ class MethodSpec:
         pattern_options: pattern options (vpp only).
         baseline_m: virtual baseline in metres; None = the sample's suggestion (vpp only).
         seed: pattern seed (vpp only).
-        projector_options: options of :class:`~vpp4dc.projection.projector.VirtualPatternProjector`
+        projector_options: options of [`VirtualPatternProjector`][vpp4dc.projection.projector.VirtualPatternProjector]
             (e.g. ``{"pad": false}``; vpp only).
-        fusion: options of :class:`~vpp4dc.completion.fusion.Fusion` (e.g. ``{"radius": 2}``), or None for
+        fusion: options of [`Fusion`][vpp4dc.completion.fusion.Fusion] (e.g. ``{"radius": 2}``), or None for
             no fusion (vpp only).
         direction: where the virtual target camera sits: ``right`` (default), ``left``,
             ``below`` or ``above`` (vpp only).
@@ -262,7 +265,7 @@ FALLBACK_METHOD = "vpp:sgm:random"
 
 @attrs.frozen
 class MethodChoice:
-    """What :func:`default_method` / :func:`choose_method` picked, and why.
+    """What [`default_method`][vpp4dc.completion.methods.default_method] / [`choose_method`][vpp4dc.completion.methods.choose_method] picked, and why.
 
     Attributes:
         spec: the method.
@@ -272,7 +275,7 @@ class MethodChoice:
         note: one line the command prints on standard error (the SGM fallback and what to
             install, or a deprecated flag), else None.
         matcher: the matcher built while probing the runtime, handed to
-            :func:`build_method` so it is not built twice (None when nothing was built).
+            [`build_method`][vpp4dc.completion.methods.build_method] so it is not built twice (None when nothing was built).
     """
 
     spec: MethodSpec
@@ -282,7 +285,7 @@ class MethodChoice:
     matcher: StereoMatcher | None = attrs.field(default=None, eq=False, repr=False)
 
     def announce(self, stream: Any = None) -> MethodChoice:
-        """Print :attr:`note` (when there is one) as one line on ``stream`` (default: standard
+        """Print `note` (when there is one) as one line on ``stream`` (default: standard
         error); return self."""
         if self.note:
             import sys
@@ -298,12 +301,12 @@ def _first_line(exc: BaseException) -> str:
 
 def default_method(label: str | None = None) -> MethodChoice:
     """The best shipped configuration per the project's evaluation table (docs/training.md):
-    VPP + the shipped network :data:`SHIPPED_NETWORK` with the adaptive pattern, through the
-    first runtime of :data:`DEFAULT_RUNTIMES` whose matcher builds (ONNX Runtime, then torch);
-    else :data:`FALLBACK_METHOD` (VPP + SGM, random pattern) with a one-line ``note`` naming
+    VPP + the shipped network `SHIPPED_NETWORK` with the adaptive pattern, through the
+    first runtime of `DEFAULT_RUNTIMES` whose matcher builds (ONNX Runtime, then torch);
+    else `FALLBACK_METHOD` (VPP + SGM, random pattern) with a one-line ``note`` naming
     what to install. ``label`` defaults to ``vpp-synth-onnx`` / ``vpp-synth-torch`` /
     ``vpp-sgm-random`` (distinct per runtime, so ``eval`` never reuses another runtime's records).
-    Probing builds the matcher (returned as :attr:`MethodChoice.matcher`)."""
+    Probing builds the matcher (returned as `MethodChoice.matcher`)."""
     from vpp4dc.errors import UnknownNameError
     from vpp4dc.matching.registry import create_matcher
 
@@ -336,17 +339,17 @@ def default_method(label: str | None = None) -> MethodChoice:
 
 def choose_method(flags: Mapping[str, Any], *, label: str = "complete") -> MethodChoice:
     """The method of the pipeline flags of ``complete`` / ``demo`` (the keywords of
-    :func:`method_from_flags`; ``matcher`` / ``pattern`` None or missing = not given).
+    [`method_from_flags`][vpp4dc.completion.methods.method_from_flags]; ``matcher`` / ``pattern`` None or missing = not given).
 
     An explicit ``matcher`` always wins (its pattern defaults to ``random``). Without one:
     ``matcher_options`` alone keeps meaning SGM options, as before the network was the
     default (with a note to give ``--matcher sgm``); ``weights`` / ``model`` need a matcher;
-    otherwise :func:`default_method` picks the method, and the other flags (pattern, baseline,
+    otherwise [`default_method`][vpp4dc.completion.methods.default_method] picks the method, and the other flags (pattern, baseline,
     direction, fill, padding, seed, fusion) apply to it.
 
     Raises:
         InputError: ``weights`` / ``model`` without ``matcher``, or bad flags (see
-            :func:`method_from_flags`).
+            [`method_from_flags`][vpp4dc.completion.methods.method_from_flags]).
     """
     given = {k: v for k, v in flags.items() if k in PIPELINE_FLAGS}
     if given.get("matcher"):
@@ -370,13 +373,13 @@ def choose_method(flags: Mapping[str, Any], *, label: str = "complete") -> Metho
 
 
 def choice_from_args(args: Any, *, label: str = "complete") -> MethodChoice:
-    """:func:`choose_method` of the pipeline flags in parsed arguments (an
-    ``argparse.Namespace``; the attributes of :data:`PIPELINE_FLAGS` that it has)."""
+    """[`choose_method`][vpp4dc.completion.methods.choose_method] of the pipeline flags in parsed arguments (an
+    ``argparse.Namespace``; the attributes of `PIPELINE_FLAGS` that it has)."""
     return choose_method(vars(args), label=label)
 
 
 def method_from_args(args: Any, *, label: str = "complete") -> MethodSpec:
-    """The spec of :func:`choice_from_args` (explicit flags, else the default method)."""
+    """The spec of [`choice_from_args`][vpp4dc.completion.methods.choice_from_args] (explicit flags, else the default method)."""
     return choice_from_args(args, label=label).spec
 
 
@@ -404,11 +407,11 @@ def weights_record(path: Any) -> dict[str, Any] | None:
 
 
 class Method:
-    """A :class:`MethodSpec` with its parts built once (build it with :func:`build_method`).
+    """A [`MethodSpec`][vpp4dc.completion.methods.MethodSpec] with its parts built once (build it with [`build_method`][vpp4dc.completion.methods.build_method]).
 
     Attributes:
         spec: the description.
-        weights: the record of the matcher's weights or model file (see :func:`weights_record`;
+        weights: the record of the matcher's weights or model file (see [`weights_record`][vpp4dc.completion.methods.weights_record];
             a shipped name is recorded with the file behind it), or None.
         matcher, pattern, projector, fusion: the parts of a VPP method (None for a baseline).
         baseline: the completer of a baseline method (None for VPP).
@@ -440,8 +443,8 @@ class Method:
         self.fusion = Fusion(**spec.fusion) if spec.fusion is not None else None
 
     def pipeline(self, intrinsics: Intrinsics, baseline: float | None = None) -> Pipeline:
-        """The :class:`~vpp4dc.completion.pipeline.Pipeline` of a VPP method for a frame's
-        :class:`~vpp4dc.geometry.camera.Intrinsics` and virtual ``baseline`` in metres
+        """The [`Pipeline`][vpp4dc.completion.pipeline.Pipeline] of a VPP method for a frame's
+        [`Intrinsics`][vpp4dc.geometry.camera.Intrinsics] and virtual ``baseline`` in metres
         (the spec's ``baseline_m`` wins over it when set).
 
         Raises:
@@ -466,7 +469,7 @@ class Method:
 
         Returns:
             ``(depth, completion)``: ``(H, W)`` float32 dense depth in metres (0 or NaN =
-            no estimate) and, for VPP, the :class:`~vpp4dc.completion.pipeline.Completion`
+            no estimate) and, for VPP, the [`Completion`][vpp4dc.completion.pipeline.Completion]
             (None for a baseline).
         """
         if self.baseline is not None:
@@ -477,12 +480,12 @@ class Method:
         return out.depth, out
 
     def run(self, sample: Any) -> tuple[NDArray[np.float32], Completion | None]:
-        """:meth:`complete` on a sample (``image``, ``sparse_depth``, ``intrinsics``, ``baseline``)."""
+        """[`complete`][vpp4dc.completion.methods.Method.complete] on a sample (``image``, ``sparse_depth``, ``intrinsics``, ``baseline``)."""
         return self.complete(sample.image, sample.sparse_depth, sample.intrinsics, sample.baseline)
 
     def run_batch(self, samples: Sequence[Any]) -> list[tuple[NDArray[np.float32], Completion | None]]:
-        """:meth:`run` on each sample, in order. VPP samples that share a rig (intrinsics and
-        baseline) go through one :meth:`~vpp4dc.completion.pipeline.Pipeline.complete_batch`
+        """[`run`][vpp4dc.completion.methods.Method.run] on each sample, in order. VPP samples that share a rig (intrinsics and
+        baseline) go through one [`complete_batch`][vpp4dc.completion.pipeline.Pipeline.complete_batch]
         call, so a matcher with ``compute_batch`` sees the frames of one size at once; the
         results equal ``[run(s) for s in samples]`` up to the matcher's batch-vs-single
         agreement (0.01 px, checked by the conformance kit)."""
@@ -501,8 +504,8 @@ class Method:
 
 
 def build_method(spec: MethodSpec | str, matcher: StereoMatcher | None = None) -> Method:
-    """Build a method's parts once (a spec, or the text :meth:`MethodSpec.parse` reads);
-    ``matcher``: the spec's matcher when already built (e.g. :attr:`MethodChoice.matcher`).
+    """Build a method's parts once (a spec, or the text [`MethodSpec.parse`][vpp4dc.completion.methods.MethodSpec.parse] reads);
+    ``matcher``: the spec's matcher when already built (e.g. `MethodChoice.matcher`).
 
     Raises:
         UnknownNameError: no matcher, pattern or baseline of that name is registered.
@@ -519,7 +522,7 @@ OUTPUT_ROLES: tuple[str, ...] = ("png", "npy", "preview")
 def output_paths(out: Path, stem: str) -> dict[str, Path]:
     """The outputs of one frame named ``stem`` in folder ``out``: ``png``
     (``<stem>_depth.png``, KITTI uint16), ``npy`` (``<stem>_depth.npy``, float32 m) and
-    ``preview`` (``<stem>_depth_color.png``). ``stem`` is used as given (see :func:`file_safe`)."""
+    ``preview`` (``<stem>_depth_color.png``). ``stem`` is used as given (see [`file_safe`][vpp4dc.completion.methods.file_safe])."""
     return {
         "png": out / f"{stem}_depth.png",
         "npy": out / f"{stem}_depth.npy",
@@ -536,10 +539,10 @@ def write_outputs(paths: Mapping[str, Path], depth: Any) -> dict[str, str]:
     """Write one frame's depth (``(H, W)`` metres, NaN / inf / 0 = none) to the roles of
     ``paths`` that are present, as **one set**: ``png`` (KITTI uint16, m × 256, capped at
     255 m), ``npy`` (float32 m) and ``preview`` (a coloured PNG) are all encoded and written to
-    temporaries first, then renamed onto the targets in the order of :data:`OUTPUT_ROLES`, the
-    preview last (:func:`vpp4dc.io.write_files_atomically`): a failure (a full disk) leaves the
+    temporaries first, then renamed onto the targets in the order of `OUTPUT_ROLES`, the
+    preview last ([`vpp4dc.io.write_files_atomically`][vpp4dc.io.write_files_atomically]): a failure (a full disk) leaves the
     old set whole and no partial new one; a process killed between two renames leaves the
-    preview missing and its temporary beside it (see :func:`outputs_state`). Returns
+    preview missing and its temporary beside it (see [`outputs_state`][vpp4dc.completion.methods.outputs_state]). Returns
     ``{role: path}`` as strings.
 
     Raises:
@@ -563,10 +566,10 @@ def write_outputs(paths: Mapping[str, Path], depth: Any) -> dict[str, str]:
 
 
 def outputs_state(paths: Mapping[str, Path]) -> str:
-    """Where one frame's outputs (:func:`output_paths`) stand on disk:
+    """Where one frame's outputs ([`output_paths`][vpp4dc.completion.methods.output_paths]) stand on disk:
 
     * ``"complete"``: every file exists and no write of them was interrupted (the set is whole);
-    * ``"interrupted"``: a :func:`write_outputs` was killed mid-way (its temporaries are
+    * ``"interrupted"``: a [`write_outputs`][vpp4dc.completion.methods.write_outputs] was killed mid-way (its temporaries are
       still there): whatever exists is vpp4dc's, safe to recompute;
     * ``"partial"``: some files exist, with no sign of an interrupted write (maybe not vpp4dc's);
     * ``"absent"``: none exists.
@@ -580,7 +583,7 @@ def outputs_state(paths: Mapping[str, Path]) -> str:
 
 
 def remove_leftovers(paths: Mapping[str, Path]) -> list[Path]:
-    """Delete the temporaries an interrupted :func:`write_outputs` left beside ``paths``
+    """Delete the temporaries an interrupted [`write_outputs`][vpp4dc.completion.methods.write_outputs] left beside ``paths``
     (only those of these files); return them."""
     from vpp4dc.io import leftover_temporaries
 

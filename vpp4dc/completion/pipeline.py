@@ -1,18 +1,22 @@
 """The completion pipeline: rig + pattern + projector + matcher, each part swappable.
 
 For an RGB image ``rgb`` ``(H, W, 3)``, a sparse depth ``sparse_depth`` ``(H, W)`` in metres
-and the camera matrix ``K``::
+and the camera matrix ``K``:
 
-    pipe = Pipeline(rig=VirtualRig(Intrinsics.from_matrix(K), baseline=0.54),
-                    matcher=create_matcher("sgm"))
-    out = pipe.complete(rgb, sparse_depth)          # out.depth: (H, W) metres
-    outs = pipe.complete_batch([rgb, rgb2], [sparse_depth, sparse_depth2])
-    variant = attrs.evolve(pipe, pattern=AdaptivePattern())
+```text
+pipe = Pipeline(rig=VirtualRig(Intrinsics.from_matrix(K), baseline=0.54), matcher="sgm")
+out = pipe.complete(rgb, sparse_depth)          # out.depth: (H, W) metres
+outs = pipe.complete_batch([(rgb, sparse_depth), (rgb2, sparse_depth2, K2)])  # K2: its own Intrinsics
+variant = attrs.evolve(pipe, pattern="adaptive")   # or AdaptivePattern(patch_size=3)
+```
 
-Depth <-> disparity goes through the rig (:meth:`VirtualRig.depth_to_disparity`,
-:meth:`VirtualRig.disparity_to_depth`), so a degenerate matcher output gives NaN, never inf.
+``matcher`` and ``pattern`` take a registered name ([`create_matcher`][vpp4dc.matching.registry.create_matcher]
+/ [`create_pattern`][vpp4dc.matching.registry.create_pattern] with their default options) or an object.
+
+Depth <-> disparity goes through the rig ([`VirtualRig.depth_to_disparity`][vpp4dc.geometry.rig.VirtualRig.depth_to_disparity],
+[`VirtualRig.disparity_to_depth`][vpp4dc.geometry.rig.VirtualRig.disparity_to_depth]), so a degenerate matcher output gives NaN, never inf.
 A matcher depth outside the plausible range of the frame's hints
-(:func:`plausible_depth_range`) is no estimate either, and a frame where the matcher leaves no
+([`plausible_depth_range`][vpp4dc.completion.pipeline.plausible_depth_range]) is no estimate either, and a frame where the matcher leaves no
 usable estimate at all is an error, never an all-NaN or all-zero depth map.
 """
 
@@ -30,6 +34,7 @@ from numpy.typing import NDArray
 from vpp4dc.completion.baselines import nearest_interpolation
 from vpp4dc.completion.fusion import Fusion
 from vpp4dc.errors import InputError, PluginError
+from vpp4dc.geometry.camera import Intrinsics
 from vpp4dc.geometry.hints import Hints
 from vpp4dc.matching.matcher import BatchStereoMatcher, MatcherInfo, StereoMatcher, check_disparity_output
 from vpp4dc.projection.pattern import Pattern, RandomPattern
@@ -41,7 +46,7 @@ from vpp4dc.validation import as_depth_map, as_image, same_shape
 
 @attrs.frozen(eq=False)
 class Completion:
-    """The result of :meth:`Pipeline.complete` (arrays in the image's own orientation).
+    """The result of [`Pipeline.complete`][vpp4dc.completion.pipeline.Pipeline.complete] (arrays in the image's own orientation).
 
     Attributes:
         depth: ``(H, W)`` float32 dense depth in metres (NaN only where nothing could be
@@ -58,11 +63,11 @@ class Completion:
         dropped_hints: hints not painted because their disparity exceeds the matcher's
             ``max_disparity`` or the image width along the baseline (a warning says so).
         depth_range: ``(near, far)`` metres, the plausible depth range of this frame's hints
-            (:func:`plausible_depth_range`); matcher depths outside it are no estimate. None
+            ([`plausible_depth_range`][vpp4dc.completion.pipeline.plausible_depth_range]); matcher depths outside it are no estimate. None
             when the matcher was not run (no hints).
         issues: the warnings this frame raised about its inputs (dropped hints, hints out of
             the rig's range with the baselines that would fit, a suspicious depth unit), as
-            issued with ``RuntimeWarning``; :func:`require_depth` quotes them.
+            issued with ``RuntimeWarning``; [`require_depth`][vpp4dc.completion.pipeline.require_depth] quotes them.
     """
 
     depth: NDArray[np.float32]
@@ -90,7 +95,7 @@ def plausible_depth_range(hint_depths: Any) -> tuple[float, float]:
     """``(near, far)`` metres: the depths a completion may hold, given the frame's hint depths.
 
     ``near = min(hints) / k`` and ``far = max(hints) * k`` with ``k = max(3, 400 / n_hints)``
-    (see :data:`PLAUSIBLE_COUNT_FACTOR`): few hints say little about the scene's extent, so
+    (see `PLAUSIBLE_COUNT_FACTOR`): few hints say little about the scene's extent, so
     the range is wide (``k = 80`` for 5 hints), many hints bound it to 3x their own range. A
     matcher depth outside it (a near-zero disparity in the sky giving kilometres, 3e38 px
     giving 1e-36 m) counts as no estimate.
@@ -101,8 +106,11 @@ def plausible_depth_range(hint_depths: Any) -> tuple[float, float]:
     Raises:
         InputError: no hint, or a hint that is not finite and > 0.
 
+    ```pycon
     >>> plausible_depth_range([2.0, 10.0])   # 2 hints: k = 200
     (0.01, 2000.0)
+
+    ```
     """
     z = np.asarray(hint_depths, dtype=np.float64).ravel()
     if z.size == 0 or not np.isfinite(z).all() or (z <= 0).any():
@@ -132,10 +140,26 @@ def _check_rig(instance: object, attribute: attrs.Attribute, value: object) -> N
         raise InputError(f"rig: expected a VirtualRig(intrinsics, baseline), got {type(value).__name__} {value!r:.60}")
 
 
-def _check_matcher(instance: object, attribute: attrs.Attribute, value: object) -> None:
+def _matcher_from_name(value: Any) -> Any:
+    """``create_matcher(value)`` for a registered name (UnknownNameError lists the installed
+    ones), anything else as it is (the validator checks it)."""
     if isinstance(value, str):
-        raise InputError(f"matcher: expected a matcher object, got the string {value!r}; "
-                         f"use create_matcher({value!r})")
+        from vpp4dc.matching.registry import create_matcher
+
+        return create_matcher(value)
+    return value
+
+
+def _pattern_from_name(value: Any) -> Any:
+    """``create_pattern(value)`` for a registered name, anything else as it is."""
+    if isinstance(value, str):
+        from vpp4dc.matching.registry import create_pattern
+
+        return create_pattern(value)
+    return value
+
+
+def _check_matcher(instance: object, attribute: attrs.Attribute, value: object) -> None:
     if not isinstance(getattr(value, "info", None), MatcherInfo) or not callable(getattr(value, "compute", None)):
         raise InputError(f"matcher: {type(value).__name__} is not a StereoMatcher (it needs an `info` "
                          "MatcherInfo and a `compute(left, right, *, context=None)` method); "
@@ -174,22 +198,28 @@ class Pipeline:
 
     Attributes:
         rig: the virtual rig (intrinsics, baseline, direction).
-        matcher: any :class:`~vpp4dc.matching.matcher.StereoMatcher`.
-        pattern: what to paint (default: random 5×5).
-        projector: how to paint it (default: :class:`VirtualPatternProjector`).
+        matcher: any [`StereoMatcher`][vpp4dc.matching.matcher.StereoMatcher], or the registered name of
+            one (``"sgm"``, ``"onnx"``, ...: built by
+            [`create_matcher`][vpp4dc.matching.registry.create_matcher] with its default options; an
+            unknown name is an [`UnknownNameError`][vpp4dc.errors.UnknownNameError] listing the installed ones).
+        pattern: what to paint (default: random 5×5), a
+            [`Pattern`][vpp4dc.projection.pattern.Pattern] or a registered name (``"random"``,
+            ``"rgb"``, ``"adaptive"``: [`create_pattern`][vpp4dc.matching.registry.create_pattern]).
+        projector: how to paint it (default: [`VirtualPatternProjector`][vpp4dc.projection.projector.VirtualPatternProjector]).
         seed: seed of the ``numpy.random.Generator`` made for every call, so the same inputs
             give the same output.
         fill_holes: fill pixels the matcher leaves without estimate from the nearest estimate
             (ignored when ``fusion`` is set).
-        fusion: optional :class:`~vpp4dc.completion.fusion.Fusion` of the matcher's depth with the
+        fusion: optional [`Fusion`][vpp4dc.completion.fusion.Fusion] of the matcher's depth with the
             interpolated hints (e.g. ``Fusion()`` fills the matcher's holes from linear
             interpolation of the hints instead of the nearest estimate; ``Fusion(radius=2)``
             also hands pixels farther than 2 px from every hint to the interpolation).
     """
 
     rig: VirtualRig = attrs.field(validator=_check_rig)
-    matcher: StereoMatcher = attrs.field(validator=_check_matcher)
-    pattern: Pattern = attrs.field(factory=RandomPattern, validator=_check_part(Pattern, "Pattern (e.g. RandomPattern())"))
+    matcher: StereoMatcher = attrs.field(converter=_matcher_from_name, validator=_check_matcher)
+    pattern: Pattern = attrs.field(factory=RandomPattern, converter=_pattern_from_name,
+                                   validator=_check_part(Pattern, "Pattern (e.g. RandomPattern() or \"random\")"))
     projector: Projector = attrs.field(factory=VirtualPatternProjector,
                                        validator=_check_part(Projector, "Projector (e.g. VirtualPatternProjector())"))
     seed: int = attrs.field(default=0, validator=_seed)
@@ -213,9 +243,11 @@ class Pipeline:
 
     def hints_from_depth(self, sparse_depth: Any) -> Hints:
         """Canonical-orientation hints from an ``(H, W)`` sparse depth map in metres (0 = none)."""
-        depth = as_depth_map(sparse_depth, "sparse_depth")
-        disparity = self.rig.depth_to_disparity(depth, dtype=np.float64)
-        return Hints.from_disparity_map(np.ascontiguousarray(self.rig.to_canonical(disparity)))
+        return self._canonical_hints(as_depth_map(sparse_depth, "sparse_depth"))
+
+    def _canonical_hints(self, depth: NDArray[np.float32]) -> Hints:
+        """The hints of a checked ``(H, W)`` depth map (m); only the depths > 0 are converted."""
+        return Hints.from_depth_map(self.rig.to_canonical(depth), lambda z: self.rig.depth_to_disparity(z, dtype=np.float64))
 
     def project(self, image: Any, sparse_depth: Any) -> VirtualPair:
         """The virtual pair for ``image`` ``(H, W, 3)`` (or None) and ``sparse_depth`` ``(H, W)`` m."""
@@ -228,7 +260,19 @@ class Pipeline:
         rng = np.random.default_rng(self.seed)
         return self.projector.project(hints, self.pattern, canon, rng, divisor=self.matcher.info.divisor)
 
-    def complete(self, image: Any, sparse_depth: Any) -> Completion:
+    def with_intrinsics(self, intrinsics: Intrinsics | None) -> Pipeline:
+        """This pipeline with the rig's intrinsics replaced (``self`` when None or equal)."""
+        if intrinsics is None:
+            return self
+        if not isinstance(intrinsics, Intrinsics):
+            raise InputError(f"intrinsics: expected None or an Intrinsics(fx, fy, cx, cy), got "
+                             f"{type(intrinsics).__name__} (read a K file with read_intrinsics, or "
+                             "Intrinsics.from_matrix(K))")
+        if intrinsics == self.rig.intrinsics:
+            return self
+        return attrs.evolve(self, rig=attrs.evolve(self.rig, intrinsics=intrinsics))
+
+    def complete(self, image: Any, sparse_depth: Any, intrinsics: Intrinsics | None = None) -> Completion:
         """Dense depth from ``image`` and ``sparse_depth``.
 
         Args:
@@ -236,9 +280,11 @@ class Pipeline:
                 (only with patterns that do not read the image).
             sparse_depth: ``(H, W)`` float depth in metres, 0 = no hint. NaN, inf and
                 negative values are errors.
+            intrinsics: this frame's camera, when it is not the rig's (the rig's baseline and
+                direction are kept); None: ``rig.intrinsics``.
 
         Returns:
-            A :class:`Completion`. With no hints at all, every pixel is invalid (NaN depth,
+            A [`Completion`][vpp4dc.completion.pipeline.Completion]. With no hints at all, every pixel is invalid (NaN depth,
             ``valid`` all False) and a warning says so; the matcher is not run. Hints whose
             disparity exceeds the matcher's ``max_disparity`` (or the image width) are dropped
             with a warning and counted in ``dropped_hints``. A matcher disparity that gives no
@@ -246,14 +292,14 @@ class Pipeline:
             NaN, one larger than the padded pair's width along the baseline (a match outside
             the target view, e.g. 3e38), one so small that ``b·f / d`` overflows float32
             (e.g. 1e-40) and one whose depth lies outside the plausible range of the hints
-            (``Completion.depth_range``, :func:`plausible_depth_range`). The depth is
+            (``Completion.depth_range``, [`plausible_depth_range`][vpp4dc.completion.pipeline.plausible_depth_range]). The depth is
             therefore finite and within that range (or, with ``fusion``, from the hints).
 
         Raises:
             InputError: bad image or depth (shape, dtype, NaN/inf/negative depth), a principal
                 point outside the image, a focal length no pinhole camera has for the image
                 (e.g. in mm), hint depths no sensor measures (a median or any hint beyond
-                100 km, see :mod:`vpp4dc.geometry.units`), a rig where every hint's virtual
+                100 km, see [`vpp4dc.geometry.units`][vpp4dc.geometry.units]), a rig where every hint's virtual
                 disparity is below 1 px (the message names the baselines that fit), or a
                 frame a fixed-size matcher does not accept. Suspicious units (a median depth
                 outside 1 mm .. 1000 m, most hints below 1 px or beyond the matcher's range)
@@ -262,53 +308,87 @@ class Pipeline:
                 estimate at all (all NaN, 0, or implausible depths): names the matcher and its
                 distribution; an all-invalid depth map is never returned for a frame with hints.
         """
-        frame = self._prepare(image, sparse_depth)
+        pipe = self.with_intrinsics(intrinsics)
+        frame = pipe._prepare(image, sparse_depth)
         if frame.pair is None:
-            return self._empty(frame)
+            return pipe._empty(frame)
         t0 = time.perf_counter()
-        raw = self.matcher.compute(frame.pair.left, frame.pair.right, **self._call_options(frame))
-        return self._finish(frame, raw, time.perf_counter() - t0)
+        raw = pipe.matcher.compute(frame.pair.left, frame.pair.right, **pipe._call_options(frame))
+        return pipe._finish(frame, raw, time.perf_counter() - t0)
 
-    def complete_batch(self, images: Sequence[Any], sparse_depths: Sequence[Any]) -> list[Completion]:
-        """:meth:`complete` for several frames, batching the matcher where it can.
+    def complete_batch(self, frames: Sequence[Any], sparse_depths: Sequence[Any] | None = None) -> list[Completion]:
+        """[`complete`][vpp4dc.completion.pipeline.Pipeline.complete] for several frames, batching the matcher where it can.
 
         Frames whose padded virtual pairs share a size (frames of one image size usually do
         with a matcher whose ``info.divisor`` is 8 or 32, as the networks') go to the matcher
         in one ``compute_batch`` call when it implements
-        :class:`~vpp4dc.matching.matcher.BatchStereoMatcher`; other frames (and every frame
-        with a matcher that does not) go through ``compute`` one by one. The results equal
-        ``[complete(i, s) for i, s in zip(images, sparse_depths)]`` (up to the matcher's own
+        [`BatchStereoMatcher`][vpp4dc.matching.matcher.BatchStereoMatcher], whatever their intrinsics; other
+        frames (and every frame with a matcher that does not) go through ``compute`` one by one.
+        The results equal ``[complete(*frame) for frame in frames]`` (up to the matcher's own
         batch-vs-single agreement); ``timings["match"]`` is each frame's share of its batch.
 
         Args:
-            images: one image (or None) per frame, as for :meth:`complete`.
-            sparse_depths: one ``(H, W)`` sparse depth in metres per frame.
+            frames: one entry per frame: a tuple ``(image, sparse_depth)`` or ``(image,
+                sparse_depth, intrinsics)`` (each as for [`complete`][vpp4dc.completion.pipeline.Pipeline.complete]; intrinsics None =
+                the rig's), or a sample with ``image``, ``sparse_depth`` and ``intrinsics``
+                attributes (a [`DatasetSample`][vpp4dc.datasets.sample.DatasetSample], ``motorcycle()``). The
+                rig's baseline and direction apply to every frame (a sample's suggested
+                ``baseline`` is not used). Or, with ``sparse_depths``, the images alone.
+            sparse_depths: the older form ``complete_batch(images, sparse_depths)``: one
+                ``(H, W)`` sparse depth in metres per image, the rig's intrinsics for all.
 
         Returns:
-            One :class:`Completion` per frame, in order.
+            One [`Completion`][vpp4dc.completion.pipeline.Completion] per frame, in order.
 
         Raises:
-            InputError: as :meth:`complete`, or ``images`` and ``sparse_depths`` differ in length.
-            PluginError: as :meth:`complete`, or ``compute_batch`` returned the wrong number of maps.
+            InputError: as [`complete`][vpp4dc.completion.pipeline.Pipeline.complete], a frame that is neither a tuple nor a sample, or
+                ``images`` and ``sparse_depths`` differ in length.
+            PluginError: as [`complete`][vpp4dc.completion.pipeline.Pipeline.complete], or ``compute_batch`` returned the wrong number of maps.
+
+        ``pipe.complete_batch([(rgb, sparse), (rgb2, sparse2, K2)])`` gives two completions, the
+        second with camera ``K2`` (docs/five_steps.py, step 5, runs one).
         """
-        if len(images) != len(sparse_depths):
-            raise InputError(f"complete_batch: {len(images)} images but {len(sparse_depths)} sparse depth maps")
-        frames = [self._prepare(image, depth) for image, depth in zip(images, sparse_depths)]
-        results: list[Completion | None] = [None] * len(frames)
+        parts = self._batch_frames(frames, sparse_depths)
+        prepared = [(pipe, pipe._prepare(image, depth)) for pipe, image, depth in parts]
+        results: list[Completion | None] = [None] * len(prepared)
         groups: dict[tuple[int, int], list[int]] = {}
-        for i, frame in enumerate(frames):
+        for i, (pipe, frame) in enumerate(prepared):
             if frame.pair is None:
-                results[i] = self._empty(frame)
+                results[i] = pipe._empty(frame)
             else:
                 groups.setdefault(frame.pair.padded_shape, []).append(i)
         for indices in groups.values():
-            group = [frames[i] for i in indices]
+            group = [prepared[i][1] for i in indices]
             t0 = time.perf_counter()
             raws = self._match_group(group)
             share = (time.perf_counter() - t0) / len(group)
             for i, frame, raw in zip(indices, group, raws):
-                results[i] = self._finish(frame, raw, share)
+                results[i] = prepared[i][0]._finish(frame, raw, share)
         return [r for r in results if r is not None]
+
+    def _batch_frames(self, frames: Sequence[Any], sparse_depths: Sequence[Any] | None) -> list[tuple[Pipeline, Any, Any]]:
+        """``(pipeline with the frame's intrinsics, image, sparse depth)`` per frame of
+        [`complete_batch`][vpp4dc.completion.pipeline.Pipeline.complete_batch]."""
+        if isinstance(frames, np.ndarray) or not isinstance(frames, Sequence) or isinstance(frames, (str, bytes)):
+            raise InputError(f"complete_batch: frames must be a list of (image, sparse_depth[, intrinsics]) tuples "
+                             f"or samples, got {type(frames).__name__}")
+        if sparse_depths is not None:
+            if len(frames) != len(sparse_depths):
+                raise InputError(f"complete_batch: {len(frames)} images but {len(sparse_depths)} sparse depth maps")
+            return [(self, image, depth) for image, depth in zip(frames, sparse_depths)]
+        out: list[tuple[Pipeline, Any, Any]] = []
+        for i, frame in enumerate(frames):
+            if isinstance(frame, tuple) and len(frame) in (2, 3):
+                image, depth, intrinsics = (*frame, None) if len(frame) == 2 else frame
+            elif hasattr(frame, "sparse_depth") and hasattr(frame, "image"):
+                image, depth, intrinsics = frame.image, frame.sparse_depth, getattr(frame, "intrinsics", None)
+            else:
+                got = f"a tuple of {len(frame)}" if isinstance(frame, tuple) else type(frame).__name__
+                raise InputError(f"complete_batch: frame {i} must be (image, sparse_depth), (image, sparse_depth, "
+                                 f"intrinsics) or a sample with .image and .sparse_depth, got {got} (for two lists, "
+                                 "complete_batch(images, sparse_depths))")
+            out.append((self.with_intrinsics(intrinsics), image, depth))
+        return out
 
     def _match_group(self, group: list[_Frame]) -> list[Any]:
         """The matcher's raw outputs for frames whose pairs share one padded size."""
@@ -321,6 +401,8 @@ class Pipeline:
             options["contexts"] = [f.context for f in group]
         if info.uses_hints:
             options["hints"] = [f.hint_map for f in group]
+        if info.adapts_range:
+            options["disparity_ranges"] = [(float(f.hints.disparity.min()), float(f.hints.disparity.max())) for f in group]
         raws = list(self.matcher.compute_batch([p.left for p in pairs], [p.right for p in pairs], **options))
         if len(raws) != len(pairs):
             from vpp4dc.matching.registry import matcher_origin
@@ -376,6 +458,8 @@ class Pipeline:
         options: dict[str, Any] = {"context": frame.context}
         if self.matcher.info.uses_hints:
             options["hints"] = frame.hint_map
+        if self.matcher.info.adapts_range:  # the hints' disparity range, to narrow the search
+            options["disparity_range"] = (float(frame.hints.disparity.min()), float(frame.hints.disparity.max()))
         return options
 
     def _empty(self, frame: _Frame) -> Completion:
@@ -410,7 +494,7 @@ class Pipeline:
         self, disparity: NDArray[np.float32], frame: _Frame
     ) -> tuple[NDArray[np.float32], NDArray[np.bool_], tuple[float, float]]:
         """``(depth (H, W) m, valid (H, W), (near, far) m)`` of the matcher's cropped disparity
-        (set to NaN in place where unusable); :class:`PluginError` when no pixel is usable."""
+        (set to NaN in place where unusable); [`PluginError`][vpp4dc.errors.PluginError] when no pixel is usable."""
         from vpp4dc.matching.registry import matcher_origin
 
         width = frame.pair.padded_shape[1] if frame.pair is not None else disparity.shape[1]
@@ -439,14 +523,14 @@ class Pipeline:
     def _checked_hints(self, depth: NDArray[np.float32], info: MatcherInfo) -> tuple[Hints, int]:
         """The frame's hints after the unit checks, without those the matcher cannot reach.
 
-        The hint depths must look like metres (:func:`~vpp4dc.geometry.units.check_depth_scale`);
+        The hint depths must look like metres ([`check_depth_scale`][vpp4dc.geometry.units.check_depth_scale]);
         a frame where every hint's disparity is below
-        :data:`~vpp4dc.geometry.units.MIN_DISPARITY_PX` (a baseline of 1e-4 m, depths in mm)
-        is an :class:`InputError` naming the baselines that would fit, one where most are a
-        warning; hints above the matcher's reach are dropped (:meth:`_drop_unreachable`).
+        `MIN_DISPARITY_PX` (a baseline of 1e-4 m, depths in mm)
+        is an [`InputError`][vpp4dc.errors.InputError] naming the baselines that would fit, one where most are a
+        warning; hints above the matcher's reach are dropped (`_drop_unreachable`).
         """
         check_depth_scale(depth[depth > 0], "sparse_depth")
-        hints = self.hints_from_depth(depth)
+        hints = self._canonical_hints(depth)  # depth is already checked: no second as_depth_map
         if len(hints) == 0 and (depth > 0).any():
             raise InputError(f"sparse_depth: none of the {int((depth > 0).sum())} hints has a representable virtual "
                              f"disparity (baseline x focal = {self.rig.bf:.3g} m px underflows): check the baseline "
@@ -492,10 +576,10 @@ class Pipeline:
 
 
 def require_depth(result: Completion, what: str = "the completion") -> None:
-    """Raise :class:`InputError` when ``result`` holds no usable depth (no finite depth > 0, as
-    for a frame whose hints were all dropped), quoting the frame's :attr:`Completion.issues`.
+    """Raise [`InputError`][vpp4dc.errors.InputError] when ``result`` holds no usable depth (no finite depth > 0, as
+    for a frame whose hints were all dropped), quoting the frame's `Completion.issues`.
 
-    :meth:`Pipeline.complete` returns such an all-invalid completion with a warning;
+    [`Pipeline.complete`][vpp4dc.completion.pipeline.Pipeline.complete] returns such an all-invalid completion with a warning;
     ``vpp4dc complete`` calls this before writing, so it exits 1 and writes nothing instead of
     an all-zero depth file.
     """

@@ -1,18 +1,21 @@
-"""Dataset readers: iterate the frames of a benchmark folder as :class:`DatasetSample` objects.
+"""Dataset readers: iterate the frames of a benchmark folder as [`DatasetSample`][vpp4dc.datasets.sample.DatasetSample] objects.
 
-The public base classes :class:`FrameDataset` and :class:`FrameLoader` (module
-:mod:`vpp4dc.datasets.base`) are what a new reader subclasses; :func:`sample_random_hints` and
-:func:`sample_scanline_hints` draw hints from a dense map; :func:`motorcycle` is the embedded
+The public base classes [`FrameDataset`][vpp4dc.datasets.base.FrameDataset] and [`FrameLoader`][vpp4dc.datasets.base.FrameLoader] (module
+[`vpp4dc.datasets.base`][vpp4dc.datasets.base]) are what a new reader subclasses; [`sample_random_hints`][vpp4dc.datasets.hint_sampling.sample_random_hints] and
+[`sample_scanline_hints`][vpp4dc.datasets.hint_sampling.sample_scanline_hints] draw hints from a dense map; [`motorcycle`][vpp4dc.datasets.embedded.motorcycle] is the embedded
 Middlebury sample.
 
 Every reader is a small class with ``__iter__`` (samples, read lazily), ``__len__``,
 ``names()``, ``load(name)`` and ``ds[i]`` / ``ds["name"]``. Samples are
-:class:`~vpp4dc.datasets.embedded.Sample` subclasses: uint8 RGB, float32 metres (0 = none), intrinsics
+[`Sample`][vpp4dc.datasets.embedded.Sample] subclasses: uint8 RGB, float32 metres (0 = none), intrinsics
 of the returned (cropped / resized) image, a suggested virtual baseline, and the record of
 how hints were drawn when the dataset has no real sparse input. See ``docs/datasets.md``.
 
+```pycon
 >>> ds = open_dataset("../shared/data/kitti_dc")          # doctest: +SKIP
 >>> for sample in ds: ...                                  # doctest: +SKIP
+
+```
 """
 
 from __future__ import annotations
@@ -165,12 +168,12 @@ def open_dataset(path: str | os.PathLike[str], kind: str | None = None, **option
 
     Args:
         path: the dataset (or frame) folder.
-        kind: one of :data:`DATASET_KINDS`, or None to detect it with :func:`detect_kind`.
+        kind: one of `DATASET_KINDS`, or None to detect it with `detect_kind`.
         **options: the reader's options (e.g. ``crop="paper"`` for KITTI, ``count=500`` for NYU).
 
     Raises:
         InputError: unknown ``kind`` or an option the reader does not take.
-        MissingFileError, DataFileError: see :func:`detect_kind` and the readers.
+        MissingFileError, DataFileError: see `detect_kind` and the readers.
     """
     if kind is None:
         kind = detect_kind(path)

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import os
-import re
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any, ClassVar
@@ -18,6 +17,7 @@ from vpp4dc.datasets.hint_sampling import HintSampling, sample_random_hints, sam
 from vpp4dc.datasets.sample import DatasetSample
 from vpp4dc.errors import DataFileError, InputError, MissingFileError
 from vpp4dc.geometry.camera import Intrinsics
+from vpp4dc.io import read_intrinsics
 
 #: Hint samplers a reader can use when a dataset has no real sparse input.
 HINT_METHODS: tuple[str, ...] = ("random", "scanlines")
@@ -79,42 +79,15 @@ def read_text_file(path: Path, what: str) -> str:
         raise DataFileError(f"{path}: {what} cannot be read as text ({exc})") from None
 
 
-_NUMBER = re.compile(r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?")
-
-
 def read_intrinsics_file(path: Path) -> Intrinsics:
-    """Read intrinsics from a text file.
+    """Read intrinsics from a text file: [`vpp4dc.io.read_intrinsics`][vpp4dc.io.read_intrinsics] (a 3x3 K as 9
+    numbers on one line or three, ``fx fy cx cy``, or a VOID-style ``calibration.json``).
 
-    Accepted: 9 numbers (a 3x3 K, row-major, on one line or three; whitespace, commas or
-    brackets), 4 numbers ``fx fy cx cy``, or a VOID-style ``calibration.json`` (``camera`` with
-    ``f_x, f_y, c_x, c_y``; distortion is ignored).
+    Raises:
+        MissingFileError: no such file.
+        DataFileError: anything else wrong with it (the message names the path).
     """
-    text = read_text_file(path, "intrinsics")
-    if text.lstrip().startswith("{"):
-        try:
-            cam = json.loads(text)["camera"]
-            return Intrinsics(fx=cam["f_x"], fy=cam["f_y"], cx=cam["c_x"], cy=cam["c_y"])
-        except (ValueError, KeyError, TypeError) as exc:
-            raise DataFileError(
-                f"{path}: JSON intrinsics need camera.f_x, f_y, c_x, c_y ({exc!r})"
-            ) from None
-    tokens = text.replace(",", " ").replace(";", " ").replace("[", " ").replace("]", " ").split()
-    try:
-        values = [float(t) for t in tokens]
-    except ValueError:
-        bad = next(t for t in tokens if not _NUMBER.fullmatch(t))
-        raise DataFileError(f"{path}: intrinsics must be numbers, found {bad!r}") from None
-    try:
-        if len(values) == 9:
-            return Intrinsics.from_matrix(values)
-        if len(values) == 4:
-            return Intrinsics(*values)
-    except InputError as exc:
-        raise DataFileError(f"{path}: bad intrinsics ({exc})") from None
-    raise DataFileError(
-        f"{path}: expected a 3x3 camera matrix (9 numbers) or fx fy cx cy (4 numbers), "
-        f"found {len(values)} number(s)"
-    )
+    return read_intrinsics(path)
 
 
 def read_grey(path: Path, what: str) -> NDArray[Any]:
@@ -186,7 +159,7 @@ def sample_hints(
     default_density: float = 0.05,
     where: Path | None = None,
 ) -> tuple[NDArray[np.float32], HintSampling]:
-    """Draw hints from ground truth with one of :data:`HINT_METHODS` (``where`` names the frame)."""
+    """Draw hints from ground truth with one of `HINT_METHODS` (``where`` names the frame)."""
     if not np.any(gt > 0):
         raise DataFileError(
             f"{where or 'frame'}: ground truth has no valid pixel (after cropping) to sample hints from"
@@ -211,7 +184,7 @@ def crop(array: NDArray[Any], left: int, top: int, width: int, height: int) -> N
 class FrameLoader:
     """One frame of a dataset, not read yet: ``loader.name``, and ``loader.load()`` reads it.
 
-    :func:`vpp4dc.evaluation.runner.evaluate` takes these (see :meth:`FrameDataset.loaders`) so a
+    [`vpp4dc.evaluation.runner.evaluate`][vpp4dc.evaluation.runner.evaluate] takes these (see [`FrameDataset.loaders`][vpp4dc.datasets.base.FrameDataset.loaders]) so a
     frame whose files are missing or corrupt is recorded as failed while the run goes on.
     """
 
@@ -225,7 +198,7 @@ class FrameLoader:
 
 @attrs.define
 class FrameDataset:
-    """Base of the readers: a sequence of named frames, read lazily one :class:`DatasetSample` at a time.
+    """Base of the readers: a sequence of named frames, read lazily one [`DatasetSample`][vpp4dc.datasets.sample.DatasetSample] at a time.
 
     ``len(ds)``, ``ds.names()``, ``iter(ds)``, ``ds[i]`` / ``ds["name"]`` and ``ds.load(name)``.
     """
@@ -252,7 +225,7 @@ class FrameDataset:
     def _sample_hints(
         self, gt: NDArray[np.float32], intrinsics: Intrinsics | None, where: Path, default_density: float
     ) -> tuple[NDArray[np.float32], HintSampling]:
-        """:func:`sample_hints` with this reader's ``hints``, ``count``, ``density``, ``seed``, ``lines``."""
+        """[`sample_hints`][vpp4dc.datasets.base.sample_hints] with this reader's ``hints``, ``count``, ``density``, ``seed``, ``lines``."""
         return sample_hints(
             gt,
             method=self.hints,  # type: ignore[attr-defined]
@@ -269,7 +242,7 @@ class FrameDataset:
     def identity(self) -> dict[str, Any]:
         """What determines this reader's frames: ``{"kind", "root" (absolute), "options"}``, the
         options being every reader attribute (hint sampling, seed, crop, ...) as JSON values.
-        :func:`vpp4dc.evaluation.runner.evaluate` stores it with each record and reuses a
+        [`vpp4dc.evaluation.runner.evaluate`][vpp4dc.evaluation.runner.evaluate] stores it with each record and reuses a
         record only when it is equal."""
         options = {a.name: getattr(self, a.name) for a in attrs.fields(type(self)) if a.init and a.name != "root"}
         return json.loads(json.dumps({"kind": self.kind, "root": str(self.root.resolve()), "options": options},
@@ -288,7 +261,7 @@ class FrameDataset:
         return self._load(name, self._frames[name])
 
     def loaders(self, limit: int | None = None) -> list[FrameLoader]:
-        """One :class:`FrameLoader` per frame (the first ``limit`` ones, ``limit`` >= 1), in reading order.
+        """One [`FrameLoader`][vpp4dc.datasets.base.FrameLoader] per frame (the first ``limit`` ones, ``limit`` >= 1), in reading order.
 
         Raises:
             InputError: ``limit`` is not an integer >= 1 (0 or a negative number would run nothing).

@@ -1,20 +1,22 @@
 """DDAD: scenes as its devkit lays them out, or the per-frame ``ddad_like`` layout.
 
 The devkit's scene folders (``scene_*.json``, ``calibration/*.json``, ``rgb/CAMERA_XX/``,
-``point_cloud/LIDAR/``) are described in :mod:`vpp4dc.datasets.ddad_devkit`; the reader
+``point_cloud/LIDAR/``) are described in [`vpp4dc.datasets.ddad_devkit`][vpp4dc.datasets.ddad_devkit]; the reader
 detects them, any camera (``camera=``), and builds the accumulated ground truth from the
 ``sweeps`` nearest sweeps with the scene's poses. The per-frame layout (a frame folder, or a
-folder of frame folders), one camera image and one raw LiDAR sweep::
+folder of frame folders), one camera image and one raw LiDAR sweep:
 
-    FRAME/rgb_CAMERA_01.jpg               RGB (1936x1216 for DDAD)
-    FRAME/lidar_points.npz                key "data": float (N, >=3) x, y, z[, intensity], LiDAR frame, m
-    FRAME/K_CAMERA_01.txt                 3x3 K
-    FRAME/T_cam_from_lidar.txt            4x4 (or 3x4) camera-from-LiDAR [R|T]
-    FRAME/projected_lidar_depth.png       uint16 / 256 (not read: recomputed from the points)
-    FRAME/accumulated_3sweeps_depth.png   optional, uint16 / 256: three sweeps in this frame
+```text
+FRAME/rgb_CAMERA_01.jpg               RGB (1936x1216 for DDAD)
+FRAME/lidar_points.npz                key "data": float (N, >=3) x, y, z[, intensity], LiDAR frame, m
+FRAME/K_CAMERA_01.txt                 3x3 K
+FRAME/T_cam_from_lidar.txt            4x4 (or 3x4) camera-from-LiDAR [R|T]
+FRAME/projected_lidar_depth.png       uint16 / 256 (not read: recomputed from the points)
+FRAME/accumulated_3sweeps_depth.png   optional, uint16 / 256: three sweeps in this frame
+```
 
-The sparse input is the raw sweep projected with :func:`vpp4dc.geometry.conversions.project_points`
-(nearest point per pixel), optionally cleaned with :func:`~vpp4dc.geometry.conversions.filter_occluded_points`
+The sparse input is the raw sweep projected with [`vpp4dc.geometry.conversions.project_points`][vpp4dc.geometry.conversions.project_points]
+(nearest point per pixel), optionally cleaned with [`filter_occluded_points`][vpp4dc.geometry.conversions.filter_occluded_points]
 (``filter_occlusions=True``). Input and ground truth come from the same sensor, so ``gt=``:
 
 * ``"holdout"`` (default): a seeded random ``hint_fraction`` (5 %) of the projected pixels are
@@ -86,7 +88,7 @@ def read_lidar_points(path: Path) -> NDArray[np.float64]:
 
 @attrs.define(kw_only=True)
 class DDAD(FrameDataset):
-    """Iterate DDAD-like frames under ``root`` as :class:`DatasetSample` (real LiDAR input).
+    """Iterate DDAD-like frames under ``root`` as [`DatasetSample`][vpp4dc.datasets.sample.DatasetSample] (real LiDAR input).
 
     Attributes:
         root: a frame folder or a folder of frame folders (see the module docs).

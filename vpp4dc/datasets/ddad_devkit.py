@@ -1,12 +1,14 @@
-"""DDAD scenes as its devkit (TRI's DGP) lays them out, read by :class:`vpp4dc.datasets.DDAD`.
+"""DDAD scenes as its devkit (TRI's DGP) lays them out, read by [`vpp4dc.datasets.DDAD`][vpp4dc.datasets.ddad.DDAD].
 
-Layout (a scene folder, or a folder of scene folders such as ``ddad_train_val/``)::
+Layout (a scene folder, or a folder of scene folders such as ``ddad_train_val/``):
 
-    <scene>/scene_<hash>.json          samples -> datum keys; datums with file names and poses
-    <scene>/calibration/<hash>.json    per sensor: names, intrinsics (fx, fy, cx, cy, skew),
-                                       extrinsics (sensor -> vehicle: quaternion + translation)
-    <scene>/rgb/CAMERA_XX/<ts>.jpg|png
-    <scene>/point_cloud/LIDAR/<ts>.npz key "data": (N, >=3) x, y, z[, intensity], LiDAR frame, m
+```text
+<scene>/scene_<hash>.json          samples -> datum keys; datums with file names and poses
+<scene>/calibration/<hash>.json    per sensor: names, intrinsics (fx, fy, cx, cy, skew),
+                                   extrinsics (sensor -> vehicle: quaternion + translation)
+<scene>/rgb/CAMERA_XX/<ts>.jpg|png
+<scene>/point_cloud/LIDAR/<ts>.npz key "data": (N, >=3) x, y, z[, intensity], LiDAR frame, m
+```
 
 Each sample of the scene JSON is one frame, named ``<scene>_<camera>_<index>`` (4 digits).
 Its camera-from-LiDAR transform is ``inv(E_camera) @ E_lidar`` from the calibration

@@ -1,12 +1,13 @@
 """A simple layout for your own data.
 
-::
 
-    ROOT/image/NAME.png|jpg|jpeg      RGB (uint8; grey is expanded)
-    ROOT/sparse/NAME.png|npy|npz|pfm  optional: sparse input depth
-    ROOT/gt/NAME.png|npy|npz|pfm      optional: ground-truth depth
-    ROOT/intrinsics.txt               3x3 K (9 numbers) or "fx fy cx cy", for every frame; or
-    ROOT/intrinsics/NAME.txt          per-frame intrinsics (wins over ROOT/intrinsics.txt)
+```text
+ROOT/image/NAME.png|jpg|jpeg      RGB (uint8; grey is expanded)
+ROOT/sparse/NAME.png|npy|npz|pfm  optional: sparse input depth
+ROOT/gt/NAME.png|npy|npz|pfm      optional: ground-truth depth
+ROOT/intrinsics.txt               3x3 K (9 numbers) or "fx fy cx cy", for every frame; or
+ROOT/intrinsics/NAME.txt          per-frame intrinsics (wins over ROOT/intrinsics.txt)
+```
 
 Units: a depth PNG is uint16 with metres = value / 256 (KITTI convention; pass
 ``png_format="mm"`` for value / 1000); ``.npy`` / ``.npz`` (key ``depth``) / ``.pfm`` hold float

@@ -48,7 +48,7 @@ def sample_random_hints(
         seed: seed of the generator.
 
     Returns:
-        ``(H, W)`` float32 sparse depth (0 elsewhere) and the :class:`HintSampling` record.
+        ``(H, W)`` float32 sparse depth (0 elsewhere) and the [`HintSampling`][vpp4dc.datasets.hint_sampling.HintSampling] record.
 
     Raises:
         InputError: not ``(H, W)``, not exactly one of ``count`` / ``density``, one out of

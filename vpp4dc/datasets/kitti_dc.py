@@ -3,13 +3,15 @@
 The benchmark's trees as downloaded (``depth_selection/val_selection_cropped``,
 ``depth_selection/test_depth_completion_anonymous``, ``data_depth_velodyne`` +
 ``data_depth_annotated`` + the raw images) are described in
-:mod:`vpp4dc.datasets.kitti_dc_official`; the reader detects them. The per-frame layout
-(a frame folder, or a folder of frame folders)::
+[`vpp4dc.datasets.kitti_dc_official`][vpp4dc.datasets.kitti_dc_official]; the reader detects them. The per-frame layout
+(a frame folder, or a folder of frame folders):
 
-    FRAME/image.png               RGB, usually 1242x375 (uncropped)
-    FRAME/groundtruth_depth.png   uint16, metres = value / 256, 0 = none
-    FRAME/velodyne_raw.png        optional, uint16 / 256: the real sparse LiDAR input
-    FRAME/intrinsics.txt          3x3 K (or its 9 values on one line)
+```text
+FRAME/image.png               RGB, usually 1242x375 (uncropped)
+FRAME/groundtruth_depth.png   uint16, metres = value / 256, 0 = none
+FRAME/velodyne_raw.png        optional, uint16 / 256: the real sparse LiDAR input
+FRAME/intrinsics.txt          3x3 K (or its 9 values on one line)
+```
 
 When ``velodyne_raw`` is present it is the sparse input (``sampling`` None). Otherwise the
 hints are drawn from the ground truth with a seed (``hints="random"``: 20 % of the valid
@@ -102,10 +104,10 @@ def frame_files(path: Path) -> KittiFrameFiles:
 
 @attrs.define(kw_only=True)
 class KittiDC(FrameDataset):
-    """Iterate the KITTI DC frames under ``root`` as :class:`DatasetSample` (metres, RGB uint8).
+    """Iterate the KITTI DC frames under ``root`` as [`DatasetSample`][vpp4dc.datasets.sample.DatasetSample] (metres, RGB uint8).
 
     Attributes:
-        root: one of the benchmark's trees (:mod:`vpp4dc.datasets.kitti_dc_official`), a frame
+        root: one of the benchmark's trees ([`vpp4dc.datasets.kitti_dc_official`][vpp4dc.datasets.kitti_dc_official]), a frame
             folder or a folder of frame folders (see the module docs).
         crop: ``"none"``, ``"benchmark"`` (1216x352, default; a no-op on the already cropped
             selection folders) or ``"paper"`` (its bottom 1216x240).
@@ -113,7 +115,9 @@ class KittiDC(FrameDataset):
             False always samples hints from the ground truth.
         hints: how to sample hints when there is no velodyne file: ``"random"`` or ``"scanlines"``.
         count, density: number of random hints, or fraction of the valid GT pixels (default
-            0.2); at most one.
+            0.2: 20 % of the valid GT pixels, which cover 21-23 % of the benchmark crop, so
+            about 4.5 % of its pixels, as many as the real velodyne_raw; the README's "5 %"
+            rows are ``density=0.05``); at most one.
         lines: number of scan lines for ``hints="scanlines"``.
         seed: seed of the hint sampling (the same for every frame, recorded in ``sampling``).
         baseline: suggested virtual baseline in metres (0.54).

@@ -1,42 +1,46 @@
 """The KITTI Depth Completion benchmark's own folder trees (as downloaded), and its submission format.
 
-Three layouts, all read by :class:`vpp4dc.datasets.KittiDC` (``--kind kitti_dc``, detected):
+Three layouts, all read by [`vpp4dc.datasets.KittiDC`][vpp4dc.datasets.kitti_dc.KittiDC] (``--kind kitti_dc``, detected):
 
 1. A *selection* folder, ``depth_selection/val_selection_cropped`` or
-   ``depth_selection/test_depth_completion_anonymous``::
+   ``depth_selection/test_depth_completion_anonymous``:
 
-       val_selection_cropped/image/2011_09_26_drive_0002_sync_image_0000000005_image_02.png
-       val_selection_cropped/velodyne_raw/2011_09_26_drive_0002_sync_velodyne_raw_0000000005_image_02.png
-       val_selection_cropped/groundtruth_depth/2011_09_26_drive_0002_sync_groundtruth_depth_0000000005_image_02.png
-       val_selection_cropped/intrinsics/2011_09_26_drive_0002_sync_image_0000000005_image_02.txt
-       test_depth_completion_anonymous/{image,velodyne_raw,intrinsics}/0000000000.png|.txt
+   ```text
+   val_selection_cropped/image/2011_09_26_drive_0002_sync_image_0000000005_image_02.png
+   val_selection_cropped/velodyne_raw/2011_09_26_drive_0002_sync_velodyne_raw_0000000005_image_02.png
+   val_selection_cropped/groundtruth_depth/2011_09_26_drive_0002_sync_groundtruth_depth_0000000005_image_02.png
+   val_selection_cropped/intrinsics/2011_09_26_drive_0002_sync_image_0000000005_image_02.txt
+   test_depth_completion_anonymous/{image,velodyne_raw,intrinsics}/0000000000.png|.txt
+   ```
 
    Files are matched by name once the folder's token (``_image_``, ``_velodyne_raw_``,
    ``_groundtruth_depth_``) is removed: the frame above is
    ``2011_09_26_drive_0002_sync_0000000005_image_02``; a test frame keeps its number.
    ``intrinsics/*.txt`` holds the 3x3 K of the (already 1216x352) image as 9 numbers.
 
-2. The training / validation trees::
+2. The training / validation trees:
 
-       data_depth_velodyne/{train,val}/<drive>/proj_depth/velodyne_raw/image_0{2,3}/<frame>.png
-       data_depth_annotated/{train,val}/<drive>/proj_depth/groundtruth/image_0{2,3}/<frame>.png
-       <raw>/<date>/<drive>/image_0{2,3}/data/<frame>.png       (the KITTI raw images)
-       <raw>/<date>/calib_cam_to_cam.txt                          (P_rect_02 / P_rect_03 give K)
+```text
+    data_depth_velodyne/{train,val}/<drive>/proj_depth/velodyne_raw/image_0{2,3}/<frame>.png
+    data_depth_annotated/{train,val}/<drive>/proj_depth/groundtruth/image_0{2,3}/<frame>.png
+    <raw>/<date>/<drive>/image_0{2,3}/data/<frame>.png       (the KITTI raw images)
+    <raw>/<date>/calib_cam_to_cam.txt                          (P_rect_02 / P_rect_03 give K)
 
-   ``<raw>`` is ``raw_root=`` or, by default, the folder holding ``data_depth_velodyne``
-   (or its ``kitti_raw/`` / ``raw/`` sub-folder); ``data_rgb/{train,val}/<drive>/image_0X/data``
-   beside the depth trees is also accepted for the images. Open ``data_depth_velodyne`` (or
-   ``data_depth_annotated``, a split, or one drive); with both splits present ``split="val"``
-   is read unless ``split="train"``. Frames are named ``<drive>_<frame>_image_0X``; when the
-   annotated tree exists, only frames with ground truth are listed.
+``<raw>`` is ``raw_root=`` or, by default, the folder holding ``data_depth_velodyne``
+(or its ``kitti_raw/`` / ``raw/`` sub-folder); ``data_rgb/{train,val}/<drive>/image_0X/data``
+beside the depth trees is also accepted for the images. Open ``data_depth_velodyne`` (or
+``data_depth_annotated``, a split, or one drive); with both splits present ``split="val"``
+is read unless ``split="train"``. Frames are named ``<drive>_<frame>_image_0X``; when the
+annotated tree exists, only frames with ground truth are listed.
+```
 
 A frame one of whose files is missing is still listed, and loading it raises
 MissingFileError naming the file (so ``eval`` records it as failed and goes on); when no
 frame of a train / val tree has its raw image, opening the tree fails instead.
 
 ``velodyne_raw`` is always the sparse input when present (the benchmark's protocol). The test
-split has no ground truth (``gt_depth`` all zeros). :func:`submission_paths` and
-:func:`write_submission` write predictions the way the benchmark's server takes them.
+split has no ground truth (``gt_depth`` all zeros). [`submission_paths`][vpp4dc.datasets.kitti_dc_official.submission_paths] and
+[`write_submission`][vpp4dc.datasets.kitti_dc_official.write_submission] write predictions the way the benchmark's server takes them.
 """
 
 from __future__ import annotations
@@ -401,7 +405,7 @@ def write_submission(depth: NDArray[np.floating], path: str | os.PathLike[str],
         shape: the ``(H, W)`` the benchmark expects (the input's size); a different size
             raises InputError.
 
-    Same encoding as :func:`vpp4dc.io.write_depth` with ``format="kitti"`` (atomic write,
+    Same encoding as [`vpp4dc.io.write_depth`][vpp4dc.io.write_depth] with ``format="kitti"`` (atomic write,
     valid depths never round to 0), after clipping to 255.996 m.
 
     Raises:

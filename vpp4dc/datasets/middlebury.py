@@ -112,7 +112,7 @@ def _scene_key(name: str) -> str:
 
 @attrs.define(kw_only=True)
 class Middlebury(FrameDataset):
-    """Iterate Middlebury scenes under ``root`` as :class:`DatasetSample` (see the module docs).
+    """Iterate Middlebury scenes under ``root`` as [`DatasetSample`][vpp4dc.datasets.sample.DatasetSample] (see the module docs).
 
     Attributes:
         root: a scene folder or a folder of scene folders.

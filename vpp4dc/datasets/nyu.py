@@ -1,13 +1,15 @@
 """NYU Depth V2: frames stored one folder per frame, or the HDF5 files completion papers use.
 
 The ``nyudepthv2/{train,val}/<scene>/<n>.h5`` tree and the official labelled
-``nyu_depth_v2_labeled.mat`` are described in :mod:`vpp4dc.datasets.nyu_h5` (they need
+``nyu_depth_v2_labeled.mat`` are described in [`vpp4dc.datasets.nyu_h5`][vpp4dc.datasets.nyu_h5] (they need
 ``pip install 'vpp4dc[h5]'``); the reader detects them. The per-frame layout (a frame folder,
-or a folder of frame folders)::
+or a folder of frame folders):
 
-    FRAME/rgb.jpg          RGB 640x480 (any format OpenCV reads, the name must be rgb.jpg/.png)
-    FRAME/depth.png        uint16, metres = value / 1000 (raw Kinect, 0 = hole)
-    FRAME/intrinsics.txt   3x3 K (or its 9 values)
+```text
+FRAME/rgb.jpg          RGB 640x480 (any format OpenCV reads, the name must be rgb.jpg/.png)
+FRAME/depth.png        uint16, metres = value / 1000 (raw Kinect, 0 = hole)
+FRAME/intrinsics.txt   3x3 K (or its 9 values)
+```
 
 ``protocol="paper"`` (default, the usual NYU depth-completion protocol): resize to 320x240
 (RGB with ``INTER_AREA``; depth with nearest neighbour, so no hole ever blends into a valid
@@ -65,7 +67,7 @@ def is_frame(path: Path) -> bool:
 
 @attrs.define(kw_only=True)
 class NYUv2(FrameDataset):
-    """Iterate NYU Depth V2 frames under ``root`` as :class:`DatasetSample`.
+    """Iterate NYU Depth V2 frames under ``root`` as [`DatasetSample`][vpp4dc.datasets.sample.DatasetSample].
 
     Attributes:
         root: a frame folder or a folder of frame folders (see the module docs).
@@ -76,7 +78,7 @@ class NYUv2(FrameDataset):
         seed: seed of the hint sampling (recorded in ``sampling``).
         baseline: suggested virtual baseline in metres (0.15).
         intrinsics: use these (for the 640x480 frame) instead of each ``intrinsics.txt``
-            (or, for the HDF5 layouts, instead of :data:`~vpp4dc.datasets.nyu_h5.NYU_K`).
+            (or, for the HDF5 layouts, instead of `NYU_K`).
         split: for a ``nyudepthv2`` tree holding both, ``"val"`` (default) or ``"train"``.
     """
 

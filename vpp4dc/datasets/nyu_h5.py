@@ -1,12 +1,14 @@
 """NYU Depth V2 as depth-completion papers use it: HDF5 files (read with the optional ``h5py``).
 
-Two layouts, read by :class:`vpp4dc.datasets.NYUv2` (``--kind nyu``, detected):
+Two layouts, read by [`vpp4dc.datasets.NYUv2`][vpp4dc.datasets.nyu.NYUv2] (``--kind nyu``, detected):
 
 1. The per-frame ``.h5`` files of Ma & Karaman's sparse-to-dense release, used by most
-   completion papers (CSPN, NLSPN, ...)::
+   completion papers (CSPN, NLSPN, ...):
 
-       nyudepthv2/train/<scene>/<n>.h5
-       nyudepthv2/val/official/<n>.h5          (the 654 official test frames)
+   ```text
+   nyudepthv2/train/<scene>/<n>.h5
+   nyudepthv2/val/official/<n>.h5          (the 654 official test frames)
+   ```
 
    each with ``rgb`` uint8 ``(3, 480, 640)`` and ``depth`` float32 ``(480, 640)`` metres.
    Open ``nyudepthv2`` (``split="val"`` by default; ``split="train"``), a split, a scene, one
@@ -17,7 +19,7 @@ Two layouts, read by :class:`vpp4dc.datasets.NYUv2` (``--kind nyu``, detected):
    MATLAB's column-major order (transposed here). Open the file or its folder; frames are
    named ``labeled_<i>`` (0-based, 4 digits).
 
-Neither carries calibration: K is the standard NYU v2 colour camera (:data:`NYU_K`) unless
+Neither carries calibration: K is the standard NYU v2 colour camera (`NYU_K`) unless
 ``intrinsics=`` is given. ``h5py`` comes with ``pip install 'vpp4dc[h5]'``.
 """
 

@@ -1,4 +1,4 @@
-"""The sample type yielded by every dataset reader: a :class:`~vpp4dc.datasets.embedded.Sample` plus provenance."""
+"""The sample type yielded by every dataset reader: a [`Sample`][vpp4dc.datasets.embedded.Sample] plus provenance."""
 
 from __future__ import annotations
 
@@ -15,7 +15,7 @@ __all__ = ["DatasetSample"]
 
 @attrs.frozen(eq=False)
 class DatasetSample(Sample):
-    """A :class:`~vpp4dc.datasets.embedded.Sample` read from a dataset folder (usable wherever a Sample is).
+    """A [`Sample`][vpp4dc.datasets.embedded.Sample] read from a dataset folder (usable wherever a Sample is).
 
     The inherited fields keep their meaning: ``image`` uint8 ``(H, W, 3)`` RGB, ``sparse_depth``
     and ``gt_depth`` float32 metres (0 = none), ``intrinsics`` of the (cropped / resized) image,
@@ -23,7 +23,7 @@ class DatasetSample(Sample):
     were drawn (None when they are a real sensor's sparse input).
 
     Attributes:
-        kind: the reader that produced it (one of :data:`vpp4dc.datasets.DATASET_KINDS`).
+        kind: the reader that produced it (one of `vpp4dc.datasets.DATASET_KINDS`).
         source: the frame's folder (or file) on disk.
         metric: False when the depth is *not* metric because the dataset publishes no
             calibration (Middlebury 2001/2003/2005/2006): ``gt_depth`` then comes from a

@@ -1,14 +1,16 @@
 """VOID (Visual-Inertial Odometry and Depth) frames: real sparse depth from a RealSense D435i.
 
-Supported layouts (``root`` may be any of the three levels)::
+Supported layouts (``root`` may be any of the three levels):
 
-    ROOT/void_150/ ... void_500/ ... void_1500/     density variants (pick one: variant=)
-    VARIANT/image/NAME.png                          RGB 640x480
-    VARIANT/sparse_depth/NAME.png                   uint16, metres = value / 256 (the input)
-    VARIANT/ground_truth/NAME.png                   uint16, metres = value / 256
-    VARIANT/validity_map/NAME.png                   optional: sparse depth kept where > 0
-    VARIANT/K.txt                                   3x3 K (or intrinsics.txt / calibration.json)
-    VARIANT/intrinsics/NAME.txt                     optional per-frame K (wins over K.txt)
+```text
+ROOT/void_150/ ... void_500/ ... void_1500/     density variants (pick one: variant=)
+VARIANT/image/NAME.png                          RGB 640x480
+VARIANT/sparse_depth/NAME.png                   uint16, metres = value / 256 (the input)
+VARIANT/ground_truth/NAME.png                   uint16, metres = value / 256
+VARIANT/validity_map/NAME.png                   optional: sparse depth kept where > 0
+VARIANT/K.txt                                   3x3 K (or intrinsics.txt / calibration.json)
+VARIANT/intrinsics/NAME.txt                     optional per-frame K (wins over K.txt)
+```
 
 or, as in the official release, sequences ``VARIANT/data/SEQUENCE/{image,sparse_depth,
 ground_truth,validity_map,K.txt}`` (also ``VARIANT/SEQUENCE/...``); frames are then named
@@ -71,7 +73,7 @@ def looks_like_void(root: Path) -> bool:
 
 @attrs.define(kw_only=True)
 class VOID(FrameDataset):
-    """Iterate VOID frames under ``root`` as :class:`DatasetSample` (real sparse input).
+    """Iterate VOID frames under ``root`` as [`DatasetSample`][vpp4dc.datasets.sample.DatasetSample] (real sparse input).
 
     Attributes:
         root: a VOID root (with ``void_150`` / ``void_500`` / ``void_1500``), a variant

@@ -1,12 +1,13 @@
 """Error metrics for dense depth and disparity maps, as reported in depth-completion papers.
 
-Depth (:func:`depth_metrics`), following the KITTI depth-completion benchmark:
+Depth ([`depth_metrics`][vpp4dc.evaluation.metrics.depth_metrics]), following the KITTI depth-completion benchmark:
 
 * ``mae``, ``rmse``: mean absolute / root-mean-square error of depth, in metres;
 * ``imae``, ``irmse``: the same on inverse depth, in 1/km (``1000 * |1/pred - 1/gt|`` with
   depths in metres);
 * ``rel``: mean absolute relative error, ``mean(|pred - gt| / gt)`` (unitless);
-* ``n``: number of evaluated pixels (valid ground truth inside the caps and the mask);
+* ``n``: number of evaluated pixels (valid ground truth inside the caps and the mask, not
+  excluded: ``exclude=sparse_depth > 0`` leaves the hints out, as every table in the docs);
 * ``coverage``: fraction of the evaluated pixels where the prediction is finite and > 0.
 
 Errors are averaged over the evaluated pixels that have a prediction, i.e. over
@@ -14,7 +15,7 @@ Errors are averaged over the evaluated pixels that have a prediction, i.e. over
 errors. A method should therefore always be reported with its coverage (vpp4dc outputs are
 dense, coverage 1, unless a matcher leaves holes).
 
-Disparity (:func:`disparity_metrics`): end-point error ``epe`` and ``rmse`` in pixels, and
+Disparity ([`disparity_metrics`][vpp4dc.evaluation.metrics.disparity_metrics]): end-point error ``epe`` and ``rmse`` in pixels, and
 ``bad1`` / ``bad2`` / ``bad3``, the percentage (0..100) of pixels with an estimate whose
 absolute error exceeds 1 / 2 / 3 pixels.
 """
@@ -102,27 +103,36 @@ def _as_float_map(arr: Any, name: str) -> NDArray[np.float64]:
     return a.astype(np.float64, copy=False)
 
 
+def _as_mask(value: Any, name: str, shape: tuple[int, ...], example: str) -> NDArray[np.bool_] | None:
+    """``value`` as a boolean array of ``shape`` (None stays None)."""
+    if value is None:
+        return None
+    m = np.asarray(value)
+    if m.dtype != np.bool_:
+        raise InputError(f"{name}: expected a boolean array (e.g. {example}), got dtype {m.dtype}")
+    if m.shape != shape:
+        raise InputError(f"{name} has shape {m.shape} but gt has shape {shape}; they must match")
+    return m
+
+
 def _check_inputs(
-    pred: Any, gt: Any, mask: Any
+    pred: Any, gt: Any, mask: Any, exclude: Any = None
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_] | None]:
+    """``(pred, gt, selection)``: the float maps and the pixels ``mask`` keeps and ``exclude``
+    does not (None: no restriction)."""
     p = _as_float_map(pred, "pred")
     g = _as_float_map(gt, "gt")
     if p.shape != g.shape:
         raise InputError(f"pred has shape {p.shape} but gt has shape {g.shape}; they must match")
-    m = None
-    if mask is not None:
-        m = np.asarray(mask)
-        if m.dtype != np.bool_:
-            raise InputError(f"mask: expected a boolean array, got dtype {m.dtype}")
-        if m.shape != g.shape:
-            raise InputError(
-                f"mask has shape {m.shape} but gt has shape {g.shape}; they must match"
-            )
-    return p, g, m
+    m = _as_mask(mask, "mask", g.shape, "mask=valid_region")
+    x = _as_mask(exclude, "exclude", g.shape, "exclude=sparse_depth > 0, the hints")
+    if x is None:
+        return p, g, m
+    return p, g, ~x if m is None else m & ~x
 
 
 def _evaluated(
-    g: NDArray[np.float64], m: NDArray[np.bool_] | None, what: str
+    g: NDArray[np.float64], m: NDArray[np.bool_] | None, what: str, selector: str = "mask"
 ) -> NDArray[np.bool_]:
     sel = np.isfinite(g) & (g > 0)
     if not sel.any():
@@ -131,10 +141,15 @@ def _evaluated(
         sel &= m
         if not sel.any():
             raise InputError(
-                f"mask: selects no pixel with valid gt (mask has {int(m.sum())} True pixel(s), "
+                f"{selector}: selects no pixel with valid gt ({int(m.sum())} pixel(s) selected, "
                 f"gt has {int((np.isfinite(g) & (g > 0)).sum())} valid pixel(s))"
             )
     return sel
+
+
+def _selector(mask: Any, exclude: Any) -> str:
+    """The arguments that chose the evaluated pixels, for the messages."""
+    return "mask" if exclude is None else "exclude" if mask is None else "mask and exclude"
 
 
 def _cap(value: Any, name: str) -> float | None:
@@ -154,13 +169,14 @@ def depth_metrics(
     gt: NDArray[np.floating],
     *,
     mask: NDArray[np.bool_] | None = None,
+    exclude: NDArray[np.bool_] | None = None,
     min_depth: float | None = None,
     max_depth: float | None = None,
 ) -> DepthMetrics:
     """Depth errors of ``pred`` against ``gt`` (the usual depth-completion protocol).
 
     Evaluated pixels: ``gt`` finite and > 0, and within ``[min_depth, max_depth]`` when caps
-    are given, and ``mask`` True when given. Among them, pixels where ``pred`` is NaN, inf or
+    are given, ``mask`` True when given and ``exclude`` False when given. Among them, pixels where ``pred`` is NaN, inf or
     <= 0 count as "no prediction": they are left out of the errors and lower ``coverage``.
 
     The caps act on both maps, as in the common NYU/KITTI evaluation code: ground truth
@@ -172,22 +188,25 @@ def depth_metrics(
         pred: predicted depth, float ``(H, W)`` (any shape equal to ``gt``'s), metres.
         gt: ground-truth depth, float, same shape, metres; 0 / NaN / inf = no ground truth.
         mask: optional boolean array, same shape; only True pixels are evaluated.
+        exclude: optional boolean array, same shape; True pixels are not evaluated. Pass the
+            hints, ``exclude=sparse_depth > 0``, to score only the pixels that are not hints,
+            as every table in vpp4dc's docs does (a completion is exact at its hints).
         min_depth: optional lower cap in metres (>= 0).
         max_depth: optional upper cap in metres (> ``min_depth``).
 
     Returns:
-        :class:`DepthMetrics` (``mae``/``rmse`` in m, ``imae``/``irmse`` in 1/km).
+        [`DepthMetrics`][vpp4dc.evaluation.metrics.DepthMetrics] (``mae``/``rmse`` in m, ``imae``/``irmse`` in 1/km).
 
     Raises:
         InputError: shapes differ, an input is not a float array or is empty, a cap is
             invalid, or no pixel can be evaluated (the message says why).
     """
-    p, g, m = _check_inputs(pred, gt, mask)
+    p, g, m = _check_inputs(pred, gt, mask, exclude)
     lo = _cap(min_depth, "min_depth")
     hi = _cap(max_depth, "max_depth")
     if lo is not None and hi is not None and hi <= lo:
         raise InputError(f"max_depth ({hi:g} m) must be greater than min_depth ({lo:g} m)")
-    sel = _evaluated(g, m, "depth")
+    sel = _evaluated(g, m, "depth", _selector(mask, exclude))
     if lo is not None or hi is not None:
         lo_g = lo if lo is not None else -np.inf
         hi_g = hi if hi is not None else np.inf
@@ -229,27 +248,30 @@ def disparity_metrics(
     gt: NDArray[np.floating],
     *,
     mask: NDArray[np.bool_] | None = None,
+    exclude: NDArray[np.bool_] | None = None,
 ) -> DisparityMetrics:
     """Disparity errors of ``pred`` against ``gt``.
 
     Evaluated pixels: ``gt`` finite and > 0 (0 is the usual "no ground truth" value, as in
-    KITTI), and ``mask`` True when given. Among them, pixels where ``pred`` is NaN, inf or
+    KITTI), ``mask`` True when given and ``exclude`` False when given. Among them, pixels where ``pred`` is NaN, inf or
     negative count as "no estimate": they are left out of the errors and lower ``coverage``.
 
     Args:
         pred: predicted disparity, float ``(H, W)`` (any shape equal to ``gt``'s), pixels.
         gt: ground-truth disparity, float, same shape, pixels; 0 / NaN / inf = no ground truth.
         mask: optional boolean array, same shape; only True pixels are evaluated.
+        exclude: optional boolean array, same shape; True pixels are not evaluated (e.g. the
+            hints: ``exclude=hint_disparity > 0``).
 
     Returns:
-        :class:`DisparityMetrics` (``epe``/``rmse`` in px, ``bad*`` in percent).
+        [`DisparityMetrics`][vpp4dc.evaluation.metrics.DisparityMetrics] (``epe``/``rmse`` in px, ``bad*`` in percent).
 
     Raises:
         InputError: shapes differ, an input is not a float array or is empty, or no pixel can
             be evaluated (the message says why).
     """
-    p, g, m = _check_inputs(pred, gt, mask)
-    sel = _evaluated(g, m, "disparity")
+    p, g, m = _check_inputs(pred, gt, mask, exclude)
+    sel = _evaluated(g, m, "disparity", _selector(mask, exclude))
     n = int(sel.sum())
     pv = p[sel]
     has = np.isfinite(pv) & (pv >= 0)

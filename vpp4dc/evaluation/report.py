@@ -1,4 +1,4 @@
-"""The HTML report of an evaluation folder (see :mod:`vpp4dc.evaluation.runner` for its layout).
+"""The HTML report of an evaluation folder (see [`vpp4dc.evaluation.runner`][vpp4dc.evaluation.runner] for its layout).
 
 One self-contained HTML file (inline CSS, no scripts, no network) next to the PNGs it shows:
 aggregate tables per split with the best value of every column marked, then, for each

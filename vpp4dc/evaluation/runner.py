@@ -1,24 +1,26 @@
 """Evaluation: run VPP configurations and baselines over a dataset, frame by frame, resumably.
 
 Layout of an output folder (everything written atomically; a rerun skips what exists and
-removes temporary files a killed run left behind)::
+removes temporary files a killed run left behind):
 
-    OUT/run.json                       the methods and options of the run, the hints used
-    OUT/frames/<frame>/<method>.json   one record per frame and method (metrics, time, determinants)
-    OUT/frames/<frame>/*.png           RGB, hints, virtual pair, depth and error maps
-    OUT/metrics_frames.csv             every record, one row each
-    OUT/metrics.csv, OUT/metrics.json  the mean over frames per method
-    OUT/report.html                    the visual report (see :mod:`vpp4dc.evaluation.report`)
+```text
+OUT/run.json                       the methods and options of the run, the hints used
+OUT/frames/<frame>/<method>.json   one record per frame and method (metrics, time, determinants)
+OUT/frames/<frame>/*.png           RGB, hints, virtual pair, depth and error maps
+OUT/metrics_frames.csv             every record, one row each
+OUT/metrics.csv, OUT/metrics.json  the mean over frames per method
+OUT/report.html                    the visual report (see [`vpp4dc.evaluation.report`][vpp4dc.evaluation.report])
+```
 
 Errors are reported on pixels with valid ground truth (the paper's protocol), on all of
 them and on those that are not hints; ``coverage`` is the share of valid-GT pixels given a
 value. Metrics are averaged over frames (each frame weighs the same, as KITTI does).
 
 A record is reused by a rerun only when everything that determined it is equal: its
-``determinants`` (see :func:`record_determinants`) hold the frame's data (the dataset reader, its
+``determinants`` (see [`record_determinants`][vpp4dc.evaluation.runner.record_determinants]) hold the frame's data (the dataset reader, its
 root and every option, hint sampling and seed included, or a hash of an in-memory sample's
-arrays), the method's spec, its weights or model file (sha256) and :data:`METRICS_VERSION`.
-Otherwise the record is recomputed and counted in :attr:`EvalSummary.recomputed`, with what
+arrays), the method's spec, its weights or model file (sha256) and `METRICS_VERSION`.
+Otherwise the record is recomputed and counted in `EvalSummary.recomputed`, with what
 changed. A frame whose metrics cannot be computed (no ground truth left outside the hints, a
 method that gave no depth, values that are not finite) fails with a message: a NaN is never
 averaged away silently.
@@ -109,8 +111,8 @@ def _sample_digest(sample: Any) -> str:
 
 def frame_identity(item: Any) -> dict[str, Any]:
     """What determines a frame's data: ``{"frame", "dataset"}`` for a
-    :class:`~vpp4dc.datasets.base.FrameLoader` (its reader's
-    :meth:`~vpp4dc.datasets.base.FrameDataset.identity`: kind, absolute root, every option, hint
+    [`FrameLoader`][vpp4dc.datasets.base.FrameLoader] (its reader's
+    [`identity`][vpp4dc.datasets.base.FrameDataset.identity]: kind, absolute root, every option, hint
     sampling and seed included; the frame is not read), ``{"frame", "sha256"}`` of the arrays of
     an in-memory sample."""
     from vpp4dc.datasets.base import FrameLoader
@@ -141,7 +143,7 @@ def _weights_key(spec: MethodSpec) -> dict[str, Any] | None:
 def record_determinants(method: MethodSpec, frame: Any | None = None, *, weights: Any = "auto") -> dict[str, Any]:
     """Everything that determines a record of ``method`` on ``frame`` (a sample or loader; None:
     the method's part only): ``{"metrics_version", "method": {"spec", "weights"}, "data"}``
-    (see :func:`frame_identity`), as JSON values. ``weights`` passes a precomputed weights part."""
+    (see [`frame_identity`][vpp4dc.evaluation.runner.frame_identity]), as JSON values. ``weights`` passes a precomputed weights part."""
     key = _weights_key(method) if isinstance(weights, str) and weights == "auto" else weights
     dets: dict[str, Any] = {"metrics_version": METRICS_VERSION, "method": {"spec": method.as_json(), "weights": key}}
     if frame is not None:
@@ -254,7 +256,7 @@ def _dilate_points(rgb: NDArray[np.uint8], mask: NDArray[np.bool_]) -> NDArray[n
 
 @attrs.frozen
 class EvalSummary:
-    """What :func:`evaluate` did.
+    """What [`evaluate`][vpp4dc.evaluation.runner.evaluate] did.
 
     Attributes:
         out: the output folder.
@@ -302,8 +304,8 @@ def evaluate(
     """Run every method on every sample and write records, tables and pictures under ``out``.
 
     Args:
-        samples: :class:`~vpp4dc.datasets.embedded.Sample` objects, a dataset reader, or its
-            :meth:`~vpp4dc.datasets.FrameDataset.loaders` (then a frame that cannot be read is
+        samples: [`Sample`][vpp4dc.datasets.embedded.Sample] objects, a dataset reader, or its
+            [`loaders`][vpp4dc.datasets.base.FrameDataset.loaders] (then a frame that cannot be read is
             recorded as failed and the run goes on; with a parallel executor the workers read
             the frames, so pass loaders rather than samples).
         methods: what to run; labels must be unique.
@@ -318,7 +320,7 @@ def evaluate(
         on_frame: called in this process with each frame name once it is finished (for tests
             and UIs), in the order frames finish.
         executor: ``"local"`` (default), ``"processes"``, ``"ray"`` or an
-            :class:`~vpp4dc.runs.executors.Executor` (see :mod:`vpp4dc.runs.executors`). Records,
+            [`Executor`][vpp4dc.runs.executors.base.Executor] (see [`vpp4dc.runs.executors`][vpp4dc.runs.executors]). Records,
             tables and pictures are the same whichever runs them (only ``seconds`` differs).
         workers: parallel workers of ``processes`` / ``ray``.
         address: ``ray`` only: None (a local instance), ``"auto"`` or ``"ray://HOST:PORT"``.
@@ -332,7 +334,7 @@ def evaluate(
     Raises:
         InputError: no method, or duplicate labels, or a bad executor option.
         OutputError: ``out`` cannot be created or written, another run holds it (see
-            :mod:`vpp4dc.runs.locks`), or a write fails mid-run (e.g. disk full): the run stops,
+            [`vpp4dc.runs.locks`][vpp4dc.runs.locks]), or a write fails mid-run (e.g. disk full): the run stops,
             records already written stay, and a rerun resumes from them.
 
     A frame that fails for any other reason (unreadable file, bad shapes, a matcher's error,
@@ -380,7 +382,7 @@ def _check_record(path: Path, determinants: dict[str, Any]) -> tuple[dict[str, A
 
 def reusable_record(path: Path, method: MethodSpec, frame: Any | None = None) -> dict[str, Any] | None:
     """The record at ``path`` when it can stand for ``method`` on ``frame``: readable and made
-    with the same :func:`record_determinants` (method spec, weights or model file sha256,
+    with the same [`record_determinants`][vpp4dc.evaluation.runner.record_determinants] (method spec, weights or model file sha256,
     metrics version and, when ``frame`` is given, the frame's data: dataset, reader options,
     hint sampling). Otherwise None: the method runs again. The label alone never makes a
     record reusable, and a record of an older version (no determinants) is recomputed."""
@@ -414,12 +416,12 @@ def _read_records(frame_dir: Path, methods: Sequence[MethodSpec], item: Any,
 
 @attrs.frozen
 class EvalTask:
-    """Consecutive frames of :func:`evaluate`, run by an executor's worker (picklable).
+    """Consecutive frames of [`evaluate`][vpp4dc.evaluation.runner.evaluate], run by an executor's worker (picklable).
 
     Each item is a tuple of frames (loaders or samples; one frame unless ``evaluate`` got
     ``batch_size > 1``). The worker reads them, runs the methods it has no reusable record of
-    (see :func:`reusable_record`; a VPP method on the frames of one rig at once, through
-    :meth:`~vpp4dc.completion.methods.Method.run_batch`), writes pictures, depth maps and
+    (see [`reusable_record`][vpp4dc.evaluation.runner.reusable_record]; a VPP method on the frames of one rig at once, through
+    [`run_batch`][vpp4dc.completion.methods.Method.run_batch]), writes pictures, depth maps and
     records (records last: a record on disk means its frame is complete) and returns one
     ``{"frame", "records", "computed", "skipped", "recomputed", "changes", "failure"}`` per
     frame: metrics only, no pixels.
@@ -615,7 +617,7 @@ def _evaluate(
     save_depth: bool,
     batch_size: int,
 ) -> EvalSummary:
-    """:func:`evaluate` once the output folder is locked."""
+    """[`evaluate`][vpp4dc.evaluation.runner.evaluate] once the output folder is locked."""
     try:
         (out / "frames").mkdir(parents=True, exist_ok=True)
     except OSError as exc:

@@ -1,6 +1,6 @@
 """Parameter sweeps of the paper: virtual baseline (its Fig. 6) and patch size × adaptive × padding (its Tab. 1).
 
-Each sweep is an :func:`vpp4dc.evaluation.runner.evaluate` run over a grid of VPP methods (so it is
+Each sweep is an [`vpp4dc.evaluation.runner.evaluate`][vpp4dc.evaluation.runner.evaluate] run over a grid of VPP methods (so it is
 resumable and keeps per-frame records), followed by a table (CSV and Markdown) and, for the
 baseline sweep, a line plot drawn with OpenCV (no plotting dependency).
 """
@@ -103,7 +103,7 @@ def run_sweep(
 
     Returns ``{"rows", "failures", "hints" (the hints the records hold, in words), "recomputed"
     (records on disk made with other settings, recomputed)}``; see
-    :func:`~vpp4dc.evaluation.runner.evaluate` for what a rerun reuses."""
+    [`evaluate`][vpp4dc.evaluation.runner.evaluate] for what a rerun reuses."""
     from vpp4dc.io import write_text
 
     out = Path(out)

@@ -1,7 +1,7 @@
 """Inputs and geometry: cameras, the virtual rig, hints, depth <-> disparity and point projection.
 
-``camera`` (:class:`Intrinsics`, :class:`Extrinsics`), ``rig`` (:class:`VirtualRig`),
-``hints`` (:class:`Hints`), ``conversions`` (depth <-> disparity, projection of 3-D points).
+``camera`` ([`Intrinsics`][vpp4dc.geometry.camera.Intrinsics], [`Extrinsics`][vpp4dc.geometry.camera.Extrinsics]), ``rig`` ([`VirtualRig`][vpp4dc.geometry.rig.VirtualRig]),
+``hints`` ([`Hints`][vpp4dc.geometry.hints.Hints]), ``conversions`` (depth <-> disparity, projection of 3-D points).
 The conversions are re-exported here, where they lived before the subpackages.
 """
 

@@ -67,12 +67,12 @@ class Intrinsics:
         return cls(fx=focal, fy=focal, cx=(width - 1) / 2.0, cy=(height - 1) / 2.0)
 
     def check_image(self, shape: tuple[int, ...], name: str = "intrinsics") -> None:
-        """Raise :class:`InputError` unless these intrinsics can belong to an ``(H, W)`` image.
+        """Raise [`InputError`][vpp4dc.errors.InputError] unless these intrinsics can belong to an ``(H, W)`` image.
 
         The principal point must lie inside it: pixel centres are at integer coordinates, so
         ``-0.5 <= cx <= W - 0.5`` and ``-0.5 <= cy <= H - 0.5`` (outside almost always means
         intrinsics of another resolution or crop). The focal lengths must be a pinhole
-        camera's (:func:`vpp4dc.geometry.units.check_focal`): below 0.05 x the image side
+        camera's ([`vpp4dc.geometry.units.check_focal`][vpp4dc.geometry.units.check_focal]): below 0.05 x the image side
         (a field of view over 174 deg, e.g. ``--focal 4``, millimetres typed as pixels) is an
         error naming the fix, an unusual one a ``RuntimeWarning``.
         """

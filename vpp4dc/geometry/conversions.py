@@ -11,9 +11,9 @@ output dtype. Everything else gives ``invalid`` (default 0, the sparse-depth con
 * so large that ``b·f / x`` underflows to 0 (e.g. 1e300) -> ``invalid``;
 * anything else -> ``b·f / x``, computed in float64 and rounded to the dtype.
 
-:class:`vpp4dc.geometry.rig.VirtualRig` exposes both with its own ``f`` and ``b``
-(:meth:`~vpp4dc.geometry.rig.VirtualRig.depth_to_disparity`,
-:meth:`~vpp4dc.geometry.rig.VirtualRig.disparity_to_depth`).
+[`vpp4dc.geometry.rig.VirtualRig`][vpp4dc.geometry.rig.VirtualRig] exposes both with its own ``f`` and ``b``
+([`depth_to_disparity`][vpp4dc.geometry.rig.VirtualRig.depth_to_disparity],
+[`disparity_to_depth`][vpp4dc.geometry.rig.VirtualRig.disparity_to_depth]).
 """
 
 from __future__ import annotations
@@ -148,10 +148,10 @@ INVERTED_MIN_FRACTION = 0.05
 def check_extrinsics_direction(
     points: Any, intrinsics: Intrinsics, shape: tuple[int, int], extrinsics: Extrinsics | None
 ) -> None:
-    """Raise :class:`InputError` when ``extrinsics`` look inverted (sensor-from-camera given
-    for camera-from-sensor): their inverse lands :data:`INVERTED_RATIO` times more of the
+    """Raise [`InputError`][vpp4dc.errors.InputError] when ``extrinsics`` look inverted (sensor-from-camera given
+    for camera-from-sensor): their inverse lands `INVERTED_RATIO` times more of the
     ``(N, >=3)`` ``points`` (metres) in the ``(H, W)`` image, and at least
-    :data:`INVERTED_MIN_FRACTION` of them.
+    `INVERTED_MIN_FRACTION` of them.
 
     A forward-looking cloud (a depth camera, LiDAR points cropped to the camera) given the
     inverse lands few or no points in the image, while the right transform lands them all.
@@ -194,9 +194,9 @@ def project_points(
         shape: ``(H, W)`` of the image.
         extrinsics: camera-from-sensor transform; identity if None.
         unit: ``"m"``, ``"cm"`` or ``"mm"``; None means metres for a float array and is an
-            error for an integer one (see :func:`vpp4dc.geometry.units.points_in_metres`).
+            error for an integer one (see [`vpp4dc.geometry.units.points_in_metres`][vpp4dc.geometry.units.points_in_metres]).
         check_extrinsics: refuse extrinsics that look inverted
-            (:func:`check_extrinsics_direction`).
+            ([`check_extrinsics_direction`][vpp4dc.geometry.conversions.check_extrinsics_direction]).
 
     Returns:
         ``(H, W)`` float32 depth in metres (camera z), 0 where no point lands. Points behind
@@ -207,7 +207,7 @@ def project_points(
         InputError: ``intrinsics`` / ``extrinsics`` of the wrong type (a raw matrix),
             ``points`` is not ``(N, >=3)``, an integer array without ``unit``,
             ``shape`` is not positive, the intrinsics do not fit the image (see
-            :meth:`Intrinsics.check_image`), or the extrinsics look inverted.
+            [`Intrinsics.check_image`][vpp4dc.geometry.camera.Intrinsics.check_image]), or the extrinsics look inverted.
     """
     if not isinstance(intrinsics, Intrinsics):
         raise InputError(f"intrinsics: expected a vpp4dc Intrinsics (e.g. Intrinsics.from_matrix(K)), got "
@@ -243,7 +243,7 @@ def describe_projection(
     shape: tuple[int, int],
     extrinsics: Extrinsics | None = None,
 ) -> str:
-    """Where :func:`project_points` puts ``points`` (metres): how many are non-finite, behind the
+    """Where [`project_points`][vpp4dc.geometry.conversions.project_points] puts ``points`` (metres): how many are non-finite, behind the
     camera, outside the ``(H, W)`` image and inside it (one line, for error messages)."""
     pts = np.asarray(points, dtype=np.float64)
     if pts.ndim != 2 or pts.shape[1] < 3:

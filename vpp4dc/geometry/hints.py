@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 import attrs
@@ -55,11 +56,13 @@ class Hints:
         h, w = self.shape
         if n and (self.y.min() < 0 or self.y.max() >= h or self.x.min() < 0 or self.x.max() >= w):
             raise InputError(f"hints: coordinates fall outside the image of shape {self.shape}")
-        if n and not (np.isfinite(self.disparity).all() and (self.disparity > 0).all()):
+        # min > 0 is False when any value is NaN (min propagates NaN); max < inf rules out +inf
+        if n and not (self.disparity.min() > 0 and self.disparity.max() < np.inf):
             raise InputError("hints: disparities must be finite and > 0")
         if n > 1:
             flat = self.y.astype(np.int64) * w + self.x
-            if np.unique(flat).size != n:
+            # hints in raster order (every constructor below makes them so) are distinct: O(N)
+            if not (flat[1:] > flat[:-1]).all() and np.unique(flat).size != n:
                 raise InputError("hints: two or more hints share a pixel; keep one hint per pixel")
 
     def __len__(self) -> int:
@@ -71,9 +74,43 @@ class Hints:
         d = np.asarray(disparity)
         if d.ndim != 2:
             raise InputError(f"disparity: expected (H, W), got shape {d.shape}")
-        valid = np.isfinite(d) & (d > 0)
-        ys, xs = np.nonzero(valid)
-        return cls(y=ys, x=xs, disparity=d[ys, xs].astype(np.float64), shape=d.shape)
+        ys, xs = np.nonzero(d > 0)  # NaN > 0 is False
+        values = d[ys, xs].astype(np.float64)
+        keep = values < np.inf
+        if not keep.all():
+            ys, xs, values = ys[keep], xs[keep], values[keep]
+        return cls(y=ys, x=xs, disparity=values, shape=d.shape)
+
+    @classmethod
+    def from_depth_map(cls, depth: NDArray[np.floating], depth_to_disparity: Callable[[NDArray[np.float64]], Any]) -> Hints:
+        """Hints at every pixel of an ``(H, W)`` depth map (metres) with a depth > 0, in raster order.
+
+        Only the ``N`` depths > 0 are converted, so the cost follows the hints, not the area;
+        a depth whose disparity is not finite and > 0 (``depth_to_disparity`` gives 0 or NaN
+        there, e.g. an infinite depth) is no hint.
+
+        Args:
+            depth: ``(H, W)`` depth in metres, 0 (or NaN) where there is no hint.
+            depth_to_disparity: maps an ``(N,)`` float64 array of depths (m) to ``(N,)``
+                disparities (px), e.g. ``lambda z: rig.depth_to_disparity(z, dtype=np.float64)``.
+
+        Returns:
+            The hints, ``shape`` = ``depth.shape``.
+
+        Raises:
+            InputError: ``depth`` is not 2-D, or the converter returns the wrong shape.
+        """
+        d = np.asarray(depth)
+        if d.ndim != 2:
+            raise InputError(f"depth: expected (H, W), got shape {d.shape}")
+        ys, xs = np.nonzero(d > 0)
+        values = np.asarray(depth_to_disparity(d[ys, xs].astype(np.float64)), dtype=np.float64)
+        if values.shape != ys.shape:
+            raise InputError(f"depth_to_disparity: returned shape {values.shape} for {ys.shape} depths")
+        keep = (values > 0) & (values < np.inf)
+        if not keep.all():
+            ys, xs, values = ys[keep], xs[keep], values[keep]
+        return cls(y=ys, x=xs, disparity=values, shape=d.shape)
 
     def to_map(self, dtype: DTypeLike = np.float32) -> NDArray[Any]:
         """The ``(H, W)`` disparity map, 0 where there is no hint."""

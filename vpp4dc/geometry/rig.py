@@ -5,14 +5,12 @@ to the right of the reference, so a point at column ``x`` with disparity ``d`` a
 ``x - d`` in the target. Other rig directions are realised by flipping and/or transposing
 the problem into that orientation and back:
 
-===========  =========================  ==================================
-direction    where the point appears    canonical transform
-===========  =========================  ==================================
-``right``    ``(x - d, y)``             identity (the paper's rig)
-``left``     ``(x + d, y)``             flip columns
-``below``    ``(x, y - d)``             transpose
-``above``    ``(x, y + d)``             transpose, then flip columns
-===========  =========================  ==================================
+| direction | where the point appears | canonical transform |
+|---|---|---|
+| ``right`` | ``(x - d, y)`` | identity (the paper's rig) |
+| ``left`` | ``(x + d, y)`` | flip columns |
+| ``below`` | ``(x, y - d)`` | transpose |
+| ``above`` | ``(x, y + d)`` | transpose, then flip columns |
 
 For vertical rigs the focal length along the baseline is ``fy``.
 """
@@ -34,7 +32,7 @@ DIRECTIONS: tuple[str, ...] = ("right", "left", "below", "above")
 
 
 def _to_metres(value: object) -> float:
-    """The baseline as a float; a string, bool, None or other non-number is an :class:`InputError`
+    """The baseline as a float; a string, bool, None or other non-number is an [`InputError`][vpp4dc.errors.InputError]
     (``"0.5"`` would be a unit-less guess, so strings are refused rather than parsed)."""
     if isinstance(value, (str, bytes, bool, np.bool_)) or value is None:
         raise InputError(f"baseline: expected a number of metres, got {type(value).__name__} {value!r}")
@@ -94,14 +92,17 @@ class VirtualRig:
     ) -> NDArray[np.floating]:
         """``d = b·f / z`` of this rig for a depth map of any shape (metres -> pixels).
 
-        Delegates to :func:`vpp4dc.geometry.conversions.depth_to_disparity` with
-        :attr:`focal` and :attr:`baseline`: invalid depth (0, negative, NaN, inf) and a
+        Delegates to [`vpp4dc.geometry.conversions.depth_to_disparity`][vpp4dc.geometry.conversions.depth_to_disparity] with
+        [`focal`][vpp4dc.geometry.rig.VirtualRig.focal] and `baseline`: invalid depth (0, negative, NaN, inf) and a
         disparity that would overflow or underflow ``dtype`` give ``invalid`` (0 or NaN),
         never inf.
 
+        ```pycon
         >>> rig = VirtualRig(Intrinsics(fx=700.0, fy=700.0, cx=10.0, cy=5.0), baseline=0.5)
         >>> rig.depth_to_disparity(np.array([2.0, 0.0])).tolist()
         [175.0, 0.0]
+
+        ```
         """
         return depth_to_disparity(depth, self.focal, self.baseline, dtype=dtype, invalid=invalid)
 
@@ -110,14 +111,17 @@ class VirtualRig:
     ) -> NDArray[np.floating]:
         """``z = b·f / d`` of this rig for a disparity map of any shape (pixels -> metres).
 
-        Delegates to :func:`vpp4dc.geometry.conversions.disparity_to_depth`: invalid
+        Delegates to [`vpp4dc.geometry.conversions.disparity_to_depth`][vpp4dc.geometry.conversions.disparity_to_depth]: invalid
         disparity (0, negative, NaN, inf), one so small that the depth overflows ``dtype``
         (e.g. 1e-40 px) and one so large that it underflows to 0 give ``invalid`` (0 or
         NaN), never inf.
 
+        ```pycon
         >>> rig = VirtualRig(Intrinsics(fx=700.0, fy=700.0, cx=10.0, cy=5.0), baseline=0.5)
         >>> rig.disparity_to_depth(np.array([175.0, 1e-40]), invalid=np.nan).tolist()
         [2.0, nan]
+
+        ```
         """
         return disparity_to_depth(disparity, self.focal, self.baseline, dtype=dtype, invalid=invalid)
 
@@ -135,7 +139,7 @@ class VirtualRig:
         return a
 
     def from_canonical(self, array: NDArray) -> NDArray:
-        """Inverse of :meth:`to_canonical`."""
+        """Inverse of [`to_canonical`][vpp4dc.geometry.rig.VirtualRig.to_canonical]."""
         a = np.asarray(array)
         if self.direction in ("left", "above"):
             a = a[:, ::-1]

@@ -3,7 +3,7 @@
 A depth tool fed millimetres as metres, a focal length in mm as pixels, or a baseline that
 leaves every hint out of the matcher's range must not return an all-zero or absurd depth
 map with no word. The checks here decide, from the numbers alone, whether an input is
-*surely* wrong (an :class:`~vpp4dc.errors.InputError`) or only *suspicious* (a
+*surely* wrong (an [`InputError`][vpp4dc.errors.InputError]) or only *suspicious* (a
 ``RuntimeWarning``), and name the likely fix.
 
 Thresholds, measured on the real frames in ``../shared/data`` (KITTI DC, NYU v2, DDAD,
@@ -19,7 +19,7 @@ over them):
   sensors measure ~1 mm .. ~1000 m: a median outside that is a warning naming the unit it
   looks like (mm, cm, µm, km); outside 10 µm .. 100 km an error.
 * hint disparities with the paper's baselines: 3.1 .. 127 px. A hint below
-  :data:`MIN_DISPARITY_PX` cannot be resolved by a matcher; when every hint is below it
+  `MIN_DISPARITY_PX` cannot be resolved by a matcher; when every hint is below it
   (baseline 1e-4 m, depths in mm) that is an error, when most are (or most exceed the
   matcher's range) a warning naming the baseline range that would fit.
 """
@@ -59,9 +59,9 @@ _DEPTH_UNITS = (("millimetres", 1e-3), ("centimetres", 1e-2), ("micrometres", 1e
 def check_focal(fx: float, fy: float, shape: tuple[int, ...], name: str = "intrinsics") -> None:
     """Raise or warn when focal lengths ``fx``, ``fy`` (px) cannot be a camera's for an ``(H, W)`` image.
 
-    Error below :data:`FOCAL_ERROR_LOW` × the side (``fx`` vs W, ``fy`` vs H) or above
-    :data:`FOCAL_ERROR_HIGH` × the larger side; ``RuntimeWarning`` outside
-    :data:`FOCAL_WARN_LOW` .. :data:`FOCAL_WARN_HIGH`. The message gives the field of view
+    Error below `FOCAL_ERROR_LOW` × the side (``fx`` vs W, ``fy`` vs H) or above
+    `FOCAL_ERROR_HIGH` × the larger side; ``RuntimeWarning`` outside
+    `FOCAL_WARN_LOW` .. `FOCAL_WARN_HIGH`. The message gives the field of view
     and the fix for a focal length in mm: ``f_px = f_mm × width_px / sensor_width_mm``.
 
     Raises:
@@ -91,7 +91,7 @@ def check_focal(fx: float, fy: float, shape: tuple[int, ...], name: str = "intri
 
 
 def depth_unit_hint(median: float) -> str:
-    """The unit a median depth of ``median`` "metres" outside :data:`DEPTH_WARN_RANGE` looks like,
+    """The unit a median depth of ``median`` "metres" outside `DEPTH_WARN_RANGE` looks like,
     as a phrase ("they look like millimetres: 13.8 m"), or "" when none fits."""
     lo, hi = DEPTH_WARN_RANGE
     for unit, scale in _DEPTH_UNITS:
@@ -101,13 +101,20 @@ def depth_unit_hint(median: float) -> str:
     return ""
 
 
+def _median(z: NDArray[np.float64]) -> float:
+    """``np.median`` of a non-empty 1-D array, by partition: the same value, without the import of
+    ``numpy.ma`` that np.median's first call costs (~40 ms of a fresh process)."""
+    mid = np.partition(z, [(z.size - 1) // 2, z.size // 2])
+    return float(0.5 * (mid[(z.size - 1) // 2] + mid[z.size // 2]))
+
+
 def check_depth_scale(depths: Any, name: str = "sparse_depth") -> None:
     """Raise or warn when hint depths (metres, > 0) cannot be a depth sensor's.
 
-    The median must lie in :data:`DEPTH_ERROR_RANGE` (else an error) and should lie in
-    :data:`DEPTH_WARN_RANGE` (else a ``RuntimeWarning``); both name the unit it looks like.
+    The median must lie in `DEPTH_ERROR_RANGE` (else an error) and should lie in
+    `DEPTH_WARN_RANGE` (else a ``RuntimeWarning``); both name the unit it looks like.
     No single hint may lie beyond 100 km (it would widen the plausible range of the frame,
-    :func:`~vpp4dc.completion.pipeline.plausible_depth_range`, to admit any matcher output);
+    [`plausible_depth_range`][vpp4dc.completion.pipeline.plausible_depth_range], to admit any matcher output);
     single near hints are left to the range check of the pipeline, which drops them.
 
     Raises:
@@ -116,7 +123,7 @@ def check_depth_scale(depths: Any, name: str = "sparse_depth") -> None:
     z = np.asarray(depths, dtype=np.float64).ravel()
     if z.size == 0:
         return
-    med = float(np.median(z))
+    med = _median(z)
     hint = depth_unit_hint(med)
     what = (f"{name}: the median hint depth is {med:.3g} m ({z.min():.3g}..{z.max():.3g} m over {z.size} hints)"
             + (f"; {hint}" if hint else ""))
@@ -135,7 +142,7 @@ def check_depth_scale(depths: Any, name: str = "sparse_depth") -> None:
 
 def points_in_metres(points: Any, unit: str | None, name: str = "points") -> NDArray[np.float64]:
     """``points`` as float64 metres: a float array in ``unit`` (None = metres); an integer array
-    needs an explicit ``unit`` from :data:`POINT_UNITS` (raw integer points are cm, mm or sensor
+    needs an explicit ``unit`` from `POINT_UNITS` (raw integer points are cm, mm or sensor
     counts as often as metres, so they are never guessed).
 
     Raises:
@@ -159,7 +166,7 @@ class HintFit:
     the baselines that would keep every hint inside.
 
     Attributes:
-        below: fraction of hints with a disparity below :data:`MIN_DISPARITY_PX`.
+        below: fraction of hints with a disparity below `MIN_DISPARITY_PX`.
         above: fraction above ``limit`` (dropped).
         max_disparity: the largest hint disparity, px.
         limit: the matcher's reachable disparity (its ``max_disparity`` or the image width), px.
@@ -196,7 +203,7 @@ class HintFit:
 
 
 def hint_fit(disparity: Any, focal: float, baseline: float, limit: float) -> HintFit:
-    """The :class:`HintFit` of hints with disparities ``disparity`` (px, > 0) for a rig of
+    """The [`HintFit`][vpp4dc.geometry.units.HintFit] of hints with disparities ``disparity`` (px, > 0) for a rig of
     ``focal`` px and ``baseline`` m and a matcher reaching ``limit`` px."""
     d = np.asarray(disparity, dtype=np.float64).ravel()
     if d.size == 0:
@@ -206,4 +213,4 @@ def hint_fit(disparity: Any, focal: float, baseline: float, limit: float) -> Hin
     return HintFit(below=float((d < MIN_DISPARITY_PX).mean()), above=float((d > limit).mean()),
                    max_disparity=float(d.max()), limit=float(limit),
                    baselines=(MIN_DISPARITY_PX * zmax / focal, limit * zmin / focal), baseline=float(baseline),
-                   median_depth=float(np.median(z)))
+                   median_depth=_median(z))

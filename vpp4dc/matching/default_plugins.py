@@ -1,9 +1,11 @@
 """The core's own plugin: the OpenCV matchers (``sgm``, ``bm``), the three patterns and the baselines.
 
-It is loaded like any third-party plugin, through the core distribution's own entry point::
+It is loaded like any third-party plugin, through the core distribution's own entry point:
 
-    [project.entry-points.vpp4dc]
-    core = "vpp4dc.matching.default_plugins"
+```text
+[project.entry-points.vpp4dc]
+core = "vpp4dc.matching.default_plugins"
+```
 
 so ``vpp4dc plugins`` lists it as plugin ``core`` of distribution ``vpp4dc`` (in a source
 checkout without installed metadata the registry registers this module directly).
@@ -31,7 +33,7 @@ def _adaptive(*, values_from: str = "random", **options: Any) -> AdaptivePattern
 
 @hookimpl
 def register_matchers(register: Register) -> None:
-    """Register ``"sgm"`` (:class:`SGMMatcher`) and ``"bm"`` (:class:`BMMatcher`)."""
+    """Register ``"sgm"`` ([`SGMMatcher`][vpp4dc.matching.opencv_matchers.SGMMatcher]) and ``"bm"`` ([`BMMatcher`][vpp4dc.matching.opencv_matchers.BMMatcher])."""
     register("sgm", SGMMatcher, description="OpenCV semi-global matching (StereoSGBM): robust default, CPU")
     register("bm", BMMatcher, description="OpenCV block matching (StereoBM) on grey: fast, needs dense texture, CPU")
 

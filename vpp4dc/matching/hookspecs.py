@@ -1,9 +1,11 @@
 """Plugin hook specifications (pluggy), in the style of simonw/llm's ``hookspecs.py``.
 
-A plugin is a module listed under the ``vpp4dc`` entry-point group of its distribution::
+A plugin is a module listed under the ``vpp4dc`` entry-point group of its distribution:
 
-    [project.entry-points.vpp4dc]
-    mymatcher = "vpp4dc_mymatcher"
+```text
+[project.entry-points.vpp4dc]
+mymatcher = "vpp4dc_mymatcher"
+```
 
 and implements any of these hooks with ``@vpp4dc.hookimpl``.
 """
@@ -27,22 +29,22 @@ def register_matchers(register: Register) -> None:
     """Register stereo matchers: call ``register("name", Factory)`` once per matcher.
 
     ``Factory(**options)`` must return an object implementing
-    :class:`vpp4dc.matching.matcher.StereoMatcher` whose ``info.name`` is ``"name"`` (the
-    registered name is the matcher's name; :func:`vpp4dc.matching.registry.create_matcher`
-    raises :class:`~vpp4dc.errors.PluginError` naming both when they differ).
+    [`vpp4dc.matching.matcher.StereoMatcher`][vpp4dc.matching.matcher.StereoMatcher] whose ``info.name`` is ``"name"`` (the
+    registered name is the matcher's name; [`vpp4dc.matching.registry.create_matcher`][vpp4dc.matching.registry.create_matcher]
+    raises [`PluginError`][vpp4dc.errors.PluginError] naming both when they differ).
     """
 
 
 @hookspec
 def register_patterns(register: Register) -> None:
     """Register virtual patterns: ``register("name", Factory)``; ``Factory(**options)`` returns a
-    :class:`vpp4dc.projection.pattern.Pattern`."""
+    [`vpp4dc.projection.pattern.Pattern`][vpp4dc.projection.pattern.Pattern]."""
 
 
 @hookspec
 def register_baselines(register: Register) -> None:
     """Register learning-free completion baselines: ``register("name", Factory)``;
-    ``Factory(**options)`` returns a :class:`vpp4dc.completion.baselines.Baseline`."""
+    ``Factory(**options)`` returns a [`vpp4dc.completion.baselines.Baseline`][vpp4dc.completion.baselines.Baseline]."""
 
 
 @hookspec

@@ -16,12 +16,18 @@ Contract (checked by the pipeline on every call, and in full by ``vpp4dc.testing
   ``left``, NaN (or 0) where there is no hint. The pipeline passes it only to matchers whose
   ``info.uses_hints`` is True (so matchers written before ``hints=`` joined the signature keep
   working); every matcher must accept ``hints=None`` (the conformance kit checks it).
+* ``disparity_range`` is ``(lo, hi)``, the smallest and largest virtual disparity of the
+  frame's hints in pixels (``0 < lo <= hi``). The pipeline passes it only to matchers whose
+  ``info.adapts_range`` is True; such a matcher narrows its disparity search to that range plus
+  its own margin (a cost-volume matcher then runs in time proportional to the narrower range).
+  Its ``compute`` must accept ``disparity_range=None`` (search its full range). Batch matchers
+  with ``adapts_range`` receive ``disparity_ranges=`` (one pair per frame).
 * It never modifies its inputs.
 * Matchers that can run several frames of one size at once also implement
-  :class:`BatchStereoMatcher` (``compute_batch``); :meth:`vpp4dc.completion.pipeline.Pipeline.complete_batch`
+  [`BatchStereoMatcher`][vpp4dc.matching.matcher.BatchStereoMatcher] (``compute_batch``); [`vpp4dc.completion.pipeline.Pipeline.complete_batch`][vpp4dc.completion.pipeline.Pipeline.complete_batch]
   uses it.
 * ``info.name`` is the name the matcher is registered under (the registry's name is the
-  single source: :func:`vpp4dc.matching.registry.create_matcher` raises ``PluginError`` when they differ).
+  single source: [`vpp4dc.matching.registry.create_matcher`][vpp4dc.matching.registry.create_matcher] raises ``PluginError`` when they differ).
 """
 
 from __future__ import annotations
@@ -57,6 +63,9 @@ class MatcherInfo:
         uses_hints: the matcher reads the hints' virtual disparities: the pipeline then passes
             ``hints=``, an ``(H, W)`` float32 map aligned with ``left`` (pixels, NaN where no
             hint), e.g. to start a refinement from their interpolation.
+        adapts_range: the matcher narrows its disparity search per frame: the pipeline then
+            passes ``disparity_range=(lo, hi)``, the hints' smallest and largest virtual
+            disparity in pixels. Off by default (plugins written before it keep working).
     """
 
     name: str
@@ -69,6 +78,7 @@ class MatcherInfo:
         default=None, converter=lambda v: None if v is None else (int(v[0]), int(v[1]))
     )
     uses_hints: bool = False
+    adapts_range: bool = False
 
 
 @runtime_checkable
@@ -107,12 +117,12 @@ class StereoMatcher(Protocol):
 
 @runtime_checkable
 class BatchStereoMatcher(StereoMatcher, Protocol):
-    """A :class:`StereoMatcher` that also matches several frames of one size at once.
+    """A [`StereoMatcher`][vpp4dc.matching.matcher.StereoMatcher] that also matches several frames of one size at once.
 
     ``compute_batch(lefts, rights, contexts=..., hints=...)[i]`` must equal
     ``compute(lefts[i], rights[i], context=contexts[i], hints=hints[i])`` (within 0.01 px,
     same NaN positions: the conformance kit checks it). Validate the call with
-    :func:`check_batch`.
+    [`check_batch`][vpp4dc.matching.matcher.check_batch].
     """
 
     def compute_batch(
@@ -133,7 +143,7 @@ class BatchStereoMatcher(StereoMatcher, Protocol):
                 ``info.uses_hints``).
 
         Returns:
-            ``N`` arrays ``(H, W)`` float32, as :meth:`StereoMatcher.compute` returns.
+            ``N`` arrays ``(H, W)`` float32, as [`StereoMatcher.compute`][vpp4dc.matching.matcher.StereoMatcher.compute] returns.
         """
         ...
 
@@ -141,7 +151,7 @@ class BatchStereoMatcher(StereoMatcher, Protocol):
 def check_disparity_output(
     disparity: object, shape: tuple[int, int], matcher_name: str, origin: str | None = None
 ) -> NDArray[np.float32]:
-    """Check a matcher's output against the contract; raise :class:`PluginError` naming the matcher.
+    """Check a matcher's output against the contract; raise [`PluginError`][vpp4dc.errors.PluginError] naming the matcher.
 
     Args:
         disparity: what ``compute`` returned.

@@ -3,18 +3,20 @@
 A stereo network exported to a graph format (ONNX) loses everything its Python wrapper knew:
 which input is the left view, the layout and value range it expects, whether it reads a
 context image, the sign and scale of its output and the multiple its sizes must have. A
-:class:`ModelDescription` says all of that in a small JSON document stored beside the model
+[`ModelDescription`][vpp4dc.matching.model_description.ModelDescription] says all of that in a small JSON document stored beside the model
 (``model.onnx`` -> ``model.json``) or in the model's metadata under the key ``"vpp4dc"``.
 
 ``vpp4dc export`` writes one for every model it exports; for a third-party model write it by
 hand (see ``docs/onnx.md``). Pure Python (attrs + json): no runtime is imported here.
 
-The value pipeline for each input image (vpp4dc's images are ``(H, W, C)`` float 0..255, RGB)::
+The value pipeline for each input image (vpp4dc's images are ``(H, W, C)`` float 0..255, RGB):
 
-    x = image converted to ``color`` (rgb / bgr / grey)
-    x = low + (high - low) * x / 255          # input_range = (low, high)
-    x = (x - mean[c]) / std[c]                # per channel
-    x -> ``layout`` (NCHW or NHWC), float32
+```text
+x = image converted to ``color`` (rgb / bgr / grey)
+x = low + (high - low) * x / 255          # input_range = (low, high)
+x = (x - mean[c]) / std[c]                # per channel
+x -> ``layout`` (NCHW or NHWC), float32
+```
 
 and the output: ``disparity_px = disparity_sign * disparity_scale * output``, left-referenced,
 at the input resolution.
@@ -23,7 +25,7 @@ A model that reads the sparse hints (``hints`` names its input) takes them as th
 virtual disparity map ``(N, 1, H, W)`` float32 pixels, in the same layout position as the
 images (NCHW: ``(N, 1, H, W)``; NHWC: ``(N, H, W, 1)``). The runtime first fills it as
 ``hints_init`` says: ``"nearest"`` / ``"linear"`` interpolate the valid hints (finite and
-> 0) over the whole frame with :func:`vpp4dc.completion.baselines.nearest_interpolation` /
+> 0) over the whole frame with [`vpp4dc.completion.baselines.nearest_interpolation`][vpp4dc.completion.baselines.nearest_interpolation] /
 ``linear_interpolation`` (all zeros when there is no hint), None feeds the raw map with 0
 where there is no hint. The map is padded with edge replication (whatever ``pad_mode`` says
 for the images) and never normalised.
@@ -317,7 +319,7 @@ class ModelDescription:
 
     @classmethod
     def from_json(cls, text: str, *, where: str = "model description") -> ModelDescription:
-        """Parse a JSON document (at most :data:`MAX_TEXT` characters, nesting at most 64 deep)."""
+        """Parse a JSON document (at most `MAX_TEXT` characters, nesting at most 64 deep)."""
         if not isinstance(text, str):
             raise InputError(f"{where}: expected JSON text, got {type(text).__name__}")
         if len(text) > MAX_TEXT:

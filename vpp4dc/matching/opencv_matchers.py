@@ -2,17 +2,24 @@
 matching (``"bm"``).
 
 They ship with the core distribution (which already depends on ``opencv-python-headless``)
-and are registered by :mod:`vpp4dc.matching.default_plugins` through the core's own ``vpp4dc``
+and are registered by [`vpp4dc.matching.default_plugins`][vpp4dc.matching.default_plugins] through the core's own ``vpp4dc``
 entry point, exactly like a third-party plugin. (They used to be the separate distribution
 ``vpp4dc-opencv``, module ``vpp4dc_opencv``.)
 
-Both matchers follow :class:`vpp4dc.matching.matcher.StereoMatcher`:
+Both matchers follow [`vpp4dc.matching.matcher.StereoMatcher`][vpp4dc.matching.matcher.StereoMatcher]:
 
 * inputs are float32 ``(H, W, C)`` images (``C`` 1 or 3; ``(H, W)`` is accepted too) with values
   in 0..255; they are rounded and clipped to uint8 in a copy, never modified;
 * the output is a float32 ``(H, W)`` disparity in pixels referenced to ``left``, with NaN where
   OpenCV gives no estimate (its invalid marker) and where the disparity is not positive;
 * ``context`` and ``hints`` are ignored (``info.uses_context`` and ``info.uses_hints`` are False);
+* with ``adapt_range=True`` (the default) ``info.adapts_range`` is True and the pipeline passes
+  ``disparity_range=(lo, hi)``, the hints' disparity range: the search then covers
+  ``lo / RANGE_FACTOR - RANGE_MARGIN_PX .. hi * RANGE_FACTOR + RANGE_MARGIN_PX`` (rounded out to
+  a multiple of 16 as OpenCV requires) inside the configured ``min_disparity ..
+  min_disparity + num_disparities - 1``, never beyond it (`SGMMatcher.search_range`).
+  SGM's cost grows with the number of disparities searched: a KITTI frame whose hints span
+  4.5..70 px searches 0..111 instead of 0..191;
 * OpenCV cannot match the leftmost ``min_disparity + num_disparities`` columns, so both views
   are padded on the left by that many columns (edge replication) before matching and the
   result is cropped back: every column can get an estimate. A block-wide margin is added on
@@ -32,7 +39,15 @@ from vpp4dc.errors import InputError
 from vpp4dc.matching.matcher import MatcherInfo
 from vpp4dc.validation import check_memory, integer_option
 
-__all__ = ["BMMatcher", "SGMMatcher"]
+__all__ = ["BMMatcher", "RANGE_FACTOR", "RANGE_MARGIN_PX", "SGMMatcher"]
+
+#: The per-frame search range (``adapt_range=True``) widens the hints' disparity range
+#: ``lo .. hi`` to ``lo / RANGE_FACTOR - RANGE_MARGIN_PX .. hi * RANGE_FACTOR + RANGE_MARGIN_PX``:
+#: the scene may hold surfaces nearer (or farther) than any hint, more so with few hints.
+#: Chosen on ../shared/data (docs/tuning.md: KITTI DC, NYU v2, Middlebury, DDAD-like at 5 % and
+#: at 500 hints, no metric worse than the full 0..191 search).
+RANGE_FACTOR = 1.25
+RANGE_MARGIN_PX = 8
 
 _SGBM_MODES: dict[str, int] = {
     "sgbm": cv2.STEREO_SGBM_MODE_SGBM,
@@ -71,6 +86,12 @@ def _num_disparities(value: Any) -> int:
     if v <= 0 or v % 16:
         raise ValueError(f"num_disparities: must be a positive multiple of 16, got {v}")
     return v
+
+
+def _flag(name: str, value: Any) -> bool:
+    if not isinstance(value, (bool, np.bool_)):
+        raise ValueError(f"{name}: must be True or False, got {value!r}")
+    return bool(value)
 
 
 def _odd(name: str, value: Any, lo: int, hi: int) -> int:
@@ -156,7 +177,8 @@ class _OpenCVMatcher:
 
     @property
     def info(self) -> MatcherInfo:
-        """Declared capabilities: CPU only, no context, any input size."""
+        """Declared capabilities: CPU only, no context, any input size; ``adapts_range`` when
+        ``adapt_range`` is on."""
         o = self._options
         return MatcherInfo(
             name=self._name,
@@ -165,7 +187,45 @@ class _OpenCVMatcher:
             divisor=1,
             uses_context=False,
             needs_gpu=False,
+            adapts_range=bool(o["adapt_range"]),
         )
+
+    def search_range(self, disparity_range: tuple[float, float] | None = None) -> tuple[int, int]:
+        """``(min_disparity, num_disparities)`` OpenCV searches for a frame whose hints span
+        ``disparity_range = (lo, hi)`` pixels (None, or ``adapt_range=False``: the configured range).
+
+        The range is ``lo / RANGE_FACTOR - RANGE_MARGIN_PX .. hi * RANGE_FACTOR + RANGE_MARGIN_PX``
+        rounded out (the count to a multiple of 16), kept inside the configured
+        ``min_disparity .. min_disparity + num_disparities - 1`` (at least 16 disparities).
+
+        ```pycon
+        >>> SGMMatcher().search_range((4.5, 70.0))
+        (0, 112)
+        >>> SGMMatcher().search_range((60.0, 100.0))
+        (40, 96)
+        >>> SGMMatcher(adapt_range=False).search_range((4.5, 70.0))
+        (0, 192)
+
+        ```
+
+        Raises:
+            InputError: ``disparity_range`` is not two finite numbers ``0 <= lo <= hi``.
+        """
+        o = self._options
+        lo0, n0 = int(o["min_disparity"]), int(o["num_disparities"])
+        if disparity_range is None or not o["adapt_range"]:
+            return lo0, n0
+        try:
+            lo, hi = (float(v) for v in disparity_range)
+        except (TypeError, ValueError):
+            raise InputError(f"disparity_range: expected (lo, hi) in pixels, got {disparity_range!r}") from None
+        if not (np.isfinite(lo) and np.isfinite(hi) and 0 <= lo <= hi):
+            raise InputError(f"disparity_range: expected finite 0 <= lo <= hi pixels, got {disparity_range!r}")
+        top = lo0 + n0  # one past the largest disparity configured
+        first = min(max(lo0, int(np.floor(lo / RANGE_FACTOR)) - RANGE_MARGIN_PX), top - 16)
+        last = min(float(top - 1), hi * RANGE_FACTOR + RANGE_MARGIN_PX)
+        count = max(16, 16 * int(np.ceil((last - first + 1) / 16)))  # <= n0 as lo0 <= first, last < top
+        return min(first, top - count), count  # rounded out downwards where it would pass the top
 
     def __repr__(self) -> str:
         args = ", ".join(f"{k}={v!r}" for k, v in self._options.items())
@@ -185,9 +245,9 @@ class _OpenCVMatcher:
     def __setstate__(self, state: dict[str, Any]) -> None:
         self._options = dict(state["options"])
 
-    @property
-    def _pad(self) -> int:
-        return max(0, self._options["min_disparity"] + self._options["num_disparities"])
+    def _pad(self, search: tuple[int, int]) -> int:
+        """Columns OpenCV cannot match for a ``(min_disparity, num_disparities)`` search."""
+        return max(0, search[0] + search[1])
 
 
 # --------------------------------------------------------------------------- SGM
@@ -225,6 +285,9 @@ class SGMMatcher(_OpenCVMatcher):
             as 1 in OpenCV's StereoSGBM).
         pre_filter_cap: clip value of the x-derivative prefilter, 1..255 (below 15 acts as 15).
         min_disparity: smallest disparity searched, >= 0.
+        adapt_range: search only the frame's hint disparity range plus a margin, inside the
+            configured one (`search_range`; ``info.adapts_range``). False: always search
+            ``min_disparity .. min_disparity + num_disparities - 1``.
     """
 
     _name = "sgm"
@@ -244,6 +307,7 @@ class SGMMatcher(_OpenCVMatcher):
         disp12_max_diff: int = 1,
         pre_filter_cap: int = 15,
         min_disparity: int = 0,
+        adapt_range: bool = True,
     ) -> None:
         if not isinstance(mode, str) or mode.lower() not in _SGBM_MODES:
             raise ValueError(f"mode: must be one of {sorted(_SGBM_MODES)}, got {mode!r}")
@@ -264,6 +328,7 @@ class SGMMatcher(_OpenCVMatcher):
                 "disp12_max_diff": _int("disp12_max_diff", disp12_max_diff),
                 "pre_filter_cap": _in_range("pre_filter_cap", pre_filter_cap, 1, 255),
                 "min_disparity": _in_range("min_disparity", min_disparity, 0),
+                "adapt_range": _flag("adapt_range", adapt_range),
             }
         )
 
@@ -280,15 +345,16 @@ class SGMMatcher(_OpenCVMatcher):
             )
         return p1, p2
 
-    def memory_bytes(self, shape: tuple[int, int]) -> int:
+    def memory_bytes(self, shape: tuple[int, int], disparity_range: tuple[float, float] | None = None) -> int:
         """Estimated bytes OpenCV allocates to match an ``(H, W)`` pair: the full-image modes
         (``hh``, ``hh4``) hold two 16-bit cost volumes, ``4 · H · (W + pad) · num_disparities``
         (measured: 728 MB for 800x1200 at 192 disparities, estimate 819 MB; 36.9 GB at
         6000x8000); the row-by-row modes (``sgbm``, ``3way``) a few rows of it."""
         h, w = int(shape[0]), int(shape[1])
         o = self._options
+        search = self.search_range(disparity_range)
         rows = h if o["mode"] in ("hh", "hh4") else 8 * o["block_size"]
-        return 4 * rows * (w + self._pad + o["block_size"]) * o["num_disparities"]
+        return 4 * rows * (w + self._pad(search) + o["block_size"]) * search[1]
 
     def compute(
         self,
@@ -297,6 +363,7 @@ class SGMMatcher(_OpenCVMatcher):
         *,
         context: NDArray[np.float32] | None = None,
         hints: NDArray[np.float32] | None = None,
+        disparity_range: tuple[float, float] | None = None,
     ) -> NDArray[np.float32]:
         """Disparity of ``left`` w.r.t. ``right``.
 
@@ -305,22 +372,25 @@ class SGMMatcher(_OpenCVMatcher):
             right: ``(H, W, C)`` float32 0..255 target view (camera to the right).
             context: ignored (``info.uses_context`` is False).
             hints: ignored (``info.uses_hints`` is False).
+            disparity_range: ``(lo, hi)`` pixels, the hints' disparity range: the search is
+                narrowed to it plus a margin (`search_range`); None = the full range.
 
         Returns:
             ``(H, W)`` float32 disparity in pixels, > 0, NaN where there is no estimate.
 
         Raises:
-            InputError: the estimated memory (:meth:`memory_bytes`) exceeds what is available.
+            InputError: the estimated memory ([`memory_bytes`][vpp4dc.matching.opencv_matchers.SGMMatcher.memory_bytes]) exceeds what is available.
         """
         lu, ru = _as_uint8_views(left, right, grey=False)
         o = self._options
-        check_memory(self.memory_bytes(lu.shape[:2]), f"sgm (mode={o['mode']!r}, num_disparities="
-                     f"{o['num_disparities']}) on a {lu.shape[0]}x{lu.shape[1]} pair",
+        search = self.search_range(disparity_range)
+        check_memory(self.memory_bytes(lu.shape[:2], disparity_range), f"sgm (mode={o['mode']!r}, num_disparities="
+                     f"{search[1]}) on a {lu.shape[0]}x{lu.shape[1]} pair",
                      "use mode='sgbm' (row by row, far less memory), lower num_disparities, or downscale the frame")
         p1, p2 = self.penalties(1 if lu.ndim == 2 else lu.shape[2])
         sgbm = cv2.StereoSGBM.create(
-            minDisparity=o["min_disparity"],
-            numDisparities=o["num_disparities"],
+            minDisparity=search[0],
+            numDisparities=search[1],
             blockSize=o["block_size"],
             P1=p1,
             P2=p2,
@@ -333,8 +403,8 @@ class SGMMatcher(_OpenCVMatcher):
         )
         # Left: the columns OpenCV cannot match. Right: room for the window, so that images
         # narrower than the block still satisfy OpenCV's width check.
-        border = (0, 0, self._pad, o["block_size"])
-        return _match(sgbm, lu, ru, border, o["min_disparity"])
+        border = (0, 0, self._pad(search), o["block_size"])
+        return _match(sgbm, lu, ru, border, search[0])
 
 
 # --------------------------------------------------------------------------- BM
@@ -361,6 +431,8 @@ class BMMatcher(_OpenCVMatcher):
         speckle_range: largest disparity variation (pixels) inside one connected component.
         disp12_max_diff: largest left-right consistency difference in pixels; negative disables.
         min_disparity: smallest disparity searched, >= 0.
+        adapt_range: search only the frame's hint disparity range plus a margin (see
+            `SGMMatcher.search_range`).
     """
 
     _name = "bm"
@@ -380,6 +452,7 @@ class BMMatcher(_OpenCVMatcher):
         speckle_range: int = 2,
         disp12_max_diff: int = 1,
         min_disparity: int = 0,
+        adapt_range: bool = True,
     ) -> None:
         if not isinstance(pre_filter_type, str) or pre_filter_type.lower() not in _BM_PREFILTERS:
             raise ValueError(
@@ -398,6 +471,7 @@ class BMMatcher(_OpenCVMatcher):
                 "speckle_range": _in_range("speckle_range", speckle_range, 0),
                 "disp12_max_diff": _int("disp12_max_diff", disp12_max_diff),
                 "min_disparity": _in_range("min_disparity", min_disparity, 0),
+                "adapt_range": _flag("adapt_range", adapt_range),
             }
         )
 
@@ -408,6 +482,7 @@ class BMMatcher(_OpenCVMatcher):
         *,
         context: NDArray[np.float32] | None = None,
         hints: NDArray[np.float32] | None = None,
+        disparity_range: tuple[float, float] | None = None,
     ) -> NDArray[np.float32]:
         """Disparity of ``left`` w.r.t. ``right`` (grey matching; colour is converted).
 
@@ -416,14 +491,17 @@ class BMMatcher(_OpenCVMatcher):
             right: ``(H, W, C)`` float32 0..255 target view (camera to the right).
             context: ignored (``info.uses_context`` is False).
             hints: ignored (``info.uses_hints`` is False).
+            disparity_range: ``(lo, hi)`` pixels, the hints' disparity range: the search is
+                narrowed to it plus a margin (`search_range`); None = the full range.
 
         Returns:
             ``(H, W)`` float32 disparity in pixels, > 0, NaN where there is no estimate.
         """
         lu, ru = _as_uint8_views(left, right, grey=True)
         o = self._options
-        bm = cv2.StereoBM.create(numDisparities=o["num_disparities"], blockSize=o["block_size"])
-        bm.setMinDisparity(o["min_disparity"])
+        search = self.search_range(disparity_range)
+        bm = cv2.StereoBM.create(numDisparities=search[1], blockSize=o["block_size"])
+        bm.setMinDisparity(search[0])
         bm.setTextureThreshold(o["texture_threshold"])
         bm.setUniquenessRatio(o["uniqueness_ratio"])
         bm.setPreFilterType(_BM_PREFILTERS[o["pre_filter_type"]])
@@ -435,5 +513,5 @@ class BMMatcher(_OpenCVMatcher):
         # StereoBM leaves block_size // 2 rows at the top and bottom without estimate, and needs
         # images larger than one block: pad rows (one more at the bottom) and a block on the right.
         half = o["block_size"] // 2
-        border = (half, half + 1, self._pad, o["block_size"])
-        return _match(bm, lu, ru, border, o["min_disparity"])
+        border = (half, half + 1, self._pad(search), o["block_size"])
+        return _match(bm, lu, ru, border, search[0])

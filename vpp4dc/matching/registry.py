@@ -2,29 +2,33 @@
 
 Plugins are modules named in the ``vpp4dc`` entry-point group of an installed
 distribution (as with pytest and simonw/llm); the core's own matchers (``sgm``, ``bm``),
-patterns and baselines are registered the same way, by :mod:`vpp4dc.matching.default_plugins`
+patterns and baselines are registered the same way, by [`vpp4dc.matching.default_plugins`][vpp4dc.matching.default_plugins]
 through the core distribution's own entry point ``core``. Loading is lazy: nothing is imported until a
 registry function is first called.
 
 * A plugin that fails to import, or whose hook raises, is reported by
-  :func:`broken_plugins` (name, distribution, error) and skipped with a warning; set the
+  [`broken_plugins`][vpp4dc.matching.registry.broken_plugins] (name, distribution, error) and skipped with a warning; set the
   environment variable ``VPP4DC_STRICT_PLUGINS=1`` to make that an error.
 * A plugin raising ``KeyboardInterrupt`` while it is imported or registers is reported and
   skipped like any other broken plugin; a real Ctrl-C (SIGINT) during loading still stops
   the program.
 * Two distributions registering the same matcher or pattern name: that name is refused
-  (:func:`create_matcher` raises a :class:`PluginError` naming both) with a warning at load,
+  ([`create_matcher`][vpp4dc.matching.registry.create_matcher] raises a [`PluginError`][vpp4dc.errors.PluginError] naming both) with a warning at load,
   every other name keeps working; ``VPP4DC_STRICT_PLUGINS=1`` makes it an error at load.
 * A plugin's sub-command named like an existing one is skipped with a warning
-  (:func:`register_plugin_commands`).
+  ([`register_plugin_commands`][vpp4dc.matching.registry.register_plugin_commands]).
 """
 
 from __future__ import annotations
 
 import argparse
 import contextlib
+import difflib
 import importlib.metadata as metadata
+import inspect
 import os
+import re
+import sys
 import signal
 import threading
 import traceback
@@ -35,7 +39,7 @@ from typing import TYPE_CHECKING, Any, cast
 import attrs
 import pluggy
 
-from vpp4dc.errors import PluginError, UnknownNameError
+from vpp4dc.errors import PluginError, UnknownNameError, UnknownOptionError
 from vpp4dc.matching import hookspecs
 from vpp4dc.matching.matcher import MatcherInfo, StereoMatcher
 from vpp4dc.projection.pattern import Pattern
@@ -57,7 +61,7 @@ class Registration:
 
     Attributes:
         kind: ``"matcher"``, ``"pattern"`` or ``"baseline"``.
-        name: the name users pass to :func:`create_matcher` / :func:`create_pattern`.
+        name: the name users pass to [`create_matcher`][vpp4dc.matching.registry.create_matcher] / [`create_pattern`][vpp4dc.matching.registry.create_pattern].
         factory: ``factory(**options)`` builds the object.
         plugin: the plugin (entry-point) name that registered it.
         distribution: the installed distribution that provides it.
@@ -201,7 +205,7 @@ def _collect(reg: _Registry, kind: str, hook_name: str, table: dict[str, Registr
 
 def _conflict(reg: _Registry, first: Registration, second: Registration) -> None:
     """Refuse a name two distributions register (both entries are dropped); a warning, or a
-    :class:`PluginError` in strict mode."""
+    [`PluginError`][vpp4dc.errors.PluginError] in strict mode."""
     pair = (first.distribution, second.distribution)
     foreign = second.distribution if first.distribution == CORE_DISTRIBUTION else first.distribution
     message = (f"{first.kind} name {first.name!r} is registered by two distributions: "
@@ -218,7 +222,7 @@ def _conflict(reg: _Registry, first: Registration, second: Registration) -> None
 
 def _register_core_directly(reg: _Registry, info: dict[str, tuple[str, str]]) -> None:
     """Fallback for a source checkout whose metadata lacks the core's entry point: register
-    :mod:`vpp4dc.matching.default_plugins` directly (with a warning), so the core keeps its own
+    [`vpp4dc.matching.default_plugins`][vpp4dc.matching.default_plugins] directly (with a warning), so the core keeps its own
     matchers, patterns and baselines."""
     from vpp4dc import __version__
     from vpp4dc.matching import default_plugins
@@ -346,12 +350,71 @@ def _checked_matcher(entry: Registration, built: object) -> StereoMatcher:
 
 
 def _checked_part(entry: Registration, built: object, protocol: Any) -> Any:
-    """``built`` if it satisfies the runtime-checkable ``protocol``, else a :class:`PluginError`
+    """``built`` if it satisfies the runtime-checkable ``protocol``, else a [`PluginError`][vpp4dc.errors.PluginError]
     naming the plugin that registered ``entry``."""
     if not isinstance(built, protocol):
         raise PluginError(f"{_who(entry)}: the factory returned {type(built).__name__}, which is not a "
                           f"{protocol.__module__}.{protocol.__qualname__}")
     return built
+
+
+_UNEXPECTED = re.compile(r"(\w+)\.__init__\(\) got an unexpected keyword argument '(\w+)'")
+
+
+def _keywords(func: Callable[..., Any]) -> tuple[list[str], bool]:
+    """``(named keyword parameters, takes **kwargs)`` of ``func`` (a class: its ``__init__``)."""
+    try:
+        params = inspect.signature(func).parameters.values()
+    except (TypeError, ValueError):  # a builtin without a signature: nothing is known
+        return [], True
+    names = [p.name for p in params if p.kind in (p.KEYWORD_ONLY, p.POSITIONAL_OR_KEYWORD) and p.name != "self"]
+    return names, any(p.kind is p.VAR_KEYWORD for p in params)
+
+
+def _forwarded_to(entry: Registration, exc: TypeError) -> list[str] | None:
+    """The options of the class a ``**options`` factory forwarded to, read from the
+    ``Class.__init__() got an unexpected keyword argument`` message: the class is looked up in
+    the modules of the factory's own top-level package (imported by the failed call)."""
+    match = _UNEXPECTED.search(str(exc))
+    if match is None:
+        return None
+    root = (getattr(entry.factory, "__module__", None) or "").partition(".")[0]
+    for module_name, module in list(sys.modules.items()):
+        if module_name.partition(".")[0] == root and isinstance(getattr(module, match.group(1), None), type):
+            return _keywords(getattr(module, match.group(1)))[0]
+    return None
+
+
+def _unknown_option(entry: Registration, unknown: list[str], valid: list[str] | None) -> UnknownOptionError:
+    """The error for ``unknown`` options of ``entry``, listing the ``valid`` ones."""
+    words = []
+    for option in unknown:
+        close = difflib.get_close_matches(option, valid or [], n=1)
+        words.append(f"{option!r}" + (f" (did you mean {close[0]!r}?)" if close else ""))
+    listed = ", ".join(sorted(valid)) if valid else "none"
+    return UnknownOptionError(f"{_who(entry)}: unknown option{'s' if len(unknown) > 1 else ''} {', '.join(words)}; "
+                              f"valid options: {listed}")
+
+
+def _build(entry: Registration, options: dict[str, Any]) -> Any:
+    """``entry.factory(**options)``; an option the factory does not take is an
+    [`UnknownOptionError`][vpp4dc.errors.UnknownOptionError] listing the valid ones (checked before the call when the factory
+    names its options, read from the class it forwards them to otherwise)."""
+    names, var_keyword = _keywords(entry.factory)
+    if not var_keyword:
+        unknown = sorted(set(options) - set(names))
+        if unknown:
+            raise _unknown_option(entry, unknown, names)
+    try:
+        return entry.factory(**options)
+    except TypeError as exc:
+        match = _UNEXPECTED.search(str(exc)) or re.search(r"unexpected keyword argument '(\w+)'", str(exc))
+        option = match.group(match.lastindex or 1) if match else None
+        if option is None or option not in options:  # a bug in the factory, not the caller's option
+            raise
+        forwarded = _forwarded_to(entry, exc)
+        valid = sorted(set(names) | set(forwarded)) if forwarded is not None else None
+        raise _unknown_option(entry, [option], valid) from None
 
 
 def create_matcher(name: str, **options: Any) -> StereoMatcher:
@@ -363,13 +426,15 @@ def create_matcher(name: str, **options: Any) -> StereoMatcher:
     Raises:
         UnknownNameError: no installed plugin registers ``name``.
         PluginError: the factory returned something that is not a
-            :class:`~vpp4dc.matching.matcher.StereoMatcher` (no ``info`` MatcherInfo or no
+            [`StereoMatcher`][vpp4dc.matching.matcher.StereoMatcher] (no ``info`` MatcherInfo or no
             ``compute``), or one whose ``info.name`` differs from ``name`` (the message names
             the plugin, its distribution and both names).
-        TypeError / ValueError: bad options (from the matcher itself).
+        UnknownOptionError: an option the matcher does not take (the message lists the valid
+            ones; also a ``TypeError``).
+        TypeError / ValueError: bad option values (from the matcher itself).
     """
     entry = _lookup(get_registry().matchers, "matcher", name)
-    return _checked_matcher(entry, entry.factory(**options))
+    return _checked_matcher(entry, _build(entry, options))
 
 
 def create_pattern(name: str, **options: Any) -> Pattern:
@@ -378,10 +443,11 @@ def create_pattern(name: str, **options: Any) -> Pattern:
     Raises:
         UnknownNameError: no installed plugin registers ``name``.
         PluginError: the factory returned something that is not a
-            :class:`~vpp4dc.projection.pattern.Pattern` (names the plugin).
+            [`Pattern`][vpp4dc.projection.pattern.Pattern] (names the plugin).
+        UnknownOptionError: an option it does not take (the message lists the valid ones).
     """
     entry = _lookup(get_registry().patterns, "pattern", name)
-    return _checked_part(entry, entry.factory(**options), Pattern)
+    return _checked_part(entry, _build(entry, options), Pattern)
 
 
 def create_baseline(name: str, **options: Any) -> Baseline:
@@ -390,12 +456,13 @@ def create_baseline(name: str, **options: Any) -> Baseline:
     Raises:
         UnknownNameError: no installed plugin registers ``name``.
         PluginError: the factory returned something that is not a
-            :class:`~vpp4dc.completion.baselines.Baseline` (names the plugin).
+            [`Baseline`][vpp4dc.completion.baselines.Baseline] (names the plugin).
+        UnknownOptionError: an option it does not take (the message lists the valid ones).
     """
     from vpp4dc.completion.baselines import Baseline
 
     entry = _lookup(get_registry().baselines, "baseline", name)
-    return _checked_part(entry, entry.factory(**options), Baseline)
+    return _checked_part(entry, _build(entry, options), Baseline)
 
 
 def matcher_origin(name: str) -> str | None:
@@ -455,7 +522,7 @@ class _CommandGuard:
 
 def register_plugin_commands(subparsers: Any) -> None:
     """Let every plugin add its sub-commands to ``subparsers`` (the CLI's sub-parser action),
-    one plugin at a time: a plugin whose hook raises is reported (:func:`broken_plugins`) and
+    one plugin at a time: a plugin whose hook raises is reported ([`broken_plugins`][vpp4dc.matching.registry.broken_plugins]) and
     skipped, a command named like an existing one is skipped with a warning; the core's
     commands and the other plugins' keep working."""
     reg = get_registry()

@@ -37,13 +37,6 @@ static int32_t *g_t0 = NULL;       /* per contribution: flat floor-column id */
 static unsigned char *g_flags = NULL; /* per contribution: bit0 kept, bit1 spl, bit2 front0, bit3 front1 */
 static Py_ssize_t g_contrib_cap = 0;
 static int32_t *g_touched = NULL;  /* compact id -> flat target id */
-static int64_t *g_sort = NULL;     /* winners: counting-sort buffer */
-static int64_t *g_who = NULL;      /* winners: per pixel, hint << 7 | k of the best key */
-static Py_ssize_t g_who_cap = 0;
-static int64_t *g_wtouched = NULL; /* winners: pixels a call touched */
-static Py_ssize_t g_wtouched_cap = 0;
-static int64_t *g_count = NULL;    /* winners: counting-sort counts per hint */
-static Py_ssize_t g_count_cap = 0;
 static int32_t *g_order = NULL;    /* splat: hint-major visiting order */
 static int64_t *g_start = NULL;    /* splat: counting-sort offsets per hint */
 static float *g_vpv = NULL;        /* splat: values in visiting order */
@@ -52,8 +45,13 @@ static double *g_vpd = NULL;       /* splat: disparities in visiting order */
 static Py_ssize_t g_vpd_cap = 0;
 static int32_t *g_vli = NULL;      /* splat: reference pixel ids in visiting order */
 static Py_ssize_t g_vli_cap = 0;
-static Py_ssize_t g_sort_cap = 0;
 static Py_ssize_t g_touched_cap = 0;
+static int64_t *g_lpix = NULL;     /* winners: per painting tap, its pixel */
+static Py_ssize_t g_lpix_cap = 0;
+static int64_t *g_lkey = NULL;     /* winners: per painting tap, its key */
+static Py_ssize_t g_lkey_cap = 0;
+static int32_t *g_lhint = NULL;    /* winners: per painting tap, its hint */
+static Py_ssize_t g_lhint_cap = 0;
 
 /* round half to even, as numpy's rint, without a libm call (x86-64 baseline has no SSE4.1
  * round instruction): adding and subtracting 2**52 (2**23 in float) rounds in the default
@@ -157,8 +155,6 @@ static PyObject *k_winners(PyObject *self, PyObject *args)
         const int64_t *rank = (const int64_t *)brank.buf;
         int64_t *oh = (int64_t *)boh.buf, *ok = (int64_t *)bok.buf;
         const int r = patch / 2;
-        /* Hint-major sweeps (a hint's taps share a few cache lines, and hints come in raster
-         * order), then a counting sort by offset: the winners come out in the order (k, hint). */
         int64_t qs[81];
         int dys[81], dxs[81];
         for (Py_ssize_t k = 0; k < p2; k++) {
@@ -167,60 +163,53 @@ static PyObject *k_winners(PyObject *self, PyObject *args)
             qs[k] = !shared ? 1 : wbytes == 4 ? round_even_f(((const float *)bw.buf)[k] * 1048576.0f)
                                               : round_even(((const double *)bw.buf)[k] * 1048576.0);
         }
-        /* one hint-major sweep: per pixel the best key and who holds it (hint << 7 | k) */
-        if (grow_zeroed((void **)&g_who, &g_who_cap, h * w, sizeof(int64_t)) < 0 ||
-            grow_plain((void **)&g_wtouched, &g_wtouched_cap, p2 * n, sizeof(int64_t)) < 0 ||
-            grow_plain((void **)&g_sort, &g_sort_cap, p2 * n, sizeof(int64_t)) < 0 ||
-            grow_plain((void **)&g_count, &g_count_cap, n + 1, sizeof(int64_t)) < 0)
+        /* Offset-major, no per-pixel "who" array and no sort. First the taps that paint (quantised
+         * weight > 0, inside the image) are listed in the order (k, hint) with their pixel and key
+         * (branch-free: whether a tap paints is unpredictable with adaptive weights); then their
+         * keys are scatter-maxed (for one offset the pixels of successive hints come in raster
+         * order, close together); then every listed tap whose key is its pixel's maximum is
+         * emitted, in list order, and its pixel cleared for the next call (each pixel has one
+         * winner: keys are unique per pixel, as ranks differ between hints). 2x faster than the
+         * hint-major sweep with a per-pixel owner and two counting sorts it replaced (issue 21). */
+        if (grow_plain((void **)&g_lpix, &g_lpix_cap, p2 * n, sizeof(int64_t)) < 0 ||
+            grow_plain((void **)&g_lkey, &g_lkey_cap, p2 * n, sizeof(int64_t)) < 0 ||
+            grow_plain((void **)&g_lhint, &g_lhint_cap, p2 * n, sizeof(int32_t)) < 0)
             goto fail5;
-        Py_ssize_t nt = 0;
-        for (Py_ssize_t i = 0; i < n; i++) {
-            const Py_ssize_t yi = hy[i], xi = hx[i];
-            const int64_t ri = rank[i];
-            for (Py_ssize_t k = 0; k < p2; k++) {
-                const size_t y = (size_t)(yi + dys[k]), x = (size_t)(xi + dxs[k]);
-                if (y >= (size_t)h || x >= (size_t)w)  /* negative wraps to huge */
-                    continue;
-                int64_t q = qs[k];
-                if (!shared)
-                    q = wbytes == 4 ? round_even_f(((const float *)bw.buf)[k * n + i] * 1048576.0f)
-                                    : round_even(((const double *)bw.buf)[k * n + i] * 1048576.0);
-                /* branch-free from here: whether a tap paints, is new here or wins is unpredictable */
-                const int paints = q > 0;
-                const int64_t key = paints ? ((q << 26) | ri) : 0;  /* key 0 never beats anything */
-                const size_t pix = y * (size_t)w + x;
-                const int64_t cur = g_keys[pix];
-                g_wtouched[nt] = (int64_t)pix;
-                nt += paints & (cur == 0);
-                const int better = key > cur;
-                g_keys[pix] = better ? key : cur;
-                g_who[pix] = better ? ((int64_t)i << 7 | k) : g_who[pix];
+        Py_ssize_t kstart[82];
+        Py_ssize_t m = 0;
+        for (Py_ssize_t k = 0; k < p2; k++) {
+            kstart[k] = m;
+            if (shared && qs[k] <= 0)
+                continue;
+            const Py_ssize_t dy = dys[k], dx = dxs[k];
+            const float *wf = (const float *)bw.buf + (shared ? 0 : k * n);
+            const double *wd = (const double *)bw.buf + (shared ? 0 : k * n);
+            for (Py_ssize_t i = 0; i < n; i++) {
+                const size_t y = (size_t)(hy[i] + dy), x = (size_t)(hx[i] + dx);
+                const int64_t q = shared ? qs[k] : wbytes == 4 ? round_even_f(wf[i] * 1048576.0f)
+                                                               : round_even(wd[i] * 1048576.0);
+                const int paints = (q > 0) & (y < (size_t)h) & (x < (size_t)w);  /* negative wraps to huge */
+                g_lpix[m] = (int64_t)(y * (size_t)w + x);
+                g_lkey[m] = (q << 26) | rank[i];
+                g_lhint[m] = (int32_t)i;
+                m += paints;
             }
         }
-        /* the winners sorted by (k, hint): a stable counting sort by hint, then one by offset */
-        int64_t *cnt = g_count;
-        memset(cnt, 0, (size_t)(n + 1) * sizeof(int64_t));
-        for (Py_ssize_t j = 0; j < nt; j++) {
-            const int64_t pix = g_wtouched[j];
-            g_keys[pix] = 0;  /* reset for the next call */
-            cnt[(g_who[pix] >> 7) + 1]++;
+        kstart[p2] = m;
+        for (Py_ssize_t j = 0; j < m; j++) {
+            const int64_t pix = g_lpix[j], key = g_lkey[j], cur = g_keys[pix];
+            g_keys[pix] = key > cur ? key : cur;
         }
-        for (Py_ssize_t i = 0; i < n; i++)
-            cnt[i + 1] += cnt[i];
-        for (Py_ssize_t j = 0; j < nt; j++) {
-            const int64_t who = g_who[g_wtouched[j]];
-            g_sort[cnt[who >> 7]++] = who;
-        }
-        Py_ssize_t per_k[82] = {0};
-        for (Py_ssize_t j = 0; j < nt; j++)
-            per_k[(g_sort[j] & 127) + 1]++;
-        for (Py_ssize_t k = 0; k < p2; k++)
-            per_k[k + 1] += per_k[k];
-        for (Py_ssize_t j = 0; j < nt; j++) {
-            const int64_t who = g_sort[j];
-            const Py_ssize_t at = per_k[who & 127]++;
-            oh[at] = who >> 7;
-            ok[at] = who & 127;
+        Py_ssize_t nt = 0;
+        for (Py_ssize_t k = 0; k < p2; k++) {
+            for (Py_ssize_t j = kstart[k]; j < kstart[k + 1]; j++) {
+                const int64_t pix = g_lpix[j], cur = g_keys[pix];
+                const int won = cur == g_lkey[j];  /* listed keys are > 0; a cleared pixel holds 0 */
+                g_keys[pix] = won ? 0 : cur;
+                oh[nt] = g_lhint[j];  /* nt <= j < p2 * n: in bounds */
+                ok[nt] = k;
+                nt += won;
+            }
         }
         const Py_ssize_t count = nt;
         PyBuffer_Release(&bok);

@@ -1,8 +1,8 @@
 """Virtual patterns: what is painted around each hint, identically in both views.
 
-A :class:`Pattern` gives, for every hint and every pixel offset of its square patch (a
+A [`Pattern`][vpp4dc.projection.pattern.Pattern] gives, for every hint and every pixel offset of its square patch (a
 *tap*, indexed ``(hint, k)`` with ``k`` the offset's position in the patch's raster order,
-see :func:`patch_offsets`), a weight and a value to paint. Where patches of different hints
+see [`patch_offsets`][vpp4dc.projection.pattern.patch_offsets]), a weight and a value to paint. Where patches of different hints
 overlap in the reference view, the tap with the highest weight wins (ties: the nearer hint,
 then the later hint in the hint list). For plain square patches the weight is the spatial
 term ``exp(-(dx² + dy²) / 2)`` so the closest hint centre wins; the adaptive pattern uses

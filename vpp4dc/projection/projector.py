@@ -1,10 +1,10 @@
 """The virtual-pattern projector: paints a pattern coherently into a fictitious stereo pair.
 
 Everything here works in the canonical orientation (target camera to the right, a hint at
-column ``x`` with disparity ``d`` appears at ``x - d``); :class:`vpp4dc.geometry.rig.VirtualRig`
+column ``x`` with disparity ``d`` appears at ``x - d``); [`vpp4dc.geometry.rig.VirtualRig`][vpp4dc.geometry.rig.VirtualRig]
 turns other rigs into this one.
 
-What :class:`VirtualPatternProjector` does, step by step:
+What [`VirtualPatternProjector`][vpp4dc.projection.projector.VirtualPatternProjector] does, step by step:
 
 1. **Reference view.** The pattern's taps are painted around every hint. Where patches of
    different hints overlap, the tap with the highest weight wins (weights compared after
@@ -15,7 +15,7 @@ What :class:`VirtualPatternProjector` does, step by step:
    that is left of the image, both views are padded on the left by
    ``P = ceil(max(d - x))`` columns (then rounded up so the padded width is a multiple of
    the matcher's divisor; the height is padded at the bottom likewise). The matcher's
-   output is cropped back with :meth:`VirtualPair.crop`. With ``pad=False``, painted pixels
+   output is cropped back with [`VirtualPair.crop`][vpp4dc.projection.projector.VirtualPair.crop]. With ``pad=False``, painted pixels
    whose target position falls left of the image are painted in neither view.
 3. **Target view, weighted splatting.** A painted pixel with value ``v`` lands at the real
    column ``t = x + P - d``; with ``c = floor(t)`` and ``β = t - c`` it contributes weight
@@ -33,11 +33,11 @@ What :class:`VirtualPatternProjector` does, step by step:
    consistent and a matcher finds the occluded hint's true disparity there.
 6. Pixels where nothing is painted keep the constant ``fill`` colour.
 
-The steps are separate functions, in order: :func:`winning_taps` (step 1, the winners),
-:func:`painted_taps` (their positions and pattern values), :func:`pair_padding` (step 2) and
-:meth:`VirtualPatternProjector.render` (steps 3 to 6). Each backend choice sits inside one step:
+The steps are separate functions, in order: [`winning_taps`][vpp4dc.projection.projector.winning_taps] (step 1, the winners),
+[`painted_taps`][vpp4dc.projection.projector.painted_taps] (their positions and pattern values), [`pair_padding`][vpp4dc.projection.projector.pair_padding] (step 2) and
+[`VirtualPatternProjector.render`][vpp4dc.projection.projector.VirtualPatternProjector.render] (steps 3 to 6). Each backend choice sits inside one step:
 the winners and the rendering have a compiled and a numpy implementation; the numpy rendering
-is itself split into :func:`splat_contributions` (step 3), :func:`foreground_masks` (step 4)
+is itself split into [`splat_contributions`][vpp4dc.projection.projector.splat_contributions] (step 3), [`foreground_masks`][vpp4dc.projection.projector.foreground_masks] (step 4)
 and the blending and re-projection helpers.
 
 Implementation: the cost follows the number of hints, not the image area. Every stage works
@@ -50,7 +50,7 @@ compiler is present; ``"auto"``, the default, uses it when built). They agree ex
 padding, the masks and the winners; the native backend adds a target pixel's contributions
 hint by hint (for cache locality) where numpy adds floor columns, then ceil columns, offset
 by offset, so a float64 sum of three or more contributions may differ in its last bit and a
-float32 value by one ulp. Both agree with :class:`~vpp4dc.projection.reference_projector.ReferenceProjector`
+float32 value by one ulp. Both agree with [`ReferenceProjector`][vpp4dc.projection.reference_projector.ReferenceProjector]
 within 1e-4. ``benchmarks/bench_projector.py`` and ``bench_projector_targets.py`` measure the cost.
 """
 
@@ -157,7 +157,7 @@ class Projector(Protocol):
 
 
 def _check_pair_size(h: int, w: int, divisor: int, disparity: NDArray[np.float64]) -> None:
-    """Raise InputError when an ``(h, w)`` pair padded to ``divisor`` exceeds :data:`MAX_PAIR_PIXELS`."""
+    """Raise InputError when an ``(h, w)`` pair padded to ``divisor`` exceeds `MAX_PAIR_PIXELS`."""
     hp, wp = round_up(h, divisor), round_up(w, divisor)
     if hp * wp > MAX_PAIR_PIXELS:
         dmax = float(np.max(disparity)) if disparity.size else 0.0
@@ -212,7 +212,7 @@ def _stable_rank(disparity: NDArray[np.float64]) -> NDArray[np.int64]:
 
 @attrs.frozen(eq=False)
 class _WinnerGrid:
-    """The scratch grid of :func:`_reference_winners` and where each tap of each hint falls on it.
+    """The scratch grid of `_reference_winners` and where each tap of each hint falls on it.
 
     The grid covers the hints' bounding box padded by the patch radius ``r``, ``gh`` rows of
     ``wr`` cells; tap ``k`` of hint ``i`` is cell ``corner[i] + shift[k]``. ``border`` lists
@@ -229,7 +229,7 @@ class _WinnerGrid:
 
 
 def _winner_grid(hints: Hints, patch_size: int) -> _WinnerGrid:
-    """Lay out the grid of :func:`_reference_winners` for ``len(hints) >= 1`` hints."""
+    """Lay out the grid of `_reference_winners` for ``len(hints) >= 1`` hints."""
     h, w = hints.shape
     r = patch_size // 2
     dy, dx = patch_offsets(patch_size)
@@ -248,7 +248,7 @@ def _winner_grid(hints: Hints, patch_size: int) -> _WinnerGrid:
 
 
 def _shared_winners(grid: _WinnerGrid, qk: NDArray[np.int64]) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
-    """:func:`_reference_winners` when every hint has the same quantised weights ``qk`` ``(P²,)``.
+    """`_reference_winners` when every hint has the same quantised weights ``qk`` ``(P²,)``.
 
     One quantised weight per offset and every hint a candidate, as a ``(K, n)`` array of the
     K offsets that paint at all. Only the order of the keys matters, so the weight is replaced
@@ -282,7 +282,7 @@ def _shared_winners(grid: _WinnerGrid, qk: NDArray[np.int64]) -> tuple[NDArray[n
 
 
 def _per_tap_winners(grid: _WinnerGrid, weights: NDArray) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
-    """:func:`_reference_winners` for per-tap ``(P², n)`` weights.
+    """`_reference_winners` for per-tap ``(P², n)`` weights.
 
     A tap is a candidate when its quantised weight ``rint(w * 2**20)`` is > 0, i.e.
     ``w > 2**-21`` (scaling by a power of two is exact, so ``rint(w * 2**20)`` is exact in the
@@ -342,7 +342,7 @@ def _reference_winners(
 
 
 def _native_winners(hints: Hints, weights: NDArray, patch_size: int) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
-    """:func:`_reference_winners` in the compiled loops (the same keys, the same order)."""
+    """`_reference_winners` in the compiled loops (the same keys, the same order)."""
     h, w = hints.shape
     n = len(hints)
     if n == 0:
@@ -375,7 +375,7 @@ def winning_taps(
 
     Args:
         hints: the ``n`` hints of an ``(H, W)`` image.
-        weights: ``(P², n)`` tap weights from :meth:`Pattern.weights`.
+        weights: ``(P², n)`` tap weights from [`Pattern.weights`][vpp4dc.projection.pattern.Pattern.weights].
         patch_size: ``P``.
         native: use the compiled loops (they must be built).
 
@@ -448,7 +448,7 @@ def pair_padding(
         splat: real-valued target columns (else ``x - d`` is rounded).
 
     Raises:
-        InputError: the pair would exceed :data:`MAX_PAIR_PIXELS`.
+        InputError: the pair would exceed `MAX_PAIR_PIXELS`.
     """
     h, w = shape
     pd, px = taps.disparity, taps.x
@@ -868,15 +868,15 @@ class VirtualPatternProjector:
         *,
         divisor: int = 1,
     ) -> VirtualPair:
-        """Paint ``pattern`` at ``hints`` (see :meth:`Projector.project`), step by step.
+        """Paint ``pattern`` at ``hints`` (see [`Projector.project`][vpp4dc.projection.projector.Projector.project]), step by step.
 
-        1. the winning taps (:func:`winning_taps`) and their values (:func:`painted_taps`);
-        2. the padding (:func:`pair_padding`);
-        3. to 5. splatting, occlusion, blending and the reference view (:meth:`render`).
+        1. the winning taps ([`winning_taps`][vpp4dc.projection.projector.winning_taps]) and their values ([`painted_taps`][vpp4dc.projection.projector.painted_taps]);
+        2. the padding ([`pair_padding`][vpp4dc.projection.projector.pair_padding]);
+        3. to 5. splatting, occlusion, blending and the reference view ([`render`][vpp4dc.projection.projector.VirtualPatternProjector.render]).
 
         Raises:
             InputError: bad ``divisor``, an image of another size, a pattern returning arrays
-                of the wrong shape, or a pair larger than :data:`MAX_PAIR_PIXELS`.
+                of the wrong shape, or a pair larger than `MAX_PAIR_PIXELS`.
         """
         h, w = hints.shape
         if divisor < 1:
@@ -907,10 +907,10 @@ class VirtualPatternProjector:
         shape: tuple[int, int],
         rows: tuple[int, int],
     ) -> VirtualPair:
-        """Steps 3 to 5: splatting, occlusion, blending and the reference view, as a :class:`VirtualPair`.
+        """Steps 3 to 5: splatting, occlusion, blending and the reference view, as a [`VirtualPair`][vpp4dc.projection.projector.VirtualPair].
 
-        The compiled loops (one call) or numpy (:func:`splat_contributions`,
-        :func:`foreground_masks` and the blending helpers), as :attr:`native` says.
+        The compiled loops (one call) or numpy ([`splat_contributions`][vpp4dc.projection.projector.splat_contributions],
+        [`foreground_masks`][vpp4dc.projection.projector.foreground_masks] and the blending helpers), as [`native`][vpp4dc.projection.projector.VirtualPatternProjector.native] says.
 
         Args:
             taps: the painted reference pixels (step 1).

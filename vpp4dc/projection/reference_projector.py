@@ -1,11 +1,11 @@
 """A plain, slow reference implementation of the virtual-pattern projector.
 
-:class:`ReferenceProjector` follows the rules in the module documentation of
-:mod:`vpp4dc.projection.projector` one step at a time, with explicit Python loops over hints, taps and
+[`ReferenceProjector`][vpp4dc.projection.reference_projector.ReferenceProjector] follows the rules in the module documentation of
+[`vpp4dc.projection.projector`][vpp4dc.projection.projector] one step at a time, with explicit Python loops over hints, taps and
 target pixels, so that a reader can check each step against the paper's description. It is
 the oracle of the property tests (``tests/test_projector_properties.py``: the fast
-:class:`vpp4dc.projection.projector.VirtualPatternProjector` must give the same
-:class:`~vpp4dc.projection.projector.VirtualPair`) and executable documentation. It is not meant for
+[`vpp4dc.projection.projector.VirtualPatternProjector`][vpp4dc.projection.projector.VirtualPatternProjector] must give the same
+[`VirtualPair`][vpp4dc.projection.projector.VirtualPair]) and executable documentation. It is not meant for
 production: its cost is that of a Python loop per tap and per target pixel.
 
 Details that the prose leaves open and that this implementation pins down (the fast version
@@ -112,7 +112,7 @@ class ReferenceProjector:
         *,
         divisor: int = 1,
     ) -> VirtualPair:
-        """Paint ``pattern`` at ``hints`` (see :meth:`vpp4dc.projection.projector.Projector.project`)."""
+        """Paint ``pattern`` at ``hints`` (see [`vpp4dc.projection.projector.Projector.project`][vpp4dc.projection.projector.Projector.project])."""
         height, width = hints.shape
         if divisor < 1:
             raise InputError(f"divisor: must be >= 1, got {divisor}")

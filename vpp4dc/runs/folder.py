@@ -1,16 +1,18 @@
 """``vpp4dc complete`` on a whole dataset folder: resumable, through any executor.
 
-Layout of the output folder (every file written atomically)::
+Layout of the output folder (every file written atomically):
 
-    OUT/<frame>_depth.png        KITTI uint16 depth (m x 256, 0 = no estimate)
-    OUT/<frame>_depth.npy        float32 depth in metres (0 = no estimate)
-    OUT/<frame>_depth_color.png  a coloured preview
-    OUT/<frame>_error.json       only for a frame that failed: its error (removed once it works)
-    OUT/config.json              what determines the outputs (see :func:`run_config`)
-    OUT/method.json              the method's spec alone (as before config.json)
-    OUT/summary.json             the run: frames, computed, skipped, failures, throughput
+```text
+OUT/<frame>_depth.png        KITTI uint16 depth (m x 256, 0 = no estimate)
+OUT/<frame>_depth.npy        float32 depth in metres (0 = no estimate)
+OUT/<frame>_depth_color.png  a coloured preview
+OUT/<frame>_error.json       only for a frame that failed: its error (removed once it works)
+OUT/config.json              what determines the outputs (see [`run_config`][vpp4dc.runs.folder.run_config])
+OUT/method.json              the method's spec alone (as before config.json)
+OUT/summary.json             the run: frames, computed, skipped, failures, throughput
+```
 
-A frame's three outputs are written as one set (:func:`~vpp4dc.completion.methods.write_outputs`:
+A frame's three outputs are written as one set ([`write_outputs`][vpp4dc.completion.methods.write_outputs]:
 temporaries first, then renamed, the preview last), so a frame is complete when its three
 outputs exist; a rerun (under the folder lock: temporaries a killed run left are deleted first)
 skips complete frames (unless ``overwrite``), recomputes the others and retries failed ones.
@@ -29,15 +31,16 @@ to the driver.
 from __future__ import annotations
 
 import json
+import pickle
+import re
 import time
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import attrs
 
 from vpp4dc.completion.methods import (
-    Method,
     MethodSpec,
     build_method,
     file_safe,
@@ -51,11 +54,15 @@ from vpp4dc.completion.methods import (
 from vpp4dc.errors import InputError, OutputError
 from vpp4dc.evaluation.runner import Progress
 
+if TYPE_CHECKING:
+    from vpp4dc.completion.pipeline import Completion, Pipeline
+
 __all__ = [
     "CONFIG_FILE",
     "METHOD_FILE",
     "CompleteSummary",
     "CompleteTask",
+    "PipelineTask",
     "check_run_config",
     "complete_folder",
     "config_differences",
@@ -73,7 +80,7 @@ METHOD_FILE = "method.json"
 
 @attrs.frozen
 class CompleteTask:
-    """One frame of :func:`complete_folder`, run by an executor's worker (picklable).
+    """One frame of [`complete_folder`][vpp4dc.runs.folder.complete_folder], run by an executor's worker (picklable).
 
     Returns ``{"frame", "outputs", "hints", "valid_fraction", "seconds", "failure"}``.
     """
@@ -84,10 +91,31 @@ class CompleteTask:
     def setup(self) -> Callable[[Any], dict[str, Any]]:
         """Build the matcher once; return ``loader -> result``."""
         method = build_method(self.method)
-        return lambda item: _complete_one(method, self.out, item)
+        return lambda item: _complete_one(method.run, self.out, item)
 
 
-def _complete_one(method: Method, out: Path, item: Any) -> dict[str, Any]:
+@attrs.frozen
+class PipelineTask:
+    """One frame of [`complete_folder`][vpp4dc.runs.folder.complete_folder] given a composed
+    [`Pipeline`][vpp4dc.completion.pipeline.Pipeline]: each frame is completed with its own
+    intrinsics and the pipeline's baseline, direction, matcher and pattern (picklable when the
+    pipeline is). Returns what [`CompleteTask`][vpp4dc.runs.folder.CompleteTask] returns."""
+
+    pipeline: Pipeline
+    out: Path
+
+    def setup(self) -> Callable[[Any], dict[str, Any]]:
+        """Return ``loader -> result``."""
+        pipe = self.pipeline
+
+        def run(sample: Any) -> tuple[Any, Completion]:
+            result = pipe.complete(sample.image, sample.sparse_depth, getattr(sample, "intrinsics", None))
+            return result.depth, result
+
+        return lambda item: _complete_one(run, self.out, item)
+
+
+def _complete_one(run: Callable[[Any], tuple[Any, Completion | None]], out: Path, item: Any) -> dict[str, Any]:
     from vpp4dc.datasets.base import FrameLoader
 
     name = file_safe(item.name)
@@ -96,7 +124,7 @@ def _complete_one(method: Method, out: Path, item: Any) -> dict[str, Any]:
     try:
         sample = item.load() if isinstance(item, FrameLoader) else item
         t0 = time.perf_counter()
-        depth, completion = method.run(sample)
+        depth, completion = run(sample)
         seconds = time.perf_counter() - t0
         if completion is not None:  # no hint left (all dropped or zero): a failure, never an all-zero file
             from vpp4dc.completion.pipeline import require_depth
@@ -134,7 +162,7 @@ def _matcher_provider(name: str) -> dict[str, str] | None:
 
 
 def run_config(method: MethodSpec, inputs: Mapping[str, Any] | None = None) -> dict[str, Any]:
-    """Everything that determines the outputs of :func:`complete_folder` (JSON values):
+    """Everything that determines the outputs of [`complete_folder`][vpp4dc.runs.folder.complete_folder] (JSON values):
     ``method`` (the spec, baseline included), ``weights`` (file name, bytes and sha256 of a
     ``weights`` / ``model`` file; a shipped tag is identified by the matcher's distribution
     version), ``matcher`` (distribution and version), ``vpp4dc`` (the core version) and
@@ -144,6 +172,33 @@ def run_config(method: MethodSpec, inputs: Mapping[str, Any] | None = None) -> d
     learned = method.options.get("weights") or method.options.get("model") if method.kind == "vpp" else None
     config = {"method": method.as_json(), "weights": weights_record(learned),
               "matcher": _matcher_provider(method.name) if method.kind == "vpp" else None,
+              "vpp4dc": __version__, "inputs": dict(inputs or {})}
+    return json.loads(json.dumps(config, sort_keys=True, default=repr))
+
+
+def _described(value: Any) -> Any:
+    """A JSON-able, run-independent description of a pipeline part (its repr without addresses)."""
+    return re.sub(r" at 0x[0-9a-fA-F]+", "", repr(value))
+
+
+def pipeline_config(pipeline: Pipeline, inputs: Mapping[str, Any] | None = None) -> dict[str, Any]:
+    """[`run_config`][vpp4dc.runs.folder.run_config] of a composed [`Pipeline`][vpp4dc.completion.pipeline.Pipeline]: its
+    parts under ``method`` (``kind: "pipeline"``, the matcher's ``name`` and ``options``,
+    pattern, projector, baseline in m, direction, seed, fill_holes, fusion; the intrinsics are
+    each frame's), the matcher's
+    weights / model file, distribution and version, the core version and ``inputs``."""
+    from vpp4dc import __version__
+
+    matcher = pipeline.matcher
+    options = getattr(matcher, "options", None)
+    learned = next((getattr(matcher, k) for k in ("weights", "model") if isinstance(getattr(matcher, k, None), str)),
+                   None)
+    parts = {"kind": "pipeline", "name": matcher.info.name,
+             "options": options if isinstance(options, dict) else _described(matcher),
+             "pattern": _described(pipeline.pattern), "projector": _described(pipeline.projector),
+             "baseline_m": pipeline.rig.baseline, "direction": pipeline.rig.direction, "seed": int(pipeline.seed),
+             "fill_holes": pipeline.fill_holes, "fusion": _described(pipeline.fusion)}
+    config = {"method": parts, "weights": weights_record(learned), "matcher": _matcher_provider(matcher.info.name),
               "vpp4dc": __version__, "inputs": dict(inputs or {})}
     return json.loads(json.dumps(config, sort_keys=True, default=repr))
 
@@ -206,7 +261,7 @@ def _config_change(out: Path, config: dict[str, Any]) -> list[str]:
 
 
 def check_run_config(out: Path, config: dict[str, Any], frames: Sequence[str], *, overwrite: bool) -> list[str]:
-    """Compare the record in ``out`` with ``config`` (:func:`run_config`), then record it
+    """Compare the record in ``out`` with ``config`` ([`run_config`][vpp4dc.runs.folder.run_config]), then record it
     (``config.json`` and ``method.json``); call it holding ``out``'s lock. Returns the differences.
 
     A difference refuses unless ``overwrite``; with it, the outputs of ``frames`` made with the
@@ -244,7 +299,7 @@ def check_run_config(out: Path, config: dict[str, Any], frames: Sequence[str], *
 
 @attrs.frozen
 class CompleteSummary:
-    """What :func:`complete_folder` did.
+    """What [`complete_folder`][vpp4dc.runs.folder.complete_folder] did.
 
     Attributes:
         out: the output folder.
@@ -277,9 +332,29 @@ class CompleteSummary:
         }
 
 
+def _folder_task(method: Any, out: Path, executor: Any, inputs: Mapping[str, Any] | None) -> tuple[Any, dict[str, Any], float]:
+    """``(task, config, GPUs per worker)`` of [`complete_folder`][vpp4dc.runs.folder.complete_folder] for a spec or a pipeline."""
+    from vpp4dc.completion.pipeline import Pipeline
+
+    if isinstance(method, Pipeline):
+        if executor != "local":
+            try:
+                pickle.dumps(method)
+            except Exception as exc:
+                raise InputError(f"complete_folder: the pipeline cannot be sent to {executor!r} workers (it does not "
+                                 f"pickle: {type(exc).__name__}: {exc}); use executor='local' or a MethodSpec") from None
+        device = str(getattr(method.matcher, "device", ""))
+        return PipelineTask(method, out), pipeline_config(method, inputs), 1.0 if device.startswith("cuda") else 0.0
+    if not isinstance(method, MethodSpec):
+        raise InputError(f"complete_folder: method must be a MethodSpec or a Pipeline, got {type(method).__name__}")
+    if method.kind != "vpp":
+        raise InputError(f"complete: method {method.label!r} is a baseline; give a matcher")
+    return CompleteTask(method, out), run_config(method, inputs), gpus_per_worker([method])
+
+
 def complete_folder(
     loaders: Sequence[Any],
-    method: MethodSpec,
+    method: MethodSpec | Pipeline,
     out: str | Path,
     *,
     overwrite: bool = False,
@@ -293,14 +368,17 @@ def complete_folder(
     """Complete every frame of a dataset and write ``OUT/<frame>_depth.png|.npy|_color.png``.
 
     Args:
-        loaders: :class:`~vpp4dc.datasets.FrameLoader` objects (``dataset.loaders()``) or
+        loaders: [`FrameLoader`][vpp4dc.datasets.base.FrameLoader] objects (``dataset.loaders()``) or
             samples; frame names must be unique.
-        method: the VPP configuration (``kind="vpp"``); ``baseline_m=None`` uses each
-            frame's suggested baseline.
+        method: the VPP configuration (``kind="vpp"``; ``baseline_m=None`` uses each
+            frame's suggested baseline), or a composed
+            [`Pipeline`][vpp4dc.completion.pipeline.Pipeline] (each frame with its own intrinsics,
+            the pipeline's baseline; recorded by [`pipeline_config`][vpp4dc.runs.folder.pipeline_config]; with the
+            ``processes`` / ``ray`` executors it must pickle).
         out: output folder (created, locked for the run).
         overwrite: recompute frames whose outputs exist (default: skip them: resume).
         executor: ``"local"``, ``"processes"``, ``"ray"`` or an executor object
-            (see :func:`vpp4dc.runs.executors.make_executor`).
+            (see [`vpp4dc.runs.executors.make_executor`][vpp4dc.runs.executors.make_executor]).
         workers: parallel workers of ``processes`` / ``ray``.
         address: ``ray`` only: None (a local instance), ``"auto"`` or ``"ray://HOST:PORT"``.
         progress: print a progress line (frames/s, ETA) and a throughput line on stderr.
@@ -310,22 +388,20 @@ def complete_folder(
 
     Raises:
         InputError: a baseline method, duplicate frame names or a bad executor option; ``out``
-            was completed with another configuration (see :func:`check_run_config`).
+            was completed with another configuration (see [`check_run_config`][vpp4dc.runs.folder.check_run_config]).
         OutputError: ``out`` cannot be written or another run holds it; a write fails mid-run.
     """
-    if method.kind != "vpp":
-        raise InputError(f"complete: method {method.label!r} is a baseline; give a matcher")
+    task, config, gpus = _folder_task(method, Path(out), executor, inputs)
     from vpp4dc.runs.executors import WorkerFailure, make_executor
     from vpp4dc.runs.locks import OutputLock
 
-    runner = make_executor(executor, workers=workers, address=address, num_gpus=gpus_per_worker([method]))
+    runner = make_executor(executor, workers=workers, address=address, num_gpus=gpus)
     out = Path(out)
     items = list(loaders)
     frames = [file_safe(item.name) for item in items]
     if len(set(frames)) != len(frames):
         dup = sorted({f for f in frames if frames.count(f) > 1})
         raise InputError(f"frame names must be unique (after making them file-safe), got duplicates {dup[:5]}")
-    config = run_config(method, inputs)
     with OutputLock(out, what="vpp4dc complete --input-folder"):
         for stale in out.glob(".*.tmp"):  # left by a run that was killed mid-write
             stale.unlink(missing_ok=True)
@@ -336,7 +412,7 @@ def complete_folder(
         failures: dict[int, str] = {}
         computed = 0
         t0 = time.perf_counter()
-        for k, result in runner.map(CompleteTask(method, out), [items[i] for i in todo]):
+        for k, result in runner.map(task, [items[i] for i in todo]):
             i = todo[k]
             if isinstance(result, WorkerFailure):
                 failures[i] = result.error

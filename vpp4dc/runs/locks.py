@@ -1,15 +1,15 @@
 """Output folders of long runs: one run at a time per folder, checked before any work starts.
 
-``vpp4dc complete``, ``vpp4dc eval`` and :func:`vpp4dc.evaluation.runner.evaluate` hold
-:class:`OutputLock` on their output folder while they write into it:
+``vpp4dc complete``, ``vpp4dc eval`` and [`vpp4dc.evaluation.runner.evaluate`][vpp4dc.evaluation.runner.evaluate] hold
+[`OutputLock`][vpp4dc.runs.locks.OutputLock] on their output folder while they write into it:
 
 * the folder is created and a lock file ``.vpp4dc.lock`` (holding the host name, PID and
   start time of the run) is created in it with ``O_EXCL``: this is also the check that the
   folder is writable, so an unwritable folder fails *before* any frame is computed;
-* a second run into the same folder refuses with :class:`~vpp4dc.errors.OutputError`
+* a second run into the same folder refuses with [`OutputError`][vpp4dc.errors.OutputError]
   naming the PID that holds it, instead of interleaving its files with the first run's;
 * ``vpp4dc complete --image`` locks only its own outputs (``.<image stem>.vpp4dc.lock``, see
-  :func:`image_lock_name`), so parallel runs on different images may share a folder. One
+  [`image_lock_name`][vpp4dc.runs.locks.image_lock_name]), so parallel runs on different images may share a folder. One
   discipline covers both kinds: the folder lock is exclusive, image locks are shared with each
   other, and each side first creates its own lock file and then looks for the other kind's
   (a live folder lock for an image lock, any live image lock for a folder lock), giving its
@@ -21,7 +21,7 @@
   guessed stale: the message says which file to delete once that run is gone;
 * the lock file is removed when the run ends, normally or by an exception.
 
-:func:`check_output_outside_inputs` refuses an output folder that is, or lies inside, an
+[`check_output_outside_inputs`][vpp4dc.runs.locks.check_output_outside_inputs] refuses an output folder that is, or lies inside, an
 input folder (a run never writes into the data it reads).
 """
 
@@ -108,9 +108,9 @@ class OutputLock:
     Args:
         folder: the output folder; created (with its parents) when missing.
         what: the command or function holding it, for messages (e.g. ``"vpp4dc eval"``).
-        name: the lock file's name in ``folder``: :data:`LOCK_NAME` (the default) locks the
+        name: the lock file's name in ``folder``: `LOCK_NAME` (the default) locks the
             whole folder, exclusively (no image lock may be live in it); a name of
-            :func:`image_lock_name` locks one image's outputs, so runs on different images can
+            [`image_lock_name`][vpp4dc.runs.locks.image_lock_name] locks one image's outputs, so runs on different images can
             share a folder while two runs on the same image cannot, and none runs while the
             folder is locked.
 
@@ -132,7 +132,7 @@ class OutputLock:
         self._held = False
 
     def acquire(self) -> OutputLock:
-        """Create the folder and the lock file, or raise :class:`OutputError`."""
+        """Create the folder and the lock file, or raise [`OutputError`][vpp4dc.errors.OutputError]."""
         if self.folder.exists() and not self.folder.is_dir():
             raise OutputError(f"{self.folder}: output folder is a file, not a folder")
         try:
@@ -225,7 +225,7 @@ class OutputLock:
 
 
 def check_output_outside_inputs(out: str | os.PathLike[str], inputs: Iterable[str | os.PathLike[str]]) -> None:
-    """Raise :class:`InputError` when ``out`` is one of the input folders or lies inside one.
+    """Raise [`InputError`][vpp4dc.errors.InputError] when ``out`` is one of the input folders or lies inside one.
 
     Args:
         out: the output folder (need not exist yet).

@@ -1,20 +1,24 @@
 """Conformance kit for matcher plugins, in the spirit of scikit-learn's ``check_estimator``.
 
-Example::
+Example:
 
-    from vpp4dc.testing import check_matcher
-    results = check_matcher("sgm", options={"num_disparities": 32})  # MatcherCheckError if a check fails
-    print([r.status for r in results])                                 # "pass" for every check
+```python
+from vpp4dc.testing import check_matcher
+results = check_matcher("sgm", options={"num_disparities": 32})  # MatcherCheckError if a check fails
+print([r.status for r in results])                                 # "pass" for every check
+```
 
 Every check is a plain function ``check(matcher, *, size, name, options)`` that returns None
-or raises :class:`AssertionError` with a message naming the problem; :data:`CHECKS` lists them
-in the order :func:`check_matcher` runs them. Plugin authors use it from their tests::
+or raises `AssertionError` with a message naming the problem; [`CHECKS`][vpp4dc.testing.CHECKS] lists them
+in the order [`check_matcher`][vpp4dc.testing.check_matcher] runs them. Plugin authors use it from their tests:
 
-    from vpp4dc.testing import parametrize_with_checks
+```python
+from vpp4dc.testing import parametrize_with_checks
 
-    @parametrize_with_checks([MyMatcher(), "sgm"])
-    def test_conformance(matcher, check):
-        check(matcher)
+@parametrize_with_checks([MyMatcher(), "sgm"])
+def test_conformance(matcher, check):
+    check(matcher)
+```
 
 Conventions shared by the checks (so that each one tests one property):
 
@@ -29,7 +33,7 @@ Conventions shared by the checks (so that each one tests one property):
 * ``compute`` is called as the pipeline calls it: ``context=`` for matchers with
   ``info.uses_context``, ``hints=`` for those with ``info.uses_hints``; ``signature`` checks
   that every matcher accepts both keywords, and ``batch`` (only for matchers with
-  ``compute_batch``, the optional :class:`~vpp4dc.matching.matcher.BatchStereoMatcher`) that
+  ``compute_batch``, the optional [`BatchStereoMatcher`][vpp4dc.matching.matcher.BatchStereoMatcher]) that
   batching changes nothing.
 * Comparisons between two runs that should agree (pickling, re-creation, context, batch) allow
   0.01 px and require the same NaN positions; ``deterministic`` alone asks for bit-identical
@@ -70,7 +74,7 @@ _STATUSES = ("pass", "fail", "xfail", "skip")
 
 
 class MatcherCheckError(AssertionError):
-    """Raised by :func:`check_matcher` with ``on_fail="raise"``; names the failing check."""
+    """Raised by [`check_matcher`][vpp4dc.testing.check_matcher] with ``on_fail="raise"``; names the failing check."""
 
 
 @attrs.frozen
@@ -78,7 +82,7 @@ class CheckResult:
     """The outcome of one check.
 
     Attributes:
-        check: the check's name (a key of :data:`CHECKS`).
+        check: the check's name (a key of [`CHECKS`][vpp4dc.testing.CHECKS]).
         status: ``"pass"``, ``"fail"``, ``"xfail"`` (failed, but listed in
             ``expected_failures``) or ``"skip"``.
         message: the failure message, the skip reason, or the expected-failure reason and
@@ -93,7 +97,7 @@ class CheckResult:
 
     @property
     def reason(self) -> str:
-        """Alias of :attr:`message`."""
+        """Alias of `message`."""
         return self.message
 
     @property
@@ -167,7 +171,7 @@ def _compute(matcher: Any, left: NDArray, right: NDArray, context: NDArray | Non
 
 
 def _info(matcher: Any) -> MatcherInfo | None:
-    """The matcher's ``info`` when it is a :class:`MatcherInfo` (``info_honest`` reports other types)."""
+    """The matcher's ``info`` when it is a [`MatcherInfo`][vpp4dc.matching.matcher.MatcherInfo] (``info_honest`` reports other types)."""
     try:
         info = matcher.info
     except Exception:
@@ -392,8 +396,8 @@ def check_virtual_pattern_plane(matcher: Any, *, size: tuple[int, int] = DEFAULT
     """A virtual-pattern pair of a random plane, made by the core projector, is recovered.
 
     Scene: a plane with disparity in 4..20 px (seeded), hints at 5 % of the pixels, the
-    default :class:`~vpp4dc.projection.pattern.RandomPattern` painted by the core projector through
-    :meth:`vpp4dc.completion.pipeline.Pipeline.project` (seed 0). The pair is padded further on the left and
+    default [`RandomPattern`][vpp4dc.projection.pattern.RandomPattern] painted by the core projector through
+    [`vpp4dc.completion.pipeline.Pipeline.project`][vpp4dc.completion.pipeline.Pipeline.project] (seed 0). The pair is padded further on the left and
     bottom with the fill colour to a multiple of ``lcm(info.divisor, 16)`` (shape handling is
     ``odd_sizes``' job). Tolerance: on the pixels painted in the left view, at least 50 % have
     an estimate and the median absolute error of those is < 1 px.
@@ -487,7 +491,7 @@ def check_recreatable_from_name(
 ) -> None:
     """``create_matcher(name, **options)`` again gives a matcher with equal ``info`` and output.
 
-    Only meaningful when the kit was given a registry name; :func:`check_matcher` skips it
+    Only meaningful when the kit was given a registry name; [`check_matcher`][vpp4dc.testing.check_matcher] skips it
     otherwise. "Same output" as in ``picklable``.
     """
     if name is None:
@@ -511,7 +515,7 @@ def check_recreatable_from_name(
 
 
 def check_info_honest(matcher: Any, *, size: tuple[int, int] = DEFAULT_SIZE, **_: Any) -> None:
-    """``info`` is a :class:`~vpp4dc.matching.matcher.MatcherInfo` and the matcher behaves as it declares.
+    """``info`` is a [`MatcherInfo`][vpp4dc.matching.matcher.MatcherInfo] and the matcher behaves as it declares.
 
     * ``max_disparity`` (when not None): no finite output exceeds it by more than 0.5 px, on
       a 6 px shifted pair and on a pair of two unrelated random images (which invites
@@ -548,10 +552,10 @@ def check_info_honest(matcher: Any, *, size: tuple[int, int] = DEFAULT_SIZE, **_
 
 def check_signature(matcher: Any, **_: Any) -> None:
     """``compute`` accepts ``left, right`` and the keywords ``context=`` and ``hints=`` (the
-    :class:`~vpp4dc.matching.matcher.StereoMatcher` protocol), and ``compute_batch``, when the
+    [`StereoMatcher`][vpp4dc.matching.matcher.StereoMatcher] protocol), and ``compute_batch``, when the
     matcher has one, accepts ``lefts, rights`` and ``contexts=`` and ``hints=``.
 
-    Read from :func:`inspect.signature` (a ``**kwargs`` parameter accepts every keyword);
+    Read from `inspect.signature` (a ``**kwargs`` parameter accepts every keyword);
     a callable without a readable signature passes.
     """
     import inspect
@@ -626,7 +630,7 @@ CHECKS: dict[str, Check] = {
     "info_honest": check_info_honest,
     "batch": check_batch_matches_single,
 }
-"""The checks, by name, in the order :func:`check_matcher` runs them."""
+"""The checks, by name, in the order [`check_matcher`][vpp4dc.testing.check_matcher] runs them."""
 
 #: The checks that run the matcher (skipped where it cannot compute, e.g. needs_gpu without CUDA);
 #: picklable and info_honest check what they can without running it.
@@ -700,21 +704,21 @@ def check_matcher(
     size: tuple[int, int] = DEFAULT_SIZE,
     checks: Iterable[str] | None = None,
 ) -> list[CheckResult]:
-    """Run every check of :data:`CHECKS` on a matcher.
+    """Run every check of [`CHECKS`][vpp4dc.testing.CHECKS] on a matcher.
 
     Args:
         matcher_or_name: a matcher object, or a registry name (then built with
             ``create_matcher(name, **options)`` and ``recreatable_from_name`` runs).
         options: the matcher's options, with a name only.
         expected_failures: ``{check name: reason}``; those checks' failures become ``"xfail"``.
-        on_fail: ``"raise"`` (after all checks ran, raise :class:`MatcherCheckError`, an
+        on_fail: ``"raise"`` (after all checks ran, raise [`MatcherCheckError`][vpp4dc.testing.MatcherCheckError], an
             ``AssertionError``, naming every failed check), ``"warn"`` (a ``UserWarning`` per
             failure) or ``"return"`` (just return the results).
         size: ``(H, W)`` of the test images (rounded up as each check says).
         checks: a subset of check names to run (default: all, in order).
 
     Returns:
-        One :class:`CheckResult` per check, in :data:`CHECKS` order.
+        One [`CheckResult`][vpp4dc.testing.CheckResult] per check, in [`CHECKS`][vpp4dc.testing.CHECKS] order.
     """
     if on_fail not in ("raise", "warn", "return"):
         raise ValueError(f"on_fail: must be 'raise', 'warn' or 'return', got {on_fail!r}")

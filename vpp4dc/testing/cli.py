@@ -2,7 +2,7 @@
 
 ``vpp4dc test-matcher NAME [--options JSON] [--expected-failure CHECK=REASON ...] [--size H W]``
 prints a table (check, status, time, message) and exits 1 if any check fails, else 0.
-:func:`add_command` is self-contained: it sets ``func`` on the sub-parser, and ``func(args)``
+`add_command` is self-contained: it sets ``func`` on the sub-parser, and ``func(args)``
 returns the exit code.
 """
 

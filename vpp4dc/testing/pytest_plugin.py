@@ -3,10 +3,12 @@
 * ``--vpp4dc-matcher NAME`` (repeatable) adds one test item per (matcher, check), named
   ``vpp4dc-check[NAME-check]``, to the session; ``--vpp4dc-options JSON`` gives the options
   for all of them.
-* The ``matcher_check`` fixture is :func:`vpp4dc.testing.check_matcher` with ``on_fail="raise"``::
+* The ``matcher_check`` fixture is [`vpp4dc.testing.check_matcher`][vpp4dc.testing.check_matcher] with ``on_fail="raise"``:
 
-      def test_my_matcher(matcher_check):
-          matcher_check(MyMatcher(), expected_failures={"odd_sizes": "needs /8 sizes"})
+```text
+def test_my_matcher(matcher_check):
+    matcher_check(MyMatcher(), expected_failures={"odd_sizes": "needs /8 sizes"})
+```
 """
 
 from __future__ import annotations

@@ -1,14 +1,17 @@
 """Hypothesis strategies for matcher and pipeline property tests.
 
-This module imports hypothesis at its top (unlike :mod:`vpp4dc.testing`); install the
+This module imports hypothesis at its top (unlike [`vpp4dc.testing`][vpp4dc.testing]); install the
 ``testing`` extra to use it.
 
+```pycon
 >>> from hypothesis import given
 >>> from vpp4dc.testing.strategies import stereo_pairs
 >>> @given(stereo_pairs())
 ... def test_shape(pair):
 ...     left, right, disparity = pair
 ...     assert matcher.compute(left, right).shape == left.shape[:2]
+
+```
 """
 
 from __future__ import annotations
@@ -90,7 +93,7 @@ def intrinsics(draw: Any, *, width: int = 64, height: int = 48) -> Intrinsics:
 def rigs(
     draw: Any, *, width: int = 64, height: int = 48, directions: tuple[str, ...] = ("right", "left", "below", "above")
 ) -> VirtualRig:
-    """A :class:`~vpp4dc.geometry.rig.VirtualRig`: random intrinsics, baseline 0.05..1 m, one of ``directions``."""
+    """A [`VirtualRig`][vpp4dc.geometry.rig.VirtualRig]: random intrinsics, baseline 0.05..1 m, one of ``directions``."""
     return VirtualRig(
         draw(intrinsics(width=width, height=height)),
         baseline=draw(st.floats(0.05, 1.0)),
@@ -99,9 +102,9 @@ def rigs(
 
 
 def patterns(*, names: tuple[str, ...] | None = None) -> st.SearchStrategy:
-    """A pattern: :class:`~vpp4dc.projection.pattern.RandomPattern` variants, or registered patterns by name.
+    """A pattern: [`RandomPattern`][vpp4dc.projection.pattern.RandomPattern] variants, or registered patterns by name.
 
-    With ``names``, each drawn name is built with :func:`vpp4dc.matching.registry.create_pattern`
+    With ``names``, each drawn name is built with [`vpp4dc.matching.registry.create_pattern`][vpp4dc.matching.registry.create_pattern]
     (default options). Without, a ``RandomPattern`` with random patch size (1..9, odd),
     colour and uniformity, none of which needs the RGB image.
     """

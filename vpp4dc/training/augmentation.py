@@ -1,7 +1,7 @@
 """VPP augmentation for training stereo networks as depth completion (numpy only, no torch).
 
 From an RGB image and a dense ground-truth *reference disparity* (a stereo set's disparity, or
-``fx / depth`` for a depth map: the disparity of a 1 m baseline) :class:`VPPAugmentation` draws,
+``fx / depth`` for a depth map: the disparity of a 1 m baseline) [`VPPAugmentation`][vpp4dc.training.augmentation.VPPAugmentation] draws,
 with a seeded ``numpy.random.Generator``, one training sample the way the VPP pipeline will
 see a real frame:
 
@@ -9,19 +9,19 @@ see a real frame:
 2. a random **virtual baseline**: the reference disparity is scaled so that its 95th
    percentile lands at a random fraction of the crop width;
 3. sparse **hints** from the scaled ground truth: uniformly random pixels at a log-uniform
-   density, or LiDAR-like **scan lines** (:func:`vpp4dc.datasets.hint_sampling.sample_scanline_hints`) with
+   density, or LiDAR-like **scan lines** ([`vpp4dc.datasets.hint_sampling.sample_scanline_hints`][vpp4dc.datasets.hint_sampling.sample_scanline_hints]) with
    random line count, jitter, dead beams, dropped returns and column step;
 4. **hint noise** (relative Gaussian) and **outliers** (a fraction of the hints moved farther,
    as LiDAR points seen through a foreground, or to a random value of the hints' range);
 5. a random **pattern**: random values (grey or colour, per pixel or per patch) at a random
-   patch size, plain or adaptive (:class:`vpp4dc.projection.pattern.AdaptivePattern`);
-6. the virtual pair from :class:`vpp4dc.projection.projector.VirtualPatternProjector` (``pad=False``, so
+   patch size, plain or adaptive ([`vpp4dc.projection.pattern.AdaptivePattern`][vpp4dc.projection.pattern.AdaptivePattern]);
+6. the virtual pair from [`vpp4dc.projection.projector.VirtualPatternProjector`][vpp4dc.projection.projector.VirtualPatternProjector] (``pad=False``, so
    the pair keeps the crop's size; hints whose match would fall left of the image are not
    painted, as in the official VPP code);
-7. the **interpolated hints** (nearest or linear, :mod:`vpp4dc.completion.baselines`), the initial
+7. the **interpolated hints** (nearest or linear, [`vpp4dc.completion.baselines`][vpp4dc.completion.baselines]), the initial
    disparity of design 2.
 
-:class:`ProceduralSource`, :class:`SceneCacheSource` and :class:`StereoSource` supply the
+[`ProceduralSource`][vpp4dc.training.augmentation.ProceduralSource], [`SceneCacheSource`][vpp4dc.training.augmentation.SceneCacheSource] and [`StereoSource`][vpp4dc.training.augmentation.StereoSource] supply the
 frames; each takes the index and the generator of the sample, so a sample depends only on
 ``(seed, index)`` (no state shared between DataLoader workers).
 """
@@ -276,7 +276,7 @@ def _fx_over_depth(depth: F32, fx: float) -> F32:
 
 @attrs.frozen
 class ProceduralSource:
-    """A new random scene per sample (:func:`vpp4dc.training.synthetic.generate_scene`), ``height × width``."""
+    """A new random scene per sample ([`vpp4dc.training.synthetic.generate_scene`][vpp4dc.training.synthetic.generator.generate_scene]), ``height × width``."""
 
     height: int
     width: int
@@ -291,7 +291,7 @@ class ProceduralSource:
 
 @attrs.frozen
 class SceneCacheSource:
-    """Frames of a :class:`vpp4dc.training.synthetic.SceneCache` folder, drawn at random per sample."""
+    """Frames of a [`vpp4dc.training.synthetic.SceneCache`][vpp4dc.training.synthetic.generator.SceneCache] folder, drawn at random per sample."""
 
     cache: Any  # vpp4dc.training.synthetic.SceneCache
 
@@ -302,7 +302,7 @@ class SceneCacheSource:
 
 @attrs.frozen
 class StereoSource:
-    """Frames of a stereo set (:mod:`vpp4dc.training.stereo_datasets`), drawn at random per sample,
+    """Frames of a stereo set ([`vpp4dc.training.stereo_datasets`][vpp4dc.training.stereo_datasets]), drawn at random per sample,
     optionally flipped upside down (a valid stereo pair still)."""
 
     dataset: Any  # vpp4dc.training.stereo_datasets.StereoDataset

@@ -1,19 +1,19 @@
 """Stereo training sets: left / right images with ground-truth disparity.
 
 Readers for the standard layouts (``len(ds)``, ``ds.names()``, ``ds[i]`` / ``ds["name"]``,
-iteration), each returning :class:`StereoFrame` objects read lazily:
+iteration), each returning [`StereoFrame`][vpp4dc.training.stereo_datasets.StereoFrame] objects read lazily:
 
-* **SceneFlow** (:class:`SceneFlowStereo`): ``frames_cleanpass|frames_finalpass/.../left/NAME.png``
+* **SceneFlow** ([`SceneFlowStereo`][vpp4dc.training.stereo_datasets.SceneFlowStereo]): ``frames_cleanpass|frames_finalpass/.../left/NAME.png``
   with ``.../right/NAME.png`` and ``disparity/.../left/NAME.pfm`` (FlyingThings3D, Monkaa and
   Driving share it; ``split="TRAIN"|"TEST"`` filters FlyingThings3D's folders).
-* **Middlebury** (:class:`MiddleburyStereo`): every version the core Middlebury reader knows
+* **Middlebury** ([`MiddleburyStereo`][vpp4dc.training.stereo_datasets.MiddleburyStereo]): every version the core Middlebury reader knows
   (2001 / 2003 / 2005-2006 / 2014), its ground-truth disparity and right view.
-* **KITTI stereo 2012 / 2015** (:class:`KittiStereo`): ``training/colored_0|image_2``,
+* **KITTI stereo 2012 / 2015** ([`KittiStereo`][vpp4dc.training.stereo_datasets.KittiStereo]): ``training/colored_0|image_2``,
   ``colored_1|image_3``, ``disp_occ|disp_occ_0`` (or ``noc``), uint16 PNG, disparity = value / 256.
-* **Any folder** (:class:`FolderStereo`): ``left/NAME.png|jpg``, ``right/NAME.png|jpg``,
+* **Any folder** ([`FolderStereo`][vpp4dc.training.stereo_datasets.FolderStereo]): ``left/NAME.png|jpg``, ``right/NAME.png|jpg``,
   ``disparity/NAME.pfm|npy|npz|png`` (PNG: uint16 / 256).
 
-:func:`open_stereo_dataset` picks the reader from the folder's content. Disparity is in pixels,
+[`open_stereo_dataset`][vpp4dc.training.stereo_datasets.open_stereo_dataset] picks the reader from the folder's content. Disparity is in pixels,
 positive, left-referenced, 0 = unknown (NaN / inf / negative values in the files become 0).
 """
 
@@ -249,7 +249,7 @@ class FolderStereo(StereoDataset):
 
 @attrs.define
 class MiddleburyStereo(StereoDataset):
-    """Middlebury scenes (any version of :class:`vpp4dc.datasets.Middlebury`) as stereo frames.
+    """Middlebury scenes (any version of [`vpp4dc.datasets.Middlebury`][vpp4dc.datasets.middlebury.Middlebury]) as stereo frames.
 
     ``gt_mask`` is passed to the core reader (``"all"`` keeps the evaluated area of 2001/2003).
     """

@@ -1,9 +1,9 @@
 """ONNX Runtime stereo matcher for vpp4dc (a plugin distribution: ``vpp4dc-onnx``).
 
 Registers ``onnx``: ``create_matcher("onnx", model="model.onnx")`` runs any stereo model
-described by a :class:`vpp4dc.matching.model_description.ModelDescription` (beside the model as
+described by a [`vpp4dc.matching.model_description.ModelDescription`][vpp4dc.matching.model_description.ModelDescription] (beside the model as
 ``model.json`` or in its metadata), or the network shipped inside this distribution by name:
-``create_matcher("onnx", model="vpp-synth")`` (:mod:`vpp4dc_onnx.shipped`). onnxruntime is
+``create_matcher("onnx", model="vpp-synth")`` ([`vpp4dc_onnx.shipped`][vpp4dc_onnx.shipped]). onnxruntime is
 imported when the matcher is created, and torch never is.
 """
 

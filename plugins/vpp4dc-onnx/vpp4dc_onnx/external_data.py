@@ -4,15 +4,15 @@ A tensor of an ONNX model may keep its bytes in another file (``data_location = 
 file named by the ``location`` entry of ``external_data``, relative to the model's folder).
 A crafted model can point that at ``../../secret``, at an absolute path or at a symlink that
 leaves the folder; some onnxruntime versions read such a file into a tensor. vpp4dc checks every
-reference itself, whatever the runtime does: :func:`check_external_data` reads the model's
+reference itself, whatever the runtime does: [`check_external_data`][vpp4dc_onnx.external_data.check_external_data] reads the model's
 protobuf with a minimal wire-format reader (no ``onnx`` package needed, nothing decoded but the
-fields on the way to a tensor) and raises :class:`~vpp4dc.errors.PluginError` for a location
+fields on the way to a tensor) and raises [`PluginError`][vpp4dc.errors.PluginError] for a location
 that is empty, absolute, has a ``..`` component, contains a NUL, resolves (symlinks followed)
 outside the model's folder, does not exist, or whose ``offset``/``length`` do not fit the file.
 
 Tensors are looked for where ONNX keeps them: graph initializers and sparse initializers, node
 attributes (``t``, ``tensors``, ``sparse_tensor(s)``), subgraphs of attributes (``g``, ``graphs``,
-nested up to :data:`MAX_DEPTH` levels), functions and training-info graphs.
+nested up to `MAX_DEPTH` levels), functions and training-info graphs.
 """
 
 from __future__ import annotations
@@ -100,7 +100,7 @@ def external_locations(data: bytes | memoryview) -> list[tuple[str, dict[str, st
 
     Raises:
         ValueError: the bytes are not a well-formed protobuf, or subgraphs nest deeper than
-            :data:`MAX_DEPTH`.
+            `MAX_DEPTH`.
     """
     found: list[tuple[str, dict[str, str]]] = []
     stack: list[tuple[str, memoryview, int]] = [("model", memoryview(data), 0)]

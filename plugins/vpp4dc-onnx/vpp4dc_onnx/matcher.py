@@ -1,12 +1,12 @@
 """The ``onnx`` matcher: a stereo model exported to ONNX, run with ONNX Runtime.
 
-Everything the graph needs is read from its :class:`~vpp4dc.matching.model_description.ModelDescription`:
+Everything the graph needs is read from its [`ModelDescription`][vpp4dc.matching.model_description.ModelDescription]:
 input names, layout, colour order, value range and normalisation, context input, hints
 input (and the interpolation that fills it), output sign and scale, divisor and whether sizes
 are dynamic. Padding (to the divisor, or up to a
 static model's size), cropping back and the float-pixel contract (NaN where the output is
 negative or not finite) happen here, so any stereo model fits vpp4dc's
-:class:`~vpp4dc.matching.matcher.StereoMatcher` protocol.
+[`StereoMatcher`][vpp4dc.matching.matcher.StereoMatcher] protocol.
 
 Session options (why: ``docs/onnx.md``): full graph optimisation (``ORT_ENABLE_ALL``: constant
 folding, node fusions, layout transforms for the CPU kernels), intra-op threads = the CPUs this
@@ -136,7 +136,7 @@ class ONNXMatcher:
     Args:
         model: the local ``.onnx`` file, or the name of a model shipped in this distribution
             (``"vpp-synth"``: the network of vpp4dc-torch's ``vpp-synth`` weights, sha256-checked;
-            see :mod:`vpp4dc_onnx.shipped`).
+            see [`vpp4dc_onnx.shipped`][vpp4dc_onnx.shipped]).
         description: the model description: a JSON file path, a dict, or None to read
             ``model.json`` beside the model, else the model's ``"vpp4dc"`` metadata.
         providers: execution provider(s), in order of preference: ``"auto"`` (default: CUDA
@@ -146,15 +146,15 @@ class ONNXMatcher:
         threads: intra-op threads of the CPU provider (None: the CPUs this process may use).
         device_id: GPU index for the CUDA / TensorRT providers.
         self_check: after loading, run the model on a small synthetic pair with a known
-            disparity (:data:`SELF_CHECK_SHIFT` px; the hints at that disparity when the model
+            disparity (`SELF_CHECK_SHIFT` px; the hints at that disparity when the model
             reads them) and refuse it when the result shows the description to be wrong: a
-            consistent wrong sign or scale, or left/right swapped (:func:`diagnose_self_check`;
+            consistent wrong sign or scale, or left/right swapped ([`diagnose_self_check`][vpp4dc_onnx.matcher.diagnose_self_check];
             a merely inaccurate model is loaded). Costs one inference at about 64 x 96 (three
             when it fails; 0.45 s for the shipped vpp-synth on one CPU thread); False skips it.
 
     Before ONNX Runtime opens the file, every external-data reference in it is checked
-    (:func:`vpp4dc_onnx.external_data.check_external_data`: nothing outside the model's folder).
-    Before each run the memory it needs is estimated (:meth:`memory_bytes`) and a run that does
+    ([`vpp4dc_onnx.external_data.check_external_data`][vpp4dc_onnx.external_data.check_external_data]: nothing outside the model's folder).
+    Before each run the memory it needs is estimated ([`memory_bytes`][vpp4dc_onnx.matcher.ONNXMatcher.memory_bytes]) and a run that does
     not fit the available memory is refused with the estimate.
 
     Raises:
@@ -268,8 +268,8 @@ class ONNXMatcher:
                               f"a disparity is (N, 1, H, W), (N, H, W) or (H, W)")
 
     def _self_check(self) -> None:
-        """Run the model on synthetic pairs of known disparity; :class:`PluginError` when the result
-        shows that the description is wrong (see :func:`diagnose_self_check`)."""
+        """Run the model on synthetic pairs of known disparity; [`PluginError`][vpp4dc.errors.PluginError] when the result
+        shows that the description is wrong (see [`diagnose_self_check`][vpp4dc_onnx.matcher.diagnose_self_check])."""
         d = self.description
         if d.dynamic:
             h, w = round_up(48, d.divisor), round_up(96, d.divisor)
@@ -300,7 +300,7 @@ class ONNXMatcher:
 
     def memory_bytes(self, shape: tuple[int, int], batch: int = 1) -> int:
         """Estimated peak memory (bytes) of one run on ``batch`` frames of ``shape`` (H, W) px:
-        :data:`BYTES_PER_PIXEL` per padded pixel and frame (the runtime's tensors, measured on the
+        `BYTES_PER_PIXEL` per padded pixel and frame (the runtime's tensors, measured on the
         shipped RAFT-Stereo small) plus the float32 inputs prepared here, twice."""
         th, tw = self._target_size(*shape) if self.description.dynamic else (
             max(shape[0], self.description.height or 0), max(shape[1], self.description.width or 0))
@@ -394,7 +394,7 @@ class ONNXMatcher:
     def compute_batch(self, lefts: Sequence[NDArray[np.float32]], rights: Sequence[NDArray[np.float32]],
                       contexts: Sequence[NDArray[np.float32]] | None = None, *,
                       hints: Sequence[NDArray[np.float32]] | None = None) -> list[NDArray[np.float32]]:
-        """:meth:`compute` for several frames of one size (one run when the graph's batch is dynamic).
+        """[`compute`][vpp4dc_onnx.matcher.ONNXMatcher.compute] for several frames of one size (one run when the graph's batch is dynamic).
 
         ``lefts``/``rights`` (and ``contexts``): ``N`` images ``(H, W[, C])`` of one shape;
         ``hints``: ``N`` ``(H, W)`` maps, fed to a graph with a hints input, else only checked
@@ -408,7 +408,7 @@ class ONNXMatcher:
     def _signed_batch(self, lefts: Sequence[NDArray[np.float32]], rights: Sequence[NDArray[np.float32]],
                       contexts: Sequence[NDArray[np.float32]] | None,
                       hints: Sequence[NDArray[np.float32]] | None) -> list[NDArray[np.float32]]:
-        """:meth:`compute_batch` before negative and non-finite values become NaN (sign kept)."""
+        """[`compute_batch`][vpp4dc_onnx.matcher.ONNXMatcher.compute_batch] before negative and non-finite values become NaN (sign kept)."""
         d = self.description
         h, w = check_batch("onnx", lefts, rights, contexts, hints)
         if d.context is not None and contexts is None:

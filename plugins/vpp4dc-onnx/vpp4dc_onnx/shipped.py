@@ -3,13 +3,15 @@
 A shipped model is the ONNX export of shipped torch weights (same tag, same weights card), so the
 best network runs with the core + onnxruntime alone. The file is package data (nothing is
 downloaded) and its sha256 is checked on every load. Each entry is reproducible from the
-safetensors of vpp4dc-torch with one command::
+safetensors of vpp4dc-torch with one command:
 
-    python plugins/vpp4dc-torch/tools/ship_onnx.py
+```text
+python plugins/vpp4dc-torch/tools/ship_onnx.py
 
-    >>> from vpp4dc_onnx.shipped import list_models
-    >>> [m.name for m in list_models()]
-    ['vpp-synth']
+>>> from vpp4dc_onnx.shipped import list_models
+>>> [m.name for m in list_models()]
+['vpp-synth']
+```
 """
 
 from __future__ import annotations
@@ -84,7 +86,7 @@ def get_model(name: str) -> ShippedModel | None:
 
 
 def check_model(entry: ShippedModel) -> Path:
-    """The entry's file, after checking it exists and has its sha256 (else :class:`PluginError`)."""
+    """The entry's file, after checking it exists and has its sha256 (else [`PluginError`][vpp4dc.errors.PluginError])."""
     from vpp4dc.io import file_sha256
 
     p = entry.path

@@ -1,11 +1,11 @@
 """What ``vpp4dc train`` needs to know of each network, in one adapter per network.
 
-An adapter says how to check a :class:`~vpp4dc_torch.train.TrainConfig` for the network (its
+An adapter says how to check a [`TrainConfig`][vpp4dc_torch.train.TrainConfig] for the network (its
 crop rule and the options it cannot take), build the module, prepare a batch and run it (with
-the network's own input preparation: :func:`vpp4dc_torch.raft_stereo.prepare_images`,
-:func:`vpp4dc_torch.psmnet.normalize_images`, the functions inference and export use), compute
+the network's own input preparation: [`vpp4dc_torch.raft_stereo.prepare_images`][vpp4dc_torch.raft_stereo.prepare_images],
+[`vpp4dc_torch.psmnet.normalize_images`][vpp4dc_torch.psmnet.normalize_images], the functions inference and export use), compute
 its training loss, and which matcher options run the exported weights (``model.json``).
-:mod:`vpp4dc_torch.train` dispatches through :func:`adapter_for` and never branches on a name.
+[`vpp4dc_torch.train`][vpp4dc_torch.train] dispatches through [`adapter_for`][vpp4dc_torch.adapters.adapter_for] and never branches on a name.
 
 Batches are dicts of tensors: ``left``, ``right``, ``context`` ``(B, 3, H, W)`` 0..255,
 ``init``, ``disparity`` ``(B, 1, H, W)`` px and ``valid`` ``(B, 1, H, W)`` bool.
@@ -79,7 +79,7 @@ class TrainingAdapter(Protocol):
     """One trainable network, as ``vpp4dc train`` sees it."""
 
     def check(self, cfg: TrainConfig) -> None:
-        """Raise :class:`~vpp4dc.errors.InputError` for options the network cannot train with."""
+        """Raise [`InputError`][vpp4dc.errors.InputError] for options the network cannot train with."""
         ...
 
     def describe(self, cfg: TrainConfig) -> str:
@@ -93,7 +93,7 @@ class TrainingAdapter(Protocol):
 
     def run(self, model: nn.Module, batch: dict[str, torch.Tensor], cfg: TrainConfig, iters: int,
             predictions: list[torch.Tensor] | None = None) -> torch.Tensor:
-        """The final disparity ``(B, 1, H, W)`` px; ``predictions`` collects what :meth:`loss` reads."""
+        """The final disparity ``(B, 1, H, W)`` px; ``predictions`` collects what [`loss`][vpp4dc_torch.adapters.TrainingAdapter.loss] reads."""
         ...
 
     def loss(self, cfg: TrainConfig, predictions: Sequence[torch.Tensor], batch: dict[str, torch.Tensor]
@@ -204,7 +204,7 @@ ADAPTERS: dict[str, TrainingAdapter] = {"raft-stereo": RAFTStereoTraining(), "ps
 
 
 def adapter_for(matcher: str) -> TrainingAdapter:
-    """The adapter of ``matcher`` (a registry name); :class:`InputError` listing the trainable ones."""
+    """The adapter of ``matcher`` (a registry name); [`InputError`][vpp4dc.errors.InputError] listing the trainable ones."""
     try:
         return ADAPTERS[matcher]
     except KeyError:

@@ -1,7 +1,7 @@
 """Export the torch matchers to ONNX, with the model description the ``onnx`` matcher reads.
 
 The exported graph is the network between padding and cropping. Its inputs are every input the
-network reads, each named in the :class:`~vpp4dc.matching.model_description.ModelDescription`:
+network reads, each named in the [`ModelDescription`][vpp4dc.matching.model_description.ModelDescription]:
 
 - ``left``, ``right``: (N, 3, H, W) float32 RGB in 0..255;
 - ``context`` (the RGB-context variant, ``context_variant=True``): (N, 3, H, W) the real RGB;
@@ -18,10 +18,10 @@ An option the graph cannot represent (``mixed_precision``) is refused, never dro
 weights tag (``weights="vpp-synth"``) resolves to its packaged file with its card's options.
 The files are written with the core's atomic writer (ordinary permissions, from the umask).
 
-After writing, :func:`export_onnx` verifies the model (``verify=True``, the default): it runs
-the conformance kit (:func:`vpp4dc.testing.check_matcher`) on ``onnx`` with the new model and
+After writing, [`export_onnx`][vpp4dc_torch.export.export_onnx] verifies the model (``verify=True``, the default): it runs
+the conformance kit ([`vpp4dc.testing.check_matcher`][vpp4dc.testing.check_matcher]) on ``onnx`` with the new model and
 compares ONNX Runtime with torch on a small frame (hints and context included). On a failure
-it **removes** both files and raises :class:`~vpp4dc.errors.PluginError` naming what disagreed
+it **removes** both files and raises [`PluginError`][vpp4dc.errors.PluginError] naming what disagreed
 (export again with ``verify=False`` / ``--no-verify`` to keep an unverified model for
 debugging). An accuracy check (``constant_shift``, ``virtual_pattern_plane``) that the torch
 matcher fails as well is a property of the weights, not of the export: it is reported, not fatal.
@@ -106,7 +106,7 @@ class Verification:
 
 @attrs.frozen
 class ExportResult:
-    """What :func:`export_onnx` wrote: the model, its description file and the description itself."""
+    """What [`export_onnx`][vpp4dc_torch.export.export_onnx] wrote: the model, its description file and the description itself."""
 
     model: Path
     description_file: Path
@@ -168,7 +168,7 @@ def _check_size(divisor: int, height: int, width: int) -> None:
 
 def export_memory_bytes(height: int, width: int) -> int:
     """Estimated peak memory (bytes) of tracing a matcher at ``height`` x ``width`` px (one frame):
-    :data:`EXPORT_OVERHEAD_BYTES` + :data:`EXPORT_BYTES_PER_PIXEL` per pixel."""
+    `EXPORT_OVERHEAD_BYTES` + `EXPORT_BYTES_PER_PIXEL` per pixel."""
     return EXPORT_OVERHEAD_BYTES + EXPORT_BYTES_PER_PIXEL * int(height) * int(width)
 
 
@@ -252,7 +252,7 @@ def export_onnx(
     """Export a torch matcher to ``output`` (.onnx), write its description beside it, verify both.
 
     Args:
-        matcher: ``"raft-stereo"`` or ``"igev-stereo"`` (see :data:`EXPORTABLE`).
+        matcher: ``"raft-stereo"`` or ``"igev-stereo"`` (see `EXPORTABLE`).
         weights: local checkpoint of the matcher, or a shipped weights name (``"vpp-synth"``:
             its file and its card's options, e.g. the RGB context and the hints' start).
         height: the traced input height in pixels, a multiple of 32 (for a static model, the
@@ -270,7 +270,7 @@ def export_onnx(
 
     Raises:
         InputError: unknown matcher, sizes not multiples of 32, bad or unrepresentable options, or a
-            traced size whose estimated memory (:func:`export_memory_bytes`) exceeds the available.
+            traced size whose estimated memory ([`export_memory_bytes`][vpp4dc_torch.export.export_memory_bytes]) exceeds the available.
         DataFileError: the output exists (without ``overwrite``) or would replace the weights.
         PluginError: the verification failed (the files are removed).
     """

@@ -525,11 +525,11 @@ class IGEVStereoMatcher:
         return self._info
 
     def export_module(self, iters: int | None = None) -> nn.Module:
-        """:class:`IGEVStereoExport` of this matcher (``iters`` unrolled; default: the matcher's)."""
+        """[`IGEVStereoExport`][vpp4dc_torch.igev_stereo.IGEVStereoExport] of this matcher (``iters`` unrolled; default: the matcher's)."""
         return IGEVStereoExport(self.model, self.iters if iters is None else int(iters)).eval()
 
     def export_description(self) -> dict[str, Any]:
-        """What :mod:`vpp4dc.matching.model_description` needs to know of the exported module."""
+        """What [`vpp4dc.matching.model_description`][vpp4dc.matching.model_description] needs to know of the exported module."""
         return dict(name="igev-stereo", context=None, divisor=self.divisor, pad_mode="replicate")
 
     @torch.no_grad()
@@ -549,7 +549,7 @@ class IGEVStereoMatcher:
     def compute_batch(self, lefts: Sequence[NDArray[np.float32]], rights: Sequence[NDArray[np.float32]],
                       *, contexts: Sequence[NDArray[np.float32]] | None = None,
                       hints: Sequence[NDArray[np.float32]] | None = None) -> list[NDArray[np.float32]]:
-        """:meth:`compute` for several frames of one size in one forward pass (``contexts``, ``hints`` ignored)."""
+        """[`compute`][vpp4dc_torch.igev_stereo.IGEVStereoMatcher.compute] for several frames of one size in one forward pass (``contexts``, ``hints`` ignored)."""
         h, w = check_batch("igev-stereo", lefts, rights, None)
         lt, pad = pad_to_multiple(torch.cat([image_to_tensor(x) for x in lefts]), self.divisor, "replicate")
         rt, _ = pad_to_multiple(torch.cat([image_to_tensor(x) for x in rights]), self.divisor, "replicate")

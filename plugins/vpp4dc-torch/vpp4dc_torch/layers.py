@@ -52,7 +52,7 @@ class ResidualBlock(nn.Module):
 
 
 def residual_stage(cin: int, cout: int, norm: str, stride: int) -> nn.Sequential:
-    """Two :class:`ResidualBlock`: ``(B, cin, h, w) -> (B, cout, h/stride, w/stride)``."""
+    """Two [`ResidualBlock`][vpp4dc_torch.layers.ResidualBlock]: ``(B, cin, h, w) -> (B, cout, h/stride, w/stride)``."""
     return nn.Sequential(ResidualBlock(cin, cout, norm, stride), ResidualBlock(cout, cout, norm, 1))
 
 

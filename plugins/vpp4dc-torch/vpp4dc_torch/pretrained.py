@@ -8,9 +8,12 @@ initial disparity from the hints). Nothing is downloaded: the file is part of th
 Each entry has a weights card (``vpp4dc_torch/weights/<file>.md``, also in ``docs/weights.md``):
 data, steps, hyper-parameters, validation curve and sha256.
 
+    ```pycon
     >>> from vpp4dc_torch.pretrained import list_weights
     >>> [w.name for w in list_weights("raft-stereo")]
     ['vpp-synth']
+
+    ```
 """
 
 from __future__ import annotations
@@ -92,7 +95,7 @@ def get_weights(matcher: str, name: str) -> PretrainedWeights | None:
 
 
 def check_file(entry: PretrainedWeights) -> Path:
-    """The entry's file, after checking it exists and has its sha256 (else :class:`PluginError`)."""
+    """The entry's file, after checking it exists and has its sha256 (else [`PluginError`][vpp4dc.errors.PluginError])."""
     from vpp4dc.io import file_sha256
 
     p = entry.path

@@ -199,7 +199,7 @@ def _classifier() -> nn.Sequential:
 class PSMNet(nn.Module):
     """The stacked-hourglass PSMNet: ``(B, 3, H, W) x 2 -> (B, H, W)`` disparity in 0..D-1.
 
-    ``H`` and ``W`` must be multiples of 16 and at least 256 (see :func:`normalize_and_pad`).
+    ``H`` and ``W`` must be multiples of 16 and at least 256 (see [`normalize_and_pad`][vpp4dc_torch.psmnet.normalize_and_pad]).
     In eval mode only the final (third) prediction is computed and returned.
     """
 
@@ -294,7 +294,7 @@ def normalize_images(images: torch.Tensor) -> torch.Tensor:
     """PSMNet's input normalisation: ``(B, 3, H, W)`` RGB 0..255 -> ``(u / 255 - mean) / std``
     per channel (ImageNet mean/std, in the tensor's dtype and device).
 
-    The one input preparation of the network: :func:`normalize_and_pad` (inference) and
+    The one input preparation of the network: [`normalize_and_pad`][vpp4dc_torch.psmnet.normalize_and_pad] (inference) and
     ``vpp4dc train`` (training crops, already of a valid size) both call it.
     """
     mean = torch.tensor(IMAGENET_MEAN, dtype=images.dtype, device=images.device).view(1, 3, 1, 1)
@@ -326,7 +326,7 @@ def add_bn_counters(model: nn.Module, state: dict[str, torch.Tensor]) -> dict[st
     """Add BatchNorm ``num_batches_tracked`` counters (value 0) that pre-0.4.1 checkpoints lack.
 
     The counters only matter for training with ``momentum=None``; nothing else is filled in, so
-    genuinely missing or unexpected weights are still reported by :func:`load_into`.
+    genuinely missing or unexpected weights are still reported by [`load_into`][vpp4dc_torch.common.load_into].
     """
     out = dict(state)
     for key, value in model.state_dict().items():
@@ -345,7 +345,7 @@ class PSMNetMatcher:
             outputs lie in ``[0, D - 1]``.
         device: ``"cpu"``, ``"cuda"`` or None (cuda when available).
 
-    ``info.divisor`` is 1: :meth:`compute` pads internally (top/right, to multiples of 16 and at
+    ``info.divisor`` is 1: [`compute`][vpp4dc_torch.psmnet.PSMNetMatcher.compute] pads internally (top/right, to multiples of 16 and at
     least 256, exactly like the reference) and crops the padding off again, so results match the
     reference vectors whatever the pipeline does. Inputs of any size >= 1x1 are accepted.
     """
@@ -373,7 +373,7 @@ class PSMNetMatcher:
         return self._info
 
     def preprocess(self, image: NDArray[Any]) -> tuple[torch.Tensor, int, int]:
-        """See :func:`normalize_and_pad`; returns the tensor on the matcher's device."""
+        """See [`normalize_and_pad`][vpp4dc_torch.psmnet.normalize_and_pad]; returns the tensor on the matcher's device."""
         return normalize_and_pad(image, device=self.device)
 
     def compute(self, left: NDArray[np.float32], right: NDArray[np.float32], *,
@@ -388,7 +388,7 @@ class PSMNetMatcher:
     def compute_batch(self, lefts: Sequence[NDArray[np.float32]], rights: Sequence[NDArray[np.float32]],
                       *, contexts: Sequence[NDArray[np.float32]] | None = None,
                       hints: Sequence[NDArray[np.float32]] | None = None) -> list[NDArray[np.float32]]:
-        """:meth:`compute` for several frames of one size in one forward pass (``contexts``, ``hints`` ignored)."""
+        """[`compute`][vpp4dc_torch.psmnet.PSMNetMatcher.compute] for several frames of one size in one forward pass (``contexts``, ``hints`` ignored)."""
         h, w = check_batch("psmnet", lefts, rights, None)
         prepared_l = [self.preprocess(np.asarray(x)) for x in lefts]
         prepared_r = [self.preprocess(np.asarray(x)) for x in rights]

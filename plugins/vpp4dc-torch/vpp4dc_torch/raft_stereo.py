@@ -10,7 +10,7 @@ encodes them with the current flow, updates the GRUs (coarse to fine) and adds a
 flow step. The final low-resolution flow is convex-upsampled with a predicted mask.
 
 Module names follow the published checkpoints' state-dict keys, so those load unchanged.
-Flow is ``x_right - x_left``, i.e. *negative* disparity; :class:`RAFTStereoMatcher` returns
+Flow is ``x_right - x_left``, i.e. *negative* disparity; [`RAFTStereoMatcher`][vpp4dc_torch.raft_stereo.RAFTStereoMatcher] returns
 ``-flow``.
 
 Configs: ``"default"`` (3 GRU levels, separate feature encoder, n_downsample 2) and
@@ -421,8 +421,8 @@ def _low_res_flow(disparity: torch.Tensor, factor: int, size: tuple[int, int]) -
 def prepare_images(images: torch.Tensor, *, normalize: bool) -> torch.Tensor:
     """RAFT-Stereo's input: ``(B, 3, H, W)`` RGB 0..255 -> 0..1, or [-1, 1] with ``normalize``.
 
-    The one input preparation of the network, used by inference (:meth:`RAFTStereoMatcher.prepare`),
-    export (:class:`RAFTStereoExport`) and training (``vpp4dc_torch.train``). The published
+    The one input preparation of the network, used by inference ([`RAFTStereoMatcher.prepare`][vpp4dc_torch.raft_stereo.RAFTStereoMatcher.prepare]),
+    export ([`RAFTStereoExport`][vpp4dc_torch.raft_stereo.RAFTStereoExport]) and training (``vpp4dc_torch.train``). The published
     checkpoints take [-1, 1] (``normalize=True``); the vppdc variant and ``vpp4dc train`` runs
     take what their ``normalize`` option says.
     """
@@ -518,11 +518,11 @@ class RAFTStereoMatcher:
         return self._info
 
     def export_module(self, iters: int | None = None) -> nn.Module:
-        """:class:`RAFTStereoExport` of this matcher (``iters`` unrolled; default: the matcher's)."""
+        """[`RAFTStereoExport`][vpp4dc_torch.raft_stereo.RAFTStereoExport] of this matcher (``iters`` unrolled; default: the matcher's)."""
         return RAFTStereoExport(self, self.iters if iters is None else int(iters)).eval()
 
     def export_description(self) -> dict[str, Any]:
-        """What :mod:`vpp4dc.matching.model_description` needs to know of the exported module."""
+        """What [`vpp4dc.matching.model_description`][vpp4dc.matching.model_description] needs to know of the exported module."""
         name = f"raft-stereo-{self.config}" + ("-context" if self.context_variant else "")
         return dict(name=name, context="context" if self.context_variant else None, divisor=self.divisor,
                     pad_mode="zeros" if self.context_variant else "replicate",
@@ -531,12 +531,12 @@ class RAFTStereoMatcher:
 
     @property
     def input_normalize(self) -> bool:
-        """Whether :func:`prepare_images` maps the images to [-1, 1]: always for the published
+        """Whether [`prepare_images`][vpp4dc_torch.raft_stereo.prepare_images] maps the images to [-1, 1]: always for the published
         form, ``normalize`` for the vppdc (context) variant."""
         return self.normalize or not self.context_variant
 
     def prepare(self, images: torch.Tensor) -> torch.Tensor:
-        """:func:`prepare_images` with this matcher's normalisation (``(B, 3, H, W)`` 0..255 in)."""
+        """[`prepare_images`][vpp4dc_torch.raft_stereo.prepare_images] with this matcher's normalisation (``(B, 3, H, W)`` 0..255 in)."""
         return prepare_images(images, normalize=self.input_normalize)
 
     @torch.no_grad()
@@ -577,7 +577,7 @@ class RAFTStereoMatcher:
     def compute_batch(self, lefts: Sequence[NDArray[np.float32]], rights: Sequence[NDArray[np.float32]],
                       *, contexts: Sequence[NDArray[np.float32]] | None = None,
                       hints: Sequence[NDArray[np.float32]] | None = None) -> list[NDArray[np.float32]]:
-        """:meth:`compute` for several frames of one size in one forward pass (``N`` frames in, ``N`` out)."""
+        """[`compute`][vpp4dc_torch.raft_stereo.RAFTStereoMatcher.compute] for several frames of one size in one forward pass (``N`` frames in, ``N`` out)."""
         h, w = check_batch("raft-stereo", lefts, rights, contexts, hints if self.init_from_hints else None)
         mode = "zeros" if self.context_variant else "replicate"
         # the correlation pyramid halves the feature width corr_levels - 1 times: keep >= 1 column

@@ -1,19 +1,21 @@
 """Training a VPP matcher with VPP augmentation on the fly (``vpp4dc train``).
 
-Every sample is a function of ``(seed, stream, index)`` only (:func:`vpp4dc.training.augmentation.sample_rng`):
+Every sample is a function of ``(seed, stream, index)`` only ([`vpp4dc.training.augmentation.sample_rng`][vpp4dc.training.augmentation.sample_rng]):
 step ``k`` trains on samples ``k·B .. k·B + B - 1`` of stream 0, validation uses samples
 ``0 .. N-1`` of stream 1 (procedural data) or the held-out frames (the last 10 % of a dataset
 folder). With the model, optimizer, schedule, AMP scaler and torch RNG states in each checkpoint,
 a resumed run continues exactly where it stopped (bit for bit on CPU).
 
-Run folder::
+Run folder:
 
-    RUN_DIR/config.json                 the options (a resume reads them back)
-    RUN_DIR/checkpoints/step_XXXXXX.pt  torch.load(weights_only=True)-able, written atomically
-    RUN_DIR/losses.csv, losses.png      per step: loss, EPE of the network and of the hint interpolation
-    RUN_DIR/val.csv                     per validation: EPE / bad-3 of the network and of the interpolation
-    RUN_DIR/model.safetensors|model.pt  final float16 weights (common.load_state_dict reads them)
-    RUN_DIR/model.json                  the matcher options that run the exported weights
+```text
+RUN_DIR/config.json                 the options (a resume reads them back)
+RUN_DIR/checkpoints/step_XXXXXX.pt  torch.load(weights_only=True)-able, written atomically
+RUN_DIR/losses.csv, losses.png      per step: loss, EPE of the network and of the hint interpolation
+RUN_DIR/val.csv                     per validation: EPE / bad-3 of the network and of the interpolation
+RUN_DIR/model.safetensors|model.pt  final float16 weights (common.load_state_dict reads them)
+RUN_DIR/model.json                  the matcher options that run the exported weights
+```
 """
 
 from __future__ import annotations
@@ -102,7 +104,7 @@ class TrainConfig:
         checkpoint_every: save a checkpoint every this many steps (and at the end).
         keep: checkpoints kept (older ones are removed), 0 = all.
         normalize: images enter the network in [-1, 1] (else 0..1), as the matcher's ``normalize``.
-        augmentation: :class:`vpp4dc.training.augmentation.VPPAugmentation` options (``crop`` is set from ``crop``).
+        augmentation: [`vpp4dc.training.augmentation.VPPAugmentation`][vpp4dc.training.augmentation.VPPAugmentation] options (``crop`` is set from ``crop``).
         mixed_precision: autocast to float16 on CUDA (ignored on CPU).
         zero_init_head: start the flow head's last convolution at zero, so the untrained
             network predicts no update (with ``init_from_hints``: the interpolated hints).
@@ -155,11 +157,11 @@ class TrainConfig:
 
     @property
     def adapter(self) -> TrainingAdapter:
-        """The network's training adapter (:func:`vpp4dc_torch.adapters.adapter_for`)."""
+        """The network's training adapter ([`vpp4dc_torch.adapters.adapter_for`][vpp4dc_torch.adapters.adapter_for])."""
         return adapter_for(self.matcher)
 
     def make_augmentation(self) -> VPPAugmentation:
-        """The :class:`VPPAugmentation` of ``augmentation`` with ``crop``."""
+        """The [`VPPAugmentation`][vpp4dc.training.augmentation.VPPAugmentation] of ``augmentation`` with ``crop``."""
         opts = dict(self.augmentation)
         if "crop" in opts:
             raise InputError("augmentation: set the crop with crop=, not inside augmentation")
@@ -290,7 +292,7 @@ def run_model(model: nn.Module, batch: dict[str, torch.Tensor], cfg: TrainConfig
 
 
 def training_loss(cfg: TrainConfig, predictions: Sequence[torch.Tensor], batch: dict[str, torch.Tensor]) -> torch.Tensor:
-    """The loss of ``cfg.matcher``: :func:`sequence_loss` (RAFT-Stereo) or :func:`psmnet_loss`."""
+    """The loss of ``cfg.matcher``: [`sequence_loss`][vpp4dc_torch.adapters.sequence_loss] (RAFT-Stereo) or [`psmnet_loss`][vpp4dc_torch.adapters.psmnet_loss]."""
     return cfg.adapter.loss(cfg, predictions, batch)
 
 
@@ -326,7 +328,7 @@ def load_resume_checkpoint(ckpts: Sequence[Path], device: torch.device,
 
     Each is read with ``torch.load(weights_only=True)`` (a pickle that would run code is
     refused, never run); one that is truncated, corrupt, a foreign pickle or lacks
-    :data:`CHECKPOINT_KEYS` is skipped with a warning naming it and the previous one is
+    `CHECKPOINT_KEYS` is skipped with a warning naming it and the previous one is
     tried, so a run killed while a checkpoint was copied in resumes from the last good one.
 
     Raises:

@@ -2,15 +2,18 @@
 
 A run folder's network is a registry matcher (``raft-stereo`` with ``config``, ``normalize``,
 ``context_variant=True`` and, for design 2, ``init_from_hints=True``; or ``psmnet``), so it
-completes depth through the core :class:`~vpp4dc.completion.pipeline.Pipeline` like any other
+completes depth through the core [`Pipeline`][vpp4dc.completion.pipeline.Pipeline] like any other
 matcher (the pipeline hands it the RGB context and the hints, ``info.uses_context/uses_hints``):
 
+```pycon
 >>> matcher = matcher_from_run("runs/design2", checkpoint="latest")     # doctest: +SKIP
 >>> pipe = Pipeline(rig=VirtualRig(intrinsics, baseline=0.54), matcher=matcher,
 ...                 pattern=AdaptivePattern(patch_size=5))               # doctest: +SKIP
 >>> depth = pipe.complete(rgb, sparse_depth).depth                      # doctest: +SKIP
 
-:func:`run_matcher` gives the name, weights file and options without loading anything (what
+```
+
+[`run_matcher`][vpp4dc_torch.trained.run_matcher] gives the name, weights file and options without loading anything (what
 ``vpp4dc eval --method`` or ``vpp4dc complete --matcher-options`` need).
 """
 
@@ -38,7 +41,7 @@ __all__ = ["TrainedCompleter", "matcher_from_run", "run_config", "run_matcher"]
 
 
 def run_config(run_dir: str | os.PathLike[str]) -> TrainConfig:
-    """The :class:`~vpp4dc_torch.train.TrainConfig` of a run folder (its ``config.json``)."""
+    """The [`TrainConfig`][vpp4dc_torch.train.TrainConfig] of a run folder (its ``config.json``)."""
     path = Path(os.fspath(run_dir)) / "config.json"
     if not path.is_file():
         raise MissingFileError(f"{path}: not a vpp4dc train run (no config.json)")
@@ -87,11 +90,11 @@ def run_matcher(run_dir: str | os.PathLike[str], *, checkpoint: str | os.PathLik
 def matcher_from_run(run_dir: str | os.PathLike[str], *, checkpoint: str | os.PathLike[str] | None = None,
                      **options: Any) -> StereoMatcher:
     """A training run's network as a registry matcher (``create_matcher``), ready for a
-    :class:`~vpp4dc.completion.pipeline.Pipeline`.
+    [`Pipeline`][vpp4dc.completion.pipeline.Pipeline].
 
     Args:
         run_dir: the run folder.
-        checkpoint: see :func:`run_matcher` (default: the exported weights).
+        checkpoint: see [`run_matcher`][vpp4dc_torch.trained.run_matcher] (default: the exported weights).
         options: matcher options that replace the run's, e.g. ``iters=4``, ``device="cpu"``.
     """
     from vpp4dc.matching.registry import create_matcher
@@ -102,7 +105,7 @@ def matcher_from_run(run_dir: str | os.PathLike[str], *, checkpoint: str | os.Pa
 
 
 class TrainedCompleter:
-    """Deprecated: use :func:`matcher_from_run` in a :class:`~vpp4dc.completion.pipeline.Pipeline`.
+    """Deprecated: use [`matcher_from_run`][vpp4dc_torch.trained.matcher_from_run] in a [`Pipeline`][vpp4dc.completion.pipeline.Pipeline].
 
     Kept for one release as a thin wrapper over exactly that; ``complete`` returns the
     pipeline's ``depth``.

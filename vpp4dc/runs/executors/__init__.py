@@ -1,6 +1,6 @@
 """Executors for dataset-scale runs: ``local``, ``processes`` and ``ray`` (see ``docs/scale.md``).
 
-:func:`make_executor` builds one by name; :mod:`vpp4dc.evaluation.runner` and :mod:`vpp4dc.runs.folder`
+[`make_executor`][vpp4dc.runs.executors.make_executor] builds one by name; [`vpp4dc.evaluation.runner`][vpp4dc.evaluation.runner] and [`vpp4dc.runs.folder`][vpp4dc.runs.folder]
 run their per-frame tasks through it. Importing this package imports neither Ray nor torch.
 """
 
@@ -37,7 +37,7 @@ def make_executor(
     """An executor by name.
 
     Args:
-        name: ``"local"``, ``"processes"`` or ``"ray"`` (an :class:`Executor` is returned as is).
+        name: ``"local"``, ``"processes"`` or ``"ray"`` (an [`Executor`][vpp4dc.runs.executors.base.Executor] is returned as is).
         workers: parallel workers (``processes``: default all CPUs; ``ray``: default what the
             cluster holds). Must be 1 or None for ``local``.
         address: Ray only: None (local instance), ``"auto"`` or ``"ray://HOST:PORT"``.

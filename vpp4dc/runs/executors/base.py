@@ -1,16 +1,16 @@
 """The executor abstraction: run one picklable task over many frames, in-process or in parallel.
 
-A *task* (:class:`FrameTask`) describes the work of a run (the methods, the output folder,
-the options) and is small and picklable. Each worker calls :meth:`FrameTask.setup` **once**
+A *task* ([`FrameTask`][vpp4dc.runs.executors.base.FrameTask]) describes the work of a run (the methods, the output folder,
+the options) and is small and picklable. Each worker calls [`FrameTask.setup`][vpp4dc.runs.executors.base.FrameTask.setup] **once**
 (this builds the matchers, loads weights) and then applies the returned function to one
 item at a time. Items are small and picklable too (a frame name and its dataset reader, not
 pixels): the worker reads the frame, computes, writes its outputs itself and returns only a
 small result (paths and metrics) to the driver.
 
-An :class:`Executor` yields ``(index, result)`` pairs as results arrive, in any order; the
+An [`Executor`][vpp4dc.runs.executors.base.Executor] yields ``(index, result)`` pairs as results arrive, in any order; the
 caller orders them by index, so the outputs never depend on the executor, the number of
 workers or the order of completion. An item whose worker failed outside the task's own
-error handling (a crashed process, a lost Ray actor) is yielded as a :class:`WorkerFailure`.
+error handling (a crashed process, a lost Ray actor) is yielded as a [`WorkerFailure`][vpp4dc.runs.executors.base.WorkerFailure].
 """
 
 from __future__ import annotations
@@ -50,10 +50,10 @@ class WorkerFailure:
 
 
 class Executor(ABC):
-    """Runs a :class:`FrameTask` over items and streams the results back.
+    """Runs a [`FrameTask`][vpp4dc.runs.executors.base.FrameTask] over items and streams the results back.
 
     Attributes:
-        name: the executor's name (one of :data:`EXECUTORS`).
+        name: the executor's name (one of `EXECUTORS`).
         workers: number of parallel workers (1 for ``local``).
     """
 
@@ -66,7 +66,7 @@ class Executor(ABC):
 
         Errors the task raises for an item propagate (the task records per-frame errors
         itself and raises only what must stop the run, e.g. a full disk); a worker that dies
-        yields :class:`WorkerFailure` for the items it held. Closing the iterator early
+        yields [`WorkerFailure`][vpp4dc.runs.executors.base.WorkerFailure] for the items it held. Closing the iterator early
         (an exception in the caller, Ctrl-C) stops the workers.
         """
 

@@ -3,9 +3,9 @@
 Workers are started with the ``spawn`` method (safe with the threads OpenCV, torch and
 ONNX Runtime start; the same on Linux, macOS and Windows). Each one receives the task
 once through the pool's initializer, limits its libraries to one thread each
-(:func:`~vpp4dc.runs.executors.base.limit_threads`, so N workers on N cores do not
+([`limit_threads`][vpp4dc.runs.executors.base.limit_threads], so N workers on N cores do not
 oversubscribe), builds its matchers once and watches its parent: a worker exits within
-:data:`PARENT_POLL_S` seconds of the driver's death (:func:`watch_parent`), so killing only
+`PARENT_POLL_S` seconds of the driver's death ([`watch_parent`][vpp4dc.runs.executors.processes.watch_parent]), so killing only
 the driver leaves no process behind. Items are streamed: at most
 ``2 * workers`` are in flight, so a 90 000-frame run does not queue 90 000 futures.
 """

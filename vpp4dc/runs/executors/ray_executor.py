@@ -1,17 +1,17 @@
 """The ``ray`` executor: Ray actors, each building the task once, frames streamed in batches.
 
-Needs the optional extra ``vpp4dc[ray]``; :mod:`ray` is imported only when this executor
+Needs the optional extra ``vpp4dc[ray]``; `ray` is imported only when this executor
 runs. With ``address=None`` a local Ray instance is started for the run (``num_cpus`` =
 ``workers``) and shut down at its end; ``address="auto"`` or ``"ray://HOST:10001"``
 connects to an existing cluster, which is left running. When Ray is already initialised
 in this process (a notebook, a test fixture) that instance is used as it is. A local instance
-started here is watched by :class:`~vpp4dc.runs.executors.ray_watchdog.RayWatchdog`: when the
+started here is watched by [`RayWatchdog`][vpp4dc.runs.executors.ray_watchdog.RayWatchdog]: when the
 driver dies (SIGKILL, SIGTERM, the OOM killer) its Ray processes, agents included, are ended
 within seconds instead of being left running.
 
 Each actor reserves ``num_cpus`` CPUs and ``num_gpus`` GPUs (give ``num_gpus=1`` for a
 learned matcher on CUDA so Ray places one actor per GPU), limits its libraries to that
-many threads, and calls :meth:`~vpp4dc.runs.executors.base.FrameTask.setup` once. The driver
+many threads, and calls [`setup`][vpp4dc.runs.executors.base.FrameTask.setup] once. The driver
 keeps two batches in flight per actor and yields results as they come back; workers write
 the frames' outputs themselves, so only paths and metrics travel to the driver. Every
 node must have vpp4dc (and the matcher's plugin) installed and see the dataset and output
@@ -38,7 +38,7 @@ __all__ = ["RayExecutor", "import_ray"]
 
 
 def import_ray() -> Any:
-    """``import ray``, or a :class:`PluginError` saying how to install it."""
+    """``import ray``, or a [`PluginError`][vpp4dc.errors.PluginError] saying how to install it."""
     try:
         import ray
     except ImportError as exc:

@@ -3,7 +3,7 @@
 Ray's ``raylet`` and ``gcs_server`` notice a dead driver and exit, but the agents the raylet
 spawns (``ray::DashboardAgent``, ``ray::RuntimeEnvAgent``) are re-parented and kept running,
 holding the driver's stdout open, when the driver is killed alone (SIGKILL, SIGTERM, a
-scheduler's timeout, the out-of-memory killer). :class:`RayWatchdog` starts a small child
+scheduler's timeout, the out-of-memory killer). [`RayWatchdog`][vpp4dc.runs.executors.ray_watchdog.RayWatchdog] starts a small child
 process (``python -m vpp4dc.runs.executors.ray_watchdog PID``) that every ``interval`` seconds
 records the descendants of the driver that look like Ray's (their command line mentions
 ``ray``) and were not there before Ray started; when its stdin reaches EOF (the driver closed
@@ -118,8 +118,8 @@ def watch(root: int, *, interval: float = 0.5, grace: float = 3.0) -> None:
 class RayWatchdog:
     """The watchdog process of the calling process (see the module docstring).
 
-    Created before ``ray.init`` (the watchdog ignores what already existed), :meth:`scan` after
-    it, :meth:`close` after ``ray.shutdown()``: it ends what Ray left and waits for the watchdog.
+    Created before ``ray.init`` (the watchdog ignores what already existed), [`scan`][vpp4dc.runs.executors.ray_watchdog.RayWatchdog.scan] after
+    it, [`close`][vpp4dc.runs.executors.ray_watchdog.RayWatchdog.close] after ``ray.shutdown()``: it ends what Ray left and waits for the watchdog.
     """
 
     def __init__(self) -> None:

@@ -1,10 +1,13 @@
 """Procedural training data the project owns: random 3-D scenes rendered to RGB + depth.
 
+```pycon
 >>> import numpy as np
 >>> from vpp4dc.training.synthetic import generate_scene
 >>> frame = generate_scene(np.random.default_rng(0), 240, 320)
 >>> frame.image.shape, frame.depth.dtype
 ((240, 320, 3), dtype('float32'))
+
+```
 
 numpy + OpenCV only (no torch). See ``docs/training.md``.
 """

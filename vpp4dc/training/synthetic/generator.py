@@ -1,13 +1,13 @@
 """Random procedural scenes for training: RGB + metric depth, nothing to download.
 
-:func:`generate_scene` draws, from a seeded ``numpy.random.Generator``, a pinhole camera and a
+[`generate_scene`][vpp4dc.training.synthetic.generator.generate_scene] draws, from a seeded ``numpy.random.Generator``, a pinhole camera and a
 3-D scene (a back wall, often a ground plane and side walls, then boxes, spheres, slanted
 rectangles and thin poles / bars at random depths, some very close to the camera so they
 occlude large parts), gives every surface a random texture (smooth or sharp value noise,
 stripes, checkers, flat colours) and a random directional light, and renders it with the
-z-buffer of :mod:`vpp4dc.training.synthetic.scene`. Same generator state, same frame.
+z-buffer of [`vpp4dc.training.synthetic.scene`][vpp4dc.training.synthetic.scene]. Same generator state, same frame.
 
-:func:`write_cache` / :class:`SceneCache` store frames as ``.npz`` files (to train from a
+[`write_cache`][vpp4dc.training.synthetic.generator.write_cache] / [`SceneCache`][vpp4dc.training.synthetic.generator.SceneCache] store frames as ``.npz`` files (to train from a
 fixed set, or to save the generation time).
 """
 
@@ -245,7 +245,7 @@ def _add_objects(scene: _SceneBuilder, k: Intrinsics, far: float, shape: tuple[i
 
 
 def _object(rng: np.random.Generator, kind: str, c: NDArray[np.float64], size: float, tex: int) -> Primitive:
-    """One object of ``kind`` (one of :data:`OBJECT_KINDS`) of ``size`` metres centred at ``c``."""
+    """One object of ``kind`` (one of `OBJECT_KINDS`) of ``size`` metres centred at ``c``."""
     if kind == "box":
         half = size / 2 * rng.uniform(0.3, 1.0, 3)
         return Box(center=c, rotation=_random_rotation(rng), half_size=half, texture=tex)
@@ -278,11 +278,11 @@ def generate_scene(
             gives the same frame).
         height: image height in pixels (>= 8).
         width: image width in pixels (>= 8).
-        config: the ranges (default :class:`SceneConfig`).
+        config: the ranges (default [`SceneConfig`][vpp4dc.training.synthetic.generator.SceneConfig]).
         texture_size: side of each surface's texture in texels.
 
     Returns:
-        A :class:`SyntheticFrame`: ``image`` uint8 ``(H, W, 3)``, ``depth`` float32 metres
+        A [`SyntheticFrame`][vpp4dc.training.synthetic.generator.SyntheticFrame]: ``image`` uint8 ``(H, W, 3)``, ``depth`` float32 metres
         (``> 0`` and finite wherever a surface is seen), the intrinsics and the labels.
     """
     if not isinstance(rng, np.random.Generator):
@@ -354,7 +354,7 @@ def write_cache(
 
 @attrs.define
 class SceneCache:
-    """The frames :func:`write_cache` wrote: ``len(cache)``, ``cache[i]`` -> :class:`SyntheticFrame`."""
+    """The frames [`write_cache`][vpp4dc.training.synthetic.generator.write_cache] wrote: ``len(cache)``, ``cache[i]`` -> [`SyntheticFrame`][vpp4dc.training.synthetic.generator.SyntheticFrame]."""
 
     root: Path = attrs.field(converter=lambda p: Path(os.fspath(p)))
     _files: list[Path] = attrs.field(factory=list, init=False, repr=False)

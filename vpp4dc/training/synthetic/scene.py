@@ -4,7 +4,7 @@ Camera frame: x right, y down, z forward (OpenCV), metres. A pixel ``(u, v)`` lo
 ray ``r = ((u - cx) / fx, (v - cy) / fy, 1)``, so the ray parameter ``t`` of a hit *is* its
 depth ``z``. Every primitive intersects a block of rays at once and returns, per pixel, the
 depth of its nearest hit in front of the camera (``inf`` = no hit), the surface normal and
-2-D surface coordinates in metres (for the texture lookup). :func:`render` keeps, per pixel,
+2-D surface coordinates in metres (for the texture lookup). [`render`][vpp4dc.training.synthetic.scene.render] keeps, per pixel,
 the nearest hit of all primitives (z-buffer: a strictly nearer hit replaces the stored one;
 ties keep the earlier primitive) and shades it.
 """
@@ -290,7 +290,7 @@ class Light:
 
 @attrs.frozen(eq=False)
 class Rendering:
-    """What :func:`render` returns.
+    """What [`render`][vpp4dc.training.synthetic.scene.render] returns.
 
     Attributes:
         image: ``(H, W, 3)`` uint8 RGB.
@@ -373,11 +373,11 @@ def render(
         textures: RGB texture images ``(T, T, 3)`` float32 0..255, indexed by each
             primitive's ``texture`` (default: one mid-grey texture).
         texture_scale: texels per metre of surface, per texture (default 64).
-        light: the lighting (default :class:`Light`).
+        light: the lighting (default [`Light`][vpp4dc.training.synthetic.scene.Light]).
         background: RGB 0..255 where no surface is seen.
 
     Returns:
-        A :class:`Rendering` (depth 0 and label -1 where nothing is hit).
+        A [`Rendering`][vpp4dc.training.synthetic.scene.Rendering] (depth 0 and label -1 where nothing is hit).
     """
     if height < 1 or width < 1:
         raise InputError(f"render: height and width must be >= 1, got {height}x{width}")
