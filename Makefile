@@ -30,7 +30,7 @@ $(CORE_STAMP): $(BIN)/python pyproject.toml
 	touch $(CORE_STAMP)
 
 $(DEV_STAMP): $(CORE_STAMP) plugins/vpp4dc-torch/pyproject.toml plugins/vpp4dc-onnx/pyproject.toml contrib/vpp4dc-census/pyproject.toml
-	$(PIP) install --quiet "$(TORCH)" -e ".[testing,ray,h5]" -e "plugins/vpp4dc-torch[export,safetensors]" -e "plugins/vpp4dc-onnx[testing]" -e contrib/vpp4dc-census
+	$(PIP) install --quiet "$(TORCH)" "plyfile>=1.0" -e ".[testing,ray,h5,docs]" -e "plugins/vpp4dc-torch[export,safetensors]" -e "plugins/vpp4dc-onnx[testing]" -e contrib/vpp4dc-census
 	touch $(DEV_STAMP)
 
 # the demo's light path: the core and the ONNX Runtime plugin with the shipped network, no torch

@@ -111,7 +111,7 @@ def test_hints_beyond_max_disparity_are_dropped_and_counted():
     image, sparse = scene()
     sparse[20, 30] = 0.25  # d = 80 px > max_disparity 40
     sparse[21, 30] = 0.4  # d = 50 px
-    with pytest.warns(RuntimeWarning, match=r"2 of 62 hints have a disparity above matcher 'const''s max_disparity 40 px"):
+    with pytest.warns(RuntimeWarning, match=r"matcher 'const': 2 of 62 hints have a disparity above its max_disparity 40 px"):
         out = pipe().complete(image, sparse)
     assert out.dropped_hints == 2 and len(out.hints) == 60
     assert float(out.hints.disparity.max()) <= 40

@@ -35,6 +35,7 @@ from vpp4dc.errors import (  # noqa: E402
     UnknownOptionError,
     VPP4DCError,
 )
+from vpp4dc.completion.ensemble import Ensemble  # noqa: E402
 from vpp4dc.evaluation.metrics import depth_metrics  # noqa: E402
 from vpp4dc.geometry.camera import Extrinsics, Intrinsics  # noqa: E402
 from vpp4dc.geometry.conversions import depth_to_disparity, disparity_to_depth  # noqa: E402
@@ -51,6 +52,7 @@ from vpp4dc.matching.registry import (  # noqa: E402
     list_matchers,
     list_patterns,
 )
+from vpp4dc.pointcloud import read_ply, write_ply  # noqa: E402
 from vpp4dc.projection.pattern import AdaptivePattern, Pattern, RandomPattern, RGBPattern  # noqa: E402
 from vpp4dc.projection.projector import VirtualPair, VirtualPatternProjector  # noqa: E402
 
@@ -59,6 +61,7 @@ __all__ = [
     "BatchStereoMatcher",
     "Completion",
     "DataFileError",
+    "Ensemble",
     "Extrinsics",
     "Fusion",
     "Hints",
@@ -97,6 +100,8 @@ __all__ = [
     "read_depth",
     "read_image",
     "read_intrinsics",
+    "read_ply",
     "write_depth",
     "write_intrinsics",
+    "write_ply",
 ]

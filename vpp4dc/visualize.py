@@ -21,11 +21,18 @@ from vpp4dc.validation import positive_finite
 
 __all__ = [
     "COLORMAPS",
+    "ERROR_SCALE",
+    "color_ramp",
     "colorize_depth",
     "colorize_disparity",
     "colorize_error",
+    "depth_color_range",
+    "depth_legend",
+    "depth_preview",
+    "depth_ticks",
     "pair_images",
     "side_by_side",
+    "with_colorbar",
 ]
 
 #: Colour-map names accepted by the ``cmap`` arguments, and the OpenCV constant behind each.
@@ -126,11 +133,21 @@ def colorize_depth(
     """
     lut = _lut(_check_cmap(cmap))
     d = _as_map(depth, "depth")
-    lo = _optional_positive(vmin, "vmin")
-    hi = _optional_positive(vmax, "vmax")
     valid = np.isfinite(d) & (d > 0)
-    if not valid.any():
+    span = _resolve_range(d, valid, _optional_positive(vmin, "vmin"), _optional_positive(vmax, "vmax"))
+    if span is None:
         return np.zeros((*d.shape, 3), dtype=np.uint8)
+    return _paint(_depth_unit(d, valid, *span), valid, lut)
+
+
+def _resolve_range(d: NDArray[np.float64], valid: NDArray[np.bool_], lo: float | None,
+                   hi: float | None) -> tuple[float, float] | None:
+    """The ``(vmin, vmax)`` colorize_depth uses: the given ends, the missing ones from the 2nd /
+    98th percentiles of the valid depths; None when no depth is valid."""
+    if not valid.any():
+        return None
+    if lo is not None and hi is not None and lo > hi:
+        raise InputError(f"vmin ({lo:g}) must not exceed vmax ({hi:g})")
     if lo is None or hi is None:
         pct = np.percentile(d[valid], [_LOW_PERCENTILE, _HIGH_PERCENTILE])
         p_lo, p_hi = float(pct[0]), float(pct[1])
@@ -138,9 +155,23 @@ def colorize_depth(
             lo = p_lo if hi is None else min(p_lo, hi)
         if hi is None:
             hi = max(p_hi, lo)
-    elif lo > hi:
-        raise InputError(f"vmin ({lo:g}) must not exceed vmax ({hi:g})")
-    return _paint(_depth_unit(d, valid, lo, hi), valid, lut)
+    return lo, hi
+
+
+def depth_color_range(
+    depth: NDArray[Any], *, vmin: float | None = None, vmax: float | None = None
+) -> tuple[float, float] | None:
+    """The depth range ``(near, far)`` (the map's unit, metres in vpp4dc) that
+    [`colorize_depth`][vpp4dc.visualize.colorize_depth] paints from the warmest to the coldest
+    colour with these arguments: by default the 2nd and 98th percentiles of the valid depths.
+    None when no pixel has a depth (the picture is all black).
+
+    Raises:
+        InputError: as ``colorize_depth``.
+    """
+    d = _as_map(depth, "depth")
+    return _resolve_range(d, np.isfinite(d) & (d > 0), _optional_positive(vmin, "vmin"),
+                          _optional_positive(vmax, "vmax"))
 
 
 def colorize_disparity(
@@ -324,3 +355,128 @@ def side_by_side(
             _draw_label(panel, str(labels[i]))
         scaled.append(panel)
     return np.ascontiguousarray(np.concatenate(scaled, axis=1))
+
+
+#: The name [`color_ramp`][vpp4dc.visualize.color_ramp] takes for the green-yellow-red scale of
+#: [`colorize_error`][vpp4dc.visualize.colorize_error] (its default, ``cmap=None``).
+ERROR_SCALE = "green-red"
+
+
+def color_ramp(cmap: str = "turbo", n: int = 256) -> NDArray[np.uint8]:
+    """``(n, 3)`` uint8 RGB colours of a colour scale from its low end (row 0: far depth, small
+    disparity, zero error) to its high end (row ``n - 1``: near, large, ``max_error``), as
+    the ``colorize_*`` functions paint them. ``cmap``: a name from `COLORMAPS`, or
+    `ERROR_SCALE` for the green-yellow-red error scale.
+
+    Raises:
+        InputError: an unknown ``cmap`` or ``n`` < 2.
+    """
+    if isinstance(n, bool) or not isinstance(n, int) or n < 2:
+        raise InputError(f"n: expected an integer >= 2, got {n!r}")
+    unit = np.linspace(0.0, 1.0, n)
+    if cmap == ERROR_SCALE:
+        return _green_red(unit)
+    return _lut(_check_cmap(cmap))[np.rint(unit * 255.0).astype(np.intp)].copy()
+
+
+def depth_ticks(near: float, far: float, n: int = 5) -> list[tuple[float, float]]:
+    """``n`` labelled points of a depth colour bar drawn from ``near`` (position 0, the warm
+    end) to ``far`` (position 1): ``[(position 0..1, depth), ...]``, evenly spaced in
+    position. Colour is linear in inverse depth (see [`colorize_depth`][vpp4dc.visualize.colorize_depth]),
+    so the depths are evenly spaced in ``1 / depth``; ``near == far`` gives one tick at 0.5.
+
+    Raises:
+        InputError: ``near`` or ``far`` not > 0, ``near > far`` or ``n`` < 2.
+    """
+    lo, hi = positive_finite(near, "near"), positive_finite(far, "far")
+    if lo > hi:
+        raise InputError(f"near ({lo:g}) must not exceed far ({hi:g})")
+    if isinstance(n, bool) or not isinstance(n, int) or n < 2:
+        raise InputError(f"n: expected an integer >= 2, got {n!r}")
+    if lo == hi:
+        return [(0.5, lo)]
+    inv_near, inv_far = 1.0 / lo, 1.0 / hi
+    return [(float(x), float(1.0 / (inv_near + x * (inv_far - inv_near)))) for x in np.linspace(0.0, 1.0, n)]
+
+
+def _bar_pixels(cmap: str, width: int, height: int, reverse: bool) -> NDArray[np.uint8]:
+    ramp = color_ramp(cmap, max(2, width))
+    row = ramp[::-1] if reverse else ramp
+    return np.ascontiguousarray(np.repeat(row[None, :, :], height, axis=0))
+
+
+def with_colorbar(
+    image: NDArray[Any],
+    ticks: Sequence[tuple[float, str]],
+    *,
+    cmap: str = "turbo",
+    reverse: bool = False,
+) -> NDArray[np.uint8]:
+    """``image`` with a colour bar strip below it: the scale ``cmap`` (a name from `COLORMAPS` or
+    `ERROR_SCALE`) from left to right (``reverse``: high end on the left, as a depth bar with
+    near on the left), then the labels ``ticks`` = ``[(position 0..1 along the bar, text), ...]``
+    in white on black (say the unit in them, e.g. ``"2.5 m"``); a label that would overlap
+    one already drawn (the two ends first) is left out.
+
+    Returns:
+        uint8 ``(H + strip, W, 3)`` RGB; the strip is about ``W / 16`` pixels tall (at least 24).
+        Labels use OpenCV's Hershey font (ASCII only; other characters come out as ``?``).
+
+    Raises:
+        InputError: as [`side_by_side`][vpp4dc.visualize.side_by_side] for ``image``; an unknown ``cmap``.
+    """
+    top = _as_panel(image, 0)
+    h, w = top.shape[:2]
+    strip_h = max(24, round(w / 16))
+    bar_h = max(6, strip_h // 3)
+    strip = np.zeros((strip_h, w, 3), dtype=np.uint8)
+    strip[1:1 + bar_h] = _bar_pixels(cmap, w, bar_h, reverse)
+    font, scale = cv2.FONT_HERSHEY_SIMPLEX, max(0.3, (strip_h - bar_h) / 40.0)
+    base = strip_h - max(2, round(4 * scale))
+    taken: list[tuple[int, int]] = []  # the ends first, then the middle labels that fit between them
+    order = list(ticks)
+    order = order[:1] + order[-1:] + order[1:-1] if len(order) > 2 else order
+    for pos, text in order:
+        (tw, _), _ = cv2.getTextSize(text, font, scale, 1)
+        x = int(np.clip(round(float(pos) * (w - 1) - tw / 2), 0, max(0, w - tw)))
+        if any(x < right + 6 and left < x + tw + 6 for left, right in taken):
+            continue
+        taken.append((x, x + tw))
+        cv2.putText(strip, text, (x, base), font, scale, (255, 255, 255), 1, cv2.LINE_AA)
+    return np.ascontiguousarray(np.concatenate([top, strip], axis=0))
+
+
+def depth_legend(depth: NDArray[Any], *, cmap: str = "turbo") -> dict[str, Any]:
+    """What the colours of [`depth_preview`][vpp4dc.visualize.depth_preview] mean, as JSON values:
+    ``{"cmap", "scale": "inverse depth", "near_m", "far_m"}``; ``near_m`` / ``far_m`` (metres) are
+    the depths of the warm and cold ends (see [`depth_color_range`][vpp4dc.visualize.depth_color_range]),
+    None for a map without depth.
+
+    Raises:
+        InputError: as [`colorize_depth`][vpp4dc.visualize.colorize_depth].
+    """
+    span = depth_color_range(depth)
+    return {"cmap": _check_cmap(cmap), "scale": "inverse depth",
+            "near_m": None if span is None else span[0], "far_m": None if span is None else span[1]}
+
+
+def depth_preview(depth: NDArray[Any], *, cmap: str = "turbo") -> tuple[NDArray[np.uint8], dict[str, Any]]:
+    """A depth map as people look at it: [`colorize_depth`][vpp4dc.visualize.colorize_depth] with
+    a colour bar below it that states its range (near on the left, warm; far on the right).
+
+    Args:
+        depth: ``(H, W)`` depth in metres; 0, negative, NaN and inf mean "no value" (black).
+        cmap: a name from `COLORMAPS`.
+
+    Returns:
+        ``(picture, legend)``: the uint8 ``(H + strip, W, 3)`` RGB picture (see
+        [`with_colorbar`][vpp4dc.visualize.with_colorbar]) and its
+        [`depth_legend`][vpp4dc.visualize.depth_legend].
+    """
+    legend = depth_legend(depth, cmap=cmap)
+    rgb = colorize_depth(depth, cmap=cmap)
+    if legend["near_m"] is None:
+        return with_colorbar(rgb, [(0.5, "no depth")], cmap=cmap, reverse=True), legend
+    ticks = [(x, f"{d:.3g} m") for x, d in depth_ticks(legend["near_m"], legend["far_m"], 5)]
+    ticks[0], ticks[-1] = (0.0, f"near {ticks[0][1]}"), (1.0, f"{ticks[-1][1]} far")
+    return with_colorbar(rgb, ticks, cmap=cmap, reverse=True), legend

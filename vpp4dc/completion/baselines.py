@@ -13,7 +13,7 @@ mark empty pixels, unless an explicit ``valid`` mask says otherwise.
 
 from __future__ import annotations
 
-from typing import Any, Protocol, runtime_checkable
+from typing import Any, Protocol, cast, runtime_checkable
 
 import attrs
 import cv2
@@ -126,7 +126,7 @@ def _nearest_index(valid: NDArray[np.bool_]) -> NDArray[np.int64]:
         return np.zeros((h, w), np.int64)
     it = np.int32 if max(h, w) < 30000 else np.int64  # squared distances must not overflow
     ys, xs = (a.astype(it) for a in np.nonzero(valid))
-    idx = labels.astype(it) - 1
+    idx = cast("NDArray[np.signedinteger]", labels.astype(it) - 1)
     yy, xx = (a.astype(it) for a in np.mgrid[0:h, 0:w])
     best = (yy - ys[idx]) ** 2 + (xx - xs[idx]) ** 2
     pw = w + 2  # row stride of the padded label image

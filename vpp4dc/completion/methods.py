@@ -43,7 +43,7 @@ from numpy.typing import NDArray
 
 from vpp4dc.errors import InputError
 from vpp4dc.geometry.rig import DIRECTIONS, Direction
-from vpp4dc.visualize import colorize_depth
+from vpp4dc.visualize import depth_preview
 
 if TYPE_CHECKING:  # the parts are imported when a method is built
     from vpp4dc.completion.baselines import Baseline
@@ -66,6 +66,7 @@ __all__ = [
     "choice_from_args",
     "choose_method",
     "default_method",
+    "described_method",
     "file_safe",
     "finite_depth",
     "gpus_per_worker",
@@ -130,6 +131,9 @@ class MethodSpec:
             no fusion (vpp only).
         direction: where the virtual target camera sits: ``right`` (default), ``left``,
             ``below`` or ``above`` (vpp only).
+        ensemble: test-time ensemble (vpp only): None (one run), a member count N, or
+            ``{"size": N, "patch_sizes": [...], "baselines": [...]}``
+            ([`Ensemble`][vpp4dc.completion.ensemble.Ensemble]); left out of the records when None.
     """
 
     label: str
@@ -143,6 +147,7 @@ class MethodSpec:
     projector_options: dict[str, Any] = attrs.field(factory=dict)
     fusion: dict[str, Any] | None = None
     direction: str = "right"
+    ensemble: int | dict[str, Any] | None = None
 
     def __attrs_post_init__(self) -> None:
         if self.kind not in ("vpp", "baseline"):
@@ -150,6 +155,16 @@ class MethodSpec:
         if self.direction not in DIRECTIONS:
             raise InputError(f"method {self.label!r}: direction must be one of {', '.join(DIRECTIONS)}, "
                              f"got {self.direction!r}")
+        if self.ensemble is not None:
+            from vpp4dc.completion.ensemble import as_ensemble
+
+            try:
+                ens = as_ensemble(self.ensemble)
+            except InputError as exc:
+                raise InputError(f"method {self.label!r}: {exc}") from None
+            if ens is not None and self.kind != "vpp":
+                raise InputError(f"method {self.label!r}: ensemble applies to VPP methods, not the baseline {self.name!r}")
+            object.__setattr__(self, "ensemble", None if ens is None else ens.as_json())
 
     @classmethod
     def parse(cls, text: str) -> MethodSpec:
@@ -184,19 +199,21 @@ class MethodSpec:
         d.setdefault("kind", "vpp" if "pattern" in d or "matcher" in d else "baseline")
         if "matcher" in d:
             d["name"] = d.pop("matcher")
-        d.setdefault("label", d["name"] if d["kind"] == "baseline" else f"vpp-{d['name']}-{d.get('pattern', 'random')}")
+        d.setdefault("label", d["name"] if d["kind"] == "baseline" else f"vpp-{d['name']}-{d.get('pattern', 'random')}"
+                     + (f"-ens{d['ensemble']}" if isinstance(d.get("ensemble"), int) and d["ensemble"] > 1 else ""))
         unknown = set(d) - {f.name for f in attrs.fields(cls)}
         if unknown:
             raise InputError(f"method {text!r}: unknown keys {sorted(unknown)}")
         return cls(**d)
 
     def as_dict(self) -> dict[str, Any]:
-        """The attributes as a dict (what ``run.json`` stores)."""
-        return attrs.asdict(self)
+        """The attributes as a dict (what ``run.json`` stores; ``ensemble`` only when set, so
+        records made before it existed still match)."""
+        return attrs.asdict(self, filter=lambda a, v: not (a.name == "ensemble" and v is None))
 
     def as_json(self) -> dict[str, Any]:
         """The attributes after a JSON round trip (tuples become lists): what records store as ``spec``."""
-        return json.loads(json.dumps(attrs.asdict(self), sort_keys=True, default=str))
+        return json.loads(json.dumps(self.as_dict(), sort_keys=True, default=str))
 
 
 def method_from_flags(
@@ -214,6 +231,7 @@ def method_from_flags(
     seed: int = 0,
     fusion: str | None = None,
     fusion_radius: float = float("inf"),
+    ensemble: int | None = None,
     label: str = "complete",
 ) -> MethodSpec:
     """The VPP method of the pipeline flags of ``complete`` and ``demo`` (same names, same
@@ -236,12 +254,14 @@ def method_from_flags(
     return MethodSpec(label=label, kind="vpp", name=matcher, options=options, pattern=pattern,
                       pattern_options=popts, baseline_m=baseline, seed=seed,
                       projector_options={"fill": fill, "pad": not no_padding},
-                      fusion={"method": fusion, "radius": fusion_radius} if fusion else None, direction=direction)
+                      fusion={"method": fusion, "radius": fusion_radius} if fusion else None, direction=direction,
+                      ensemble=ensemble)
 
 
 #: The pipeline flags of ``complete`` and ``demo`` (the keywords of :func:`method_from_flags`).
 PIPELINE_FLAGS: tuple[str, ...] = ("matcher", "matcher_options", "weights", "model", "pattern", "pattern_options",
-                                   "baseline", "direction", "fill", "no_padding", "seed", "fusion", "fusion_radius")
+                                   "baseline", "direction", "fill", "no_padding", "seed", "fusion", "fusion_radius",
+                                   "ensemble")
 
 
 #: The tag of the shipped network (RAFT-Stereo small trained for virtual patterns; see
@@ -337,6 +357,44 @@ def default_method(label: str | None = None) -> MethodChoice:
                         note=note)
 
 
+#: The pipeline flags' values when not given (a flag that differs conflicts with ``--method``).
+FLAG_DEFAULTS: dict[str, Any] = {"matcher": None, "matcher_options": None, "weights": None, "model": None,
+                                 "pattern": None, "pattern_options": None, "direction": "right", "fill": 0.0,
+                                 "no_padding": False, "seed": 0, "fusion": None, "fusion_radius": float("inf")}
+
+
+def described_method(text: str, flags: Mapping[str, Any] | None = None) -> MethodChoice:
+    """The method of ``complete --method TEXT``: the same descriptions as ``eval --method``
+    ([`MethodSpec.parse`][vpp4dc.completion.methods.MethodSpec.parse]: ``nearest``, ``linear``, ``ip_basic``,
+    ``vpp:MATCHER[:PATTERN]`` or a JSON object). ``flags`` are the other pipeline flags
+    (`PIPELINE_FLAGS`): the description is the whole method, so a flag given beside it is
+    refused, except ``baseline`` (metres), which sets a VPP method's ``baseline_m`` when the
+    description has none.
+
+    Raises:
+        InputError: not a method description, a pipeline flag beside it, or ``baseline`` with a
+            baseline method (it has no virtual camera).
+    """
+    spec = MethodSpec.parse(text)
+    given = dict(flags or {})
+    clash = []
+    for key, default in FLAG_DEFAULTS.items():
+        value = given.get(key, default)
+        if (bool(value) if default is None else value != default):
+            clash.append(f"--{key.replace('_', '-')}")
+    if clash:
+        raise InputError(f"--method {text!r} describes the whole method; drop {', '.join(clash)} "
+                         "(or put them in a JSON --method, e.g. '{\"matcher\": \"sgm\", \"pattern\": \"adaptive\"}')")
+    baseline = given.get("baseline")
+    if baseline is not None:
+        if spec.kind == "baseline":
+            raise InputError(f"--baseline applies to VPP methods; --method {spec.name!r} is an interpolation "
+                             "baseline without a virtual camera: drop --baseline")
+        if spec.baseline_m is None:
+            spec = attrs.evolve(spec, baseline_m=float(baseline))
+    return MethodChoice(spec, reason=f"--method {text}")
+
+
 def choose_method(flags: Mapping[str, Any], *, label: str = "complete") -> MethodChoice:
     """The method of the pipeline flags of ``complete`` / ``demo`` (the keywords of
     [`method_from_flags`][vpp4dc.completion.methods.method_from_flags]; ``matcher`` / ``pattern`` None or missing = not given).
@@ -347,11 +405,21 @@ def choose_method(flags: Mapping[str, Any], *, label: str = "complete") -> Metho
     otherwise [`default_method`][vpp4dc.completion.methods.default_method] picks the method, and the other flags (pattern, baseline,
     direction, fill, padding, seed, fusion) apply to it.
 
+    A ``method`` entry (``complete --method``) describes the whole method instead
+    ([`described_method`][vpp4dc.completion.methods.described_method]).
+
     Raises:
         InputError: ``weights`` / ``model`` without ``matcher``, or bad flags (see
             [`method_from_flags`][vpp4dc.completion.methods.method_from_flags]).
     """
     given = {k: v for k, v in flags.items() if k in PIPELINE_FLAGS}
+    if flags.get("method"):
+        text = flags["method"]
+        if not isinstance(text, str):  # eval's repeatable --method is a list
+            if len(text) != 1:
+                raise InputError(f"--method: complete runs one method, got {len(text)}")
+            text = text[0]
+        return described_method(text, given)
     if given.get("matcher"):
         return MethodChoice(method_from_flags(label=label, **{**given, "pattern": given.get("pattern") or "random"}),
                             reason=f"--matcher {given['matcher']}")
@@ -460,7 +528,7 @@ class Method:
 
         return Pipeline(rig=VirtualRig(intrinsics, baseline=b, direction=cast(Direction, self.spec.direction)),
                         matcher=self.matcher, pattern=self.pattern, projector=self.projector,
-                        seed=self.spec.seed, fusion=self.fusion)
+                        seed=self.spec.seed, fusion=self.fusion, ensemble=self.spec.ensemble)
 
     def complete(self, image: Any, sparse_depth: Any, intrinsics: Intrinsics | None = None,
                  baseline: float | None = None) -> tuple[NDArray[np.float32], Completion | None]:
@@ -538,7 +606,8 @@ def finite_depth(depth: Any) -> NDArray[np.float32]:
 def write_outputs(paths: Mapping[str, Path], depth: Any) -> dict[str, str]:
     """Write one frame's depth (``(H, W)`` metres, NaN / inf / 0 = none) to the roles of
     ``paths`` that are present, as **one set**: ``png`` (KITTI uint16, m × 256, capped at
-    255 m), ``npy`` (float32 m) and ``preview`` (a coloured PNG) are all encoded and written to
+    255 m), ``npy`` (float32 m) and ``preview`` (a coloured PNG with a colour bar below that states
+    its range: [`depth_preview`][vpp4dc.visualize.depth_preview]) are all encoded and written to
     temporaries first, then renamed onto the targets in the order of `OUTPUT_ROLES`, the
     preview last ([`vpp4dc.io.write_files_atomically`][vpp4dc.io.write_files_atomically]): a failure (a full disk) leaves the
     old set whole and no partial new one; a process killed between two renames leaves the
@@ -558,7 +627,7 @@ def write_outputs(paths: Mapping[str, Path], depth: Any) -> dict[str, str]:
     encoders = {
         "png": lambda p: depth_file_bytes(p, np.minimum(d, 255.0), format="kitti"),
         "npy": lambda p: depth_file_bytes(p, d, format="npy"),
-        "preview": lambda p: image_file_bytes(p, colorize_depth(d)),
+        "preview": lambda p: image_file_bytes(p, depth_preview(d)[0]),
     }
     roles = [k for k in OUTPUT_ROLES if k in paths]
     write_files_atomically([(paths[k], encoders[k](paths[k])) for k in roles])

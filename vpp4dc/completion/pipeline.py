@@ -32,6 +32,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from vpp4dc.completion.baselines import nearest_interpolation
+from vpp4dc.completion.confidence import pipeline_confidence, split_uncertainty
+from vpp4dc.completion.contract_watch import contract_issues, first_call, input_fingerprint
+from vpp4dc.completion.ensemble import Ensemble, EnsembleResult, as_ensemble, fuse_median
 from vpp4dc.completion.fusion import Fusion
 from vpp4dc.errors import InputError, PluginError
 from vpp4dc.geometry.camera import Intrinsics
@@ -68,6 +71,13 @@ class Completion:
         issues: the warnings this frame raised about its inputs (dropped hints, hints out of
             the rig's range with the baselines that would fit, a suspicious depth unit), as
             issued with ``RuntimeWarning``; [`require_depth`][vpp4dc.completion.pipeline.require_depth] quotes them.
+        confidence: ``(H, W)`` float32 in [0, 1], how far to trust each pixel of ``depth``
+            (higher = more trustworthy; 0 where ``depth`` is NaN):
+            [`confidence_map`][vpp4dc.completion.confidence.confidence_map] of the hints, the matcher's estimates and, when
+            present, the left-right check (``lr_check``) and the matcher's own uncertainty.
+            Every pipeline fills it; None only for a Completion built by hand.
+        ensemble: with ``Pipeline(ensemble=N)``, the members' spread, count and depths
+            ([`EnsembleResult`][vpp4dc.completion.ensemble.EnsembleResult]); None for a single run.
     """
 
     depth: NDArray[np.float32]
@@ -79,6 +89,8 @@ class Completion:
     dropped_hints: int = 0
     depth_range: tuple[float, float] | None = None
     issues: tuple[str, ...] = ()
+    confidence: NDArray[np.float32] | None = None
+    ensemble: EnsembleResult | None = None
 
 
 #: :func:`plausible_depth_range` widens the hints' depth range by ``k = max(PLAUSIBLE_MIN_FACTOR,
@@ -133,6 +145,7 @@ class _Frame:
     hint_map: NDArray[np.float32] | None = None
     project_s: float = 0.0
     issues: list[str] = attrs.Factory(list)
+    fingerprint: tuple[int | None, ...] | None = None  # of the matcher's inputs, on its first frame
 
 
 def _check_rig(instance: object, attribute: attrs.Attribute, value: object) -> None:
@@ -214,6 +227,12 @@ class Pipeline:
             interpolated hints (e.g. ``Fusion()`` fills the matcher's holes from linear
             interpolation of the hints instead of the nearest estimate; ``Fusion(radius=2)``
             also hands pixels farther than 2 px from every hint to the interpolation).
+        lr_check: also run the matcher on the mirrored virtual pair and fold the left-right
+            difference into ``Completion.confidence`` (doubles the matcher's time; matchers
+            that read the RGB context or the hints are not mirrored and skip it).
+        ensemble: test-time ensemble: None or 1 = one run; N (or an
+            [`Ensemble`][vpp4dc.completion.ensemble.Ensemble]) runs N seeded variants of each frame and fuses
+            their depths by the per-pixel median (``Completion.ensemble`` keeps the spread).
     """
 
     rig: VirtualRig = attrs.field(validator=_check_rig)
@@ -225,6 +244,9 @@ class Pipeline:
     seed: int = attrs.field(default=0, validator=_seed)
     fill_holes: bool = True
     fusion: Fusion | None = attrs.field(default=None, validator=_check_fusion)
+    lr_check: bool = attrs.field(default=False, converter=lambda v: bool(v) if isinstance(v, np.bool_) else v,
+                                 validator=_check_part(bool, "bool (True: also match the mirrored pair)"))
+    ensemble: Ensemble | None = attrs.field(default=None, converter=as_ensemble)
 
     def _inputs(
         self, image: Any, sparse_depth: Any
@@ -309,11 +331,13 @@ class Pipeline:
                 distribution; an all-invalid depth map is never returned for a frame with hints.
         """
         pipe = self.with_intrinsics(intrinsics)
+        if pipe.ensemble is not None:
+            return pipe._complete_ensemble(image, sparse_depth, pipe.ensemble)
         frame = pipe._prepare(image, sparse_depth)
         if frame.pair is None:
             return pipe._empty(frame)
         t0 = time.perf_counter()
-        raw = pipe.matcher.compute(frame.pair.left, frame.pair.right, **pipe._call_options(frame))
+        raw = pipe._compute_one(frame)
         return pipe._finish(frame, raw, time.perf_counter() - t0)
 
     def complete_batch(self, frames: Sequence[Any], sparse_depths: Sequence[Any] | None = None) -> list[Completion]:
@@ -349,6 +373,8 @@ class Pipeline:
         second with camera ``K2`` (docs/five_steps.py, step 5, runs one).
         """
         parts = self._batch_frames(frames, sparse_depths)
+        if self.ensemble is not None:  # each frame's members are batched together instead
+            return [pipe.complete(image, depth) for pipe, image, depth in parts]
         prepared = [(pipe, pipe._prepare(image, depth)) for pipe, image, depth in parts]
         results: list[Completion | None] = [None] * len(prepared)
         groups: dict[tuple[int, int], list[int]] = {}
@@ -393,8 +419,8 @@ class Pipeline:
     def _match_group(self, group: list[_Frame]) -> list[Any]:
         """The matcher's raw outputs for frames whose pairs share one padded size."""
         pairs = [f.pair for f in group if f.pair is not None]
-        if len(pairs) < 2 or not isinstance(self.matcher, BatchStereoMatcher):
-            return [self.matcher.compute(p.left, p.right, **self._call_options(f)) for p, f in zip(pairs, group)]
+        if len(pairs) < 2 or not isinstance(self.matcher, BatchStereoMatcher) or self.matcher.info.gives_uncertainty:
+            return [self._compute_one(f) for f in group if f.pair is not None]
         info = self.matcher.info
         options: dict[str, Any] = {}
         if info.uses_context:
@@ -450,7 +476,14 @@ class Pipeline:
             frame.hint_map = hint_map(pair, hints)
         frame.pair = pair
         frame.project_s = time.perf_counter() - t_hints
+        if first_call(self.matcher):  # contract watch: did compute write to its inputs?
+            frame.fingerprint = input_fingerprint(self._matcher_inputs(frame))
         return frame
+
+    def _matcher_inputs(self, frame: _Frame) -> list[Any]:
+        """``(left, right, context, hints)`` as the matcher receives them (None where not passed)."""
+        assert frame.pair is not None
+        return [frame.pair.left, frame.pair.right, frame.context, frame.hint_map if self.matcher.info.uses_hints else None]
 
     def _call_options(self, frame: _Frame) -> dict[str, Any]:
         """``compute``'s keyword arguments: ``context`` always, ``hints`` for ``info.uses_hints``
@@ -462,6 +495,70 @@ class Pipeline:
             options["disparity_range"] = (float(frame.hints.disparity.min()), float(frame.hints.disparity.max()))
         return options
 
+    def _compute_one(self, frame: _Frame) -> Any:
+        """The matcher's raw output for one frame: ``compute``'s disparity, or
+        ``(disparity, uncertainty)`` from ``compute_with_uncertainty`` for a matcher whose
+        ``info.gives_uncertainty``."""
+        assert frame.pair is not None
+        if self.matcher.info.gives_uncertainty:
+            return self.matcher.compute_with_uncertainty(  # type: ignore[attr-defined]
+                frame.pair.left, frame.pair.right, **self._call_options(frame))
+        return self.matcher.compute(frame.pair.left, frame.pair.right, **self._call_options(frame))
+
+    def _complete_ensemble(self, image: Any, sparse_depth: Any, ensemble: Ensemble) -> Completion:
+        """``complete`` with `Pipeline.ensemble`: prepare every member's pair, match them
+        (batched by padded size), fuse the members' usable depths by the median and finish the
+        fused disparity as member 0's frame (fill, fusion, confidence)."""
+        members = ensemble.member_pipelines(self)
+        frames = [members[0]._prepare(image, sparse_depth)]
+        if frames[0].pair is None:
+            return members[0]._empty(frames[0])
+        with warnings.catch_warnings():  # member 0 has said what the inputs' issues are
+            warnings.simplefilter("ignore", RuntimeWarning)
+            frames += [m._prepare(image, sparse_depth) for m in members[1:]]
+        t0 = time.perf_counter()
+        groups: dict[tuple[int, int], list[int]] = {}
+        for i, f in enumerate(frames):
+            if f.pair is not None:
+                groups.setdefault(f.pair.padded_shape, []).append(i)
+        raws: dict[int, Any] = {}
+        for indices in groups.values():
+            raws.update(zip(indices, self._match_group([frames[i] for i in indices])))
+        match_s = time.perf_counter() - t0
+        depths, uncertainties, errors = [], [], []
+        for i in sorted(raws):
+            raw, uncertainty = split_uncertainty(raws[i], self.matcher.info, frames[i].pair.padded_shape)
+            try:
+                depths.append(members[i]._member_depth(frames[i], raw))
+            except PluginError as exc:  # this member gave nothing usable: the others may have
+                errors.append(exc)
+                continue
+            if uncertainty is not None and frames[i].pair.padded_shape == frames[0].pair.padded_shape:
+                uncertainties.append(uncertainty)
+        if not depths:
+            raise errors[0]
+        fused, spread, count = fuse_median(depths)
+        first, base = members[0], frames[0].pair  # the fused depth is finished in member 0's rig
+        disparity = first.rig.depth_to_disparity(np.where(count > 0, fused, 0.0), dtype=np.float32, invalid=np.nan)
+        raw_fused: Any = base.pad(np.ascontiguousarray(first.rig.to_canonical(disparity)), mode="edge")
+        if self.matcher.info.gives_uncertainty and uncertainties:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", RuntimeWarning)
+                raw_fused = (raw_fused, np.nanmedian(np.stack(uncertainties), axis=0).astype(np.float32))
+        result = first._finish(frames[0], raw_fused, match_s, spread=np.where(count > 1, spread, np.nan))
+        stats = EnsembleResult(members=len(depths), spread=spread, count=count, depths=np.stack(depths))
+        return attrs.evolve(result, ensemble=stats)
+
+    def _member_depth(self, frame: _Frame, raw: Any) -> NDArray[np.float32]:
+        """``(H, W)`` float32 usable depth (m, NaN = none) of one ensemble member's raw disparity."""
+        from vpp4dc.matching.registry import matcher_origin
+
+        assert frame.pair is not None
+        info = self.matcher.info
+        disp_canon = check_disparity_output(raw, frame.pair.padded_shape, info.name, matcher_origin(info.name))
+        disparity = np.array(self.rig.from_canonical(frame.pair.crop(disp_canon)), dtype=np.float32)
+        return self._usable_depth(disparity, frame)[0]
+
     def _empty(self, frame: _Frame) -> Completion:
         """The all-invalid completion of a frame without any hint (the matcher is not run)."""
         h, w = frame.depth.shape
@@ -469,26 +566,30 @@ class Pipeline:
         timings = {"hints": frame.hints_s, "project": 0.0, "match": 0.0,
                    "total": time.perf_counter() - frame.t_start}
         return Completion(nan, nan.copy(), np.zeros((h, w), bool), None, frame.hints, timings, frame.dropped,
-                          issues=tuple(frame.issues))
+                          issues=tuple(frame.issues), confidence=np.zeros((h, w), np.float32))
 
-    def _finish(self, frame: _Frame, raw: Any, match_s: float) -> Completion:
+    def _finish(self, frame: _Frame, raw: Any, match_s: float, spread: NDArray[np.float32] | None = None) -> Completion:
         """Check the matcher's output, crop it back, convert it to depth and fill or fuse."""
         from vpp4dc.matching.registry import matcher_origin
 
         assert frame.pair is not None
         t0 = time.perf_counter()
         info = self.matcher.info
+        raw, uncertainty = split_uncertainty(raw, info, frame.pair.padded_shape)
         disp_canon = check_disparity_output(raw, frame.pair.padded_shape, info.name, matcher_origin(info.name))
+        frame.issues += contract_issues(self.matcher, frame.fingerprint, self._matcher_inputs(frame), disp_canon)
         disparity = np.array(self.rig.from_canonical(frame.pair.crop(disp_canon)), dtype=np.float32)
         depth_out, valid, depth_range = self._usable_depth(disparity, frame)
         if self.fusion is not None:
             depth_out = self.fusion(depth_out, frame.depth)
         elif self.fill_holes and valid.any() and not valid.all():
             depth_out = nearest_interpolation(np.where(valid, depth_out, 0).astype(np.float32))
+        confidence = pipeline_confidence(self, frame.pair, disp_canon, uncertainty, frame.depth, depth_out, valid,
+                                         self._call_options(frame), spread=spread)  # its time (and lr_check's) is in "total"
         timings = {"hints": frame.hints_s, "project": frame.project_s, "match": match_s}
         timings["total"] = sum(timings.values()) + (time.perf_counter() - t0)
         return Completion(depth_out.astype(np.float32, copy=False), disparity, valid, frame.pair, frame.hints,
-                          timings, frame.dropped, depth_range, tuple(frame.issues))
+                          timings, frame.dropped, depth_range, tuple(frame.issues), confidence=confidence)
 
     def _usable_depth(
         self, disparity: NDArray[np.float32], frame: _Frame
@@ -555,19 +656,20 @@ class Pipeline:
         the canonical image width (a point so near that its target position lies left of the
         whole target view; painting it would pad the pair by more than the image width)."""
         width = float(hints.shape[1])
-        limit, what = width, f"the image width along the baseline ({width:g} px)"
-        if info.max_disparity is not None and float(info.max_disparity) < width:
-            limit, what = float(info.max_disparity), f"matcher {info.name!r}'s max_disparity {info.max_disparity:g} px"
+        own = info.max_disparity is not None and float(info.max_disparity) < width
+        limit = float(info.max_disparity) if own and info.max_disparity is not None else width
         far = hints.disparity > limit
         dropped = int(far.sum())
         if not dropped:
             return hints, 0
+        count = f"{dropped} of {len(hints)} hints have a disparity above"
+        lead = (f"matcher {info.name!r}: {count} its max_disparity {limit:g} px" if own
+                else f"{count} the image width along the baseline ({width:g} px)")
         nearer, nearest = self.rig.disparity_to_depth(np.array([limit, hints.disparity.max()]), dtype=np.float64)
         advice = (f"; {fit.advice()}" if fit.above > 0.5 else
                   "; lower the baseline or raise the matcher's range (or check the depth units)")
         warnings.warn(
-            f"{dropped} of {len(hints)} hints have a disparity above {what} (nearer than "
-            f"{nearer:.3g} m, nearest {nearest:.3g} m): they are dropped, not painted{advice}",
+            f"{lead} (nearer than {nearer:.3g} m, nearest {nearest:.3g} m): they are dropped, not painted{advice}",
             RuntimeWarning,
             stacklevel=2,
         )

@@ -65,6 +65,9 @@ __all__ = [
     "discover_official",
     "is_official_layout",
     "read_calib_cam_to_cam",
+    "SUBMISSION_FOLDER",
+    "dataset_submission",
+    "submission_folder",
     "submission_paths",
     "write_submission",
 ]
@@ -361,6 +364,45 @@ def read_calib_cam_to_cam(path: Path, camera: str = "02") -> Intrinsics:
 
 
 # --------------------------------------------------------------------------- submission
+
+#: The sub-folder of ``complete --input-folder OUT`` that receives the benchmark submission.
+SUBMISSION_FOLDER = "submission"
+
+
+def submission_folder(root: str | os.PathLike[str], out_dir: str | os.PathLike[str]) -> dict[str, Path] | None:
+    """Where ``complete --input-folder ROOT -o OUT`` writes each frame for the benchmark, when
+    ``ROOT`` is a selection folder (``test_depth_completion_anonymous`` or
+    ``val_selection_cropped``); None for any other folder.
+
+    Files go to ``OUT/submission/`` ([`SUBMISSION_FOLDER`][vpp4dc.datasets.kitti_dc_official.SUBMISSION_FOLDER]), named as the frame's input: its
+    ``velodyne_raw`` file (the test split: ``0000000000.png``, the name of every input), or its
+    ``groundtruth_depth`` file where there is one (``val_selection_cropped``: the devkit's
+    ``evaluate_depth`` opens the prediction named as each ground-truth file).
+
+    Returns:
+        ``{frame name: OUT/submission/<name>.png}`` (see [`submission_paths`][vpp4dc.datasets.kitti_dc_official.submission_paths]).
+    """
+    base = Path(os.fspath(root))
+    if not base.is_dir() or not is_selection_folder(base):
+        return None
+    sources = {name: files.gt or files.velodyne or files.image for name, files in discover_selection(base)}
+    return submission_paths(sources, Path(os.fspath(out_dir)) / SUBMISSION_FOLDER)
+
+
+
+def dataset_submission(dataset: object, out_dir: str | os.PathLike[str]) -> tuple[dict[str, Path] | None, str | None]:
+    """``(targets, note)`` of ``complete --input-folder``: the
+    [`submission_folder`][vpp4dc.datasets.kitti_dc_official.submission_folder] of a KITTI DC reader opened on a selection
+    folder (None for any other dataset), and a note when one cannot be written: a crop that
+    changes the image size (``crop="paper"``), since the benchmark takes predictions of the
+    input's size."""
+    root = getattr(dataset, "root", None)
+    if getattr(dataset, "kind", None) != "kitti_dc" or root is None:
+        return None, None
+    if getattr(dataset, "crop", "benchmark") == "paper":
+        return None, ("vpp4dc complete: note: no KITTI submission folder: crop 'paper' makes the frames "
+                      "1216x240, the benchmark takes the inputs' 1216x352")
+    return submission_folder(root, out_dir), None
 
 
 def submission_paths(sources: Mapping[str, str | os.PathLike[str]] | Iterable[tuple[str, str]],

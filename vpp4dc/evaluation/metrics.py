@@ -15,6 +15,13 @@ Errors are averaged over the evaluated pixels that have a prediction, i.e. over
 errors. A method should therefore always be reported with its coverage (vpp4dc outputs are
 dense, coverage 1, unless a matcher leaves holes).
 
+KITTI leaderboard ([`kitti_leaderboard_metrics`][vpp4dc.evaluation.metrics.kitti_leaderboard_metrics]): the
+benchmark's own protocol and units. The prediction is encoded as its submission PNG would hold
+it (uint16, depth x 256), its holes are filled with the devkit's background interpolation
+([`devkit_fill`][vpp4dc.evaluation.metrics.devkit_fill]) and every ground-truth pixel is scored (hints included,
+no caps); ``mae`` / ``rmse`` in mm and ``imae`` / ``irmse`` in 1/km, as the leaderboard
+lists them. The mean over frames is the devkit's: the mean of the per-frame values.
+
 Disparity ([`disparity_metrics`][vpp4dc.evaluation.metrics.disparity_metrics]): end-point error ``epe`` and ``rmse`` in pixels, and
 ``bad1`` / ``bad2`` / ``bad3``, the percentage (0..100) of pixels with an estimate whose
 absolute error exceeds 1 / 2 / 3 pixels.
@@ -30,7 +37,8 @@ from numpy.typing import NDArray
 
 from vpp4dc.errors import InputError
 
-__all__ = ["DepthMetrics", "DisparityMetrics", "depth_metrics", "disparity_metrics"]
+__all__ = ["DepthMetrics", "DisparityMetrics", "LeaderboardMetrics", "depth_metrics", "devkit_fill",
+           "disparity_metrics", "kitti_leaderboard_metrics"]
 
 
 @attrs.frozen
@@ -290,4 +298,149 @@ def disparity_metrics(
         bad3=float(100.0 * np.mean(err > 3.0)),
         n=n,
         coverage=coverage,
+    )
+
+
+# --------------------------------------------------------------------------- KITTI leaderboard
+
+
+@attrs.frozen
+class LeaderboardMetrics:
+    """Depth errors as the KITTI depth-completion leaderboard reports them (see
+    [`kitti_leaderboard_metrics`][vpp4dc.evaluation.metrics.kitti_leaderboard_metrics]).
+
+    Attributes:
+        mae: mean absolute error, millimetres.
+        rmse: root-mean-square error, millimetres.
+        imae: mean absolute error of inverse depth, 1/km.
+        irmse: root-mean-square error of inverse depth, 1/km.
+        n: number of scored pixels: every valid ground-truth pixel.
+        coverage: fraction (0..1) of the ``n`` pixels where the prediction itself had a depth;
+            the others were scored with the devkit's fill.
+        filled: how many of the ``n`` pixels were scored with a value of the fill.
+        unfilled: how many of the ``n`` pixels the fill cannot reach (a whole row without
+            prediction between rows with one, or an empty prediction); the devkit scores them
+            with its "invalid" value, -1 m, and so does this function.
+    """
+
+    mae: float
+    rmse: float
+    imae: float
+    irmse: float
+    n: int
+    coverage: float
+    filled: int
+    unfilled: int
+
+    def as_dict(self) -> dict[str, float]:
+        """The metrics as a plain ``{name: value}`` dict (counts as ints), in field order."""
+        return attrs.asdict(self)
+
+
+#: The devkit's value of a pixel without depth (its ``DepthImage`` stores -1 for PNG value 0).
+DEVKIT_INVALID = -1.0
+
+
+def _fill_along(d: NDArray[np.float64], axis: int, interior: bool) -> NDArray[np.float64]:
+    """One pass of the devkit's interpolation along ``axis`` (1: rows, 0: columns): runs of
+    invalid (< 0) values between two valid ones get the smaller of the two (when ``interior``),
+    leading runs the first valid value, trailing runs the last one."""
+    a = np.moveaxis(d, axis, -1)
+    valid = a >= 0
+    n = a.shape[-1]
+    idx = np.broadcast_to(np.arange(n), a.shape)
+    prev_i = np.maximum.accumulate(np.where(valid, idx, -1), axis=-1)
+    next_i = np.flip(np.minimum.accumulate(np.flip(np.where(valid, idx, n), -1), axis=-1), -1)
+    has_prev, has_next = prev_i >= 0, next_i < n
+    prev_v = np.take_along_axis(a, np.clip(prev_i, 0, n - 1), axis=-1)
+    next_v = np.take_along_axis(a, np.clip(next_i, 0, n - 1), axis=-1)
+    out = a.copy()
+    lead = ~valid & ~has_prev & has_next
+    trail = ~valid & has_prev & ~has_next
+    out[lead] = next_v[lead]
+    out[trail] = prev_v[trail]
+    if interior:
+        mid = ~valid & has_prev & has_next
+        out[mid] = np.minimum(prev_v, next_v)[mid]
+    return np.moveaxis(out, -1, axis)
+
+
+def devkit_fill(pred: NDArray[np.floating]) -> NDArray[np.float64]:
+    """Fill a prediction's holes as the KITTI depth devkit does (``DepthImage::interpolateBackground``).
+
+    Pixels without depth are those that are not finite or <= 0. Row by row: a run of holes
+    between two depths takes the smaller of the two, the run before the row's first depth
+    takes that depth and the run after its last depth takes that one (a row without any depth
+    stays empty). Then column by column: the rows above the first filled row take its values,
+    the rows below the last one take its values. Empty rows *between* filled rows stay empty,
+    as in the devkit; they hold its invalid value -1.
+
+    Args:
+        pred: ``(H, W)`` depth, metres (any unit: the fill only copies values).
+
+    Returns:
+        ``(H, W)`` float64 depth; -1 where the fill cannot reach.
+
+    Raises:
+        InputError: not a non-empty 2-D float map.
+    """
+    p = _as_float_map(pred, "pred")
+    if p.ndim != 2:
+        raise InputError(f"pred: expected an (H, W) map, got shape {p.shape}")
+    d = np.where(np.isfinite(p) & (p > 0), p, DEVKIT_INVALID)
+    d = _fill_along(d, axis=1, interior=True)
+    return _fill_along(d, axis=0, interior=False)
+
+
+def _as_submitted(p: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``p`` as a submission PNG holds it: valid depths round(d x 256) / 256 within 1..65535, holes -1."""
+    has = np.isfinite(p) & (p > 0)
+    q = np.clip(np.round(np.where(has, p, 0.0) * 256.0), 1, 65535) / 256.0
+    return np.where(has, q, DEVKIT_INVALID)
+
+
+def kitti_leaderboard_metrics(
+    pred: NDArray[np.floating], gt: NDArray[np.floating], *, quantize: bool = True
+) -> LeaderboardMetrics:
+    """Score ``pred`` as the KITTI depth-completion benchmark scores a submission.
+
+    The prediction is taken as its uint16 PNG would hold it (``quantize``: round(depth x 256)
+    / 256, capped at 255.996 m, a positive depth never 0), its holes (not finite or <= 0)
+    are filled by [`devkit_fill`][vpp4dc.evaluation.metrics.devkit_fill], and every valid ground-truth pixel is
+    scored: hints included, no depth caps, no mask, nothing dropped (unlike
+    [`depth_metrics`][vpp4dc.evaluation.metrics.depth_metrics], which leaves holes out and reports coverage).
+
+    Args:
+        pred: predicted depth, float ``(H, W)``, metres.
+        gt: ground-truth depth, float, same shape, metres; 0 / NaN / inf = no ground truth.
+        quantize: encode ``pred`` as the submission PNG first (default True, as the server
+            sees it); False scores the float values.
+
+    Returns:
+        [`LeaderboardMetrics`][vpp4dc.evaluation.metrics.LeaderboardMetrics]: ``mae`` / ``rmse`` in mm,
+        ``imae`` / ``irmse`` in 1/km.
+
+    Raises:
+        InputError: shapes differ, an input is not a 2-D float array, or ``gt`` has no valid pixel.
+    """
+    p, g, _ = _check_inputs(pred, gt, None)
+    if p.ndim != 2:
+        raise InputError(f"pred: expected an (H, W) map, got shape {p.shape}")
+    sel = _evaluated(g, None, "depth")
+    own = np.isfinite(p) & (p > 0)
+    submitted = _as_submitted(p) if quantize else np.where(own, p, DEVKIT_INVALID)
+    filled = devkit_fill(submitted)
+    pv, gv = filled[sel], g[sel]
+    err = np.abs(gv - pv)
+    ierr = np.abs(1.0 / gv - 1.0 / pv)
+    n = int(sel.sum())
+    return LeaderboardMetrics(
+        mae=float(1000.0 * err.mean()),  # m -> mm
+        rmse=float(1000.0 * np.sqrt(np.mean(err**2))),
+        imae=float(1000.0 * ierr.mean()),  # 1/m -> 1/km
+        irmse=float(1000.0 * np.sqrt(np.mean(ierr**2))),
+        n=n,
+        coverage=float(own[sel].mean()),
+        filled=int((~own[sel] & (pv >= 0)).sum()),
+        unfilled=int((pv < 0).sum()),
     )

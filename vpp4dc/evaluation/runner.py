@@ -7,6 +7,7 @@ removes temporary files a killed run left behind):
 OUT/run.json                       the methods and options of the run, the hints used
 OUT/frames/<frame>/<method>.json   one record per frame and method (metrics, time, determinants)
 OUT/frames/<frame>/*.png           RGB, hints, virtual pair, depth and error maps
+OUT/colors/<frame>.json            the colour ranges of those pictures (one per frame)
 OUT/metrics_frames.csv             every record, one row each
 OUT/metrics.csv, OUT/metrics.json  the mean over frames per method
 OUT/report.html                    the visual report (see [`vpp4dc.evaluation.report`][vpp4dc.evaluation.report])
@@ -33,7 +34,6 @@ import hashlib
 import io as _io
 import json
 import math
-import sys
 import time
 from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
@@ -54,9 +54,12 @@ from vpp4dc.completion.methods import (
     write_outputs,
 )
 from vpp4dc.errors import InputError, OutputError
-from vpp4dc.evaluation.metrics import depth_metrics
+from vpp4dc.evaluation.metrics import depth_metrics, kitti_leaderboard_metrics
+from vpp4dc.evaluation.sparsification import RECORD_KEYS, plot_sparsification, sparsification_record
+from vpp4dc.runs.progress import Progress
 
-__all__ = ["METRICS_VERSION", "METRIC_KEYS", "SPLITS", "EvalSummary", "EvalTask", "MethodSpec", "Progress",
+__all__ = ["LEADERBOARD_KEYS", "LEADERBOARD_PROTOCOL", "LEADERBOARD_UNITS", "METRICS_VERSION", "METRIC_KEYS", "SPLITS", "UNITS",
+           "EvalSummary", "check_units", "EvalTask", "MethodSpec", "Progress",
            "evaluate", "frame_identity", "record_determinants", "reusable_record", "stale_reason"]
 
 METRIC_KEYS: tuple[str, ...] = ("mae", "rmse", "imae", "irmse", "rel", "coverage")
@@ -65,12 +68,48 @@ SPLITS: tuple[str, ...] = ("all", "non_hint")
 #: Version of the code that turns a depth map into a record's metrics (the splits, the metric
 #: definitions, what counts as valid). Bump it when that changes: records of another version
 #: are recomputed, never mixed with new ones.
-METRICS_VERSION = 2
+METRICS_VERSION = 3  # 3: records hold metrics["sparsification"] (AUSE / AURG)
+
+#: What ``evaluate(units=...)`` / ``eval --units`` accept: ``"paper"`` (metres, holes left out,
+#: the splits above) or ``"kitti"`` (also the leaderboard's protocol and units, under ``"kitti"``).
+UNITS: tuple[str, ...] = ("paper", "kitti")
+
+#: The leaderboard metrics a ``units="kitti"`` record holds under ``metrics["kitti"]``:
+#: ``mae`` / ``rmse`` in mm, ``imae`` / ``irmse`` in 1/km, ``coverage`` (share of GT pixels
+#: the method itself predicted); also ``n``, ``filled`` and ``unfilled`` (pixel counts).
+LEADERBOARD_KEYS: tuple[str, ...] = ("mae", "rmse", "imae", "irmse", "coverage")
+
+#: The unit suffix of the leaderboard columns in the tables (``kitti_mae_mm``, ``kitti_imae_1km``, ...).
+LEADERBOARD_UNITS: dict[str, str] = {"mae": "_mm", "rmse": "_mm", "imae": "_1km", "irmse": "_1km"}
+
+#: One line on how ``units="kitti"`` scores, for outputs and reports.
+LEADERBOARD_PROTOCOL = ("KITTI leaderboard protocol: each prediction encoded as its uint16 submission PNG, holes "
+                        "filled with the devkit's background interpolation, every ground-truth pixel scored "
+                        "(hints included, no caps); MAE/RMSE in mm, iMAE/iRMSE in 1/km, the mean of the "
+                        "per-frame values")
 
 
-def _metrics(depth: NDArray, sample: Any, label: str) -> dict[str, dict[str, float]]:
-    """The record's metrics per split; InputError when a split has nothing to evaluate, the
-    method gave no depth there, or a value is not finite (a frame never yields NaN metrics)."""
+def check_units(units: str) -> str:
+    """``units`` when it is one of `UNITS` (InputError otherwise)."""
+    if units not in UNITS:
+        raise InputError(f"units: expected one of {', '.join(UNITS)}, got {units!r}")
+    return units
+
+
+def _metrics(depth: NDArray, sample: Any, label: str, units: str = "paper") -> dict[str, dict[str, float]]:
+    """The record's metrics per split (and, ``units="kitti"``, the leaderboard's under ``"kitti"``);
+    InputError when a split has nothing to evaluate, the method gave no depth there, or a
+    value is not finite (a frame never yields NaN metrics)."""
+    result = _paper_metrics(depth, sample, label)
+    if units == "kitti":
+        lb = kitti_leaderboard_metrics(np.asarray(depth, dtype=np.float64), sample.gt_depth).as_dict()
+        if not all(math.isfinite(v) for v in lb.values()):
+            raise InputError(f"method {label!r}: leaderboard metrics are not finite ({lb})")
+        result["kitti"] = lb
+    return result
+
+
+def _paper_metrics(depth: NDArray, sample: Any, label: str) -> dict[str, dict[str, float]]:
     holes = sample.sparse_depth == 0
     result = {}
     for split, mask in (("all", None), ("non_hint", holes)):
@@ -140,12 +179,16 @@ def _weights_key(spec: MethodSpec) -> dict[str, Any] | None:
     return {"name": str(learned), "provider": provider}
 
 
-def record_determinants(method: MethodSpec, frame: Any | None = None, *, weights: Any = "auto") -> dict[str, Any]:
+def record_determinants(method: MethodSpec, frame: Any | None = None, *, weights: Any = "auto",
+                        units: str = "paper") -> dict[str, Any]:
     """Everything that determines a record of ``method`` on ``frame`` (a sample or loader; None:
     the method's part only): ``{"metrics_version", "method": {"spec", "weights"}, "data"}``
-    (see [`frame_identity`][vpp4dc.evaluation.runner.frame_identity]), as JSON values. ``weights`` passes a precomputed weights part."""
+    (see [`frame_identity`][vpp4dc.evaluation.runner.frame_identity]), and ``"units"`` when not ``"paper"``, as JSON values.
+    ``weights`` passes a precomputed weights part."""
     key = _weights_key(method) if isinstance(weights, str) and weights == "auto" else weights
     dets: dict[str, Any] = {"metrics_version": METRICS_VERSION, "method": {"spec": method.as_json(), "weights": key}}
+    if check_units(units) != "paper":
+        dets["units"] = units
     if frame is not None:
         dets["data"] = frame_identity(frame)
     return json.loads(json.dumps(dets, sort_keys=True, default=str))
@@ -172,6 +215,7 @@ def _first_difference(old: Any, new: Any, where: str = "") -> str | None:
 _CHANGE_WORDS: tuple[tuple[str, str], ...] = (
     ("data.dataset.options.", "dataset option "), ("data.dataset.", "dataset "), ("data.sha256", "sample data sha256"),
     ("method.spec.", "method "), ("method.weights", "weights"), ("metrics_version", "metrics code version"),
+    ("units", "units"),
 )
 
 
@@ -182,76 +226,12 @@ def _check_sample(sample: Any) -> None:
         raise InputError(f"sample {sample.name!r}: shapes differ: {shapes}")
 
 
-class Progress:
-    """A plain progress line on standard error: done/total, frames/s and ETA."""
-
-    def __init__(self, total: int | None, label: str = "eval", stream: Any = None) -> None:
-        self.total, self.label, self.done = total, label, 0
-        self.stream = stream if stream is not None else sys.stderr
-        self.start = time.perf_counter()
-
-    def step(self, note: str = "") -> None:
-        self.done += 1
-        elapsed = time.perf_counter() - self.start
-        rate = self.done / elapsed if elapsed > 0 else 0.0
-        if self.total:
-            eta = (self.total - self.done) / rate if rate > 0 else float("inf")
-            bar = "#" * int(20 * self.done / self.total)
-            text = f"\r{self.label} [{bar:<20}] {self.done}/{self.total} {rate:.2f} frames/s ETA {eta:.0f}s {note}"
-        else:
-            text = f"\r{self.label} {self.done} frames {rate:.2f} frames/s {note}"
-        print(text[:160].ljust(60), end="", file=self.stream, flush=True)
-
-    def close(self, note: str = "") -> str:
-        """Print and return the throughput line (``note`` appended)."""
-        elapsed = time.perf_counter() - self.start
-        line = (f"{self.label}: {self.done} frames in {elapsed:.1f} s "
-                f"({self.done / elapsed if elapsed else 0:.2f} frames/s){note}")
-        print("\r" + line.ljust(60), file=self.stream, flush=True)
-        return line
-
-
 def _frame_images(frame_dir: Path, sample: Any, outputs: dict[str, NDArray], completion: Any) -> dict[str, str]:
-    """Write the frame's pictures (shared colour scale) and return {role: file name}."""
-    from vpp4dc.visualize import colorize_depth, colorize_error, pair_images
-    from vpp4dc.io import write_image
+    """Write the frame's pictures and their colour ranges (see
+    [`write_frame_pictures`][vpp4dc.evaluation.report.write_frame_pictures]); ``{role: file name}``."""
+    from vpp4dc.evaluation.report import write_frame_pictures
 
-    gt = sample.gt_depth
-    valid = gt[np.isfinite(gt) & (gt > 0)]
-    vmin = float(np.percentile(valid, 2)) if valid.size else None
-    vmax = float(np.percentile(valid, 98)) if valid.size else None
-    files: dict[str, str] = {}
-
-    def put(name: str, rgb: NDArray) -> None:
-        write_image(frame_dir / name, rgb)
-        files[name[:-4]] = name
-
-    put("rgb.png", np.ascontiguousarray(sample.image))
-    put("gt.png", colorize_depth(gt, vmin=vmin, vmax=vmax))
-    hints = colorize_depth(sample.sparse_depth, vmin=vmin, vmax=vmax)
-    hints = _dilate_points(hints, sample.sparse_depth > 0)
-    put("hints.png", hints)
-    if completion is not None and completion.pair is not None:
-        left, right = pair_images(completion.pair)
-        put("virtual_left.png", left)
-        put("virtual_right.png", right)
-    err_max = float(np.percentile(valid, 98)) * 0.05 if valid.size else 1.0
-    for label, depth in outputs.items():
-        d = np.nan_to_num(depth, nan=0.0)
-        put(f"{file_safe(label)}_depth.png", colorize_depth(d, vmin=vmin, vmax=vmax))
-        put(f"{file_safe(label)}_error.png", colorize_error(d, gt, max_error=err_max))
-    return files
-
-
-def _dilate_points(rgb: NDArray[np.uint8], mask: NDArray[np.bool_]) -> NDArray[np.uint8]:
-    """Make single hint pixels visible (3×3) in a picture."""
-    import cv2
-
-    grown = cv2.dilate(rgb, np.ones((3, 3), np.uint8))
-    near = cv2.dilate(mask.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
-    out = rgb.copy()
-    out[near] = grown[near]
-    return out
+    return write_frame_pictures(frame_dir, sample, outputs, completion)
 
 
 @attrs.frozen
@@ -300,6 +280,7 @@ def evaluate(
     address: str | None = None,
     save_depth: bool = False,
     batch_size: int = 1,
+    units: str = "paper",
 ) -> EvalSummary:
     """Run every method on every sample and write records, tables and pictures under ``out``.
 
@@ -330,9 +311,11 @@ def evaluate(
             share a rig and an image size go to a VPP method's matcher together (its
             ``compute_batch``, e.g. a network on a GPU); records are written when the whole
             call is done, so an interrupted run loses at most that many frames.
+        units: ``"paper"`` or ``"kitti"``: records, aggregate and tables also hold the KITTI leaderboard's
+            metrics under ``"kitti"`` / ``kitti_*`` (`LEADERBOARD_PROTOCOL`: mm and 1/km, the mean of frames).
 
     Raises:
-        InputError: no method, or duplicate labels, or a bad executor option.
+        InputError: no method, or duplicate labels, a bad executor option or ``units``.
         OutputError: ``out`` cannot be created or written, another run holds it (see
             [`vpp4dc.runs.locks`][vpp4dc.runs.locks]), or a write fails mid-run (e.g. disk full): the run stops,
             records already written stay, and a rerun resumes from them.
@@ -348,6 +331,7 @@ def evaluate(
         raise InputError("no method to evaluate")
     if not isinstance(batch_size, int) or batch_size < 1:
         raise InputError(f"batch_size: must be an integer >= 1, got {batch_size!r}")
+    check_units(units)
     from vpp4dc.runs.executors import make_executor
 
     runner = make_executor(executor, workers=workers, address=address, num_gpus=gpus_per_worker(methods))
@@ -358,7 +342,7 @@ def evaluate(
     with OutputLock(out, what="vpp4dc evaluate"):
         return _evaluate(samples, methods, out, labels, resume=resume, images=images, progress=progress,
                          total=total, dataset_note=dataset_note, on_frame=on_frame, executor=runner,
-                         save_depth=save_depth, batch_size=batch_size)
+                         save_depth=save_depth, batch_size=batch_size, units=units)
 
 
 def _check_record(path: Path, determinants: dict[str, Any]) -> tuple[dict[str, Any] | None, str | None]:
@@ -397,7 +381,7 @@ def stale_reason(path: Path, method: MethodSpec, frame: Any | None = None) -> st
 
 
 def _read_records(frame_dir: Path, methods: Sequence[MethodSpec], item: Any,
-                  weights: dict[str, Any]) -> list[dict[str, Any]] | None:
+                  weights: dict[str, Any], units: str = "paper") -> list[dict[str, Any]] | None:
     """Every method's reusable record of a frame, or None when one is missing, unreadable or stale."""
     records = []
     identity = None
@@ -406,7 +390,7 @@ def _read_records(frame_dir: Path, methods: Sequence[MethodSpec], item: Any,
         if not path.is_file():
             return None
         identity = identity if identity is not None else frame_identity(item)
-        dets = record_determinants(method, weights=weights[method.label]) | {"data": identity}
+        dets = record_determinants(method, weights=weights[method.label], units=units) | {"data": identity}
         rec, _ = _check_record(path, json.loads(json.dumps(dets, sort_keys=True, default=str)))
         if rec is None:
             return None
@@ -432,6 +416,7 @@ class EvalTask:
     resume: bool = True
     images: bool = True
     save_depth: bool = False
+    units: str = "paper"
 
     def setup(self) -> Callable[[Sequence[Any]], list[dict[str, Any]]]:
         """The per-worker function; matchers are built once, on first use."""
@@ -467,7 +452,8 @@ class _EvalWorker:
     def _determinants(self, spec: MethodSpec, frame: _FrameState) -> dict[str, Any]:
         if spec.label not in self.weights:
             self.weights[spec.label] = _weights_key(spec)
-        dets = record_determinants(spec, weights=self.weights[spec.label]) | {"data": frame.identity}
+        dets = record_determinants(spec, weights=self.weights[spec.label], units=self.task.units) | {
+            "data": frame.identity}
         return json.loads(json.dumps(dets, sort_keys=True, default=str))
 
     def __call__(self, chunk: Sequence[Any]) -> list[dict[str, Any]]:
@@ -566,7 +552,8 @@ class _EvalWorker:
             "weights": self.methods[spec.label].weights,
             "spec": spec.as_json(),
             "determinants": self._determinants(spec, frame),
-            "metrics": _metrics(depth, sample, spec.label),
+            "metrics": _metrics(depth, sample, spec.label, self.task.units)
+            | {"sparsification": sparsification_record(depth, comp, sample)},
         }))
 
     def _finish(self, frame: _FrameState) -> dict[str, Any]:
@@ -616,6 +603,7 @@ def _evaluate(
     executor: Any,
     save_depth: bool,
     batch_size: int,
+    units: str = "paper",
 ) -> EvalSummary:
     """[`evaluate`][vpp4dc.evaluation.runner.evaluate] once the output folder is locked."""
     try:
@@ -633,17 +621,19 @@ def _evaluate(
     if len(set(frames)) != len(frames):
         dup = sorted({f for f in frames if frames.count(f) > 1})
         raise InputError(f"frame names must be unique (after making them file-safe), got duplicates {dup[:5]}")
-    run = {"methods": [m.as_dict() for m in methods], "dataset": dataset_note, "metrics_version": METRICS_VERSION}
+    run = {"methods": [m.as_dict() for m in methods], "dataset": dataset_note, "metrics_version": METRICS_VERSION,
+           "units": units} | ({"leaderboard_protocol": LEADERBOARD_PROTOCOL} if units == "kitti" else {})
     write_json(out / "run.json", run)
     by_frame: dict[int, list[dict[str, Any]]] = {}
     counts = {"computed": 0, "skipped": 0, "recomputed": 0}
     changes: dict[str, None] = {}  # what differed, in order, once each
     failures: dict[int, str] = {}
-    todo = _frames_to_run(out, items, frames, methods, by_frame, counts) if resume else list(range(len(items)))
-    bar = Progress(len(todo), label=f"eval ({executor.describe()})") if progress else None
+    todo = (_frames_to_run(out, items, frames, methods, by_frame, counts, units) if resume
+            else list(range(len(items))))
+    bar = Progress(len(todo), label=f"eval ({executor.describe()})", skipped=len(items) - len(todo)) if progress else None
     from vpp4dc.runs.executors import WorkerFailure
 
-    task = EvalTask(tuple(methods), out, resume=resume, images=images, save_depth=save_depth)
+    task = EvalTask(tuple(methods), out, resume=resume, images=images, save_depth=save_depth, units=units)
     chunks = [todo[s:s + batch_size] for s in range(0, len(todo), batch_size)]
     for k, chunk_result in executor.map(task, [tuple(items[i] for i in chunk) for chunk in chunks]):
         for j, i in enumerate(chunks[k]):
@@ -668,6 +658,7 @@ def _evaluate(
     records = [rec for i in sorted(by_frame) for rec in by_frame[i]]  # frame order, not completion order
     aggregate = _aggregate(records, labels)
     _write_tables(out, records, aggregate)
+    plot_sparsification(out / "sparsification.png", records, labels)
     hints = _describe_hints(records)
     write_json(out / "run.json", run | {"hints": hints, "records": counts | {"failed_frames": len(failures)}})
     return EvalSummary(out, frames, counts["computed"], counts["skipped"],
@@ -683,13 +674,14 @@ def _change_kind(change: str) -> str:
 
 
 def _frames_to_run(out: Path, items: list[Any], frames: list[str], methods: Sequence[MethodSpec],
-                   by_frame: dict[int, list[dict[str, Any]]], counts: dict[str, int]) -> list[int]:
+                   by_frame: dict[int, list[dict[str, Any]]], counts: dict[str, int],
+                   units: str = "paper") -> list[int]:
     """The indices of the frames to run; a frame whose every record on disk was made with the
     same determinants is not read again (its records go to ``by_frame``, counted as skipped)."""
     weights = {m.label: _weights_key(m) for m in methods}  # a weights file is hashed once
     todo: list[int] = []
     for i, name in enumerate(frames):
-        found = _read_records(out / "frames" / name, methods, items[i], weights)
+        found = _read_records(out / "frames" / name, methods, items[i], weights, units)
         if found is None:
             todo.append(i)
         else:
@@ -727,6 +719,12 @@ def _aggregate(records: list[dict[str, Any]], labels: Sequence[str]) -> dict[str
             for key in METRIC_KEYS:
                 vals = [r["metrics"][split][key] for r in rows if not math.isnan(r["metrics"][split][key])]
                 agg[label][split][key] = float(np.mean(vals)) if vals else float("nan")
+        board = [r["metrics"]["kitti"] for r in rows if isinstance(r["metrics"].get("kitti"), dict)]
+        if board:  # units="kitti": the devkit's mean, of the per-frame values
+            agg[label]["kitti"] = {k: float(np.mean([b[k] for b in board])) for k in LEADERBOARD_KEYS}
+        spars = [r["metrics"]["sparsification"] for r in rows if isinstance(r["metrics"].get("sparsification"), dict)]
+        if spars:  # AUSE / AURG of the method's confidence and of the hint-distance baseline
+            agg[label]["sparsification"] = {k: float(np.mean([s[k] for s in spars])) for k in RECORD_KEYS}
         agg[label]["time"] = {"seconds": float(np.mean([r["seconds"] for r in rows])) if rows else float("nan"),
                               "frames": float(len(rows))}
     return agg
@@ -735,19 +733,29 @@ def _aggregate(records: list[dict[str, Any]], labels: Sequence[str]) -> dict[str
 def _write_tables(out: Path, records: list[dict[str, Any]], aggregate: dict[str, Any]) -> None:
     from vpp4dc.io import write_text
 
-    cols = ["frame", "method", "hints", "seconds"] + [f"{s}_{k}" for s in SPLITS for k in METRIC_KEYS]
+    board = bool(records) and all(isinstance(r["metrics"].get("kitti"), dict) for r in records)
+    keys = LEADERBOARD_KEYS if board else ()
+    board_cols = [f"kitti_{k}{LEADERBOARD_UNITS.get(k, '')}" for k in keys]
+    spars = bool(records) and all(isinstance(r["metrics"].get("sparsification"), dict) for r in records)
+    board_cols += list(RECORD_KEYS) if spars else []
+    cols = ["frame", "method", "hints", "seconds"] + [f"{s}_{k}" for s in SPLITS for k in METRIC_KEYS] + board_cols
     buf = _io.StringIO()
     w = csv.writer(buf)
     w.writerow(cols)
     for r in records:
         w.writerow([r["frame"], r["method"], r["hints"], f"{r['seconds']:.4f}"]
-                   + [f"{r['metrics'][s][k]:.6g}" for s in SPLITS for k in METRIC_KEYS])
+                   + [f"{r['metrics'][s][k]:.6g}" for s in SPLITS for k in METRIC_KEYS]
+                   + [f"{r['metrics']['kitti'][k]:.6g}" for k in keys]
+                   + [f"{r['metrics']['sparsification'][k]:.6g}" for k in (RECORD_KEYS if spars else ())])
     write_text(out / "metrics_frames.csv", buf.getvalue())
     buf = _io.StringIO()
     w = csv.writer(buf)
-    w.writerow(["method", "frames", "seconds"] + [f"{s}_{k}" for s in SPLITS for k in METRIC_KEYS])
+    w.writerow(["method", "frames", "seconds"] + [f"{s}_{k}" for s in SPLITS for k in METRIC_KEYS] + board_cols)
     for label, a in aggregate.items():
         w.writerow([label, int(a["time"]["frames"]), f"{a['time']['seconds']:.4f}"]
-                   + [f"{a[s][k]:.6g}" for s in SPLITS for k in METRIC_KEYS])
+                   + [f"{a[s][k]:.6g}" for s in SPLITS for k in METRIC_KEYS]
+                   + [f"{a['kitti'][k]:.6g}" if "kitti" in a else "nan" for k in keys]
+                   + [f"{a['sparsification'][k]:.6g}" if "sparsification" in a else "nan"
+                      for k in (RECORD_KEYS if spars else ())])
     write_text(out / "metrics.csv", buf.getvalue())
     write_json(out / "metrics.json", aggregate)

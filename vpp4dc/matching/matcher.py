@@ -66,6 +66,13 @@ class MatcherInfo:
         adapts_range: the matcher narrows its disparity search per frame: the pipeline then
             passes ``disparity_range=(lo, hi)``, the hints' smallest and largest virtual
             disparity in pixels. Off by default (plugins written before it keep working).
+        gives_uncertainty: the matcher also estimates its own per-pixel uncertainty: it then
+            implements ``compute_with_uncertainty(left, right, **same keywords as compute)``
+            returning ``(disparity, uncertainty)``, both ``(H, W)`` float32, the uncertainty a
+            finite ``>= 0`` scale of the disparity's error in pixels (e.g. the scale ``b`` of a
+            Laplacian); the pipeline calls it instead of ``compute`` and folds the uncertainty
+            into ``Completion.confidence``. Off by default (plugins written before it keep
+            working); the conformance kit checks it.
     """
 
     name: str
@@ -79,6 +86,7 @@ class MatcherInfo:
     )
     uses_hints: bool = False
     adapts_range: bool = False
+    gives_uncertainty: bool = False
 
 
 @runtime_checkable
@@ -175,6 +183,24 @@ def check_disparity_output(
     if (disparity[finite] < 0).any():
         raise PluginError(f"{who} returned negative disparities (min {np.nanmin(disparity):g}); the contract is >= 0")
     return disparity
+
+
+def check_uncertainty_output(
+    uncertainty: object, shape: tuple[int, int], matcher_name: str, origin: str | None = None
+) -> NDArray[np.float32]:
+    """Check the uncertainty a matcher with ``info.gives_uncertainty`` returned: an ``(H, W)``
+    float32 array (any float dtype is converted), finite and ``>= 0`` (pixels); raise
+    [`PluginError`][vpp4dc.errors.PluginError] naming the matcher otherwise."""
+    who = f"matcher {matcher_name!r}" + (f" (from distribution {origin!r})" if origin else "")
+    if not isinstance(uncertainty, np.ndarray) or not np.issubdtype(uncertainty.dtype, np.floating):
+        raise PluginError(f"{who} declares gives_uncertainty but returned an uncertainty of type "
+                          f"{type(uncertainty).__name__} {getattr(uncertainty, 'dtype', '')}, expected a float32 array")
+    if uncertainty.shape != tuple(shape):
+        raise PluginError(f"{who} returned an uncertainty of shape {uncertainty.shape}, expected {tuple(shape)} (H, W)")
+    if not np.isfinite(uncertainty).all() or (uncertainty < 0).any():
+        raise PluginError(f"{who} returned an uncertainty that is not finite and >= 0 everywhere "
+                          f"({int((~np.isfinite(uncertainty)).sum())} non-finite values)")
+    return uncertainty.astype(np.float32, copy=False)
 
 
 def check_batch(network: str, lefts: Sequence[Any], rights: Sequence[Any],

@@ -108,11 +108,31 @@ def _strict() -> bool:
     return os.environ.get(STRICT_ENV, "").strip().lower() in ("1", "true", "yes", "on")
 
 
-def _first_line(text: str | None) -> str:
-    for line in (text or "").strip().splitlines():
-        if line.strip():
-            return line.strip()
-    return ""
+#: the longest description `summary_line` keeps whole (characters); longer ones end at a word, with "..."
+DESCRIPTION_LIMIT = 200
+
+
+def summary_line(text: str | None, limit: int = DESCRIPTION_LIMIT) -> str:
+    """The one-line description of a factory's docstring, as ``vpp4dc plugins`` shows it.
+
+    The first sentence of the first paragraph, its lines joined (a docstring's first sentence
+    often wraps onto a second line, which used to be cut off mid-sentence); the whole first
+    paragraph when it has no sentence end. Longer than ``limit`` characters, it is cut at the
+    last word end before the limit and ends with ``...``.
+    """
+    paragraph = re.split(r"\n\s*\n", (text or "").strip(), maxsplit=1)[0]
+    flat = " ".join(paragraph.split())
+    sentence = flat
+    for end in re.finditer(r"[.!?](?=\s+[A-Z]|$)", flat):  # "Xu et al. 2023" and "e.g. SGM" go on
+        if re.search(r"(?:^|\s)(?:et al|e\.g|i\.e|etc|cf|vs|approx|fig|eq|tab)$", flat[: end.start()], re.I):
+            continue
+        sentence = flat[: end.end()]
+        break
+    if len(sentence) <= limit:
+        return sentence
+    cut = sentence[: limit - 2]
+    space = cut.rfind(" ")
+    return (cut[:space] if space > 0 else cut).rstrip(" ,;:-(") + "..."
 
 
 def _report(reg: _Registry, plugin: str, dist: str, version: str, exc: BaseException, where: str) -> None:
@@ -173,7 +193,7 @@ def _make_register(
             raise PluginError(f"{kind} {name!r}: factory {factory!r} is not callable")
         if name in staged:
             raise PluginError(f"{kind} {name!r} is registered twice by distribution {dist!r}")
-        desc = description if description is not None else _first_line(getattr(factory, "__doc__", ""))
+        desc = " ".join(description.split()) if isinstance(description, str) else summary_line(getattr(factory, "__doc__", ""))
         staged[name] = Registration(kind, name, factory, plugin, dist, version, desc)
 
     return register

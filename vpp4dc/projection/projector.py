@@ -625,6 +625,7 @@ def _occluded_layer(
     b0 = np.flatnonzero(~front0)
     b1 = np.flatnonzero(~front1) if front1 is not None else b0[:0]
     ids = np.concatenate([cid0[b0], cid1[b1] if cid1 is not None and b1.size else b0[:0]])
+    ub: NDArray[np.intp]
     ub, inv = np.unique(ids, return_inverse=True)
     wsum_b, below = _layer_sums(
         ub.size,

@@ -39,6 +39,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import attrs
+import numpy as np
 
 from vpp4dc.completion.methods import (
     MethodSpec,
@@ -52,7 +53,7 @@ from vpp4dc.completion.methods import (
     write_outputs,
 )
 from vpp4dc.errors import InputError, OutputError
-from vpp4dc.evaluation.runner import Progress
+from vpp4dc.runs.progress import Progress
 
 if TYPE_CHECKING:
     from vpp4dc.completion.pipeline import Completion, Pipeline
@@ -87,11 +88,12 @@ class CompleteTask:
 
     method: MethodSpec
     out: Path
+    submission: Mapping[str, Path] | None = None
 
     def setup(self) -> Callable[[Any], dict[str, Any]]:
-        """Build the matcher once; return ``loader -> result``."""
+        """Build the matcher (or baseline) once; return ``loader -> result``."""
         method = build_method(self.method)
-        return lambda item: _complete_one(method.run, self.out, item)
+        return lambda item: _complete_one(method.run, self.out, item, self.submission)
 
 
 @attrs.frozen
@@ -103,6 +105,7 @@ class PipelineTask:
 
     pipeline: Pipeline
     out: Path
+    submission: Mapping[str, Path] | None = None
 
     def setup(self) -> Callable[[Any], dict[str, Any]]:
         """Return ``loader -> result``."""
@@ -112,10 +115,11 @@ class PipelineTask:
             result = pipe.complete(sample.image, sample.sparse_depth, getattr(sample, "intrinsics", None))
             return result.depth, result
 
-        return lambda item: _complete_one(run, self.out, item)
+        return lambda item: _complete_one(run, self.out, item, self.submission)
 
 
-def _complete_one(run: Callable[[Any], tuple[Any, Completion | None]], out: Path, item: Any) -> dict[str, Any]:
+def _complete_one(run: Callable[[Any], tuple[Any, Completion | None]], out: Path, item: Any,
+                  submission: Mapping[str, Path] | None = None) -> dict[str, Any]:
     from vpp4dc.datasets.base import FrameLoader
 
     name = file_safe(item.name)
@@ -130,6 +134,12 @@ def _complete_one(run: Callable[[Any], tuple[Any, Completion | None]], out: Path
             from vpp4dc.completion.pipeline import require_depth
 
             require_depth(completion, f"frame {name!r}")
+        elif not (np.isfinite(depth) & (depth > 0)).any():  # a baseline with nothing to interpolate
+            raise InputError(f"frame {name!r}: no valid depth ({int((sample.sparse_depth > 0).sum())} hints)")
+        if submission is not None and name in submission:  # before the set: its preview means "complete"
+            from vpp4dc.datasets.kitti_dc_official import write_submission
+
+            write_submission(depth, submission[name], shape=np.shape(sample.sparse_depth))
         write_outputs(paths, depth)  # the preview last: the three files present mean the frame is complete
         error_file.unlink(missing_ok=True)
     except OutputError:  # disk full, folder gone: stop the run
@@ -309,6 +319,8 @@ class CompleteSummary:
         failures: ``{frame: error}`` (also in ``OUT/<frame>_error.json``).
         seconds: wall time of the run (s).
         executor: the executor that ran it, e.g. ``processes x2``.
+        submission: ``{"folder", "files", "format"}`` of the benchmark submission written
+            beside the outputs, or None.
     """
 
     out: Path
@@ -318,8 +330,10 @@ class CompleteSummary:
     failures: dict[str, str]
     seconds: float
     executor: str
+    submission: dict[str, Any] | None = None
 
     def as_dict(self) -> dict[str, Any]:
+        """The summary as JSON values (what ``summary.json`` and ``complete`` print)."""
         return {
             "output": str(self.out),
             "frames": len(self.frames),
@@ -329,10 +343,38 @@ class CompleteSummary:
             "seconds": round(self.seconds, 3),
             "frames_per_s": round(self.computed / self.seconds, 3) if self.seconds > 0 else None,
             "executor": self.executor,
-        }
+        } | ({"submission": self.submission} if self.submission is not None else {})
 
 
-def _folder_task(method: Any, out: Path, executor: Any, inputs: Mapping[str, Any] | None) -> tuple[Any, dict[str, Any], float]:
+def _unique_frames(items: Sequence[Any]) -> list[str]:
+    """The file-safe frame names of ``items`` (InputError naming duplicates)."""
+    frames = [file_safe(item.name) for item in items]
+    if len(set(frames)) != len(frames):
+        dup = sorted({f for f in frames if frames.count(f) > 1})
+        raise InputError(f"frame names must be unique (after making them file-safe), got duplicates {dup[:5]}")
+    return frames
+
+
+def _frames_todo(out: Path, frames: Sequence[str], overwrite: bool, targets: Mapping[str, Path] | None) -> list[int]:
+    """The frames to compute: all with ``overwrite``, else those missing an output or their submission file."""
+    return [i for i, f in enumerate(frames)
+            if overwrite or not all(p.is_file() for p in output_paths(out, f).values())
+            or (targets is not None and f in targets and not targets[f].is_file())]
+
+
+def _submission_note(targets: Mapping[str, Path] | None, frames: Sequence[str]) -> dict[str, Any] | None:
+    """``{"folder", "files", "format"}`` of the submission files that exist after the run."""
+    if targets is None:
+        return None
+    done = [targets[f] for f in frames if f in targets and targets[f].is_file()]
+    folders = sorted({str(p.parent) for p in targets.values()})
+    return {"folder": folders[0] if len(folders) == 1 else folders, "files": len(done), "of": len(targets),
+            "format": "KITTI depth completion submission: uint16 PNG, depth m x 256 (0 = none), named and "
+                      "sized as the inputs; zip the folder's files for the benchmark server"}
+
+
+def _folder_task(method: Any, out: Path, executor: Any, inputs: Mapping[str, Any] | None,
+                 submission: Mapping[str, Path] | None = None) -> tuple[Any, dict[str, Any], float]:
     """``(task, config, GPUs per worker)`` of [`complete_folder`][vpp4dc.runs.folder.complete_folder] for a spec or a pipeline."""
     from vpp4dc.completion.pipeline import Pipeline
 
@@ -344,12 +386,11 @@ def _folder_task(method: Any, out: Path, executor: Any, inputs: Mapping[str, Any
                 raise InputError(f"complete_folder: the pipeline cannot be sent to {executor!r} workers (it does not "
                                  f"pickle: {type(exc).__name__}: {exc}); use executor='local' or a MethodSpec") from None
         device = str(getattr(method.matcher, "device", ""))
-        return PipelineTask(method, out), pipeline_config(method, inputs), 1.0 if device.startswith("cuda") else 0.0
+        return (PipelineTask(method, out, submission), pipeline_config(method, inputs),
+                1.0 if device.startswith("cuda") else 0.0)
     if not isinstance(method, MethodSpec):
         raise InputError(f"complete_folder: method must be a MethodSpec or a Pipeline, got {type(method).__name__}")
-    if method.kind != "vpp":
-        raise InputError(f"complete: method {method.label!r} is a baseline; give a matcher")
-    return CompleteTask(method, out), run_config(method, inputs), gpus_per_worker([method])
+    return CompleteTask(method, out, submission), run_config(method, inputs), gpus_per_worker([method])
 
 
 def complete_folder(
@@ -364,51 +405,50 @@ def complete_folder(
     progress: bool = True,
     on_frame: Callable[[str], None] | None = None,
     inputs: Mapping[str, Any] | None = None,
+    submission: Mapping[str, str | Path] | None = None,
 ) -> CompleteSummary:
     """Complete every frame of a dataset and write ``OUT/<frame>_depth.png|.npy|_color.png``.
 
     Args:
         loaders: [`FrameLoader`][vpp4dc.datasets.base.FrameLoader] objects (``dataset.loaders()``) or
             samples; frame names must be unique.
-        method: the VPP configuration (``kind="vpp"``; ``baseline_m=None`` uses each
-            frame's suggested baseline), or a composed
+        method: a [`MethodSpec`][vpp4dc.completion.methods.MethodSpec] as ``eval`` takes (VPP: ``baseline_m=None`` uses
+            each frame's suggested baseline; or a baseline, e.g. ``nearest``), or a composed
             [`Pipeline`][vpp4dc.completion.pipeline.Pipeline] (each frame with its own intrinsics,
             the pipeline's baseline; recorded by [`pipeline_config`][vpp4dc.runs.folder.pipeline_config]; with the
             ``processes`` / ``ray`` executors it must pickle).
         out: output folder (created, locked for the run).
         overwrite: recompute frames whose outputs exist (default: skip them: resume).
-        executor: ``"local"``, ``"processes"``, ``"ray"`` or an executor object
-            (see [`vpp4dc.runs.executors.make_executor`][vpp4dc.runs.executors.make_executor]).
-        workers: parallel workers of ``processes`` / ``ray``.
-        address: ``ray`` only: None (a local instance), ``"auto"`` or ``"ray://HOST:PORT"``.
+        executor: ``"local"``, ``"processes"``, ``"ray"`` or an executor ([`make_executor`][vpp4dc.runs.executors.make_executor]).
+        workers, address: parallel workers of ``processes`` / ``ray``; ``ray`` only: None (a local
+            instance), ``"auto"`` or ``"ray://HOST:PORT"``.
         progress: print a progress line (frames/s, ETA) and a throughput line on stderr.
         on_frame: called in this process with each frame name as it finishes.
         inputs: what else determines the outputs, recorded in ``config.json`` (``vpp4dc
             complete --input-folder``: the dataset's identity, kind, absolute root, options).
+        submission: ``{frame name: .png}`` written as the KITTI benchmark takes them too
+            ([`submission_folder`][vpp4dc.datasets.kitti_dc_official.submission_folder]); a frame without its file is incomplete.
 
     Raises:
-        InputError: a baseline method, duplicate frame names or a bad executor option; ``out``
+        InputError: not a method, duplicate frame names or a bad executor option; ``out``
             was completed with another configuration (see [`check_run_config`][vpp4dc.runs.folder.check_run_config]).
         OutputError: ``out`` cannot be written or another run holds it; a write fails mid-run.
     """
-    task, config, gpus = _folder_task(method, Path(out), executor, inputs)
+    targets = {file_safe(k): Path(v) for k, v in submission.items()} if submission is not None else None
+    task, config, gpus = _folder_task(method, Path(out), executor, inputs, targets)
     from vpp4dc.runs.executors import WorkerFailure, make_executor
     from vpp4dc.runs.locks import OutputLock
 
     runner = make_executor(executor, workers=workers, address=address, num_gpus=gpus)
     out = Path(out)
     items = list(loaders)
-    frames = [file_safe(item.name) for item in items]
-    if len(set(frames)) != len(frames):
-        dup = sorted({f for f in frames if frames.count(f) > 1})
-        raise InputError(f"frame names must be unique (after making them file-safe), got duplicates {dup[:5]}")
+    frames = _unique_frames(items)
     with OutputLock(out, what="vpp4dc complete --input-folder"):
         for stale in out.glob(".*.tmp"):  # left by a run that was killed mid-write
             stale.unlink(missing_ok=True)
         check_run_config(out, config, frames, overwrite=overwrite)
-        todo = [i for i, f in enumerate(frames)
-                if overwrite or not all(p.is_file() for p in output_paths(out, f).values())]
-        bar = Progress(len(todo), label=f"complete ({runner.describe()})") if progress else None
+        todo = _frames_todo(out, frames, overwrite, targets)
+        bar = Progress(len(todo), label=f"complete ({runner.describe()})", skipped=len(frames) - len(todo)) if progress else None
         failures: dict[int, str] = {}
         computed = 0
         t0 = time.perf_counter()
@@ -429,6 +469,7 @@ def complete_folder(
         if bar:
             bar.close()
         summary = CompleteSummary(out, frames, computed, len(frames) - len(todo),
-                                  {frames[i]: failures[i] for i in sorted(failures)}, seconds, runner.describe())
+                                  {frames[i]: failures[i] for i in sorted(failures)}, seconds, runner.describe(),
+                                  _submission_note(targets, frames))
         write_json(out / "summary.json", summary.as_dict())
     return summary

@@ -15,9 +15,10 @@ in the order [`check_matcher`][vpp4dc.testing.check_matcher] runs them. Plugin a
 ```python
 from vpp4dc.testing import parametrize_with_checks
 
-@parametrize_with_checks([MyMatcher(), "sgm"])
+@parametrize_with_checks([MyMatcher(), "sgm"],   # ids mine-odd_sizes, ..., sgm-odd_sizes, ...
+                         expected_failed_checks={"mine": {"odd_sizes": "needs sizes divisible by 8"}})
 def test_conformance(matcher, check):
-    check(matcher)
+    check(matcher)                                # mine-odd_sizes: xfailed, with the reason
 ```
 
 Conventions shared by the checks (so that each one tests one property):
@@ -49,7 +50,7 @@ import math
 import pickle
 import time
 import warnings
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from typing import Any
 
 import attrs
@@ -65,6 +66,8 @@ __all__ = [
     "MatcherCheckError",
     "check_matcher",
     "parametrize_with_checks",
+    "matcher_labels",
+    "expected_failed_for",
     "DEFAULT_SIZE",
 ]
 
@@ -81,8 +84,14 @@ class MatcherCheckError(AssertionError):
 class CheckResult:
     """The outcome of one check.
 
+    [`check_matcher`][vpp4dc.testing.check_matcher] returns one per check, in
+    [`CHECKS`][vpp4dc.testing.CHECKS] order; ``vpp4dc test-matcher`` prints them as a table.
+
     Attributes:
-        check: the check's name (a key of [`CHECKS`][vpp4dc.testing.CHECKS]).
+        check: the check's name, a key of [`CHECKS`][vpp4dc.testing.CHECKS] (``"odd_sizes"``,
+            ``"info_honest"``, ...): the name to list in ``expected_failures`` /
+            ``expected_failed_checks`` and the ``CHECK`` part of the pytest ids
+            ``LABEL-CHECK`` of [`parametrize_with_checks`][vpp4dc.testing.parametrize_with_checks].
         status: ``"pass"``, ``"fail"``, ``"xfail"`` (failed, but listed in
             ``expected_failures``) or ``"skip"``.
         message: the failure message, the skip reason, or the expected-failure reason and
@@ -522,6 +531,8 @@ def check_info_honest(matcher: Any, *, size: tuple[int, int] = DEFAULT_SIZE, **_
       arbitrary disparities).
     * ``uses_context`` False: passing a random ``context`` changes nothing (same NaN positions,
       values within 0.01 px of the run without context).
+    * ``gives_uncertainty`` True: ``compute_with_uncertainty`` returns the disparity of
+      ``compute`` and an ``(H, W)`` finite, non-negative uncertainty (`check_uncertainty`).
 
     If the matcher needs a GPU and none is available, only the type of ``info`` is checked.
     """
@@ -548,6 +559,8 @@ def check_info_honest(matcher: Any, *, size: tuple[int, int] = DEFAULT_SIZE, **_
         _same_behaviour(
             base, with_ctx, "info_honest: info.uses_context is False but passing a context changes the output"
         )
+    if info.gives_uncertainty:
+        check_uncertainty(matcher, size=size)
 
 
 def check_signature(matcher: Any, **_: Any) -> None:
@@ -613,6 +626,38 @@ def check_batch_matches_single(matcher: Any, *, size: tuple[int, int] = DEFAULT_
         single = _lenient(_compute(matcher, left, right, hints=hint_map), (h, w), "batch (compute)")
         batched = _lenient(out, (h, w), f"batch (compute_batch, frame {i})")
         _same_behaviour(single, batched, f"batch: frame {i} of compute_batch differs from compute")
+
+
+def check_uncertainty(matcher: Any, *, size: tuple[int, int] = DEFAULT_SIZE, **_: Any) -> None:
+    """A matcher declaring ``info.gives_uncertainty`` has ``compute_with_uncertainty`` returning
+    ``(disparity, uncertainty)``: the disparity as ``compute`` gives it (same NaN positions,
+    within 0.01 px), the uncertainty an ``(H, W)`` float array, finite and >= 0 (pixels)
+    everywhere; part of ``info_honest`` for a matcher that declares ``gives_uncertainty``."""
+    info = _info(matcher)
+    if info is None or not info.gives_uncertainty:
+        raise AssertionError("uncertainty: the matcher does not declare gives_uncertainty")
+    method = getattr(matcher, "compute_with_uncertainty", None)
+    if not callable(method):
+        raise AssertionError("uncertainty: info.gives_uncertainty is True but the matcher has no "
+                             "compute_with_uncertainty(left, right, **kwargs) method")
+    left, right, (h, w) = _small_pair(matcher, size)
+    kwargs: dict[str, Any] = {"context": np.array(left, copy=True)} if info.uses_context else {}
+    if info.uses_hints:
+        kwargs["hints"] = np.full((h, w), np.nan, np.float32)
+    out = method(left, right, **kwargs)
+    if not isinstance(out, tuple) or len(out) != 2:
+        raise AssertionError(f"uncertainty: compute_with_uncertainty returned {type(out).__name__}, expected a "
+                             "(disparity, uncertainty) tuple")
+    disparity, uncertainty = out
+    _same_behaviour(_lenient(_compute(matcher, left, right), (h, w), "uncertainty (compute)"),
+                    _lenient(disparity, (h, w), "uncertainty (compute_with_uncertainty)"),
+                    "uncertainty: the disparity of compute_with_uncertainty differs from compute")
+    u = np.asarray(uncertainty)
+    if u.shape != (h, w) or not np.issubdtype(u.dtype, np.floating):
+        raise AssertionError(f"uncertainty: expected an ({h}, {w}) float array, got {u.dtype} {u.shape}")
+    if not np.isfinite(u).all() or (u < 0).any():
+        raise AssertionError(f"uncertainty: must be finite and >= 0 everywhere ({int((~np.isfinite(u)).sum())} "
+                             f"non-finite, min {np.nanmin(u) if np.isfinite(u).any() else float('nan'):g})")
 
 
 Check = Callable[..., None]
@@ -760,7 +805,88 @@ def format_results(results: Iterable[CheckResult]) -> str:
     return "\n".join(f"{a:<{w0}}  {b:<{w1}}  {c:>{w2}}  {d}".rstrip() for a, b, c, d in rows)
 
 
-def parametrize_with_checks(matchers: Iterable[Any], *, options: Mapping[str, Mapping[str, Any]] | None = None):
+def matcher_labels(matchers: Sequence[Any]) -> list[str]:
+    """The pytest id prefix of each entry of [`parametrize_with_checks`][vpp4dc.testing.parametrize_with_checks]'s ``matchers``.
+
+    A registry name is its own label (``"mine"``: ids ``mine-odd_sizes``); an object is labelled
+    by its ``info.name`` (its class name without a readable ``info``). An object whose label is
+    already taken -- by a name in the list (``["sad", SadMatcher()]``) or by an earlier object --
+    gets ``NAME_object``, then ``NAME_object2``, ``NAME_object3``... so that no two entries share
+    an id (pytest would otherwise append ``0``/``1``). The same name listed twice is a
+    ``ValueError`` (one name builds one matcher).
+    """
+    names = [m for m in matchers if isinstance(m, str)]
+    twice = sorted({n for n in names if names.count(n) > 1})
+    if twice:
+        raise ValueError(f"parametrize_with_checks: matcher name(s) {twice} listed twice; list each name once "
+                         "(options are given per name)")
+    taken = set(names)
+    labels: list[str] = []
+    for m in matchers:
+        if isinstance(m, str):
+            labels.append(m)
+            continue
+        base = _name_of(m)
+        label, n = base, 1
+        while label in taken:
+            n += 1
+            label = f"{base}_object" if n == 2 else f"{base}_object{n - 1}"
+        taken.add(label)
+        labels.append(label)
+    return labels
+
+
+ExpectedFailed = Mapping[str, Mapping[str, str]] | Mapping[str, str] | Callable[[Any], Mapping[str, str] | None]
+
+
+def _known_checks(expected: object, who: str) -> dict[str, str]:
+    if not isinstance(expected, Mapping):
+        raise TypeError(f"expected_failed_checks for {who}: expected a dict {{check name: reason}}, "
+                        f"got {type(expected).__name__}")
+    unknown = sorted(set(expected) - set(CHECKS))
+    if unknown:
+        raise ValueError(f"expected_failed_checks for {who}: unknown check(s) {unknown}; known: {list(CHECKS)}")
+    return {str(k): str(v) for k, v in expected.items()}
+
+
+def expected_failed_for(
+    expected_failed_checks: ExpectedFailed | None, matcher: Any, label: str, labels: Sequence[str]
+) -> dict[str, str]:
+    """``{check name: reason}`` of one matcher, from any form ``expected_failed_checks`` takes:
+
+    * a callable ``f(matcher) -> {check: reason}`` (or None), as scikit-learn's;
+    * a dict ``{label: {check: reason}}``, keyed by the labels of
+      [`matcher_labels`][vpp4dc.testing.matcher_labels] (a label not in ``labels`` is a ``ValueError``);
+    * a flat dict ``{check: reason}`` (every value a string): the same for every matcher.
+
+    Unknown check names are a ``ValueError`` listing the known ones.
+    """
+    if expected_failed_checks is None:
+        return {}
+    if callable(expected_failed_checks):
+        return _known_checks(expected_failed_checks(matcher) or {}, repr(label))
+    if not isinstance(expected_failed_checks, Mapping):
+        raise TypeError("expected_failed_checks: expected a callable matcher -> {check: reason}, a dict "
+                        f"{{matcher label: {{check: reason}}}} or {{check: reason}}, got {type(expected_failed_checks).__name__}")
+    if expected_failed_checks and all(isinstance(v, str) for v in expected_failed_checks.values()):
+        as_labels = sorted(set(expected_failed_checks) & set(labels) - set(CHECKS))
+        if as_labels:
+            raise ValueError(f"expected_failed_checks: {as_labels} are matcher labels, not checks: give "
+                             "{label: {check name: reason}} (or {check name: reason} for every matcher)")
+        return _known_checks(expected_failed_checks, "every matcher")
+    stray = sorted(set(expected_failed_checks) - set(labels))
+    if stray:
+        raise ValueError(f"expected_failed_checks: no matcher labelled {stray} in the list; the labels are "
+                         f"{list(labels)} (registry names, or info.name for objects)")
+    return _known_checks(expected_failed_checks.get(label, {}), repr(label))
+
+
+def parametrize_with_checks(
+    matchers: Iterable[Any],
+    *,
+    options: Mapping[str, Mapping[str, Any]] | None = None,
+    expected_failed_checks: ExpectedFailed | None = None,
+) -> Any:
     """A ``pytest.mark.parametrize`` over ``(matcher, check)``: one test id per pair.
 
     ``matchers`` holds objects or registry names (names are built with
@@ -768,27 +894,56 @@ def parametrize_with_checks(matchers: Iterable[Any], *, options: Mapping[str, Ma
     ``matcher`` (the object) and ``check``, a callable ``check(matcher)`` that runs one check
     (raising ``AssertionError`` on failure; ``recreatable_from_name`` is bound to the name,
     and for objects it calls ``pytest.skip``; checks of a matcher that needs an absent GPU skip
-    too). Ids look like ``sgm-output_contract``.
-    """
-    import functools
+    too).
 
+    Ids are ``LABEL-CHECK``, e.g. ``mine-odd_sizes``; LABEL is the registry name, or an
+    object's ``info.name`` (``NAME_object`` where that name is taken: see
+    [`matcher_labels`][vpp4dc.testing.matcher_labels]), so ids never repeat.
+
+    Args:
+        matchers: matcher objects and registry names.
+        options: ``{name: {option: value}}`` for the names.
+        expected_failed_checks: the checks expected to fail, as scikit-learn's
+            ``parametrize_with_checks(..., expected_failed_checks=...)``: a callable
+            ``f(matcher) -> {check name: reason}``, a dict ``{label: {check name: reason}}`` or,
+            for every matcher, ``{check name: reason}``
+            ([`expected_failed_for`][vpp4dc.testing.expected_failed_for]). Those tests are marked
+            ``pytest.mark.xfail(reason=reason)``: a failure reports ``xfailed`` with the reason, a pass
+            ``xpassed``.
+    """
     import pytest
 
+    if isinstance(matchers, (str, bytes)) or not isinstance(matchers, Iterable):
+        raise TypeError(f"parametrize_with_checks: matchers must be a list of matchers and registry names, got "
+                        f"{type(matchers).__name__} {matchers!r:.60} (a single name: [{matchers!r:.40}])")
     opts = dict(options or {})
+    entries = list(matchers)
+    labels = matcher_labels(entries)
     params = []
-    for m in matchers:
+    for m, label in zip(entries, labels):
         name = m if isinstance(m, str) else None
         mopts = dict(opts.get(name, {})) if name else {}
         obj, _ = resolve_matcher(m, mopts if name else None)
-        label = name or _name_of(obj)
+        expected = expected_failed_for(expected_failed_checks, obj, label, labels)
         for check_name in CHECKS:
-
-            def run(matcher: Any, _c: str = check_name, _n: str | None = name, _o: dict = mopts) -> None:
-                skip = skip_reason(_c, matcher, _n)
-                if skip is not None:
-                    pytest.skip(skip)
-                CHECKS[_c](matcher, name=_n, options=_o)
-
-            run = functools.wraps(CHECKS[check_name])(run)
-            params.append(pytest.param(obj, run, id=f"{label}-{check_name}"))
+            marks = [pytest.mark.xfail(reason=expected[check_name], strict=False)] if check_name in expected else []
+            params.append(pytest.param(obj, bound_check(check_name, name, mopts), id=f"{label}-{check_name}",
+                                       marks=marks))
     return pytest.mark.parametrize(("matcher", "check"), params)
+
+
+def bound_check(check_name: str, name: str | None, options: Mapping[str, Any]) -> Callable[[Any], None]:
+    """``check(matcher)`` running check ``check_name`` as [`parametrize_with_checks`][vpp4dc.testing.parametrize_with_checks]
+    hands it to a test: bound to the registry ``name`` and ``options``; ``pytest.skip`` with the
+    reason where the check does not apply ([`skip_reason`][vpp4dc.testing.skip_reason])."""
+    import functools
+
+    def run(matcher: Any) -> None:
+        skip = skip_reason(check_name, matcher, name)
+        if skip is not None:
+            import pytest
+
+            pytest.skip(skip)
+        CHECKS[check_name](matcher, name=name, options=dict(options))
+
+    return functools.wraps(CHECKS[check_name])(run)

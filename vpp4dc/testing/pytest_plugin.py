@@ -1,8 +1,8 @@
 """Opt-in pytest plugin: ``pytest -p vpp4dc.testing.pytest_plugin``.
 
 * ``--vpp4dc-matcher NAME`` (repeatable) adds one test item per (matcher, check), named
-  ``vpp4dc-check[NAME-check]``, to the session; ``--vpp4dc-options JSON`` gives the options
-  for all of them.
+  ``vpp4dc-check[NAME-check]``, to the session; ``--vpp4dc-matcher-options JSON`` gives the
+  options for all of them (``--vpp4dc-options`` is its deprecated alias: it works, with a warning).
 * The ``matcher_check`` fixture is [`vpp4dc.testing.check_matcher`][vpp4dc.testing.check_matcher] with ``on_fail="raise"``:
 
 ```text
@@ -25,8 +25,10 @@ def pytest_addoption(parser: Any) -> None:
     group = parser.getgroup("vpp4dc")
     group.addoption("--vpp4dc-matcher", action="append", default=[], metavar="NAME",
                     help="run the vpp4dc matcher conformance kit on this registered matcher")
-    group.addoption("--vpp4dc-options", default="{}", metavar="JSON",
+    group.addoption("--vpp4dc-matcher-options", default=None, metavar="JSON",
                     help="options (a JSON object) for the --vpp4dc-matcher matchers")
+    group.addoption("--vpp4dc-options", default=None, metavar="JSON",
+                    help="deprecated alias of --vpp4dc-matcher-options")
 
 
 @pytest.fixture
@@ -76,8 +78,19 @@ def pytest_collection_modifyitems(session: Any, config: Any, items: list) -> Non
     names = config.getoption("--vpp4dc-matcher")
     if not names:
         return
-    options = json.loads(config.getoption("--vpp4dc-options"))
+    flag, text = "--vpp4dc-matcher-options", config.getoption("--vpp4dc-matcher-options")
+    old = config.getoption("--vpp4dc-options")
+    if old is not None:
+        if text is not None:
+            raise pytest.UsageError("give --vpp4dc-matcher-options only (--vpp4dc-options is its deprecated alias)")
+        flag, text = "--vpp4dc-options", old
+        config.issue_config_time_warning(
+            FutureWarning("--vpp4dc-options is deprecated: use --vpp4dc-matcher-options"), stacklevel=2)
+    try:
+        options = json.loads(text) if text else {}
+    except json.JSONDecodeError as exc:
+        raise pytest.UsageError(f"{flag}: not valid JSON ({exc})") from None
     if not isinstance(options, dict):
-        raise pytest.UsageError("--vpp4dc-options: must be a JSON object")
+        raise pytest.UsageError(f"{flag}: must be a JSON object")
     coll = _CheckCollector.from_parent(session, name="vpp4dc-check", names=list(names), options=options)
     items.extend(coll.collect())

@@ -38,7 +38,7 @@ def cmd_export(args: argparse.Namespace) -> int:
     print(f"inputs: {inputs}")
     v = result.verification
     if v is None:
-        print(f"not verified (--no-verify): check it with vpp4dc test-matcher onnx --options "
+        print(f"not verified (--no-verify): check it with vpp4dc test-matcher onnx --matcher-options "
               f"'{{\"model\": \"{result.model}\"}}'")
     else:
         others = ", ".join(f"{name} {status} ({message})" for name, status, message in v.checks if status != "pass")

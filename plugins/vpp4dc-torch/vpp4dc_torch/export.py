@@ -354,7 +354,7 @@ def verify_export(model: str | os.PathLike[str], torch_matcher: Any, *, toleranc
         notes = [f"{c}: fails with torch as well (the weights' accuracy, not the export)" for c in sorted(both)]
         failed = [r for r in failed if r.check not in both]
     if failed:
-        raise PluginError(f"export: {model} fails the conformance kit (vpp4dc test-matcher onnx --options "
+        raise PluginError(f"export: {model} fails the conformance kit (vpp4dc test-matcher onnx --matcher-options "
                           f"'{{\"model\": \"{model}\"}}'): " + "; ".join(f"{r.check}: {r.message}" for r in failed))
     h, w = (60, 90) if d.dynamic or d.height is None or d.width is None else (d.height - 4, d.width - 6)
     frame = _comparison_frame(max(h, 8), max(w, 8))
