@@ -7,6 +7,7 @@
 #   make typecheck  mypy on vpp4dc/ and the plugins (0 errors)
 #   make docs   build the documentation site (mkdocs --strict) into build/site and check it
 #   make figures  redraw the documentation's figures (docs/img) with vpp4dc itself
+#   make screenshots  the site's pages and an eval report in headless Chromium (docs/img/screenshots)
 PYTHON ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
@@ -20,7 +21,7 @@ DEMO_STAMP := $(VENV)/.installed-demo
 # tree) and a venv, both under build/
 CORE_ONLY := build/core-only
 
-.PHONY: demo test test-core typecheck docs figures install bench lint clean
+.PHONY: demo test test-core typecheck docs figures screenshots install bench lint clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -73,6 +74,15 @@ docs: $(CORE_STAMP)
 # the documentation's figures (docs/img), drawn by vpp4dc on the embedded sample with the shipped network
 figures: $(DEMO_STAMP)
 	$(BIN)/python docs/make_figures.py
+
+# needs Chromium from the system packages (Debian: apt-get install chromium); the report is an
+# eval of a KITTI DC folder (default: the ../shared frames; SHOTS_DATA=DIR for another)
+SHOTS_DATA ?= ../shared/data/kitti_dc
+screenshots: docs
+	rm -rf build/shots-eval
+	$(BIN)/vpp4dc eval $(SHOTS_DATA) --density 0.05 --method vpp:sgm:adaptive --method linear --units kitti -q -o build/shots-eval
+	$(BIN)/python tools/screenshots.py build/site docs/img/screenshots --report build/shots-eval
+	@echo "the report shows its dataset's absolute path: check it before committing the screenshots"
 
 bench: $(DEV_STAMP)
 	$(BIN)/python benchmarks/bench_projector.py

@@ -374,7 +374,7 @@ def submission_folder(root: str | os.PathLike[str], out_dir: str | os.PathLike[s
     ``ROOT`` is a selection folder (``test_depth_completion_anonymous`` or
     ``val_selection_cropped``); None for any other folder.
 
-    Files go to ``OUT/submission/`` ([`SUBMISSION_FOLDER`][vpp4dc.datasets.kitti_dc_official.SUBMISSION_FOLDER]), named as the frame's input: its
+    Files go to ``OUT/submission/`` (``SUBMISSION_FOLDER``), named as the frame's input: its
     ``velodyne_raw`` file (the test split: ``0000000000.png``, the name of every input), or its
     ``groundtruth_depth`` file where there is one (``val_selection_cropped``: the devkit's
     ``evaluate_depth`` opens the prediction named as each ground-truth file).

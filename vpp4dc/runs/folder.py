@@ -420,8 +420,8 @@ def complete_folder(
         out: output folder (created, locked for the run).
         overwrite: recompute frames whose outputs exist (default: skip them: resume).
         executor: ``"local"``, ``"processes"``, ``"ray"`` or an executor ([`make_executor`][vpp4dc.runs.executors.make_executor]).
-        workers, address: parallel workers of ``processes`` / ``ray``; ``ray`` only: None (a local
-            instance), ``"auto"`` or ``"ray://HOST:PORT"``.
+        workers: parallel workers of ``processes`` / ``ray``.
+        address: ``ray`` only: None (a local instance), ``"auto"`` or ``"ray://HOST:PORT"``.
         progress: print a progress line (frames/s, ETA) and a throughput line on stderr.
         on_frame: called in this process with each frame name as it finishes.
         inputs: what else determines the outputs, recorded in ``config.json`` (``vpp4dc
