@@ -30,6 +30,12 @@ def stub(target: str, context: str | None) -> str | None:
     return KNOWN.get(target)
 
 
+needs_griffe = pytest.mark.skipif(
+    importlib.util.find_spec("griffe") is None,
+    reason="griffe is not installed (it comes with the docs extra: pip install -e '.[docs]')",
+)
+
+
 @pytest.mark.parametrize(("text", "expected"), [
     (":class:`X`", "[`X`][pkg.mod.X]"),
     (":func:`~a.b.C`", "[`C`][a.b.C]"),
@@ -46,6 +52,7 @@ def test_roles_become_autorefs_or_code(text: str, expected: str) -> None:
     assert dr.convert_roles(text, stub) == expected
 
 
+@needs_griffe
 def test_griffe_resolves_short_names_against_the_module_and_its_imports() -> None:
     resolve = dr.griffe_resolver()
     # imported into the module from vpp4dc.errors: the link goes to where it is defined
@@ -62,6 +69,7 @@ def test_griffe_resolves_short_names_against_the_module_and_its_imports() -> Non
     assert resolve("NoSuchThing", "vpp4dc.io") is None
 
 
+@needs_griffe
 def test_an_inventory_keeps_links_to_documented_objects_only() -> None:
     resolve = dr.griffe_resolver({"vpp4dc.errors.InputError"})
     assert resolve("InputError", "vpp4dc.geometry.rig") == "vpp4dc.errors.InputError"
@@ -157,6 +165,7 @@ def test_only_docstrings_change_and_prefixes_survive() -> None:
     assert dr.convert_source(new, "pkg.mod", stub) == new  # idempotent
 
 
+@needs_griffe
 def test_check_mode_reports_without_writing(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     pkg = tmp_path / "vpp4dc_example"
     pkg.mkdir()
