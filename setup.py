@@ -12,8 +12,9 @@ setup(
         Extension(
             "vpp4dc.projection._kernels",
             sources=["vpp4dc/projection/_kernels.c"],
-            # no fused multiply-add: the results must equal the numpy implementation bit for bit
-            extra_compile_args=["-O3", "-ffp-contract=off", "-fno-fast-math"],
+            # no fused multiply-add: the results must equal the numpy implementation bit for bit;
+            # no memset calls for the few doubles of a column's accumulators (costs more than the stores)
+            extra_compile_args=["-O3", "-ffp-contract=off", "-fno-fast-math", "-fno-tree-loop-distribute-patterns"],
             optional=True,
         ),
         # exact nearest-valid-pixel transform of nearest_interpolation (numpy fallback in baselines.py)

@@ -16,7 +16,8 @@ Rows (adaptive 5x5 pattern, occlusion handling and left padding on, paper defaul
 (Batched projection on a GPU, ``vpp4dc_torch.projection.TorchProjector``, was removed in 0.2:
 the CPU projector is the one implementation.)
 
-Each row shows the compiled backend (``backend="native"``), the numpy backend, and the plain
+Each row shows the compiled backend (``backend="native"``) and the numpy backend (medians of
+``--runs`` runs, the two interleaved run by run), and the plain
 implementation (``ReferenceProjector``: loops in Python, the readable oracle; timed once,
 it takes seconds) in the same process, absolute ms and ratios. Then a stage breakdown of
 row 1 and, with ``--plot``, a scaling plot (time against the number of hints, and against
@@ -71,9 +72,19 @@ def _ms(fn: Callable[[], object], runs: int, warmup: int = 3) -> float:
     return 1e3 * statistics.median(times)
 
 
-def _project_ms(backend: str, hints: Hints, pattern: object, rgb: np.ndarray, runs: int) -> float:
-    projector = VirtualPatternProjector(backend=backend)
-    return _ms(lambda: projector.project(hints, pattern, rgb, np.random.default_rng(0)), runs)
+def _backends_ms(hints: Hints, pattern: object, rgb: np.ndarray, runs: int, warmup: int = 3) -> tuple[float, float]:
+    """``(native ms, numpy ms)``: medians of ``runs`` runs of each, interleaved (a change in load hits both)."""
+    projectors = [VirtualPatternProjector(backend=b) for b in ("native", "numpy")]
+    times: list[list[float]] = [[], []]
+    for p in projectors:
+        for _ in range(warmup):
+            p.project(hints, pattern, rgb, np.random.default_rng(0))
+    for _ in range(runs):
+        for p, t in zip(projectors, times):
+            t0 = time.perf_counter()
+            p.project(hints, pattern, rgb, np.random.default_rng(0))
+            t.append(time.perf_counter() - t0)
+    return 1e3 * statistics.median(times[0]), 1e3 * statistics.median(times[1])
 
 
 def _middlebury_case(rgb_a: np.ndarray) -> tuple[np.ndarray, Hints]:
@@ -133,7 +144,7 @@ def _stages(hints: Hints, pattern: AdaptivePattern, rgb: np.ndarray, runs: int) 
     rows = (int(hints.y.min()) - 2, min(int(hints.y.max()) + 2, hints.shape[0] - 1))
     out = [
         ("1a pattern.weights (adaptive, numpy)", _ms(lambda: pattern.weights(hints, rgb), runs)),
-        ("1b winning taps (compiled, with the ranks)", _ms(lambda: pj.winning_taps(hints, weights, 5, native=True), runs)),
+        ("1b winning taps (compiled)", _ms(lambda: pj.winning_taps(hints, weights, 5, native=True), runs)),
         ("1c pattern values at the taps (numpy rng)",
          _ms(lambda: pj.painted_taps(hints, pattern, rgb, np.random.default_rng(0), whint, wk), runs)),
         ("2 padding", _ms(lambda: pj.pair_padding(taps, hints.shape, 1, pad=True, splat=True), runs)),
@@ -152,16 +163,14 @@ def _scaling(rgb_a: np.ndarray, depth_a: np.ndarray, runs: int) -> list[tuple[st
     rows = []
     for n in (1000, 2000, 5000, 10000, 18000, 30000, 50000):
         hints = bp.sample_hints(depth_a, n)
-        nat = _project_ms("native", hints, pattern, rgb_a, runs)
-        num = _project_ms("numpy", hints, pattern, rgb_a, runs)
+        nat, num = _backends_ms(hints, pattern, rgb_a, runs)
         rows.append(("hints", float(len(hints)), nat, num))
     base = bp.sample_hints(depth_a, 5000)
     h, w = depth_a.shape
     for f in (1, 2, 3, 4):  # the same 5 000 hints in frames of f x f the area... (f x in each side)
         rgb = np.ascontiguousarray(np.pad(rgb_a, ((0, (f - 1) * h), (0, (f - 1) * w), (0, 0)), mode="wrap"))
         hints = Hints(y=base.y, x=base.x, disparity=base.disparity, shape=(f * h, f * w))
-        nat = _project_ms("native", hints, pattern, rgb, runs)
-        num = _project_ms("numpy", hints, pattern, rgb, runs)
+        nat, num = _backends_ms(hints, pattern, rgb, runs)
         rows.append(("area", float(f * f * h * w) / 1e6, nat, num))
     return rows
 
@@ -228,8 +237,7 @@ def main(argv: list[str] | None = None) -> int:
                                       ("1b KITTI-DC 1216x352, 500 hints", rgb_a, bp.sample_hints(depth_a, 500), "<= 1 ms"),
                                       (f"1b KITTI-DC 1216x352, all {len(hints_all)} GT", rgb_a, hints_all, ""),
                                       ("2 Middlebury 741x500, 500 hints", rgb_c, hints_c, "")):
-        nat = _project_ms("native", hints, pattern, rgb, args.runs)
-        num = _project_ms("numpy", hints, pattern, rgb, args.runs)
+        nat, num = _backends_ms(hints, pattern, rgb, args.runs)
         ref = float("nan")
         if not args.no_reference:
             reference = ReferenceProjector()

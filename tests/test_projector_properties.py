@@ -1,7 +1,7 @@
 """Property tests of the virtual-pattern projector.
 
 The fast :class:`VirtualPatternProjector` (both backends: the compiled loops and numpy, which
-agree up to the last bit of a few sums) is checked against the slow, loop-by-loop
+give bit-identical pairs) is checked against the slow, loop-by-loop
 :class:`ReferenceProjector` on random small scenes, and all against properties that follow
 from the rules in :mod:`vpp4dc.projection.projector` without re-implementing them: exact reprojection
 with integer disparities, the documented splat weights, occlusion (a nearer hint is never
@@ -157,19 +157,16 @@ def test_the_compiled_loops_are_built_where_a_compiler_is():
 
 
 def _assert_native_equals_numpy(a: VirtualPair, b: VirtualPair) -> None:
-    """Masks and padding exactly; the float planes within float32 rounding of the sums.
+    """The two backends give bit-identical pairs: padding, masks and every float.
 
-    The compiled loops add a target pixel's contributions hint by hint, numpy adds floor
-    columns then ceil columns offset by offset: the float64 sums may differ in the last bit
-    (only where three or more contributions meet), which can move a float32 value by 1 ulp.
+    (The compiled loops add each target pixel's contributions in numpy's order: floor
+    columns in contribution order, then ceil columns, then the two added.)
     """
     assert (a.pad_left, a.pad_bottom, a.shape) == (b.pad_left, b.pad_bottom, b.shape)
-    for name in ("left_mask", "occluded"):
-        assert np.array_equal(getattr(a, name), getattr(b, name)), name
-    for name in ("left", "right", "right_coverage"):
+    for name in ("left", "right", "right_coverage", "left_mask", "occluded"):
         x, y = getattr(a, name), getattr(b, name)
-        assert x.dtype == y.dtype == np.float32 and x.shape == y.shape, name
-        np.testing.assert_allclose(x, y, rtol=2e-7, atol=1e-5, err_msg=name)
+        assert x.dtype == y.dtype and x.shape == y.shape, name
+        assert np.array_equal(x, y), name
 
 
 @needs_native
@@ -199,9 +196,6 @@ def test_native_equals_numpy_on_a_dense_scene(pattern, options):
     a = VirtualPatternProjector(backend="native", **options).project(hints, pattern, image, np.random.default_rng(4), divisor=32)
     b = VirtualPatternProjector(backend="numpy", **options).project(hints, pattern, image, np.random.default_rng(4), divisor=32)
     _assert_native_equals_numpy(a, b)
-    # where at most two contributions meet the sums are the same (a + b == b + a): nearly all pixels
-    same = (a.right == b.right).all(axis=-1)
-    assert same.mean() > 0.99
     if options.get("occlusion", True):
         assert a.occluded.sum() > 50
 

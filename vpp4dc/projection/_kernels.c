@@ -4,54 +4,38 @@
  * Two functions, called from VirtualPatternProjector.project with numpy arrays (any object
  * exporting a C-contiguous buffer of the stated item type):
  *
- *   winners(hy, hx, rank, weights, shared, patch, h, w, out_hint, out_k) -> count
- *   splat(py, px, pd, pv, channels, pad_left, wp, hp, splat, pad, occlusion, margin, fill,
- *         left, right, coverage, left_mask, occluded) -> None
+ *   winners(hy, hx, disparity, weights, weight_bytes, shared, patch, h, w) -> (hint, k), bytearrays of int64
+ *   render(py, px, pd, pv, channels, pad_left, wp, hp, splat, pad, occlusion, margin, fill,
+ *          left, right, coverage, left_mask, occluded) -> None
  *
- * They compute exactly what the numpy implementation in projector.py computes (the same
- * float64 sums, added in the same order per target pixel: floor-column contributions in
- * contribution order, then the ceil-column ones, then the two added), so the outputs are
- * bit-identical. Build with -ffp-contract=off (no fused multiply-add) to keep that true.
+ * They compute exactly what the numpy implementation in projector.py computes: the same
+ * winners in the same order, and the same float64 sums added in the same order per target
+ * pixel (floor-column contributions in contribution order, then the ceil-column ones, then
+ * the two added; the foreground and the occluded layer apart), so the pairs are bit-identical.
+ * Build with -ffp-contract=off (no fused multiply-add) to keep that true.
  *
- * The cost follows the number of hints: scratch memory indexed by pixel (a key grid and a
- * pixel -> compact-id map) persists between calls and only the entries a call touched are
- * reset; everything else is per painted pixel. The GIL is held throughout (the scratch is
- * shared), so concurrent calls from threads serialise.
+ * The cost follows the number of hints (plus one pass writing the output planes): scratch
+ * memory indexed by pixel or by column persists between calls and only the entries a call
+ * touched are reset. The GIL is held throughout (the scratch is shared), so concurrent calls
+ * from threads serialise.
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
 #include <math.h>
 #include <stdint.h>
 #include <string.h>
+#ifdef __SSE2__
+#include <emmintrin.h>
+#endif
 
-/* ------------------------------------------------------------------ persistent scratch */
-static int64_t *g_keys = NULL;     /* per pixel of the hint image: best key, 0 = none */
-static Py_ssize_t g_keys_cap = 0;
-static int32_t *g_map = NULL;      /* per target pixel: compact id + 1, 0 = not touched */
-static Py_ssize_t g_map_cap = 0;
-static double *g_acc = NULL;       /* per compact pixel: accumulators */
-static Py_ssize_t g_acc_cap = 0;
-static int32_t *g_ids = NULL;      /* per contribution: compact ids of the floor, then the ceil columns */
-static double *g_beta = NULL;      /* per contribution: beta */
-static int32_t *g_t0 = NULL;       /* per contribution: flat floor-column id */
-static unsigned char *g_flags = NULL; /* per contribution: bit0 kept, bit1 spl, bit2 front0, bit3 front1 */
-static Py_ssize_t g_contrib_cap = 0;
-static int32_t *g_touched = NULL;  /* compact id -> flat target id */
-static int32_t *g_order = NULL;    /* splat: hint-major visiting order */
-static int64_t *g_start = NULL;    /* splat: counting-sort offsets per hint */
-static float *g_vpv = NULL;        /* splat: values in visiting order */
-static Py_ssize_t g_vpv_cap = 0;
-static double *g_vpd = NULL;       /* splat: disparities in visiting order */
-static Py_ssize_t g_vpd_cap = 0;
-static int32_t *g_vli = NULL;      /* splat: reference pixel ids in visiting order */
-static Py_ssize_t g_vli_cap = 0;
-static Py_ssize_t g_touched_cap = 0;
-static int64_t *g_lpix = NULL;     /* winners: per painting tap, its pixel */
-static Py_ssize_t g_lpix_cap = 0;
-static int64_t *g_lkey = NULL;     /* winners: per painting tap, its key */
-static Py_ssize_t g_lkey_cap = 0;
-static int32_t *g_lhint = NULL;    /* winners: per painting tap, its hint */
-static Py_ssize_t g_lhint_cap = 0;
+#if defined(__GNUC__) || defined(__clang__)
+#define HOT_INLINE static inline __attribute__((always_inline))
+#define PREFETCH(p) __builtin_prefetch(p, 1)
+#else
+#define HOT_INLINE static __forceinline
+#define PREFETCH(p) ((void)0)
+#endif
+enum { PREFETCH_AHEAD = 16 };  /* scattered grid accesses: fetch this many entries ahead */
 
 /* round half to even, as numpy's rint, without a libm call (x86-64 baseline has no SSE4.1
  * round instruction): adding and subtracting 2**52 (2**23 in float) rounds in the default
@@ -76,32 +60,18 @@ static inline int64_t round_even_f(float x)
 
 static inline double floor_fast(double t) { return t >= 0.0 && t < 9.2e18 ? (double)(int64_t)t : floor(t); }
 
-static int grow_zeroed(void **ptr, Py_ssize_t *cap, Py_ssize_t need, size_t item)
+/* grow a persistent scratch array to at least `need` items (contents not kept) */
+static int grow(void **ptr, Py_ssize_t *cap, Py_ssize_t need, size_t item)
 {
     if (need <= *cap)
         return 0;
     Py_ssize_t n = need + need / 4 + 1024;
-    void *p = calloc((size_t)n, item);
+    void *p = malloc((size_t)n * item);
     if (!p) {
         PyErr_NoMemory();
         return -1;
     }
     free(*ptr);
-    *ptr = p;
-    *cap = n;
-    return 0;
-}
-
-static int grow_plain(void **ptr, Py_ssize_t *cap, Py_ssize_t need, size_t item)
-{
-    if (need <= *cap)
-        return 0;
-    Py_ssize_t n = need + need / 4 + 1024;
-    void *p = realloc(*ptr, (size_t)n * item);
-    if (!p) {
-        PyErr_NoMemory();
-        return -1;
-    }
     *ptr = p;
     *cap = n;
     return 0;
@@ -121,150 +91,518 @@ static int get_buf(PyObject *obj, Py_buffer *view, Py_ssize_t itemsize, Py_ssize
 }
 
 /* ------------------------------------------------------------------ winners */
-static PyObject *k_winners(PyObject *self, PyObject *args)
-{
-    PyObject *o_hy, *o_hx, *o_rank, *o_w, *o_oh, *o_ok;
-    int shared, patch, wbytes;
-    Py_ssize_t h, w;
-    if (!PyArg_ParseTuple(args, "OOOOiiinnOO", &o_hy, &o_hx, &o_rank, &o_w, &wbytes, &shared, &patch, &h, &w,
-                          &o_oh, &o_ok))
-        return NULL;
-    if (patch < 1 || patch > 9) {
-        PyErr_Format(PyExc_ValueError, "_kernels.winners: patch size must be 1..9, got %d", patch);
-        return NULL;
-    }
-    Py_buffer bhy, bhx, brank, bw, boh, bok;
-    if (get_buf(o_hy, &bhy, 4, -1, 0, "hy") < 0)
-        return NULL;
-    Py_ssize_t n = bhy.len / 4;
-    Py_ssize_t p2 = (Py_ssize_t)patch * patch;
-    if (get_buf(o_hx, &bhx, 4, n, 0, "hx") < 0)
-        goto fail0;
-    if (get_buf(o_rank, &brank, 8, n, 0, "rank") < 0)
-        goto fail1;
-    if (get_buf(o_w, &bw, wbytes, shared ? p2 : p2 * n, 0, "weights") < 0)
-        goto fail2;
-    if (get_buf(o_oh, &boh, 8, p2 * n, 1, "out_hint") < 0)
-        goto fail3;
-    if (get_buf(o_ok, &bok, 8, p2 * n, 1, "out_k") < 0)
-        goto fail4;
-    if (grow_zeroed((void **)&g_keys, &g_keys_cap, h * w, sizeof(int64_t)) < 0)
-        goto fail5;
-    {
-        const int32_t *hy = (const int32_t *)bhy.buf, *hx = (const int32_t *)bhx.buf;
-        const int64_t *rank = (const int64_t *)brank.buf;
-        int64_t *oh = (int64_t *)boh.buf, *ok = (int64_t *)bok.buf;
-        const int r = patch / 2;
-        int64_t qs[81];
-        int dys[81], dxs[81];
-        for (Py_ssize_t k = 0; k < p2; k++) {
-            dys[k] = (int)(k / patch) - r;
-            dxs[k] = (int)(k % patch) - r;
-            qs[k] = !shared ? 1 : wbytes == 4 ? round_even_f(((const float *)bw.buf)[k] * 1048576.0f)
-                                              : round_even(((const double *)bw.buf)[k] * 1048576.0);
-        }
-        /* Offset-major, no per-pixel "who" array and no sort. First the taps that paint (quantised
-         * weight > 0, inside the image) are listed in the order (k, hint) with their pixel and key
-         * (branch-free: whether a tap paints is unpredictable with adaptive weights); then their
-         * keys are scatter-maxed (for one offset the pixels of successive hints come in raster
-         * order, close together); then every listed tap whose key is its pixel's maximum is
-         * emitted, in list order, and its pixel cleared for the next call (each pixel has one
-         * winner: keys are unique per pixel, as ranks differ between hints). 2x faster than the
-         * hint-major sweep with a per-pixel owner and two counting sorts it replaced (issue 21). */
-        if (grow_plain((void **)&g_lpix, &g_lpix_cap, p2 * n, sizeof(int64_t)) < 0 ||
-            grow_plain((void **)&g_lkey, &g_lkey_cap, p2 * n, sizeof(int64_t)) < 0 ||
-            grow_plain((void **)&g_lhint, &g_lhint_cap, p2 * n, sizeof(int32_t)) < 0)
-            goto fail5;
-        Py_ssize_t kstart[82];
-        Py_ssize_t m = 0;
-        for (Py_ssize_t k = 0; k < p2; k++) {
-            kstart[k] = m;
-            if (shared && qs[k] <= 0)
-                continue;
-            const Py_ssize_t dy = dys[k], dx = dxs[k];
-            const float *wf = (const float *)bw.buf + (shared ? 0 : k * n);
-            const double *wd = (const double *)bw.buf + (shared ? 0 : k * n);
-            for (Py_ssize_t i = 0; i < n; i++) {
-                const size_t y = (size_t)(hy[i] + dy), x = (size_t)(hx[i] + dx);
-                const int64_t q = shared ? qs[k] : wbytes == 4 ? round_even_f(wf[i] * 1048576.0f)
-                                                               : round_even(wd[i] * 1048576.0);
-                const int paints = (q > 0) & (y < (size_t)h) & (x < (size_t)w);  /* negative wraps to huge */
-                g_lpix[m] = (int64_t)(y * (size_t)w + x);
-                g_lkey[m] = (q << 26) | rank[i];
-                g_lhint[m] = (int32_t)i;
-                m += paints;
-            }
-        }
-        kstart[p2] = m;
-        for (Py_ssize_t j = 0; j < m; j++) {
-            const int64_t pix = g_lpix[j], key = g_lkey[j], cur = g_keys[pix];
-            g_keys[pix] = key > cur ? key : cur;
-        }
-        Py_ssize_t nt = 0;
-        for (Py_ssize_t k = 0; k < p2; k++) {
-            for (Py_ssize_t j = kstart[k]; j < kstart[k + 1]; j++) {
-                const int64_t pix = g_lpix[j], cur = g_keys[pix];
-                const int won = cur == g_lkey[j];  /* listed keys are > 0; a cleared pixel holds 0 */
-                g_keys[pix] = won ? 0 : cur;
-                oh[nt] = g_lhint[j];  /* nt <= j < p2 * n: in bounds */
-                ok[nt] = k;
-                nt += won;
-            }
-        }
-        const Py_ssize_t count = nt;
-        PyBuffer_Release(&bok);
-        PyBuffer_Release(&boh);
-        PyBuffer_Release(&bw);
-        PyBuffer_Release(&brank);
-        PyBuffer_Release(&bhx);
-        PyBuffer_Release(&bhy);
-        return PyLong_FromSsize_t(count);
-    }
-fail5:
-    PyBuffer_Release(&bok);
-fail4:
-    PyBuffer_Release(&boh);
-fail3:
-    PyBuffer_Release(&bw);
-fail2:
-    PyBuffer_Release(&brank);
-fail1:
-    PyBuffer_Release(&bhx);
-fail0:
-    PyBuffer_Release(&bhy);
-    return NULL;
-}
+typedef struct {
+    uint64_t hi, lo;
+} wkey_t;
 
-/* ------------------------------------------------------------------ splat */
-enum { KEPT = 1, SPL = 2, FRONT0 = 4, FRONT1 = 8 };
+static wkey_t *g_best = NULL;   /* per pixel of the hint image: best key so far, 0 = none */
+static Py_ssize_t g_best_cap = 0;
+/* per painting tap, in the order (k, hint): its pixel, hint and quantised weight */
+static int32_t *g_lpix = NULL, *g_lhint = NULL, *g_lq = NULL;
+static Py_ssize_t g_lpix_cap = 0, g_lhint_cap = 0, g_lq_cap = 0;
 
 /*
- * Steps 3-5 of the projector. The painted pixels arrive in the order (k, hint); they are
- * visited hint by hint (a counting sort by hint), so that the target pixels a sweep touches
- * -- and their compact ids, given on first touch -- stay close together in memory. Per
- * target pixel the contributions are therefore summed in the order (hint, k), where the
- * numpy implementation sums floor columns then ceil columns in the order (k, hint): the
- * float64 sums may differ in their last bit, the masks and the padding never do.
+ * The key of tap (hint i, quantised weight q): (q, disparity, i) compared lexicographically,
+ * i.e. the highest weight, then the nearer hint, then the later one -- the order of the
+ * numpy implementation's (q << 26 | rank) keys, without sorting the hints. The bits of a
+ * positive finite double order like the double, so the key is one 128-bit unsigned integer
+ * (hi, lo): q (< 2**31) | disparity bits (63) | i + 1 (32). Its low word identifies the hint
+ * (0 = no key).
  */
-static PyObject *k_splat(PyObject *self, PyObject *args)
+static inline uint64_t tap_id(uint64_t dbits, Py_ssize_t i) { return (dbits << 32) | ((uint64_t)i + 1); }
+
+static inline wkey_t tap_key(int64_t q, uint64_t dbits, Py_ssize_t i)
 {
-    PyObject *o_py, *o_px, *o_pd, *o_pv, *o_wh, *o_left, *o_right, *o_cov, *o_lmask, *o_occ;
+    const wkey_t key = {((uint64_t)q << 32) | (dbits >> 32), tap_id(dbits, i)};
+    return key;
+}
+
+/* the larger of two keys, branch-free */
+static inline wkey_t key_max(wkey_t a, wkey_t b)
+{
+    const uint64_t a_gt = (a.hi > b.hi) | ((a.hi == b.hi) & (a.lo > b.lo)), mask = 0 - a_gt;
+    const wkey_t out = {(a.hi & mask) | (b.hi & ~mask), (a.lo & mask) | (b.lo & ~mask)};
+    return out;
+}
+
+/*
+ * List the taps that paint (quantised weight > 0, inside the image) in the order (k, hint),
+ * with their pixel in the grid of rows gy0.. and their hint, branch-free (whether a tap
+ * paints is unpredictable with adaptive weights); kstart[j] is
+ * where offset slot j starts. Returns the number listed, or -1 when a weight is 2048 or more.
+ * Inlined per (shared, wbytes), so the per-tap loop has no branch on them.
+ */
+HOT_INLINE Py_ssize_t list_taps(
+    const int32_t *hy, const int32_t *hx, const void *weights, const int64_t *qs, const int32_t *ks, int nk,
+    int patch, Py_ssize_t n, Py_ssize_t h, Py_ssize_t w, Py_ssize_t gy0, Py_ssize_t *kstart, const int shared,
+    const int wbytes)
+{
+    int32_t *lpix = g_lpix, *lhint = g_lhint, *lq = g_lq;
+    int bad = 0;
+    Py_ssize_t m = 0;
+    for (int j = 0; j < nk; j++) {
+        const Py_ssize_t k = ks[j], dy = k / patch - patch / 2, dx = k % patch - patch / 2;
+        const float *wf = (const float *)weights + k * n;
+        const double *wd = (const double *)weights + k * n;
+        kstart[j] = m;
+        for (Py_ssize_t i = 0; i < n; i++) {
+            const size_t y = (size_t)(hy[i] + dy), x = (size_t)(hx[i] + dx);  /* negative wraps to huge */
+            int64_t q;
+            if (shared)
+                q = qs[k];
+            else if (wbytes == 4) {
+                q = round_even_f(wf[i] * 1048576.0f);
+                bad |= wf[i] >= 2048.0f;
+            } else {
+                q = round_even(wd[i] * 1048576.0);
+                bad |= wd[i] >= 2048.0;
+            }
+            const int paints = (q > 0) & (y < (size_t)h) & (x < (size_t)w);
+            lpix[m] = (int32_t)((y - (size_t)gy0) * (size_t)w + x);  /* (y >= gy0 where it paints) */
+            lhint[m] = (int32_t)i;
+            lq[m] = (int32_t)q;
+            m += paints;
+        }
+    }
+    kstart[nk] = m;
+    return bad ? -1 : m;
+}
+
+static PyObject *k_winners(PyObject *self, PyObject *args)
+{
+    PyObject *o_hy, *o_hx, *o_d, *o_w, *result = NULL;
+    int shared, patch, wbytes;
+    Py_ssize_t h, w;
+    if (!PyArg_ParseTuple(args, "OOOOiiinn", &o_hy, &o_hx, &o_d, &o_w, &wbytes, &shared, &patch, &h, &w))
+        return NULL;
+    if (patch < 1 || patch > 9 || (wbytes != 4 && wbytes != 8) || h < 0 || w < 0 || h * w >= ((Py_ssize_t)1 << 31)) {
+        PyErr_Format(PyExc_ValueError, "_kernels.winners: patch size must be 1..9, weights 4 or 8 bytes and the image "
+                     "below 2**31 pixels, got %d, %d, %zdx%zd", patch, wbytes, h, w);
+        return NULL;
+    }
+    Py_buffer bhy, bhx, bd, bw;
+    if (get_buf(o_hy, &bhy, 4, -1, 0, "hy") < 0)
+        return NULL;
+    const Py_ssize_t n = bhy.len / 4, p2 = (Py_ssize_t)patch * patch;
+    if (get_buf(o_hx, &bhx, 4, n, 0, "hx") < 0)
+        goto r0;
+    if (get_buf(o_d, &bd, 8, n, 0, "disparity") < 0)
+        goto r1;
+    if (get_buf(o_w, &bw, wbytes, shared ? p2 : p2 * n, 0, "weights") < 0)
+        goto r2;
+    if (n >= ((Py_ssize_t)1 << 31) - 1) {
+        PyErr_SetString(PyExc_ValueError, "_kernels.winners: fewer than 2**31 - 1 hints, please");
+        goto r3;
+    }
+    if (grow((void **)&g_lpix, &g_lpix_cap, p2 * n, sizeof(int32_t)) < 0 ||
+        grow((void **)&g_lhint, &g_lhint_cap, p2 * n, sizeof(int32_t)) < 0 ||
+        grow((void **)&g_lq, &g_lq_cap, p2 * n, sizeof(int32_t)) < 0)
+        goto r3;
+    {
+        const int32_t *hy = (const int32_t *)bhy.buf, *hx = (const int32_t *)bhx.buf;
+        const uint64_t *dbits = (const uint64_t *)bd.buf;
+        Py_ssize_t ymin = h, ymax = -1;
+        for (Py_ssize_t i = 0; i < n; i++) {  /* positive finite disparities: their bits order like them */
+            if (dbits[i] - 1 >= 0x7FEFFFFFFFFFFFFFull) {
+                PyErr_SetString(PyExc_ValueError, "_kernels.winners: disparities must be finite and > 0");
+                goto r3;
+            }
+            ymin = hy[i] < ymin ? hy[i] : ymin;
+            ymax = hy[i] > ymax ? hy[i] : ymax;
+        }
+        /* the grid: the rows the patches reach (16 bytes a pixel) */
+        const Py_ssize_t gy0 = ymin - patch / 2 > 0 ? ymin - patch / 2 : 0;
+        const Py_ssize_t gy1 = ymax + patch / 2 + 1 < h ? ymax + patch / 2 + 1 : h;
+        const Py_ssize_t size = gy1 > gy0 ? (gy1 - gy0) * w : 0;
+        if (size > g_best_cap) {  /* a new grid is all zero: calloc */
+            wkey_t *p = (wkey_t *)calloc((size_t)(size + size / 4 + 1), sizeof(wkey_t));
+            if (!p) {
+                PyErr_NoMemory();
+                goto r3;
+            }
+            free(g_best);
+            g_best = p;
+            g_best_cap = size + size / 4 + 1;
+        }
+        int64_t qs[81];
+        int32_t ks[81];
+        int nk = 0;
+        for (Py_ssize_t k = 0; k < p2; k++) {
+            qs[k] = !shared ? 1 : wbytes == 4 ? round_even_f(((const float *)bw.buf)[k] * 1048576.0f)
+                                              : round_even(((const double *)bw.buf)[k] * 1048576.0);
+            if (qs[k] >= ((int64_t)1 << 31)) {
+                PyErr_SetString(PyExc_ValueError, "_kernels.winners: tap weights must be below 2048");
+                goto r3;
+            }
+            if (qs[k] > 0)  /* (a shared weight that rounds to 0 never paints) */
+                ks[nk++] = (int32_t)k;
+        }
+        /* The taps that paint are listed in the order (k, hint), then their keys are
+         * scatter-maxed into the grid, then every listed tap whose key is its pixel's maximum
+         * is emitted, in list order, and its pixel cleared for the next call (keys are unique,
+         * so each painted pixel has exactly one winner). Each loop is short and branch-free,
+         * so many of its grid accesses are in flight at once; for one offset the pixels of
+         * successive hints come in raster order, close together. */
+        wkey_t *best = g_best;
+        Py_ssize_t kstart[82];
+        const Py_ssize_t m = shared ? list_taps(hy, hx, bw.buf, qs, ks, nk, patch, n, h, w, gy0, kstart, 1, 8)
+                             : wbytes == 4 ? list_taps(hy, hx, bw.buf, qs, ks, nk, patch, n, h, w, gy0, kstart, 0, 4)
+                                           : list_taps(hy, hx, bw.buf, qs, ks, nk, patch, n, h, w, gy0, kstart, 0, 8);
+        if (m < 0) {
+            PyErr_SetString(PyExc_ValueError, "_kernels.winners: tap weights must be below 2048");
+            goto r3;
+        }
+        for (Py_ssize_t e = 0; e < m; e++) {
+            const int32_t i = g_lhint[e];
+            wkey_t *slot = best + g_lpix[e];
+            PREFETCH(best + g_lpix[e + PREFETCH_AHEAD < m ? e + PREFETCH_AHEAD : e]);
+            *slot = key_max(tap_key(g_lq[e], dbits[i], i), *slot);
+        }
+        Py_ssize_t nt = 0;
+        for (int j = 0; j < nk; j++) {
+            const int64_t k = ks[j];
+            for (Py_ssize_t e = kstart[j]; e < kstart[j + 1]; e++) {
+                const int32_t pix = g_lpix[e], i = g_lhint[e];
+                PREFETCH(best + g_lpix[e + PREFETCH_AHEAD < m ? e + PREFETCH_AHEAD : e]);
+                const uint64_t won = best[pix].lo == tap_id(dbits[i], i), keep = won - 1;
+                best[pix].hi &= keep;
+                best[pix].lo &= keep;
+                g_lhint[nt] = i;  /* the winners, in place: nt <= e */
+                g_lq[nt] = (int32_t)k;
+                nt += (Py_ssize_t)won;
+            }
+        }
+        /* as two bytearrays of int64 (hint, k), of exactly their size */
+        PyObject *bh = PyByteArray_FromStringAndSize(NULL, nt * 8), *bk = PyByteArray_FromStringAndSize(NULL, nt * 8);
+        if (bh && bk) {
+            int64_t *oh = (int64_t *)PyByteArray_AS_STRING(bh), *ok = (int64_t *)PyByteArray_AS_STRING(bk);
+            for (Py_ssize_t e = 0; e < nt; e++) {
+                oh[e] = g_lhint[e];
+                ok[e] = g_lq[e];
+            }
+            result = PyTuple_Pack(2, bh, bk);
+        }
+        Py_XDECREF(bh);
+        Py_XDECREF(bk);
+    }
+r3:
+    PyBuffer_Release(&bw);
+r2:
+    PyBuffer_Release(&bd);
+r1:
+    PyBuffer_Release(&bhx);
+r0:
+    PyBuffer_Release(&bhy);
+    return result;
+}
+
+/* ------------------------------------------------------------------ render */
+enum { SPL = 1, FRONT0 = 2, FRONT1 = 4 };
+
+/* the visiting arrays: per contribution of the row being rendered, in contribution order */
+static int32_t *g_col = NULL;   /* floor column of the target */
+static Py_ssize_t g_col_cap = 0;
+static int32_t *g_ref = NULL;   /* column of the reference pixel */
+static Py_ssize_t g_ref_cap = 0;
+static double *g_beta = NULL;   /* weight of the ceil column */
+static Py_ssize_t g_beta_cap = 0;
+static double *g_d = NULL;      /* disparity */
+static Py_ssize_t g_d_cap = 0;
+static float *g_v = NULL;       /* value, C channels */
+static Py_ssize_t g_v_cap = 0;
+static unsigned char *g_flags = NULL; /* SPL, FRONT0, FRONT1 */
+static Py_ssize_t g_flags_cap = 0;
+static int32_t *g_occ_list = NULL;    /* the contributions whose reference pixel re-projects the target */
+static Py_ssize_t g_occ_list_cap = 0;
+static Py_ssize_t *g_rows = NULL; /* counting sort: start of each row */
+static Py_ssize_t g_rows_cap = 0;
+static int32_t *g_order = NULL;   /* counting sort: the painted pixels row by row */
+static Py_ssize_t g_order_cap = 0;
+enum { MAX_RUNS = 128 };           /* more runs of rows than this: the counting sort */
+/* per target column of the row being rendered (clean between rows: only touched entries are reset) */
+static double *g_front = NULL;  /* dmax, F0 weight, F1 weight, F0 values x C, F1 values x C */
+static double *g_back = NULL;   /* B0 weight, B1 weight, B0 values x C, B1 values x C (the occluded layer) */
+static unsigned char *g_seen = NULL; /* bit0 touched, bit1 has occluded contributions */
+static int32_t *g_touched = NULL; /* the columns the row's contributions reach */
+static Py_ssize_t g_cols_cap = 0, g_cols_stride = 0;
+
+static int grow_columns(Py_ssize_t wp, Py_ssize_t C)
+{
+    const Py_ssize_t fs = 3 + 2 * C, bs = 2 + 2 * C;
+    if (wp + 1 <= g_cols_cap && fs == g_cols_stride)
+        return 0;
+    free(g_front);
+    free(g_back);
+    free(g_seen);
+    free(g_touched);
+    g_cols_cap = wp + 1;
+    g_cols_stride = fs;
+    g_front = (double *)malloc((size_t)(g_cols_cap * fs) * sizeof(double));
+    g_back = (double *)calloc((size_t)(g_cols_cap * bs), sizeof(double));
+    g_seen = (unsigned char *)calloc((size_t)g_cols_cap, 1);
+    g_touched = (int32_t *)malloc((size_t)(2 * g_cols_cap) * sizeof(int32_t));
+    if (!g_front || !g_back || !g_seen || !g_touched) {
+        free(g_front);
+        free(g_back);
+        free(g_seen);
+        free(g_touched);
+        g_front = g_back = NULL;
+        g_seen = NULL;
+        g_touched = NULL;
+        g_cols_cap = g_cols_stride = 0;
+        PyErr_NoMemory();
+        return -1;
+    }
+    for (Py_ssize_t c = 0; c < g_cols_cap; c++) {
+        double *a = g_front + c * fs;
+        a[0] = -INFINITY;
+        for (Py_ssize_t q = 1; q < fs; q++)
+            a[q] = 0.0;
+    }
+    return 0;
+}
+
+static inline void fill_floats(float *dst, Py_ssize_t count, float value)
+{
+    if (value == 0.0f) {
+        memset(dst, 0, (size_t)count * sizeof(float));
+        return;
+    }
+    for (Py_ssize_t i = 0; i < count; i++)
+        dst[i] = value;
+}
+
+/* fill_floats with stores that bypass the caches where the CPU has them (SSE2): for planes
+ * mostly left blank, which then need not be read into the cache before being written */
+static void stream_floats(float *dst, Py_ssize_t count, float value)
+{
+    Py_ssize_t i = 0;
+#ifdef __SSE2__
+    const __m128 v = _mm_set1_ps(value);
+    for (; i < count && ((uintptr_t)(dst + i) & 15); i++)
+        dst[i] = value;
+    for (; i + 4 <= count; i += 4)
+        _mm_stream_ps(dst + i, v);
+    _mm_sfence();
+#endif
+    fill_floats(dst + i, count - i, value);
+}
+
+/*
+ * One row of the pair: the contributions [0, o1) of the visiting arrays land in this row of
+ * the target view, and their reference pixels are in this row of the reference view. Writes
+ * the whole row of every output plane (blank: it is blank already). C is a literal at the hot
+ * call sites (inlined).
+ */
+HOT_INLINE void render_row(
+    Py_ssize_t o1, const Py_ssize_t C, Py_ssize_t wp, int blank, int do_occ, double margin, double fill,
+    float *left, float *right, float *cov, unsigned char *lmask, unsigned char *occm)
+{
+    const Py_ssize_t fs = 3 + 2 * C, bs = 2 + 2 * C;
+    double *front = g_front, *back = g_back;
+    unsigned char *seen = g_seen;
+    int32_t *touched = g_touched;
+    const int32_t *col = g_col, *ref = g_ref;
+    const double *vbeta = g_beta, *vd = g_d;
+    const float *vv = g_v;
+    unsigned char *vf = g_flags;
+    int32_t *occ_list = g_occ_list;
+    Py_ssize_t n_occ = 0;
+
+    if (!blank) {  /* the blank row, while the row is in cache */
+        fill_floats(left, wp * C, (float)fill);
+        fill_floats(right, wp * C, (float)fill);
+        memset(cov, 0, (size_t)wp * sizeof(float));
+        memset(lmask, 0, (size_t)wp);
+        memset(occm, 0, (size_t)wp);
+    }
+    if (o1 == 0)
+        return;
+
+    /* 1. the columns reached (touched list, branch-free) and the largest disparity in each */
+    Py_ssize_t nt = 0;
+    for (Py_ssize_t o = 0; o < o1; o++) {
+        const int32_t c = col[o];
+        const int spl = vbeta[o] > 0.0;
+        const double d = vd[o];
+        touched[nt] = c;
+        nt += !(seen[c] & 1);
+        seen[c] |= 1;
+        double *a = front + c * fs;
+        a[0] = d > a[0] ? d : a[0];
+        if (spl) {
+            touched[nt] = c + 1;
+            nt += !(seen[c + 1] & 1);
+            seen[c + 1] |= 1;
+            a += fs;
+            a[0] = d > a[0] ? d : a[0];
+        }
+        vf[o] = (unsigned char)(spl ? SPL : 0);
+    }
+
+    /* 2. foreground (within the margin of the largest disparity) and occluded sums, each
+     * side (floor F0 / B0, ceil F1 / B1) in contribution order */
+    for (Py_ssize_t o = 0; o < o1; o++) {
+        const int32_t c = col[o];
+        const double d = vd[o], b = vbeta[o];
+        const float *v = vv + o * C;
+        unsigned char f = vf[o];
+        double *a = front + c * fs;
+        const double w0 = 1.0 - b;
+        if (!do_occ || d >= a[0] - margin) {
+            f |= FRONT0;
+            a[1] += w0;
+            for (Py_ssize_t q = 0; q < C; q++)
+                a[3 + q] += w0 * (double)v[q];
+        } else {
+            double *z = back + c * bs;
+            seen[c] |= 2;
+            z[0] += w0;
+            for (Py_ssize_t q = 0; q < C; q++)
+                z[2 + q] += w0 * (double)v[q];
+        }
+        if (f & SPL) {
+            a += fs;
+            if (!do_occ || d >= a[0] - margin) {
+                f |= FRONT1;
+                a[2] += b;
+                for (Py_ssize_t q = 0; q < C; q++)
+                    a[3 + C + q] += b * (double)v[q];
+            } else {
+                double *z = back + (c + 1) * bs;
+                seen[c + 1] |= 2;
+                z[1] += b;
+                for (Py_ssize_t q = 0; q < C; q++)
+                    z[2 + C + q] += b * (double)v[q];
+            }
+        } else {
+            f |= FRONT1;
+        }
+        /* the reference view: a painted pixel shows its value, unless its own target position
+         * (the column nearer to x - d) belongs to a nearer surface (then after step 3) */
+        const int32_t li = ref[o];
+        if ((f >> (2 - (b <= 0.5))) & 1) {  /* FRONT0 if b <= 0.5 else FRONT1 (no branch on b) */
+            for (Py_ssize_t q = 0; q < C; q++)
+                left[li * C + q] = v[q];
+        } else {
+            occ_list[n_occ++] = (int32_t)o;
+        }
+        lmask[li] = 1;
+    }
+
+    /* 3. the target pixels: F / max(wF, 1) + (1 - min(wF, 1)) * B, B = the occluded layer over
+     * the fill (or the fill itself); then the column is clean again */
+    for (Py_ssize_t j = 0; j < nt; j++) {
+        const int32_t c = touched[j];
+        double *a = front + c * fs;
+        const double wsum = a[1] + a[2];
+        const double norm = wsum > 1.0 ? wsum : 1.0, unc = 1.0 - (wsum < 1.0 ? wsum : 1.0);
+        float *out = right + c * C;
+        if (seen[c] & 2) {
+            double *z = back + c * bs;
+            const double wb = z[0] + z[1];
+            const double normb = wb > 1.0 ? wb : 1.0, uncb = 1.0 - (wb < 1.0 ? wb : 1.0);
+            for (Py_ssize_t q = 0; q < C; q++) {
+                const double below = (z[2 + q] + z[2 + C + q]) / normb + fill * uncb;
+                out[q] = (float)((a[3 + q] + a[3 + C + q]) / norm + below * unc);
+            }
+            const double cv = wsum + wb;
+            cov[c] = (float)(cv < 1.0 ? cv : 1.0);
+            for (Py_ssize_t q = 0; q < bs; q++)
+                z[q] = 0.0;
+        } else if (wsum > 1.0) {
+            for (Py_ssize_t q = 0; q < C; q++)
+                out[q] = (float)((a[3 + q] + a[3 + C + q]) / wsum);  /* (covered: unc = 0, + fill * 0 changes nothing) */
+            cov[c] = 1.0f;
+        } else {  /* (x / 1 = x: most pixels need no division) */
+            for (Py_ssize_t q = 0; q < C; q++) {
+                double x = a[3 + q] + a[3 + C + q];
+                if (fill != 0.0)
+                    x += fill * unc;
+                out[q] = (float)x;
+            }
+            cov[c] = (float)wsum;
+        }
+        a[0] = -INFINITY;
+        for (Py_ssize_t q = 1; q < fs; q++)
+            a[q] = 0.0;
+        seen[c] = 0;
+    }
+
+    /* 4. the painted pixels whose own target position belongs to a nearer surface show what
+     * the target shows at x - d (the two columns interpolated, in float32) */
+    for (Py_ssize_t e = 0; e < n_occ; e++) {
+        const int32_t o = occ_list[e], li = ref[o], c = col[o];
+        /* the ceil column; without one (beta 0, weight 0) any finite value gives the same sum */
+        const int32_t c1 = c + 1 < wp ? c + 1 : c;
+        const float ob = (float)vbeta[o];
+        for (Py_ssize_t q = 0; q < C; q++) {
+            const float x0 = (1.0f - ob) * right[c * C + q];
+            const float x1 = ob * right[c1 * C + q];
+            left[li * C + q] = x0 + x1;
+        }
+        occm[li] = 1;
+    }
+}
+
+/* the painted pixels, as render gets them */
+struct painted {
+    const int32_t *px;
+    const double *pd;
+    const float *pv;
+    Py_ssize_t C, pad_left, wp;
+    int splat, pad;
+};
+
+/*
+ * Put painted pixel j at position o of the visiting arrays: its landing column (floor of
+ * t = x + P - d, or the nearest column without splatting), the weight of the next column,
+ * its disparity, value and reference column. Returns o + 1, or o when it is not drawn (left
+ * of the view with padding off), or -1 when it falls outside the view.
+ */
+HOT_INLINE Py_ssize_t visit(const struct painted *s, Py_ssize_t j, Py_ssize_t o)
+{
+    const double d = s->pd[j];
+    const int64_t xr = (int64_t)s->px[j] + s->pad_left;
+    const double t = (double)xr - d;
+    if (!(s->pad || t >= 0))
+        return o;
+    const double c0 = s->splat ? floor_fast(t) : (double)round_even(t);
+    const double beta = s->splat ? t - c0 : 0.0;
+    if (!(c0 >= 0) || c0 + (beta > 0) >= (double)s->wp || xr < 0 || xr >= s->wp)
+        return -1;
+    g_col[o] = (int32_t)c0;
+    g_ref[o] = (int32_t)xr;
+    g_beta[o] = beta;
+    g_d[o] = d;
+    for (Py_ssize_t q = 0; q < s->C; q++)
+        g_v[o * s->C + q] = s->pv[j * s->C + q];
+    return o + 1;
+}
+
+/*
+ * Steps 3-5 of the projector, and step 6: every pixel of the five output planes is written
+ * (left and right the fill where nothing is painted, coverage and masks 0), so they may be
+ * uninitialised. The painted pixels arrive in the order (k, hint); the pair is rendered row
+ * by row with per-column accumulators (render_row), each row's contributions visited in that
+ * order: a target pixel only receives contributions from its own row, and sums them in the
+ * numpy implementation's order.
+ */
+static PyObject *k_render(PyObject *self, PyObject *args)
+{
+    PyObject *o_py, *o_px, *o_pd, *o_pv, *o_left, *o_right, *o_cov, *o_lmask, *o_occ;
     int channels, do_splat, do_pad, do_occ;
-    Py_ssize_t n_hints, pad_left, wp, hp;
+    Py_ssize_t pad_left, wp, hp;
     double margin, fill;
-    if (!PyArg_ParseTuple(args, "OOOOOninnniiiddOOOOO", &o_py, &o_px, &o_pd, &o_pv, &o_wh, &n_hints, &channels,
-                          &pad_left, &wp, &hp, &do_splat, &do_pad, &do_occ, &margin, &fill, &o_left, &o_right,
-                          &o_cov, &o_lmask, &o_occ))
+    if (!PyArg_ParseTuple(args, "OOOOinnniiiddOOOOO", &o_py, &o_px, &o_pd, &o_pv, &channels, &pad_left, &wp, &hp,
+                          &do_splat, &do_pad, &do_occ, &margin, &fill, &o_left, &o_right, &o_cov, &o_lmask, &o_occ))
         return NULL;
-    if (channels < 1 || n_hints < 0) {
-        PyErr_SetString(PyExc_ValueError, "_kernels.splat: channels must be >= 1 and n_hints >= 0");
-        return NULL;
-    }
-    Py_buffer bpy, bpx, bpd, bpv, bwh, bl, br, bc, bm, bo;
-    if (hp < 0 || wp < 0 || hp * wp >= ((Py_ssize_t)1 << 31)) {
-        PyErr_SetString(PyExc_ValueError, "_kernels.splat: the padded view must have fewer than 2**31 pixels");
+    if (channels < 1 || hp < 0 || wp < 0 || hp * wp >= ((Py_ssize_t)1 << 31)) {
+        PyErr_SetString(PyExc_ValueError,
+                        "_kernels.render: channels must be >= 1 and the padded view have fewer than 2**31 pixels");
         return NULL;
     }
+    Py_buffer bpy, bpx, bpd, bpv, bl, br, bc, bm, bo;
     if (get_buf(o_py, &bpy, 4, -1, 0, "py") < 0)
         return NULL;
     const Py_ssize_t m = bpy.len / 4, size = hp * wp, C = channels;
@@ -275,259 +613,114 @@ static PyObject *k_splat(PyObject *self, PyObject *args)
         goto r1;
     if (get_buf(o_pv, &bpv, 4, m * C, 0, "pv") < 0)
         goto r2;
-    if (get_buf(o_wh, &bwh, 8, m, 0, "hint") < 0)
-        goto r3;
     if (get_buf(o_left, &bl, 4, size * C, 1, "left") < 0)
-        goto r4;
+        goto r3;
     if (get_buf(o_right, &br, 4, size * C, 1, "right") < 0)
-        goto r5;
+        goto r4;
     if (get_buf(o_cov, &bc, 4, size, 1, "coverage") < 0)
-        goto r6;
+        goto r5;
     if (get_buf(o_lmask, &bm, 1, size, 1, "left_mask") < 0)
-        goto r7;
+        goto r6;
     if (get_buf(o_occ, &bo, 1, size, 1, "occluded") < 0)
+        goto r7;
+    if (grow((void **)&g_col, &g_col_cap, m, sizeof(int32_t)) < 0 ||
+        grow((void **)&g_ref, &g_ref_cap, m, sizeof(int32_t)) < 0 ||
+        grow((void **)&g_beta, &g_beta_cap, m, sizeof(double)) < 0 ||
+        grow((void **)&g_d, &g_d_cap, m, sizeof(double)) < 0 ||
+        grow((void **)&g_v, &g_v_cap, m * C, sizeof(float)) < 0 ||
+        grow((void **)&g_flags, &g_flags_cap, m, 1) < 0 ||
+        grow((void **)&g_occ_list, &g_occ_list_cap, m, sizeof(int32_t)) < 0 ||
+        grow((void **)&g_rows, &g_rows_cap, hp + 1, sizeof(Py_ssize_t)) < 0 ||
+        grow_columns(wp, C) < 0)
         goto r8;
     {
-        static Py_ssize_t cap_beta = 0, cap_t0 = 0, cap_flags = 0, cap_order = 0, cap_start = 0;
-        if (grow_zeroed((void **)&g_map, &g_map_cap, size, sizeof(int32_t)) < 0 ||
-            grow_plain((void **)&g_ids, &g_contrib_cap, 2 * m, sizeof(int32_t)) < 0 ||
-            grow_plain((void **)&g_beta, &cap_beta, m, sizeof(double)) < 0 ||
-            grow_plain((void **)&g_t0, &cap_t0, m, sizeof(int32_t)) < 0 ||
-            grow_plain((void **)&g_flags, &cap_flags, m, 1) < 0 ||
-            grow_plain((void **)&g_order, &cap_order, m, sizeof(int32_t)) < 0 ||
-            grow_plain((void **)&g_start, &cap_start, n_hints + 1, sizeof(int64_t)) < 0 ||
-            grow_plain((void **)&g_touched, &g_touched_cap, 2 * m, sizeof(int32_t)) < 0)
-            goto r9;
-    }
-    {
-        const int32_t *py = (const int32_t *)bpy.buf, *px = (const int32_t *)bpx.buf;
-        const double *pd = (const double *)bpd.buf;
-        const float *pv = (const float *)bpv.buf;
-        const int64_t *wh = (const int64_t *)bwh.buf;
+        const struct painted src = {(const int32_t *)bpx.buf, (const double *)bpd.buf, (const float *)bpv.buf,
+                                    C, pad_left, wp, do_splat, do_pad};
+        const int32_t *py = (const int32_t *)bpy.buf;
         float *left = (float *)bl.buf, *right = (float *)br.buf, *cov = (float *)bc.buf;
         unsigned char *lmask = (unsigned char *)bm.buf, *occm = (unsigned char *)bo.buf;
-        int32_t *id0 = g_ids, *id1 = g_ids + m, *order = g_order;
-        int64_t *start = g_start;
-        Py_ssize_t nt = 0;
-
-        /* hint-major visiting order (stable: k ascending within a hint) */
-        memset(start, 0, (size_t)(n_hints + 1) * sizeof(int64_t));
-        for (Py_ssize_t i = 0; i < m; i++) {
-            if (wh[i] < 0 || wh[i] >= n_hints) {
-                PyErr_SetString(PyExc_ValueError, "_kernels.splat: hint index out of range");
-                goto r9;
+        /* The contributions of row y, in contribution order, are visited into the start of the
+         * visiting arrays, then rendered. For hints in raster order the painted pixels are a
+         * few runs of non-decreasing rows (one per offset k), and row y's contributions are
+         * each run's row-y stretch in turn: a cursor per run, no sort. Otherwise (more than
+         * MAX_RUNS runs) a stable counting sort by row orders them. */
+        Py_ssize_t runs = m > 0, run_start[MAX_RUNS], run_end[MAX_RUNS];
+        for (Py_ssize_t j = 0; j < m; j++) {
+            if (py[j] < 0 || py[j] >= hp) {
+                PyErr_SetString(PyExc_ValueError, "_kernels.render: a painted row falls outside the padded view");
+                goto r8;
             }
-            start[wh[i] + 1]++;
+            if (j > 0 && py[j] < py[j - 1]) {
+                if (runs < MAX_RUNS)
+                    run_end[runs - 1] = run_start[runs] = j;
+                runs++;
+            }
         }
-        for (Py_ssize_t j = 0; j < n_hints; j++)
-            start[j + 1] += start[j];
-        for (Py_ssize_t i = 0; i < m; i++)
-            order[start[wh[i]]++] = (int32_t)i;
-
-        /* accumulators per compact pixel: dmax, weight, value x C (zeroed on first touch) */
-        const Py_ssize_t stride = 2 + C;
-        if (grow_plain((void **)&g_acc, &g_acc_cap, 2 * m * stride, sizeof(double)) < 0 ||
-            grow_plain((void **)&g_vpv, &g_vpv_cap, m * C, sizeof(float)) < 0 ||
-            grow_plain((void **)&g_vpd, &g_vpd_cap, m, sizeof(double)) < 0 ||
-            grow_plain((void **)&g_vli, &g_vli_cap, m, sizeof(int32_t)) < 0)
-            goto r9;
-        double *acc = g_acc;
-        /* per painted pixel, in visiting order o: beta, floor id, compact ids, flags, d, value, left id */
-        double *vb = g_beta, *vpd = g_vpd;
-        int32_t *vt0 = g_t0, *vli = g_vli;
-        unsigned char *vf = g_flags;
-        float *vpv = g_vpv;
-        int bad = 0;
-
-        /* 1. landing columns, compact ids, largest disparity per target pixel */
-        for (Py_ssize_t o = 0; o < m; o++) {
-            const Py_ssize_t i = order[o];
-            const double d = pd[i];
-            const double t = (double)((int64_t)px[i] + pad_left) - d;
-            if (!do_pad && !(t >= 0)) {
-                vf[o] = 0;
-                continue;
-            }
-            const double c0 = do_splat ? floor_fast(t) : (double)round_even(t);
-            const double beta = do_splat ? t - c0 : 0.0;
-            const int64_t t0 = (int64_t)py[i] * wp + (int64_t)c0;
-            const int spl = beta > 0;
-            if (t0 < 0 || t0 + spl >= size) {
-                bad = 1;
-                break;
-            }
-            vb[o] = beta;
-            vt0[o] = (int32_t)t0;
-            vpd[o] = d;
-            vli[o] = (int32_t)((int64_t)py[i] * wp + px[i] + pad_left);
-            memcpy(vpv + o * C, pv + i * C, (size_t)C * sizeof(float));
-            vf[o] = KEPT | (spl ? SPL : 0);
-            for (int sd = 0; sd <= spl; sd++) {
-                int32_t *slot = &g_map[t0 + sd];
-                double *a;
-                if (*slot == 0) {
-                    g_touched[nt] = (int32_t)(t0 + sd);
-                    *slot = (int32_t)(++nt);
-                    a = acc + (nt - 1) * stride;
-                    a[0] = d;
-                    for (Py_ssize_t q = 1; q < stride; q++)
-                        a[q] = 0.0;
-                } else {
-                    a = acc + (*slot - 1) * stride;
-                    if (d > a[0])
-                        a[0] = d;
+        const int merge = runs <= MAX_RUNS;
+        Py_ssize_t *start = g_rows;
+        if (merge && runs) {
+            run_start[0] = 0;
+            run_end[runs - 1] = m;
+        } else if (!merge) {
+            if (grow((void **)&g_order, &g_order_cap, m, sizeof(int32_t)) < 0)
+                goto r8;
+            memset(start, 0, (size_t)(hp + 1) * sizeof(Py_ssize_t));
+            for (Py_ssize_t j = 0; j < m; j++)
+                start[py[j] + 1]++;
+            for (Py_ssize_t y = 0; y < hp; y++)
+                start[y + 1] += start[y];  /* start[y]: where row y starts */
+            for (Py_ssize_t j = 0; j < m; j++)
+                g_order[start[py[j]]++] = (int32_t)j;  /* start[y]: where row y ends */
+        }
+        /* Few painted pixels (fewer than one per 16 pixels of the pair): the planes are
+         * blanked first, with cache-bypassing stores, and each row only writes what is
+         * painted; otherwise each row is blanked as it is rendered (one pass over memory). */
+        const int blank = m < size / 16;
+        if (blank) {
+            stream_floats(left, size * C, (float)fill);
+            stream_floats(right, size * C, (float)fill);
+            stream_floats(cov, size, 0.0f);
+            memset(lmask, 0, (size_t)size);
+            memset(occm, 0, (size_t)size);
+        }
+        for (Py_ssize_t y = 0; y < hp; y++) {
+            Py_ssize_t o1 = 0;
+            if (merge) {
+                for (Py_ssize_t r = 0; r < runs; r++) {
+                    Py_ssize_t j = run_start[r];
+                    for (; j < run_end[r] && py[j] == y; j++)
+                        if ((o1 = visit(&src, j, o1)) < 0)
+                            goto outside;
+                    run_start[r] = j;
                 }
-                (sd ? id1 : id0)[o] = *slot - 1;
-            }
-            if (!spl)
-                id1[o] = id0[o];
-        }
-        if (bad) {
-            for (Py_ssize_t j = 0; j < nt; j++)
-                g_map[g_touched[j]] = 0;
-            PyErr_SetString(PyExc_ValueError, "_kernels.splat: a target column falls outside the padded view");
-            goto r9;
-        }
-
-        /* 2. foreground flags (within the margin of the largest disparity), foreground sums */
-        Py_ssize_t n_back = 0;
-        for (Py_ssize_t o = 0; o < m; o++) {
-            unsigned char f = vf[o];
-            if (!(f & KEPT))
-                continue;
-            double *a0 = acc + id0[o] * stride, *a1 = acc + id1[o] * stride;
-            const double d = vpd[o];
-            if (!do_occ || d >= a0[0] - margin)
-                f |= FRONT0;
-            if (!(f & SPL) || !do_occ || d >= a1[0] - margin)
-                f |= FRONT1;
-            vf[o] = f;
-            const double b = vb[o];
-            const float *v = vpv + o * C;
-            if (f & FRONT0) {
-                const double w0 = 1.0 - b;
-                a0[1] += w0;
-                for (Py_ssize_t c = 0; c < C; c++)
-                    a0[2 + c] += w0 * (double)v[c];
             } else {
-                n_back++;
+                for (Py_ssize_t e = y ? start[y - 1] : 0; e < start[y]; e++)
+                    if ((o1 = visit(&src, g_order[e], o1)) < 0)
+                        goto outside;
             }
-            if (f & SPL) {
-                if (f & FRONT1) {
-                    a1[1] += b;
-                    for (Py_ssize_t c = 0; c < C; c++)
-                        a1[2 + c] += b * (double)v[c];
-                } else {
-                    n_back++;
-                }
-            }
+            const Py_ssize_t p = y * wp;
+            if (C == 3)
+                render_row(o1, 3, wp, blank, do_occ, margin, fill, left + p * 3, right + p * 3, cov + p, lmask + p, occm + p);
+            else if (C == 1)
+                render_row(o1, 1, wp, blank, do_occ, margin, fill, left + p, right + p, cov + p, lmask + p, occm + p);
+            else
+                render_row(o1, C, wp, blank, do_occ, margin, fill, left + p * C, right + p * C, cov + p, lmask + p, occm + p);
         }
-
-        /* 3. target view: F / max(wF, 1) + (1 - min(wF, 1)) * B, B = the occluded layer over the fill */
-        for (Py_ssize_t j = 0; j < nt; j++) {
-            const double *a = acc + j * stride;
-            const int64_t p = g_touched[j];
-            const double wsum = a[1];
-            const double norm = wsum > 1.0 ? wsum : 1.0;
-            const double unc = 1.0 - (wsum < 1.0 ? wsum : 1.0);
-            for (Py_ssize_t c = 0; c < C; c++) {
-                double o = a[2 + c] / norm;
-                if (fill != 0)
-                    o += fill * unc;
-                right[p * C + c] = (float)o;
-            }
-            cov[p] = (float)(wsum < 1.0 ? wsum : 1.0);
-        }
-        if (n_back) {
-            /* the occluded layer: small accumulators (weight, value x C) per pixel it reaches, found
-             * through the pixel map (negated there: minus the layer id + 1) */
-            const Py_ssize_t bstride = 1 + C;
-            double *bacc = (double *)calloc((size_t)(n_back * bstride), sizeof(double));
-            int64_t *bpix = (int64_t *)malloc((size_t)n_back * sizeof(int64_t));
-            if (!bacc || !bpix) {
-                free(bacc);
-                free(bpix);
-                for (Py_ssize_t j = 0; j < nt; j++)
-                    g_map[g_touched[j]] = 0;
-                PyErr_NoMemory();
-                goto r9;
-            }
-            Py_ssize_t nb = 0;
-            for (Py_ssize_t o = 0; o < m; o++) {
-                const unsigned char f = vf[o];
-                if (!(f & KEPT) || (f & (FRONT0 | FRONT1)) == (FRONT0 | FRONT1))
-                    continue;
-                for (int sd = 0; sd < 2; sd++) {
-                    if (sd == 0 ? (f & FRONT0) : (f & FRONT1))
-                        continue;
-                    const int64_t j = sd ? id1[o] : id0[o];
-                    int32_t *slot = &g_map[g_touched[j]];
-                    if (*slot > 0) {  /* first occluded contribution here: give it a layer id */
-                        bpix[nb] = j;
-                        *slot = (int32_t)(-(++nb));
-                    }
-                    double *ba = bacc + (-*slot - 1) * bstride;
-                    const double w = sd ? vb[o] : 1.0 - vb[o];
-                    ba[0] += w;
-                    for (Py_ssize_t c = 0; c < C; c++)
-                        ba[1 + c] += w * (double)vpv[o * C + c];
-                }
-            }
-            for (Py_ssize_t e = 0; e < nb; e++) {
-                const int64_t j = bpix[e];
-                const double *a = acc + j * stride, *ba = bacc + e * bstride;
-                const int64_t p = g_touched[j];
-                const double wsum = a[1], wb = ba[0];
-                const double norm = wsum > 1.0 ? wsum : 1.0, unc = 1.0 - (wsum < 1.0 ? wsum : 1.0);
-                const double normb = wb > 1.0 ? wb : 1.0, uncb = 1.0 - (wb < 1.0 ? wb : 1.0);
-                for (Py_ssize_t c = 0; c < C; c++) {
-                    const double below = ba[1 + c] / normb + fill * uncb;
-                    right[p * C + c] = (float)(a[2 + c] / norm + below * unc);
-                }
-                const double cv = wsum + wb;
-                cov[p] = (float)(cv < 1.0 ? cv : 1.0);
-            }
-            free(bacc);
-            free(bpix);
-        }
-
-        /* 4. the reference view; occluded painted pixels re-project what the target shows */
-        for (Py_ssize_t o = 0; o < m; o++) {
-            const unsigned char f = vf[o];
-            if (!(f & KEPT))
-                continue;
-            const int64_t li = vli[o];
-            const int lower = vb[o] <= 0.5;
-            if (!n_back || (lower ? (f & FRONT0) : (f & FRONT1))) {
-                memcpy(left + li * C, vpv + o * C, (size_t)C * sizeof(float));
-            } else {
-                const int64_t t0 = vt0[o], t1 = t0 + 1 < size ? t0 + 1 : size - 1;
-                const float ob = (float)vb[o];
-                for (Py_ssize_t c = 0; c < C; c++) {
-                    const float x0 = (1.0f - ob) * right[t0 * C + c];
-                    const float x1 = ob * right[t1 * C + c];
-                    left[li * C + c] = x0 + x1;
-                }
-                occm[li] = 1;
-            }
-            lmask[li] = 1;
-        }
-        for (Py_ssize_t j = 0; j < nt; j++)
-            g_map[g_touched[j]] = 0;
         ok = 1;
     }
-r9:
-    PyBuffer_Release(&bo);
+outside:
+    if (!ok)
+        PyErr_SetString(PyExc_ValueError, "_kernels.render: a painted pixel falls outside the padded view");
 r8:
-    PyBuffer_Release(&bm);
+    PyBuffer_Release(&bo);
 r7:
-    PyBuffer_Release(&bc);
+    PyBuffer_Release(&bm);
 r6:
-    PyBuffer_Release(&br);
+    PyBuffer_Release(&bc);
 r5:
-    PyBuffer_Release(&bl);
+    PyBuffer_Release(&br);
 r4:
-    PyBuffer_Release(&bwh);
+    PyBuffer_Release(&bl);
 r3:
     PyBuffer_Release(&bpv);
 r2:
@@ -543,7 +736,7 @@ r0:
 
 static PyMethodDef methods[] = {
     {"winners", k_winners, METH_VARARGS, "Winning taps of the reference view, in the order (k, hint)."},
-    {"splat", k_splat, METH_VARARGS, "Target view, occlusion and reference view from the painted pixels."},
+    {"render", k_render, METH_VARARGS, "The five planes of the pair (target view, occlusion, reference view) from the painted pixels."},
     {NULL, NULL, 0, NULL},
 };
 

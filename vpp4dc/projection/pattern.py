@@ -14,6 +14,7 @@ from the ``numpy.random.Generator`` passed in, so a seed fixes the pattern.
 
 from __future__ import annotations
 
+import functools
 from typing import Protocol, runtime_checkable
 
 import attrs
@@ -210,6 +211,25 @@ class RGBPattern:
         return np.ascontiguousarray(img[ys, xs], dtype=np.float32)
 
 
+@functools.lru_cache(maxsize=32)
+def _adaptive_table(patch_size: int, sigma_xy: float, sigma_i: float, threshold: float) -> NDArray[np.float32]:
+    """``table[k, diff]``, ``(P², 257)`` float32, read-only: tap ``k``'s adaptive weight at grey difference ``diff``.
+
+    ``spatial(k) * intensity(diff)``, with taps not above the threshold at 0 and the hint
+    itself always 1; ``diff`` 256 stands for "outside the image". The same for every frame,
+    so it is computed once per setting.
+    """
+    dy, dx = patch_offsets(patch_size)
+    lut = np.exp(-(np.arange(257, dtype=np.float64) ** 2) / (2.0 * sigma_i**2))
+    lut[256] = 0.0
+    table = spatial_weights(patch_size, sigma_xy).astype(np.float64)[:, None] * lut[None, :]
+    table[table <= threshold] = 0.0
+    table[(dy == 0) & (dx == 0), :] = 1.0  # the hint itself is always painted
+    table32 = table.astype(np.float32)
+    table32.flags.writeable = False
+    return table32
+
+
 @attrs.frozen
 class AdaptivePattern:
     """Patch shape adapted to the image (the paper's adaptive patch).
@@ -256,14 +276,7 @@ class AdaptivePattern:
         r = ps // 2
         n = len(hints)
         dy, dx = patch_offsets(ps)
-        # table[k, diff] = spatial(k) * intensity(diff), with taps not above the threshold at 0;
-        # diff 256 stands for "outside the image"
-        lut = np.exp(-(np.arange(257, dtype=np.float64) ** 2) / (2.0 * self.sigma_i**2))
-        lut[256] = 0.0
-        table = spatial_weights(ps, self.sigma_xy).astype(np.float64)[:, None] * lut[None, :]
-        table[table <= self.threshold] = 0.0
-        table[(dy == 0) & (dx == 0), :] = 1.0  # the hint itself is always painted
-        table32 = table.astype(np.float32)
+        table32 = _adaptive_table(ps, self.sigma_xy, self.sigma_i, self.threshold)
         if n == 0:  # (the same (P², 0) array as a gather of no taps always gave)
             return table32[np.arange(ps * ps)[:, None], np.zeros((ps * ps, 0), dtype=np.int16)]
         h, w = img.shape[:2]
@@ -317,16 +330,27 @@ class AdaptivePattern:
         """
         h, w = img.shape[:2]
         p2, n = dy.size, hy.size
-        ty, tx = hy[None, :] + dy[:, None], hx[None, :] + dx[:, None]
-        outside = (ty < 0) | (ty >= h) | (tx < 0) | (tx >= w)
-        flat = (np.clip(ty, 0, h - 1) * w + np.clip(tx, 0, w - 1)).reshape(-1)
-        pixels = np.take(np.ascontiguousarray(img, dtype=np.float32).reshape(h * w, -1), flat, axis=0)
+        r = int(np.abs(dy).max())
+        flat = (hy * w + hx)[None, :] + (dy.astype(np.int64) * w + dx)[:, None]  # (P², n) tap pixels
+        # only hints closer than r to the border have taps outside the image (clipped here, weight 0 below)
+        border = np.flatnonzero((hy < r) | (hy >= h - r) | (hx < r) | (hx >= w - r))
+        outside = None
+        if border.size:
+            ty, tx = hy[border][None, :] + dy[:, None], hx[border][None, :] + dx[:, None]
+            outside = (ty < 0) | (ty >= h) | (tx < 0) | (tx >= w)
+            flat[:, border] = np.clip(ty, 0, h - 1) * w + np.clip(tx, 0, w - 1)
+        pixels = np.take(np.ascontiguousarray(img, dtype=np.float32).reshape(h * w, -1), flat.reshape(-1), axis=0)
         grey = _rounded_grey(pixels.reshape(1, p2 * n, -1)).reshape(p2, n)
-        centre = grey[(dy == 0) & (dx == 0)][0]
-        diff = np.abs(grey.astype(np.int16) - centre.astype(np.int16)[None, :])
-        out = table[np.arange(p2)[:, None], diff]
-        out[outside] = 0.0  # table[k, 256]: never painted (the centre is always inside)
-        return np.ascontiguousarray(out, dtype=np.float32)
+        centre = grey[(dy == 0) & (dx == 0)]  # (1, n)
+        diff = np.maximum(grey, centre) - np.minimum(grey, centre)  # |I(p) - I(c)|, exact (no wrap-around)
+        index = diff.astype(np.intp)
+        index += (np.arange(p2) * table.shape[1])[:, None]
+        out = np.take(table, index)  # table[k, diff], a new (P², n) float32 array
+        if outside is not None:
+            ob = out[:, border]
+            ob[outside] = 0.0  # table[k, 256]: never painted (the centre is always inside)
+            out[:, border] = ob
+        return out
 
     def values(
         self,

@@ -43,14 +43,15 @@ and the blending and re-projection helpers.
 Implementation: the cost follows the number of hints, not the image area. Every stage works
 on the list of painted taps (one per painted reference pixel) and on compact ids of the
 target pixels they reach; the scratch grids cover only the hints' bounding box or band of
-rows. What remains per pixel is zero-filling the output planes (one block) and, for the
+rows. What remains per pixel is writing the output planes (one block) and, for the
 adaptive pattern, the grey levels of the rows the patches reach. Two backends implement it: ``"numpy"`` (vectorised, in this module)
 and ``"native"`` (compiled loops in ``vpp4dc/projection/_kernels.c``, built at install time when a C
-compiler is present; ``"auto"``, the default, uses it when built). They agree exactly on the
-padding, the masks and the winners; the native backend adds a target pixel's contributions
-hint by hint (for cache locality) where numpy adds floor columns, then ceil columns, offset
-by offset, so a float64 sum of three or more contributions may differ in its last bit and a
-float32 value by one ulp. Both agree with [`ReferenceProjector`][vpp4dc.projection.reference_projector.ReferenceProjector]
+compiler is present; ``"auto"``, the default, uses it when built). They give bit-identical
+pairs: the same winners in the same order, and every target pixel's float64 sums added in
+the same order (floor columns in contribution order, then ceil columns, then the two added;
+the foreground and the occluded layer apart). The native backend renders the pair row by
+row (a target pixel only receives contributions from its own row), with per-column
+accumulators that stay in cache. Both agree with [`ReferenceProjector`][vpp4dc.projection.reference_projector.ReferenceProjector]
 within 1e-4. ``benchmarks/bench_projector.py`` and ``bench_projector_targets.py`` measure the cost.
 """
 
@@ -348,20 +349,17 @@ def _native_winners(hints: Hints, weights: NDArray, patch_size: int) -> tuple[ND
     if n == 0:
         empty = np.zeros(0, dtype=np.int64)
         return empty, empty
-    p2 = patch_size * patch_size
     shared = weights.strides[1] == 0
     wts = weights[:, 0] if shared else weights
     if wts.dtype not in (np.float32, np.float64):
         wts = wts.astype(np.float64)
     wts = np.ascontiguousarray(wts)
-    out_hint = np.empty(p2 * n, dtype=np.int64)
-    out_k = np.empty(p2 * n, dtype=np.int64)
-    count = _kernels.winners(
+    whint, wk = _kernels.winners(  # (exactly their size: no 25 N-entry arrays to allocate)
         np.ascontiguousarray(hints.y, dtype=np.int32), np.ascontiguousarray(hints.x, dtype=np.int32),
-        _stable_rank(hints.disparity), wts, wts.dtype.itemsize, int(shared), int(patch_size), int(h), int(w),
-        out_hint, out_k,
+        np.ascontiguousarray(hints.disparity, dtype=np.float64), wts, wts.dtype.itemsize, int(shared),
+        int(patch_size), int(h), int(w),
     )
-    return out_hint[:count], out_k[:count]
+    return np.frombuffer(whint, dtype=np.int64), np.frombuffer(wk, dtype=np.int64)
 
 
 def winning_taps(
@@ -752,21 +750,24 @@ def _foreground_sum(
 
 
 def _output_planes(
-    hp: int, wp: int, channels: int, fill: float
+    hp: int, wp: int, channels: int, fill: float, *, blank: bool = True
 ) -> tuple[NDArray[np.float32], NDArray[np.float32], NDArray[np.float32], NDArray[np.bool_], NDArray[np.bool_]]:
-    """Blank ``left``, ``right`` (the fill), ``right_coverage``, ``left_mask`` and ``occluded``.
+    """``left``, ``right``, ``right_coverage``, ``left_mask`` and ``occluded``, blank or uninitialised.
 
-    All five are views of one zeroed block: one allocation per frame instead of five. (It
-    also lets glibc's malloc keep that memory for the next frame instead of returning it to
-    the system and page-faulting it back, which otherwise costs more than the projection.)
+    Blank: the views the fill, the coverage and the masks zero. ``blank=False`` leaves them
+    uninitialised, for the compiled loops, which write every pixel (row by row, while the
+    row is in cache: one pass over the planes instead of two). All five are views of one
+    block: one allocation per frame instead of five. (It also lets glibc's malloc keep that
+    memory for the next frame instead of returning it to the system and page-faulting it
+    back, which otherwise costs more than the projection.)
     """
     shapes = [((hp, wp, channels), np.float32)] * 2 + [((hp, wp), np.float32), ((hp, wp), np.bool_), ((hp, wp), np.bool_)]
     sizes = [math.prod(shape) * np.dtype(dtype).itemsize for shape, dtype in shapes]
     starts = np.cumsum([0] + [-(-s // 64) * 64 for s in sizes])  # 64-byte aligned planes
-    block = np.zeros(int(starts[-1]), dtype=np.uint8)
+    block = (np.zeros if blank else np.empty)(int(starts[-1]), dtype=np.uint8)
     planes: list[NDArray[Any]] = [block[a : a + s].view(dtype).reshape(shape)
                                   for a, s, (shape, dtype) in zip(starts, sizes, shapes)]
-    if fill != 0:
+    if blank and fill != 0:
         planes[0][...] = fill
         planes[1][...] = fill
     return tuple(planes)  # type: ignore[return-value]
@@ -915,14 +916,15 @@ class VirtualPatternProjector:
 
         Args:
             taps: the painted reference pixels (step 1).
-            n_hints: the number of hints they come from.
+            n_hints: the number of hints they come from (kept for callers; the rendering does
+                not need it).
             pad_left: the left padding (step 2).
             padded: ``(Hp, Wp)`` of the pair (step 2).
             shape: ``(H, W)`` of the unpadded image.
             rows: ``(first, last)`` image row the patches reach.
         """
         if self.native:
-            return self._render_native(taps, n_hints, pad_left, padded, shape)
+            return self._render_native(taps, pad_left, padded, shape)
         return self._render_numpy(taps, pad_left, padded, shape, rows)
 
     def _render_numpy(
@@ -958,16 +960,15 @@ class VirtualPatternProjector:
                            pad_left=int(pad_left), pad_bottom=int(hp - shape[0]), shape=shape)
 
     def _render_native(
-        self, taps: PaintedTaps, n: int, pad_left: int, padded: tuple[int, int], shape: tuple[int, int]
+        self, taps: PaintedTaps, pad_left: int, padded: tuple[int, int], shape: tuple[int, int]
     ) -> VirtualPair:
-        """Steps 3-5 in the compiled loops (the same rules; sums in the order (hint, k), see _kernels.c)."""
+        """Steps 3-6 in the compiled loops: the same rules and sums as numpy, row by row (see ``_kernels.c``)."""
         hp, wp = padded
         channels = int(taps.values.shape[1])
-        left, right, coverage, left_mask, occluded = _output_planes(hp, wp, channels, self.fill)
-        _kernels.splat(
+        left, right, coverage, left_mask, occluded = _output_planes(hp, wp, channels, self.fill, blank=False)
+        _kernels.render(  # writes every pixel of the five planes
             np.ascontiguousarray(taps.y, dtype=np.int32), np.ascontiguousarray(taps.x, dtype=np.int32),
             np.ascontiguousarray(taps.disparity, dtype=np.float64), np.ascontiguousarray(taps.values, dtype=np.float32),
-            np.ascontiguousarray(taps.hint, dtype=np.int64), int(n),
             channels, int(pad_left), int(wp), int(hp), int(self.splat), int(self.pad), int(self.occlusion),
             float(self.occlusion_margin), float(self.fill),
             left, right, coverage, left_mask.view(np.uint8), occluded.view(np.uint8),
