@@ -13,8 +13,10 @@ setup(
             "vpp4dc.projection._kernels",
             sources=["vpp4dc/projection/_kernels.c"],
             # no fused multiply-add: the results must equal the numpy implementation bit for bit;
-            # no memset calls for the few doubles of a column's accumulators (costs more than the stores)
-            extra_compile_args=["-O3", "-ffp-contract=off", "-fno-fast-math", "-fno-tree-loop-distribute-patterns"],
+            # no memset calls for the few doubles of a column's accumulators (costs more than the stores);
+            # functions on 64-byte boundaries (the blank-plane store loop ran 35% slower at some offsets)
+            extra_compile_args=["-O3", "-ffp-contract=off", "-fno-fast-math", "-fno-tree-loop-distribute-patterns",
+                                "-falign-functions=64"],
             optional=True,
         ),
         # exact nearest-valid-pixel transform of nearest_interpolation (numpy fallback in baselines.py)

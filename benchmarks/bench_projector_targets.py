@@ -143,9 +143,9 @@ def _stages(hints: Hints, pattern: AdaptivePattern, rgb: np.ndarray, runs: int) 
     pad_left, hp, wp = pj.pair_padding(taps, hints.shape, 1, pad=True, splat=True)
     rows = (int(hints.y.min()) - 2, min(int(hints.y.max()) + 2, hints.shape[0] - 1))
     out = [
-        ("1a pattern.weights (adaptive, numpy)", _ms(lambda: pattern.weights(hints, rgb), runs)),
+        ("1a pattern.weights (adaptive; compiled lookups)", _ms(lambda: pattern.weights(hints, rgb), runs)),
         ("1b winning taps (compiled)", _ms(lambda: pj.winning_taps(hints, weights, 5, native=True), runs)),
-        ("1c pattern values at the taps (numpy rng)",
+        ("1c positions, values at the taps (rng)",
          _ms(lambda: pj.painted_taps(hints, pattern, rgb, np.random.default_rng(0), whint, wk), runs)),
         ("2 padding", _ms(lambda: pj.pair_padding(taps, hints.shape, 1, pad=True, splat=True), runs)),
         ("3-5 render (compiled; output planes, splat)",
@@ -255,7 +255,7 @@ def main(argv: list[str] | None = None) -> int:
     print()
     print("stage breakdown of row 1 (compiled backend):")
     for name, ms in _stages(hints_a, pattern, rgb_a, args.runs):
-        print(f"    {name:<40} {ms:7.2f} ms")
+        print(f"    {name:<46} {ms:7.2f} ms")
     if args.plot:
         rows = _scaling(rgb_a, depth_a, max(5, args.runs // 3))
         _plot(rows, args.plot)

@@ -24,3 +24,18 @@ def test_round_up_is_exact_for_sizes_beyond_float_precision():
 def test_round_up_refuses_a_divisor_below_one(divisor):
     with pytest.raises(InputError, match="divisor"):
         round_up(10, divisor)
+
+
+def test_fitting_batch_is_the_largest_chunk_that_fits(monkeypatch: pytest.MonkeyPatch) -> None:
+    import vpp4dc.validation as validation
+
+    def per_item(k: int) -> int:
+        return 100 + 10 * k  # bytes: a fixed part and 10 per item
+
+    monkeypatch.setattr(validation, "available_memory", lambda: 175)
+    assert validation.fitting_batch(per_item, 20) == 7  # 170 fits, 180 does not
+    assert validation.fitting_batch(per_item, 5) == 5  # everything fits
+    monkeypatch.setattr(validation, "available_memory", lambda: 50)
+    assert validation.fitting_batch(per_item, 20) == 1  # not even one: check_memory says so
+    monkeypatch.setattr(validation, "available_memory", lambda: None)
+    assert validation.fitting_batch(per_item, 20) == 20  # unknown memory: as asked

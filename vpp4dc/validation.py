@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import operator
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -139,14 +140,35 @@ def available_memory() -> int | None:
         return None
 
 
-def check_memory(needed: int, what: str, advice: str) -> None:
+def check_memory(needed: int, what: str, advice: str, *, held: int = 0) -> None:
     """Raise [`InputError`][vpp4dc.errors.InputError] when ``what`` needs more than the available memory (bytes),
     with the estimate and ``advice`` (the option that helps), instead of an allocation failure
-    deep in a library or the out-of-memory killer; does nothing when the memory is unknown."""
+    deep in a library or the out-of-memory killer; does nothing when the memory is unknown.
+    ``held``: bytes of the estimate the caller already holds and reuses (e.g. a runtime's arena
+    after an earlier run), which need not be available again."""
     available = available_memory()
-    if available is not None and needed > available:
-        raise InputError(f"{what} needs about {needed / 1e9:.3g} GB of memory, but {available / 1e9:.3g} GB are "
+    if available is not None and needed - held > available:
+        again = f" ({held / 1e9:.3g} GB of it already held)" if held > 0 else ""
+        raise InputError(f"{what} needs about {needed / 1e9:.3g} GB of memory{again}, but {available / 1e9:.3g} GB are "
                          f"available: {advice}")
+
+
+def fitting_batch(memory_bytes: Callable[[int], int], n: int) -> int:
+    """The largest number of items ``k`` in ``1..n`` whose estimate ``memory_bytes(k)`` (bytes)
+    fits the available memory, so that a batch runs in chunks instead of failing; ``n`` when
+    the memory is unknown, 1 when not even one item fits (then [`check_memory`][vpp4dc.validation.check_memory]
+    names the problem)."""
+    available = available_memory()
+    if available is None or n <= 1 or memory_bytes(n) <= available:
+        return max(1, n)
+    lo, hi = 1, n  # memory_bytes grows with k: the largest k that fits, by bisection
+    while lo < hi:
+        mid = (lo + hi + 1) // 2
+        if memory_bytes(mid) <= available:
+            lo = mid
+        else:
+            hi = mid - 1
+    return lo
 
 
 def integer_option(name: str, value: Any) -> int:

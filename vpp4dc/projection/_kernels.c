@@ -1,8 +1,8 @@
 /*
  * Compiled loops of the virtual-pattern projector (vpp4dc.projection.projector, backend "native").
  *
- * Two functions, called from VirtualPatternProjector.project with numpy arrays (any object
- * exporting a C-contiguous buffer of the stated item type):
+ * Called with numpy arrays (any object exporting a C-contiguous buffer of the stated item
+ * type). The two steps of VirtualPatternProjector.project's native backend:
  *
  *   winners(hy, hx, disparity, weights, weight_bytes, shared, patch, h, w) -> (hint, k), bytearrays of int64
  *   render(py, px, pd, pv, channels, pad_left, wp, hp, splat, pad, occlusion, margin, fill,
@@ -13,6 +13,16 @@
  * pixel (floor-column contributions in contribution order, then the ceil-column ones, then
  * the two added; the foreground and the occluded layer apart), so the pairs are bit-identical.
  * Build with -ffp-contract=off (no fused multiply-add) to keep that true.
+ *
+ * And the helpers that the patterns and the steps around them use whenever the module is
+ * built (whichever backend), each giving exactly the values of the numpy code it replaces:
+ *
+ *   adaptive_weights(grey, y0, hy, hx, table, patch, h, w, out)   AdaptivePattern.weights, band of rows
+ *   tap_pixels(image, h, w, C, hy, hx, patch, out)                 its few-hints path: the tap pixels,
+ *   tap_weights(grey, hy, hx, table, patch, h, w, out)             then the lookups
+ *   gather_values(draws, hint, k, n, per, channels, out) -> bool   RandomPattern.values
+ *   tap_positions(hy, hx, hd, whint, wk, patch, py, px, pd) -> bool   painted_taps
+ *   padding_extreme(px, pd, mode, shift) -> float                  pair_padding
  *
  * The cost follows the number of hints (plus one pass writing the output planes): scratch
  * memory indexed by pixel or by column persists between calls and only the entries a call
@@ -36,6 +46,7 @@
 #define PREFETCH(p) ((void)0)
 #endif
 enum { PREFETCH_AHEAD = 16 };  /* scattered grid accesses: fetch this many entries ahead */
+enum { PREFETCH_ROWS = 16 };   /* render, few painted pixels: fetch the lines they write this many rows at a time */
 
 /* round half to even, as numpy's rint, without a libm call (x86-64 baseline has no SSE4.1
  * round instruction): adding and subtracting 2**52 (2**23 in float) rounds in the default
@@ -100,6 +111,10 @@ static Py_ssize_t g_best_cap = 0;
 /* per painting tap, in the order (k, hint): its pixel, hint and quantised weight */
 static int32_t *g_lpix = NULL, *g_lhint = NULL, *g_lq = NULL;
 static Py_ssize_t g_lpix_cap = 0, g_lhint_cap = 0, g_lq_cap = 0;
+static int32_t *g_pixbase = NULL; /* per hint: its pixel in the grid of rows gy0.. */
+static Py_ssize_t g_pixbase_cap = 0;
+static unsigned char *g_centre = NULL; /* adaptive_weights: the grey level of each hint */
+static Py_ssize_t g_centre_cap = 0;
 
 /*
  * The key of tap (hint i, quantised weight q): (q, disparity, i) compared lexicographically,
@@ -145,7 +160,43 @@ HOT_INLINE Py_ssize_t list_taps(
         const float *wf = (const float *)weights + k * n;
         const double *wd = (const double *)weights + k * n;
         kstart[j] = m;
-        for (Py_ssize_t i = 0; i < n; i++) {
+        Py_ssize_t i = 0;
+#ifdef __SSE2__
+        if (!shared && wbytes == 4) {
+            /* four hints at a time: the same quantised weights (cvtps rounds half to even, as
+             * round_even_f, exactly for 0 <= w * 2**20 < 2**31; beyond, or NaN, it gives a
+             * negative number: not painted, and >= 2048 is refused below) and the same tests;
+             * the listing itself stays scalar and branch-free */
+            const __m128 scale = _mm_set1_ps(1048576.0f), limit = _mm_set1_ps(2048.0f);
+            const __m128i vdy = _mm_set1_epi32((int)dy), vdx = _mm_set1_epi32((int)dx), vh = _mm_set1_epi32((int)h),
+                          vw = _mm_set1_epi32((int)w), minus1 = _mm_set1_epi32(-1), zero = _mm_setzero_si128(),
+                          voff = _mm_set1_epi32((int)(dy * w + dx));
+            __m128 badv = _mm_setzero_ps();
+            const int32_t *pixbase = g_pixbase;
+            for (; i + 4 <= n; i += 4) {
+                const __m128 wt = _mm_loadu_ps(wf + i);
+                badv = _mm_or_ps(badv, _mm_cmpge_ps(wt, limit));
+                const __m128i q = _mm_cvtps_epi32(_mm_mul_ps(wt, scale));
+                const __m128i y = _mm_add_epi32(_mm_loadu_si128((const __m128i *)(hy + i)), vdy);
+                const __m128i x = _mm_add_epi32(_mm_loadu_si128((const __m128i *)(hx + i)), vdx);
+                const __m128i in_y = _mm_and_si128(_mm_cmpgt_epi32(y, minus1), _mm_cmpgt_epi32(vh, y));
+                const __m128i in_x = _mm_and_si128(_mm_cmpgt_epi32(x, minus1), _mm_cmpgt_epi32(vw, x));
+                const __m128i ok = _mm_and_si128(_mm_cmpgt_epi32(q, zero), _mm_and_si128(in_y, in_x));
+                const int mask = _mm_movemask_ps(_mm_castsi128_ps(ok));
+                int32_t pv[4], qv[4];
+                _mm_storeu_si128((__m128i *)pv, _mm_add_epi32(_mm_loadu_si128((const __m128i *)(pixbase + i)), voff));
+                _mm_storeu_si128((__m128i *)qv, q);
+                for (int l = 0; l < 4; l++) {
+                    lpix[m] = pv[l];
+                    lhint[m] = (int32_t)(i + l);
+                    lq[m] = qv[l];
+                    m += (mask >> l) & 1;
+                }
+            }
+            bad |= _mm_movemask_ps(badv);
+        }
+#endif
+        for (; i < n; i++) {
             const size_t y = (size_t)(hy[i] + dy), x = (size_t)(hx[i] + dx);  /* negative wraps to huge */
             int64_t q;
             if (shared)
@@ -223,6 +274,12 @@ static PyObject *k_winners(PyObject *self, PyObject *args)
             free(g_best);
             g_best = p;
             g_best_cap = size + size / 4 + 1;
+        }
+        if (!shared && wbytes == 4) {
+            if (grow((void **)&g_pixbase, &g_pixbase_cap, n, sizeof(int32_t)) < 0)
+                goto r3;
+            for (Py_ssize_t i = 0; i < n; i++)
+                g_pixbase[i] = (int32_t)((hy[i] - gy0) * w + hx[i]);
         }
         int64_t qs[81];
         int32_t ks[81];
@@ -381,6 +438,12 @@ static void stream_floats(float *dst, Py_ssize_t count, float value)
     const __m128 v = _mm_set1_ps(value);
     for (; i < count && ((uintptr_t)(dst + i) & 15); i++)
         dst[i] = value;
+    for (; i + 16 <= count; i += 16) {  /* a cache line per iteration */
+        _mm_stream_ps(dst + i, v);
+        _mm_stream_ps(dst + i + 4, v);
+        _mm_stream_ps(dst + i + 8, v);
+        _mm_stream_ps(dst + i + 12, v);
+    }
     for (; i + 4 <= count; i += 4)
         _mm_stream_ps(dst + i, v);
     _mm_sfence();
@@ -685,6 +748,23 @@ static PyObject *k_render(PyObject *self, PyObject *args)
         }
         for (Py_ssize_t y = 0; y < hp; y++) {
             Py_ssize_t o1 = 0;
+            if (blank && merge && (y & (PREFETCH_ROWS - 1)) == 0) {
+                /* the lines of the blanked planes that the next rows' painted pixels write,
+                 * fetched together (many misses in flight) instead of one by one as they
+                 * are written */
+                for (Py_ssize_t r = 0; r < runs; r++)
+                    for (Py_ssize_t j = run_start[r]; j < run_end[r] && py[j] < y + PREFETCH_ROWS; j++) {
+                        const Py_ssize_t row = py[j] * wp, xr = (Py_ssize_t)src.px[j] + pad_left;
+                        const double t = (double)xr - src.pd[j];
+                        const Py_ssize_t c0 = t >= 0.0 && t < (double)wp ? (Py_ssize_t)t : 0;
+                        if (xr >= 0 && xr < wp) {
+                            PREFETCH(left + (row + xr) * C);
+                            PREFETCH(lmask + row + xr);
+                        }
+                        PREFETCH(right + (row + c0) * C);
+                        PREFETCH(cov + row + c0);
+                    }
+            }
             if (merge) {
                 for (Py_ssize_t r = 0; r < runs; r++) {
                     Py_ssize_t j = run_start[r];
@@ -734,7 +814,436 @@ r0:
     Py_RETURN_NONE;
 }
 
+/* ------------------------------------------------------------------ adaptive weights */
+/*
+ * adaptive_weights(grey, y0, hy, hx, table, patch, h, w, out): the adaptive pattern's tap
+ * weights from the rounded grey levels of the rows y0.. of an (h, w) image (grey: uint8,
+ * rows of w): out[k, i] = table[k, |grey(p) - grey(c)|] for the tap p = hint i + offset k
+ * inside the image, 0 outside (c: the hint). table (P², 257) float32, out (P², n) float32,
+ * hy, hx int32. The values of numpy's band path in pattern.py (a lookup, no arithmetic), one
+ * pass per offset, hints far enough from the border without any test.
+ */
+static PyObject *k_adaptive_weights(PyObject *self, PyObject *args)
+{
+    PyObject *o_grey, *o_hy, *o_hx, *o_table, *o_out, *result = NULL;
+    Py_ssize_t y0, h, w;
+    int patch;
+    if (!PyArg_ParseTuple(args, "OnOOOinnO", &o_grey, &y0, &o_hy, &o_hx, &o_table, &patch, &h, &w, &o_out))
+        return NULL;
+    if (patch < 1 || patch > 9 || (patch & 1) == 0 || h < 1 || w < 1 || y0 < 0 || h * w >= ((Py_ssize_t)1 << 31)) {
+        PyErr_SetString(PyExc_ValueError, "_kernels.adaptive_weights: odd patch size 1..9 and an image below 2**31 pixels");
+        return NULL;
+    }
+    Py_buffer bg, bhy, bhx, bt, bo;
+    const Py_ssize_t p2 = (Py_ssize_t)patch * patch, r = patch / 2;
+    if (get_buf(o_grey, &bg, 1, -1, 0, "grey") < 0)
+        return NULL;
+    if (get_buf(o_hy, &bhy, 4, -1, 0, "hy") < 0)
+        goto r0;
+    const Py_ssize_t n = bhy.len / 4, gh = bg.len / w;
+    if (get_buf(o_hx, &bhx, 4, n, 0, "hx") < 0)
+        goto r1;
+    if (get_buf(o_table, &bt, 4, p2 * 257, 0, "table") < 0)
+        goto r2;
+    if (get_buf(o_out, &bo, 4, p2 * n, 1, "out") < 0)
+        goto r3;
+    if (bg.len != gh * w || y0 + gh > h) {
+        PyErr_SetString(PyExc_ValueError, "_kernels.adaptive_weights: grey must be whole rows of the image");
+        goto r4;
+    }
+    {
+        const unsigned char *grey = (const unsigned char *)bg.buf;
+        const int32_t *hy = (const int32_t *)bhy.buf, *hx = (const int32_t *)bhx.buf;
+        const float *table = (const float *)bt.buf;
+        float *out = (float *)bo.buf;
+        if (grow((void **)&g_pixbase, &g_pixbase_cap, n, sizeof(int32_t)) < 0)
+            goto r4;
+        int32_t *pix = g_pixbase;  /* per hint: its pixel in grey, or -1: near the border (tested per tap) */
+        for (Py_ssize_t i = 0; i < n; i++) {
+            const Py_ssize_t y = hy[i], x = hx[i];
+            if (y < y0 || y >= y0 + gh || x < 0 || x >= w) {
+                PyErr_SetString(PyExc_ValueError, "_kernels.adaptive_weights: a hint outside the grey rows");
+                goto r4;
+            }
+            const int interior = y - r >= y0 && y + r < y0 + gh && x - r >= 0 && x + r < w;
+            pix[i] = interior ? (int32_t)((y - y0) * w + x) : -1;
+        }
+        if (grow((void **)&g_centre, &g_centre_cap, n, 1) < 0)
+            goto r4;
+        unsigned char *centre = g_centre;
+        for (Py_ssize_t i = 0; i < n; i++)
+            centre[i] = grey[(hy[i] - y0) * w + hx[i]];
+        for (Py_ssize_t k = 0; k < p2; k++) {
+            const Py_ssize_t dy = k / patch - r, dx = k % patch - r, off = dy * w + dx;
+            const float *restrict tk = table + k * 257;
+            float *restrict ok = out + k * n;
+            for (Py_ssize_t i = 0; i < n; i++) {
+                const int32_t pc = pix[i];
+                if (pc >= 0) {
+                    const int dg = (int)grey[pc + off] - (int)centre[i], sign = dg >> 31;
+                    ok[i] = tk[(dg ^ sign) - sign];  /* |dg|, without a branch (unpredictable) */
+                } else {  /* near the border: taps outside the image get 0 */
+                    const Py_ssize_t y = hy[i] + dy, x = hx[i] + dx;
+                    if (y < 0 || y >= h || x < 0 || x >= w) {
+                        ok[i] = 0.0f;
+                        continue;
+                    }
+                    if (y < y0 || y >= y0 + gh) {
+                        PyErr_SetString(PyExc_ValueError, "_kernels.adaptive_weights: a tap inside the image but "
+                                        "outside the grey rows");
+                        goto r4;
+                    }
+                    const int g = grey[(y - y0) * w + x], c = grey[(hy[i] - y0) * w + hx[i]];
+                    ok[i] = tk[g > c ? g - c : c - g];
+                }
+            }
+        }
+        result = Py_None;
+        Py_INCREF(result);
+    }
+r4:
+    PyBuffer_Release(&bo);
+r3:
+    PyBuffer_Release(&bt);
+r2:
+    PyBuffer_Release(&bhx);
+r1:
+    PyBuffer_Release(&bhy);
+r0:
+    PyBuffer_Release(&bg);
+    return result;
+}
+
+/*
+ * tap_pixels(image, hy, hx, patch, out): the pixels of every tap, offset-major: out[k * n + i]
+ * is the C-channel float32 pixel of image (h, w, C) at hint i + offset k, clipped to the image
+ * (the adaptive pattern's few-hints path converts them to grey levels, then tap_weights).
+ */
+static PyObject *k_tap_pixels(PyObject *self, PyObject *args)
+{
+    PyObject *o_img, *o_hy, *o_hx, *o_out, *result = NULL;
+    Py_ssize_t h, w, C;
+    int patch;
+    if (!PyArg_ParseTuple(args, "OnnnOOiO", &o_img, &h, &w, &C, &o_hy, &o_hx, &patch, &o_out))
+        return NULL;
+    if (patch < 1 || patch > 9 || (patch & 1) == 0 || h < 1 || w < 1 || C < 1) {
+        PyErr_SetString(PyExc_ValueError, "_kernels.tap_pixels: odd patch size 1..9 and a non-empty image");
+        return NULL;
+    }
+    Py_buffer bi, bhy, bhx, bo;
+    const Py_ssize_t p2 = (Py_ssize_t)patch * patch, r = patch / 2;
+    if (get_buf(o_img, &bi, 4, h * w * C, 0, "image") < 0)
+        return NULL;
+    if (get_buf(o_hy, &bhy, 4, -1, 0, "hy") < 0)
+        goto r0;
+    const Py_ssize_t n = bhy.len / 4;
+    if (get_buf(o_hx, &bhx, 4, n, 0, "hx") < 0)
+        goto r1;
+    if (get_buf(o_out, &bo, 4, p2 * n * C, 1, "out") < 0)
+        goto r2;
+    {
+        const float *img = (const float *)bi.buf;
+        const int32_t *hy = (const int32_t *)bhy.buf, *hx = (const int32_t *)bhx.buf;
+        float *out = (float *)bo.buf;
+        for (Py_ssize_t k = 0; k < p2; k++) {
+            const Py_ssize_t dy = k / patch - r, dx = k % patch - r;
+            for (Py_ssize_t i = 0; i < n; i++) {
+                Py_ssize_t y = hy[i] + dy, x = hx[i] + dx;
+                y = y < 0 ? 0 : y >= h ? h - 1 : y;
+                x = x < 0 ? 0 : x >= w ? w - 1 : x;
+                const float *src = img + (y * w + x) * C;
+                float *dst = out + (k * n + i) * C;
+                if (C == 3) {
+                    dst[0] = src[0];
+                    dst[1] = src[1];
+                    dst[2] = src[2];
+                } else {
+                    for (Py_ssize_t c = 0; c < C; c++)
+                        dst[c] = src[c];
+                }
+            }
+        }
+        result = Py_None;
+        Py_INCREF(result);
+    }
+    PyBuffer_Release(&bo);
+r2:
+    PyBuffer_Release(&bhx);
+r1:
+    PyBuffer_Release(&bhy);
+r0:
+    PyBuffer_Release(&bi);
+    return result;
+}
+
+/*
+ * tap_weights(grey, hy, hx, table, patch, h, w, out): the adaptive weights from the grey
+ * levels of the taps themselves, grey (P², n) uint8 offset-major (tap_pixels' order):
+ * out[k, i] = table[k, |grey[k, i] - grey[centre, i]|] for taps inside the (h, w) image, 0
+ * outside. The values of numpy's few-hints path in pattern.py.
+ */
+static PyObject *k_tap_weights(PyObject *self, PyObject *args)
+{
+    PyObject *o_grey, *o_hy, *o_hx, *o_table, *o_out, *result = NULL;
+    Py_ssize_t h, w;
+    int patch;
+    if (!PyArg_ParseTuple(args, "OOOOinnO", &o_grey, &o_hy, &o_hx, &o_table, &patch, &h, &w, &o_out))
+        return NULL;
+    if (patch < 1 || patch > 9 || (patch & 1) == 0) {
+        PyErr_SetString(PyExc_ValueError, "_kernels.tap_weights: odd patch size 1..9");
+        return NULL;
+    }
+    Py_buffer bg, bhy, bhx, bt, bo;
+    const Py_ssize_t p2 = (Py_ssize_t)patch * patch, r = patch / 2;
+    if (get_buf(o_hy, &bhy, 4, -1, 0, "hy") < 0)
+        return NULL;
+    const Py_ssize_t n = bhy.len / 4;
+    if (get_buf(o_hx, &bhx, 4, n, 0, "hx") < 0)
+        goto r0;
+    if (get_buf(o_grey, &bg, 1, p2 * n, 0, "grey") < 0)
+        goto r1;
+    if (get_buf(o_table, &bt, 4, p2 * 257, 0, "table") < 0)
+        goto r2;
+    if (get_buf(o_out, &bo, 4, p2 * n, 1, "out") < 0)
+        goto r3;
+    {
+        const unsigned char *grey = (const unsigned char *)bg.buf, *centre = grey + (p2 / 2) * n;
+        const int32_t *hy = (const int32_t *)bhy.buf, *hx = (const int32_t *)bhx.buf;
+        const float *table = (const float *)bt.buf;
+        float *out = (float *)bo.buf;
+        for (Py_ssize_t k = 0; k < p2; k++) {
+            const Py_ssize_t dy = k / patch - r, dx = k % patch - r;
+            const float *tk = table + k * 257;
+            for (Py_ssize_t i = 0; i < n; i++) {
+                const Py_ssize_t y = hy[i] + dy, x = hx[i] + dx;
+                const int dg = (int)grey[k * n + i] - (int)centre[i], sign = dg >> 31;
+                const int inside = y >= 0 && y < h && x >= 0 && x < w;
+                out[k * n + i] = inside ? tk[(dg ^ sign) - sign] : 0.0f;
+            }
+        }
+        result = Py_None;
+        Py_INCREF(result);
+    }
+    PyBuffer_Release(&bo);
+r3:
+    PyBuffer_Release(&bt);
+r2:
+    PyBuffer_Release(&bg);
+r1:
+    PyBuffer_Release(&bhx);
+r0:
+    PyBuffer_Release(&bhy);
+    return result;
+}
+
+/* ------------------------------------------------------------------ painted taps, padding */
+/*
+ * tap_positions(hy, hx, hd, whint, wk, patch, py, px, pd): the painted pixels of the winning
+ * taps (whint[i], wk[i]): py = hy[whint] + dy[wk], px = hx[whint] + dx[wk] (int32, as numpy's
+ * int32 sums), pd = hd[whint] (float64). Returns False, outputs partly written, when a hint or
+ * offset is out of range (the caller then does it with numpy, whose indexing rules apply).
+ */
+static PyObject *k_tap_positions(PyObject *self, PyObject *args)
+{
+    PyObject *o_hy, *o_hx, *o_hd, *o_wh, *o_wk, *o_py, *o_px, *o_pd, *result = NULL;
+    int patch;
+    if (!PyArg_ParseTuple(args, "OOOOOiOOO", &o_hy, &o_hx, &o_hd, &o_wh, &o_wk, &patch, &o_py, &o_px, &o_pd))
+        return NULL;
+    if (patch < 1 || patch > 9 || (patch & 1) == 0) {
+        PyErr_SetString(PyExc_ValueError, "_kernels.tap_positions: odd patch size 1..9");
+        return NULL;
+    }
+    Py_buffer bhy, bhx, bhd, bwh, bwk, bpy, bpx, bpd;
+    if (get_buf(o_hy, &bhy, 4, -1, 0, "hy") < 0)
+        return NULL;
+    const Py_ssize_t n = bhy.len / 4;
+    if (get_buf(o_hx, &bhx, 4, n, 0, "hx") < 0)
+        goto r0;
+    if (get_buf(o_hd, &bhd, 8, n, 0, "hd") < 0)
+        goto r1;
+    if (get_buf(o_wh, &bwh, 8, -1, 0, "whint") < 0)
+        goto r2;
+    const Py_ssize_t m = bwh.len / 8;
+    if (get_buf(o_wk, &bwk, 8, m, 0, "wk") < 0)
+        goto r3;
+    if (get_buf(o_py, &bpy, 4, m, 1, "py") < 0)
+        goto r4;
+    if (get_buf(o_px, &bpx, 4, m, 1, "px") < 0)
+        goto r5;
+    if (get_buf(o_pd, &bpd, 8, m, 1, "pd") < 0)
+        goto r6;
+    {
+        const int32_t *hy = (const int32_t *)bhy.buf, *hx = (const int32_t *)bhx.buf;
+        const double *hd = (const double *)bhd.buf;
+        const int64_t *wh = (const int64_t *)bwh.buf, *wk = (const int64_t *)bwk.buf;
+        int32_t *py = (int32_t *)bpy.buf, *px = (int32_t *)bpx.buf;
+        double *pd = (double *)bpd.buf;
+        const int64_t p2 = (int64_t)patch * patch, r = patch / 2;
+        uint32_t tdy[81], tdx[81];  /* (no division per tap) */
+        for (int64_t k = 0; k < p2; k++) {
+            tdy[k] = (uint32_t)(k / patch - r);
+            tdx[k] = (uint32_t)(k % patch - r);
+        }
+        int bad = 0;
+        for (Py_ssize_t e = 0; e < m; e++) {
+            const int64_t i = wh[e], k = wk[e];
+            if ((uint64_t)i >= (uint64_t)n || (uint64_t)k >= (uint64_t)p2) {
+                bad = 1;
+                break;
+            }
+            py[e] = (int32_t)((uint32_t)hy[i] + tdy[k]);  /* (int32 wrap-around, as numpy's int32 sums) */
+            px[e] = (int32_t)((uint32_t)hx[i] + tdx[k]);
+            pd[e] = hd[i];
+        }
+        result = PyBool_FromLong(!bad);
+    }
+    PyBuffer_Release(&bpd);
+r6:
+    PyBuffer_Release(&bpx);
+r5:
+    PyBuffer_Release(&bpy);
+r4:
+    PyBuffer_Release(&bwk);
+r3:
+    PyBuffer_Release(&bwh);
+r2:
+    PyBuffer_Release(&bhd);
+r1:
+    PyBuffer_Release(&bhx);
+r0:
+    PyBuffer_Release(&bhy);
+    return result;
+}
+
+/*
+ * padding_extreme(px, pd, mode, shift): for pair_padding, in one pass over the painted
+ * pixels (m >= 1): mode 0 max(pd - px), mode 1 max(rint(pd - px)), mode 2
+ * min((px + shift) - pd), each term computed in float64 as numpy computes it.
+ */
+static PyObject *k_padding_extreme(PyObject *self, PyObject *args)
+{
+    PyObject *o_px, *o_pd, *result = NULL;
+    int mode;
+    long long shift;
+    if (!PyArg_ParseTuple(args, "OOiL", &o_px, &o_pd, &mode, &shift))
+        return NULL;
+    Py_buffer bpx, bpd;
+    if (get_buf(o_px, &bpx, 4, -1, 0, "px") < 0)
+        return NULL;
+    const Py_ssize_t m = bpx.len / 4;
+    if (get_buf(o_pd, &bpd, 8, m, 0, "pd") < 0)
+        goto r0;
+    if (m < 1 || mode < 0 || mode > 2) {
+        PyErr_SetString(PyExc_ValueError, "_kernels.padding_extreme: at least one pixel, mode 0, 1 or 2");
+        goto r1;
+    }
+    {
+        const int32_t *px = (const int32_t *)bpx.buf;
+        const double *pd = (const double *)bpd.buf;
+        double best;
+        if (mode == 0) {
+            best = pd[0] - (double)px[0];
+            for (Py_ssize_t e = 1; e < m; e++) {
+                const double v = pd[e] - (double)px[e];
+                best = v > best ? v : best;
+            }
+        } else if (mode == 1) {
+            best = rint(pd[0] - (double)px[0]);
+            for (Py_ssize_t e = 1; e < m; e++) {
+                const double v = rint(pd[e] - (double)px[e]);
+                best = v > best ? v : best;
+            }
+        } else {
+            best = (double)((int64_t)px[0] + shift) - pd[0];
+            for (Py_ssize_t e = 1; e < m; e++) {
+                const double v = (double)((int64_t)px[e] + shift) - pd[e];
+                best = v < best ? v : best;
+            }
+        }
+        result = PyFloat_FromDouble(best);
+    }
+r1:
+    PyBuffer_Release(&bpd);
+r0:
+    PyBuffer_Release(&bpx);
+    return result;
+}
+
+/* ------------------------------------------------------------------ pattern values */
+/*
+ * gather_values(draws, hint, k, n, per, channels, out): the random pattern's values of the
+ * taps (hint[i], k[i]): out[i, c] = draws[row * channels + c] as float32, row = k[i] * n + hint[i]
+ * (per > 1: a value per tap) or hint[i] (per == 1: one per patch). draws is uint8, at least
+ * per * n * channels of it; hint and k int64; out (M, channels) float32. The same values as
+ * numpy's take of the draws converted to float32 (every uint8 is exact in float32). Returns
+ * False, out partly written, when a hint or offset is out of range (the caller then does it
+ * with numpy, whose indexing rules apply), else True.
+ */
+static PyObject *k_gather_values(PyObject *self, PyObject *args)
+{
+    PyObject *o_draws, *o_hint, *o_k, *o_out;
+    Py_ssize_t n, per, channels;
+    if (!PyArg_ParseTuple(args, "OOOnnnO", &o_draws, &o_hint, &o_k, &n, &per, &channels, &o_out))
+        return NULL;
+    if (n < 0 || per < 1 || channels < 1) {
+        PyErr_SetString(PyExc_ValueError, "_kernels.gather_values: n must be >= 0, per and channels >= 1");
+        return NULL;
+    }
+    Py_buffer bd, bh, bk, bo;
+    PyObject *result = NULL;
+    if (get_buf(o_draws, &bd, 1, -1, 0, "draws") < 0)
+        return NULL;
+    if (get_buf(o_hint, &bh, 8, -1, 0, "hint") < 0)
+        goto r0;
+    const Py_ssize_t m = bh.len / 8;
+    if (get_buf(o_k, &bk, 8, m, 0, "k") < 0)
+        goto r1;
+    if (get_buf(o_out, &bo, 4, m * channels, 1, "out") < 0)
+        goto r2;
+    if (bd.len / channels / per < n) {
+        PyErr_SetString(PyExc_ValueError, "_kernels.gather_values: fewer draws than per * n * channels");
+        goto r3;
+    }
+    {
+        const unsigned char *draws = (const unsigned char *)bd.buf;
+        const int64_t *hint = (const int64_t *)bh.buf, *kk = (const int64_t *)bk.buf;
+        float *out = (float *)bo.buf;
+        int bad = 0;
+        for (Py_ssize_t i = 0; i < m; i++) {
+            const int64_t hi = hint[i], ki = per > 1 ? kk[i] : 0;
+            bad |= (uint64_t)hi >= (uint64_t)n || (uint64_t)ki >= (uint64_t)per;
+            if (bad)
+                break;
+            const unsigned char *src = draws + (ki * n + hi) * channels;
+            if (channels == 3) {
+                out[3 * i] = (float)src[0];
+                out[3 * i + 1] = (float)src[1];
+                out[3 * i + 2] = (float)src[2];
+            } else {
+                for (Py_ssize_t c = 0; c < channels; c++)
+                    out[i * channels + c] = (float)src[c];
+            }
+        }
+        result = PyBool_FromLong(!bad);
+    }
+r3:
+    PyBuffer_Release(&bo);
+r2:
+    PyBuffer_Release(&bk);
+r1:
+    PyBuffer_Release(&bh);
+r0:
+    PyBuffer_Release(&bd);
+    return result;
+}
+
 static PyMethodDef methods[] = {
+    {"adaptive_weights", k_adaptive_weights, METH_VARARGS, "The adaptive pattern's tap weights from the grey rows."},
+    {"tap_positions", k_tap_positions, METH_VARARGS, "The painted pixels (row, column, disparity) of the winning taps."},
+    {"padding_extreme", k_padding_extreme, METH_VARARGS, "pair_padding's extreme column offset, in one pass."},
+    {"tap_pixels", k_tap_pixels, METH_VARARGS, "The image pixels of every tap, clipped to the image."},
+    {"tap_weights", k_tap_weights, METH_VARARGS, "The adaptive pattern's tap weights from the taps' grey levels."},
+    {"gather_values", k_gather_values, METH_VARARGS, "The random pattern's values of the given taps, as float32."},
     {"winners", k_winners, METH_VARARGS, "Winning taps of the reference view, in the order (k, hint)."},
     {"render", k_render, METH_VARARGS, "The five planes of the pair (target view, occlusion, reference view) from the painted pixels."},
     {NULL, NULL, 0, NULL},

@@ -15,6 +15,7 @@ from the ``numpy.random.Generator`` passed in, so a seed fixes the pattern.
 from __future__ import annotations
 
 import functools
+import sys
 from typing import Protocol, runtime_checkable
 
 import attrs
@@ -24,6 +25,11 @@ from numpy.typing import NDArray
 
 from vpp4dc.errors import InputError
 from vpp4dc.geometry.hints import Hints
+
+try:  # the compiled loops (vpp4dc/projection/_kernels.c), built at install time when a C compiler is there
+    from vpp4dc.projection import _kernels
+except ImportError:  # pragma: no cover - pure-python installs
+    _kernels = None  # type: ignore[assignment]
 
 PATCH_SIZES: tuple[int, ...] = (1, 3, 5, 7, 9)
 
@@ -77,11 +83,21 @@ class Pattern(Protocol):
         ...
 
 
-def patch_offsets(patch_size: int) -> tuple[NDArray[np.int32], NDArray[np.int32]]:
-    """``(dy, dx)``, each ``(patch_size²,)`` int32, of a square patch in raster order."""
+@functools.lru_cache(maxsize=16)
+def _patch_offsets(patch_size: int) -> tuple[NDArray[np.int32], NDArray[np.int32]]:
+    """`patch_offsets`, computed once per size (read-only; ``np.mgrid`` costs ~40 µs a call)."""
     r = patch_size // 2
     dy, dx = np.mgrid[-r : r + 1, -r : r + 1]
-    return dy.reshape(-1).astype(np.int32), dx.reshape(-1).astype(np.int32)
+    out = dy.reshape(-1).astype(np.int32), dx.reshape(-1).astype(np.int32)
+    for a in out:
+        a.flags.writeable = False
+    return out
+
+
+def patch_offsets(patch_size: int) -> tuple[NDArray[np.int32], NDArray[np.int32]]:
+    """``(dy, dx)``, each ``(patch_size²,)`` int32, of a square patch in raster order."""
+    dy, dx = _patch_offsets(int(patch_size))
+    return dy.copy(), dx.copy()
 
 
 def spatial_weights(patch_size: int, sigma: float = 1.0) -> NDArray[np.float32]:
@@ -112,6 +128,23 @@ def _need_image(image: NDArray[np.float32] | None, who: str) -> NDArray[np.float
     if image is None:
         raise InputError(f"the {who} pattern needs the RGB image, but no image was given")
     return image
+
+
+def _uint8_draws(rng: np.random.Generator, count: int) -> NDArray[np.uint8]:
+    """``rng.integers(0, 256, size=count, dtype=np.uint8)``, drawn faster: the same bytes, the same state after.
+
+    numpy fills full-range uint8 draws from the bytes of successive 32-bit draws, low byte
+    first, one 32-bit draw per 4 bytes; so ``ceil(count / 4)`` full-range uint32 draws, read as
+    little-endian bytes, are the same values and leave the generator in the same state, in one
+    pass instead of one call per byte (the generator's state is never set by hand). On a
+    big-endian machine: the uint8 draws themselves. ``tests/test_projector_native_steps.py``
+    checks the bytes and the state against numpy's for every bit generator numpy ships, so a
+    numpy that fills them otherwise fails the tests instead of changing patterns unnoticed.
+    """
+    if sys.byteorder != "little":  # pragma: no cover - no big-endian CI
+        return rng.integers(0, 256, size=count, dtype=np.uint8)
+    words = (count + 3) // 4
+    return rng.integers(0, 1 << 32, size=words, dtype=np.uint32).view(np.uint8)[:count]
 
 
 @attrs.frozen
@@ -149,9 +182,16 @@ class RandomPattern:
     ) -> NDArray[np.float32]:
         n = len(hints)
         per = 1 if self.uniform else self.patch_size**2
+        channels = self.channels
         # (the result first: the temporaries after it then free one contiguous region)
-        out = np.empty((len(hint), self.channels), dtype=np.float32)
-        draws = rng.integers(0, 256, size=(per * n, self.channels), dtype=np.uint8)
+        out = np.empty((len(hint), channels), dtype=np.float32)
+        draws = _uint8_draws(rng, per * n * channels)  # the values of every tap of every hint
+        if _kernels is not None:  # one compiled pass (False: an index out of range, numpy's rules then)
+            h64 = np.ascontiguousarray(hint, dtype=np.int64)
+            if _kernels.gather_values(draws, h64, h64 if per == 1 else np.ascontiguousarray(k, dtype=np.int64), n,
+                                      per, channels, out):
+                return out
+        draws = draws.reshape(per * n, channels)
         if self.uniform:
             flat = hint
         else:
@@ -283,10 +323,17 @@ class AdaptivePattern:
         hy, hx = hints.y.astype(np.int64), hints.x.astype(np.int64)
         y0, y1 = max(int(hy.min()) - r, 0), min(int(hy.max()) + r + 1, h)
         if self._sparse(ps * ps * n, (y1 - y0) * w):
+            if _kernels is not None:
+                return self._weights_at_taps_native(img, hints, table32, ps)
             return self._weights_at_taps(img, hy, hx, table32, dy, dx)
         # Rounded 0..255 grey of the rows the patches reach (luminance works row by row, so a
         # band of whole rows gives the same values as the full image).
         grey = _rounded_grey(img[y0:y1])
+        if _kernels is not None:  # the same lookups in one compiled pass per offset
+            weights = np.empty((ps * ps, n), dtype=np.float32)
+            _kernels.adaptive_weights(np.ascontiguousarray(grey, dtype=np.uint8), y0, hints.y, hints.x, table32, ps,
+                                      h, w, weights)
+            return weights
         # Grey on a grid padded by r (any value there: outside taps get weight 0 below). Tap k
         # of every hint is the grid shifted by k's offset, indexed at the hints' patch corners.
         wr = w + 2 * r
@@ -318,6 +365,25 @@ class AdaptivePattern:
     def _sparse(taps: int, band_pixels: int) -> bool:
         """Grey levels at the taps only (cost per hint) rather than of the whole band of rows."""
         return taps * 4 < band_pixels
+
+    @staticmethod
+    def _weights_at_taps_native(img: NDArray[np.float32], hints: Hints, table: NDArray[np.float32],
+                                ps: int) -> NDArray[np.float32]:
+        """`_weights_at_taps` with the gather and the lookups in the compiled loops (the same values).
+
+        The tap pixels (clipped to the image) are gathered offset-major into one row, converted
+        to grey levels by the same `_rounded_grey` call, then looked up in ``table``.
+        """
+        h, w = img.shape[:2]
+        p2, n = ps * ps, len(hints)
+        img32 = np.ascontiguousarray(img, dtype=np.float32)
+        channels = img32.shape[2]
+        pixels = np.empty((p2 * n, channels), dtype=np.float32)
+        _kernels.tap_pixels(img32, h, w, channels, hints.y, hints.x, ps, pixels)
+        grey = _rounded_grey(pixels.reshape(1, p2 * n, channels))
+        out = np.empty((p2, n), dtype=np.float32)
+        _kernels.tap_weights(np.ascontiguousarray(grey, dtype=np.uint8), hints.y, hints.x, table, ps, h, w, out)
+        return out
 
     @staticmethod
     def _weights_at_taps(img: NDArray[np.float32], hy: NDArray[np.int64], hx: NDArray[np.int64],

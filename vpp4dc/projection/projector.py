@@ -52,7 +52,10 @@ the same order (floor columns in contribution order, then ceil columns, then the
 the foreground and the occluded layer apart). The native backend renders the pair row by
 row (a target pixel only receives contributions from its own row), with per-column
 accumulators that stay in cache. Both agree with [`ReferenceProjector`][vpp4dc.projection.reference_projector.ReferenceProjector]
-within 1e-4. ``benchmarks/bench_projector.py`` and ``bench_projector_targets.py`` measure the cost.
+within 1e-4. Whichever backend renders, the steps around the render (the tap positions in
+[`painted_taps`][vpp4dc.projection.projector.painted_taps], [`pair_padding`][vpp4dc.projection.projector.pair_padding], and the patterns' weights and random values) run
+compiled helpers of the same module when it is built, with exactly the values of their numpy
+code. ``benchmarks/bench_projector.py`` and ``bench_projector_targets.py`` measure the cost.
 """
 
 from __future__ import annotations
@@ -417,12 +420,19 @@ def painted_taps(
     Raises:
         InputError: the pattern's values are not ``(M, C)``.
     """
-    dy, dx = patch_offsets(int(pattern.patch_size))
-    py = np.take(hints.y, whint)  # int32, like the hints
-    py += np.take(dy, wk)
-    px = np.take(hints.x, whint)
-    px += np.take(dx, wk)
-    pd = np.take(hints.disparity, whint)
+    ps = int(pattern.patch_size)
+    m = len(whint)
+    py, px, pd = np.empty(m, dtype=np.int32), np.empty(m, dtype=np.int32), np.empty(m)
+    if _kernels is None or ps not in (1, 3, 5, 7, 9) or not _kernels.tap_positions(  # (False: an index out of range)
+        hints.y, hints.x, hints.disparity, np.ascontiguousarray(whint, dtype=np.int64),
+        np.ascontiguousarray(wk, dtype=np.int64), ps, py, px, pd,
+    ):
+        dy, dx = patch_offsets(ps)
+        py = np.take(hints.y, whint)  # int32, like the hints
+        py += np.take(dy, wk)
+        px = np.take(hints.x, whint)
+        px += np.take(dx, wk)
+        pd = np.take(hints.disparity, whint)
     pv = np.asarray(pattern.values(hints, image, rng, whint, wk), dtype=np.float32)
     channels = int(pattern.channels)
     if pv.shape != (whint.size, channels):
@@ -452,12 +462,19 @@ def pair_padding(
     pd, px = taps.disparity, taps.x
     pad_left = 0
     if pad and pd.size:
-        need = (pd - px) if splat else np.rint(pd - px)
-        pad_left = max(0, int(math.ceil(float(np.max(need)))))
-        del need
+        # (one compiled pass each for the usual arrays: the same float64 terms as numpy's)
+        native = (_kernels is not None and px.dtype == np.int32 and pd.dtype == np.float64 and px.ndim == pd.ndim == 1
+                  and px.size == pd.size and px.flags.c_contiguous and pd.flags.c_contiguous)
+        if native:
+            most = _kernels.padding_extreme(px, pd, 0 if splat else 1, 0)
+        else:
+            most = float(np.max((pd - px) if splat else np.rint(pd - px)))
+        pad_left = max(0, int(math.ceil(most)))
         _check_pair_size(h, w + pad_left + 1, divisor, pd)  # before px + pad_left can overflow int32
-        if splat and float(np.min((px + pad_left) - pd)) < 0:  # rounding of d - x
-            pad_left += 1
+        if splat:  # rounding of d - x
+            least = _kernels.padding_extreme(px, pd, 2, pad_left) if native else float(np.min((px + pad_left) - pd))
+            if least < 0:
+                pad_left += 1
     wp = round_up(w + pad_left, divisor)
     hp = round_up(h, divisor)
     _check_pair_size(hp, wp, 1, pd)
@@ -762,9 +779,12 @@ def _output_planes(
     back, which otherwise costs more than the projection.)
     """
     shapes = [((hp, wp, channels), np.float32)] * 2 + [((hp, wp), np.float32), ((hp, wp), np.bool_), ((hp, wp), np.bool_)]
-    sizes = [math.prod(shape) * np.dtype(dtype).itemsize for shape, dtype in shapes]
-    starts = np.cumsum([0] + [-(-s // 64) * 64 for s in sizes])  # 64-byte aligned planes
-    block = (np.zeros if blank else np.empty)(int(starts[-1]), dtype=np.uint8)
+    view = hp * wp * channels * 4
+    sizes = [view, view, hp * wp * 4, hp * wp, hp * wp]
+    starts = [0]
+    for size in sizes:  # 64-byte aligned planes
+        starts.append(starts[-1] + -(-size // 64) * 64)
+    block = (np.zeros if blank else np.empty)(starts[-1], dtype=np.uint8)
     planes: list[NDArray[Any]] = [block[a : a + s].view(dtype).reshape(shape)
                                   for a, s, (shape, dtype) in zip(starts, sizes, shapes)]
     if blank and fill != 0:

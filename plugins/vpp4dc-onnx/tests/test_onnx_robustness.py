@@ -139,6 +139,37 @@ def test_a_run_that_cannot_fit_in_memory_is_refused_with_the_estimate(sad_model,
     assert np.isfinite(m.compute(left, right)).any()
 
 
+def test_a_batch_too_big_for_memory_runs_in_chunks_that_fit(sad_model, monkeypatch):
+    """An ensemble's members (or a batch of big frames) that fit one by one but not together run
+    in chunks: the same maps as frame by frame, and the session never sees more than fits; the
+    memory a single-frame run left in the runtime's arena counts as reusable."""
+    left, right = shifted_pair(256, 256, SHIFT)
+    lefts = [left, np.roll(left, 3, axis=0), np.roll(left, 7, axis=0), left[:, ::-1].copy(), left]
+    rights = [right, np.roll(right, 3, axis=0), np.roll(right, 7, axis=0), right[:, ::-1].copy(), right]
+    reference = create_matcher("onnx", model=str(sad_model))
+    one_by_one = [reference.compute(a, b) for a, b in zip(lefts, rights)]
+    m = create_matcher("onnx", model=str(sad_model))
+    per_frame = m.memory_bytes((256, 256), 1)
+    monkeypatch.setattr(vpp4dc.validation, "available_memory", lambda: int(per_frame * 2.5))  # 2 frames fit
+    seen: list[int] = []
+    run = m.session.run
+    monkeypatch.setattr(m.session, "run", lambda names, feeds, options=None: seen.append(len(next(iter(feeds.values()))))
+                        or run(names, feeds, options))
+    batched = m.compute_batch(lefts, rights)
+    assert seen == [2, 2, 1]
+    for a, b in zip(batched, one_by_one):
+        np.testing.assert_array_equal(a, b)
+    # the 2-frame chunks shrank the arena back, the last 1-frame chunk left its memory reserved
+    # and reusable: with 2.5 frames' worth more available, 3 fit
+    seen.clear()
+    m.compute_batch(lefts, rights)
+    assert seen == [3, 2]
+    fresh = create_matcher("onnx", model=str(sad_model))
+    monkeypatch.setattr(vpp4dc.validation, "available_memory", lambda: per_frame // 2)  # not even one frame
+    with pytest.raises(InputError, match=r"on 1 frame\(s\) of 256x256 .*GB are available: downscale the frames"):
+        fresh.compute_batch(lefts, rights)
+
+
 # --------------------------------------------------------------------------- item 13: external data
 def _external_model(folder: Path, location: str, *, offset: int | None = None, length: int | None = None) -> Path:
     """A tiny graph (y = x + w) whose initializer ``w`` points at ``location`` (written by hand)."""

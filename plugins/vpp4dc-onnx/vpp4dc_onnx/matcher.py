@@ -38,7 +38,7 @@ from vpp4dc.matching.model_description import (
     sidecar_path,
 )
 from vpp4dc.projection.pattern import luminance
-from vpp4dc.validation import check_memory, round_up
+from vpp4dc.validation import check_memory, fitting_batch, round_up
 
 from .external_data import check_external_data
 from .shipped import resolve_model
@@ -262,6 +262,9 @@ class ONNXMatcher:
                                   f"says {d.height}x{d.width}")
         batch = _dims(inputs[d.left].shape)[0]
         self._max_batch = batch if batch is not None else None
+        # bytes (estimate) of the largest single-frame run so far: ONNX Runtime's arena keeps that
+        # memory and reuses it, so it is not needed again (it no longer shows as available)
+        self._held_bytes = 0
         out_rank = len(outputs[d.output].shape)
         if out_rank not in (2, 3, 4):
             raise PluginError(f"onnx: {self.path}: output {d.output!r} has shape {outputs[d.output].shape}; "
@@ -416,35 +419,55 @@ class ONNXMatcher:
         if d.hints is not None and (hints is None or len(hints) != len(lefts)):
             raise InputError(f"onnx: {d.name} reads the hints map of every frame (info.uses_hints); pass hints=")
         size = self._target_size(h, w)
-        step = len(lefts) if self._max_batch is None else self._max_batch
-        check_memory(self.memory_bytes((h, w), len(lefts)),
-                     f"onnx: {d.name} on {len(lefts)} frame(s) of {h}x{w} (padded to {size[0]}x{size[1]})",
-                     "downscale the frames, run fewer frames per batch, or use a smaller model")
-        feeds: dict[str, list[NDArray[np.float32]]] = {name: [] for name in d.input_names}
-        for i in range(len(lefts)):
-            feeds[d.left].append(self._prepare(lefts[i], size, "left"))
-            feeds[d.right].append(self._prepare(rights[i], size, "right"))
+        n = len(lefts)
+        # frames run in chunks that fit the memory (a batch of big frames, e.g. an ensemble's
+        # members, must not fail where its frames one by one would not)
+        held = self._held_bytes
+        step = self._max_batch if self._max_batch is not None else fitting_batch(
+            lambda k: self.memory_bytes((h, w), k) - held, n)
+        step = min(step, n)
+        check_memory(self.memory_bytes((h, w), step),
+                     f"onnx: {d.name} on {step} frame(s) of {h}x{w} (padded to {size[0]}x{size[1]})",
+                     "downscale the frames or use a smaller model", held=min(held, self.memory_bytes((h, w), step)))
+        outputs: list[NDArray[np.float32]] = []
+        for start in range(0, n, step):
+            chunk = range(start, min(n, start + step))
+            batch = {d.left: np.stack([self._prepare(lefts[i], size, "left") for i in chunk]),
+                     d.right: np.stack([self._prepare(rights[i], size, "right") for i in chunk])}
             if d.context is not None:
                 assert contexts is not None
-                feeds[d.context].append(self._prepare(contexts[i], size, "context"))
+                batch[d.context] = np.stack([self._prepare(contexts[i], size, "context") for i in chunk])
             if d.hints is not None:
                 assert hints is not None
-                feeds[d.hints].append(self._prepare_hints(hints[i], size))
-        outputs: list[NDArray[np.float32]] = []
-        for start in range(0, len(lefts), step):
-            batch = {k: np.stack(v[start:start + step]) for k, v in feeds.items()}
+                batch[d.hints] = np.stack([self._prepare_hints(hints[i], size) for i in chunk])
             try:
-                (raw,) = self.session.run([d.output], batch)
+                (raw,) = self.session.run([d.output], batch, self._run_options(len(chunk)))
             except Exception as exc:  # onnxruntime's own error types
                 first = str(exc).strip().splitlines()[0][:300]
                 raise PluginError(f"onnx: running {self.path.name} on a batch of {size[0]}x{size[1]} failed: {first}") from None
-            outputs.extend(self._read_output(np.asarray(raw), len(batch[d.left]), size))
+            if len(chunk) == 1:  # multi-frame runs give their arena memory back (_run_options)
+                self._held_bytes = max(self._held_bytes, self.memory_bytes((h, w), 1))
+            outputs.extend(self._read_output(np.asarray(raw), len(chunk), size))
         ph, pw = size[0] - h, size[1] - w
         top, left_pad = ph // 2, pw // 2
         out = []
         for disp in outputs:
             out.append(np.array(disp[top: top + h, left_pad: left_pad + w], dtype=np.float32, order="C"))
         return out
+
+    def _run_options(self, frames: int) -> Any:
+        """``RunOptions`` of a run on ``frames`` frames: None (the defaults) for one frame, whose
+        arena memory stays reserved for the next frame of the same size; for several (a chunk of a
+        batch, e.g. an ensemble's members) the arena is shrunk back after the run, so that memory
+        reserved for a batch is not kept (it would not be reused by single frames and would no
+        longer show as available to the memory check of the next run)."""
+        if frames <= 1:
+            return None
+        import onnxruntime as ort
+
+        options = ort.RunOptions()
+        options.add_run_config_entry("memory.enable_memory_arena_shrinkage", "cpu:0")
+        return options
 
     def _read_output(self, raw: NDArray[Any], n: int, size: tuple[int, int]) -> list[NDArray[np.float32]]:
         d = self.description
