@@ -20,12 +20,15 @@ from __future__ import annotations
 import argparse
 import csv
 import json
-import os
 import subprocess
 import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+from bench_projector import DATA_DIR  # noqa: E402
+
 METHODS = {
     "sgm": {"matcher": "sgm", "pattern": "random"},
     "network": {"matcher": "onnx", "options": {"model": "vpp-synth"}, "pattern": "adaptive"},
@@ -33,11 +36,11 @@ METHODS = {
 
 
 def data_root() -> Path:
-    """The folder of the shared datasets: ``$VPP4DC_DATA`` or ``../shared/data`` beside the checkout."""
-    root = Path(os.environ.get("VPP4DC_DATA", ROOT.parent / "shared" / "data"))
-    if not root.is_dir():
-        sys.exit(f"no shared datasets at {root}: set VPP4DC_DATA (this benchmark has no synthetic fallback)")
-    return root
+    """The shared datasets' folder (``bench_projector.DATA_DIR``: ``$VPP4DC_DATA`` or
+    ``../shared/data`` beside the checkout); stops when it is missing."""
+    if not DATA_DIR.is_dir():
+        sys.exit(f"no shared datasets at {DATA_DIR}: set VPP4DC_DATA (this benchmark has no synthetic fallback)")
+    return DATA_DIR
 
 
 def hint_flag(value: str) -> list[str]:

@@ -24,6 +24,24 @@ def plane_scene() -> dict[str, np.ndarray]:
     return {"image": image, "depth": depth}
 
 
+@pytest.fixture
+def plane_frame(tmp_path, plane_scene) -> dict:
+    """`plane_scene` written as ``complete`` reads it: ``image`` (PNG) and ``sparse`` (KITTI-style
+    uint16 PNG with 800 hints, seed 0) paths, with the arrays ``rgb`` and ``depth`` (f = 200 px,
+    intrinsics ``200,200,80,48``)."""
+    import cv2
+
+    from vpp4dc.io import write_depth
+
+    img = tmp_path / "frame.png"
+    cv2.imwrite(str(img), cv2.cvtColor(plane_scene["image"], cv2.COLOR_RGB2BGR))
+    sparse = np.zeros_like(plane_scene["depth"])
+    idx = np.random.default_rng(0).choice(sparse.size, 800, replace=False)
+    sparse.flat[idx] = plane_scene["depth"].flat[idx]
+    write_depth(tmp_path / "sparse.png", sparse, format="kitti")
+    return {"image": img, "sparse": tmp_path / "sparse.png", "rgb": plane_scene["image"], "depth": plane_scene["depth"]}
+
+
 # Fuzzing profiles of tests/test_fuzz.py (selected there: VPP4DC_FUZZ=long picks the long one).
 # CI: few examples, derandomized so a run cannot flake; long: many random examples, for
 # benchmarks/fuzz_long.py.

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 
-import cv2
 import numpy as np
 import pytest
 
@@ -15,7 +14,6 @@ from vpp4dc.completion.pipeline import Pipeline
 from vpp4dc.errors import InputError, PluginError
 from vpp4dc.geometry.camera import Intrinsics
 from vpp4dc.geometry.rig import VirtualRig
-from vpp4dc.io import write_depth
 from vpp4dc.matching.matcher import MatcherInfo
 from vpp4dc.projection.pattern import RandomPattern
 
@@ -164,14 +162,8 @@ def test_method_json_carries_the_ensemble_and_old_records_still_match():
 
 
 @pytest.fixture
-def frame_files(tmp_path, plane_scene):
-    img = tmp_path / "frame.png"
-    cv2.imwrite(str(img), cv2.cvtColor(plane_scene["image"], cv2.COLOR_RGB2BGR))
-    sparse = np.zeros_like(plane_scene["depth"])
-    idx = np.random.default_rng(0).choice(sparse.size, 800, replace=False)
-    sparse.flat[idx] = plane_scene["depth"].flat[idx]
-    write_depth(tmp_path / "sparse.png", sparse, format="kitti")
-    return ["complete", "--image", str(img), "--sparse", str(tmp_path / "sparse.png"), "--intrinsics",
+def frame_files(plane_frame):
+    return ["complete", "--image", str(plane_frame["image"]), "--sparse", str(plane_frame["sparse"]), "--intrinsics",
             "200,200,80,48", "--baseline", "0.2", "--matcher", "sgm", "--matcher-options", '{"num_disparities": 64}']
 
 

@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 import struct
 
-import cv2
 import numpy as np
 import pytest
 
@@ -13,7 +12,6 @@ from vpp4dc.cli import main
 from vpp4dc.errors import DataFileError, InputError
 from vpp4dc.geometry.camera import Extrinsics, Intrinsics
 from vpp4dc.geometry.conversions import project_points
-from vpp4dc.io import write_depth
 from vpp4dc.pointcloud import depth_to_points, ply_bytes, read_ply, write_ply
 
 K = Intrinsics(fx=40.0, fy=42.0, cx=11.5, cy=7.0)
@@ -182,14 +180,8 @@ def test_damaged_ply_files_are_data_file_errors(tmp_path, content, message):
 
 
 @pytest.fixture
-def frame(tmp_path, plane_scene):
-    img = tmp_path / "frame.png"
-    cv2.imwrite(str(img), cv2.cvtColor(plane_scene["image"], cv2.COLOR_RGB2BGR))
-    sparse = np.zeros_like(plane_scene["depth"])
-    idx = np.random.default_rng(0).choice(sparse.size, 800, replace=False)
-    sparse.flat[idx] = plane_scene["depth"].flat[idx]
-    write_depth(tmp_path / "sparse.png", sparse, format="kitti")
-    return {"image": img, "sparse": tmp_path / "sparse.png", "rgb": plane_scene["image"], "depth": plane_scene["depth"]}
+def frame(plane_frame):
+    return plane_frame
 
 
 def _complete(frame, out, *extra):

@@ -428,7 +428,7 @@ class ONNXMatcher:
         step = min(step, n)
         check_memory(self.memory_bytes((h, w), step),
                      f"onnx: {d.name} on {step} frame(s) of {h}x{w} (padded to {size[0]}x{size[1]})",
-                     "downscale the frames or use a smaller model", held=min(held, self.memory_bytes((h, w), step)))
+                     "downscale the frames or use a smaller model", held=held)
         outputs: list[NDArray[np.float32]] = []
         for start in range(0, n, step):
             chunk = range(start, min(n, start + step))
