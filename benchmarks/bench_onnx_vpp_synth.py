@@ -39,7 +39,7 @@ def _time(fn: Any, repeat: int) -> tuple[float, Any]:
 def main() -> None:
     from bench_vpp_synth import ddad_pair, kitti_pair  # the frames, one definition
 
-    from vpp4dc_onnx.matcher import process_cpus
+    from vpp4dc.validation import process_cpus
 
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--threads", type=int, default=process_cpus())

@@ -148,3 +148,38 @@ def test_adaptive_weights_from_taps_alone_equal_the_band_computation(seed, monke
         taps = pattern.weights(hints, img)
         assert taps.dtype == band.dtype == np.float32 and taps.shape == band.shape
         np.testing.assert_array_equal(taps, band)
+
+
+@pytest.mark.parametrize("shape", [(7, 3), (40, 741), (352, 1216), (1, 1)])
+def test_luminance_is_per_pixel_and_the_same_compiled_or_not(shape, monkeypatch):
+    """Each pixel's grey level is the float32 formula's, wherever it sits: a band of rows and a
+    gathered row give the full image's values (OpenCV's conversion differs by an ulp between its
+    vector loop and its tail), with or without the compiled module."""
+    import cv2
+
+    import vpp4dc.projection.pattern as pt
+
+    g = np.random.default_rng(shape[1])
+    img = g.uniform(-20, 280, (*shape, 3)).astype(np.float32)
+    img.reshape(-1)[:: 97] = g.integers(0, 256, img.reshape(-1)[:: 97].size)  # and integer levels
+    cr, cg, cb = pt.BT601
+    expected = (img[..., 0] * cr + img[..., 1] * cg) + img[..., 2] * cb
+    full, grey = luminance(img), pt.rounded_grey(img)
+    assert full.dtype == np.float32 and np.array_equal(full, expected)
+    assert grey.dtype == np.uint8 and np.array_equal(grey, np.clip(np.rint(expected), 0, 255).astype(np.uint8))
+    h, w = shape
+    assert np.array_equal(luminance(img[h // 2 :]), full[h // 2 :])
+    assert np.array_equal(luminance(img[:, ::-1].reshape(1, h * w, 3)).reshape(h, w)[:, ::-1], full)
+    # within an ulp of OpenCV's (which it replaces)
+    assert np.allclose(full, cv2.cvtColor(img, cv2.COLOR_RGB2GRAY), rtol=1e-6, atol=1e-4)
+    monkeypatch.setattr(pt, "_kernels", None)
+    assert np.array_equal(luminance(img), full) and np.array_equal(pt.rounded_grey(img), grey)
+    odd = img.copy()
+    odd[0, 0] = [np.nan, 0, 0]
+    if h * w > 1:
+        odd.reshape(-1, 3)[-1] = [np.inf, np.inf, np.inf]
+    numpy_grey = pt.rounded_grey(odd)
+    monkeypatch.undo()
+    compiled_grey = pt.rounded_grey(odd)
+    assert np.array_equal(numpy_grey, compiled_grey) and compiled_grey[0, 0] == 0  # NaN: 0
+    assert h * w == 1 or compiled_grey.reshape(-1)[-1] == 255

@@ -12,6 +12,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from vpp4dc.errors import InputError
 from vpp4dc.geometry.hints import Hints
 from vpp4dc.projection import projector as pj
 from vpp4dc.projection.pattern import PATCH_SIZES, AdaptivePattern, RandomPattern, RGBPattern
@@ -110,13 +111,14 @@ def test_render_writes_every_pixel_of_the_planes(n):
     rows = (int(hints.y.min()) - 2, min(int(hints.y.max()) + 2, hints.shape[0] - 1))
     expected = VirtualPatternProjector(backend="numpy", fill=12.0).render(taps, len(hints), pad_left, (hp, wp),
                                                                           hints.shape, rows)
-    for garbage in (np.nan, 7.0):
+    for garbage, threads in ((np.nan, 1), (7.0, 1), (np.nan, 2), (7.0, 3)):  # (each band writes all its rows)
         planes = [np.full((hp, wp, 3), garbage, np.float32), np.full((hp, wp, 3), garbage, np.float32),
                   np.full((hp, wp), garbage, np.float32), np.full((hp, wp), 3, np.uint8), np.full((hp, wp), 3, np.uint8)]
         pj._kernels.render(taps.y, taps.x, taps.disparity, taps.values, 3, pad_left, wp, hp, 1, 1, 1, 1.0, 12.0,
-                           *planes)
+                           *planes, threads)
         for name, plane in zip(PLANES, planes):
-            assert np.array_equal(plane.view(bool) if plane.dtype == np.uint8 else plane, getattr(expected, name)), name
+            assert np.array_equal(plane.view(bool) if plane.dtype == np.uint8 else plane, getattr(expected, name)), \
+                (name, threads)
 
 
 def test_kernels_refuse_what_they_cannot_handle():
@@ -143,14 +145,46 @@ def test_kernels_refuse_what_they_cannot_handle():
 
     v = np.zeros((2, 1), np.float32)
     with pytest.raises(ValueError, match="row falls outside"):
-        k.render(np.array([0, 5], np.int32), x, np.array([1.0, 1.0]), v, 1, 0, 10, 5, 1, 1, 1, 1.0, 0.0, *planes(5, 10))
-    with pytest.raises(ValueError, match="falls outside the padded view"):  # lands left of column 0 with padding on
-        k.render(y, x, np.array([1.0, 9.5]), v, 1, 0, 10, 5, 1, 1, 1, 1.0, 0.0, *planes(5, 10))
+        k.render(np.array([0, 5], np.int32), x, np.array([1.0, 1.0]), v, 1, 0, 10, 5, 1, 1, 1, 1.0, 0.0, *planes(5, 10), 1)
+    for threads in (1, 2, 5):  # (found by whichever band's thread renders that row)
+        with pytest.raises(ValueError, match="falls outside the padded view"):  # lands left of column 0 with padding on
+            k.render(y, x, np.array([1.0, 9.5]), v, 1, 0, 10, 5, 1, 1, 1, 1.0, 0.0, *planes(5, 10), threads)
     with pytest.raises(ValueError, match="expected"):  # a plane of the wrong size
-        k.render(y, x, np.array([1.0, 1.0]), v, 1, 0, 10, 5, 1, 1, 1, 1.0, 0.0, *planes(5, 9))
+        k.render(y, x, np.array([1.0, 1.0]), v, 1, 0, 10, 5, 1, 1, 1, 1.0, 0.0, *planes(5, 9), 1)
+    with pytest.raises(ValueError, match="threads must be >= 1"):
+        k.render(y, x, np.array([1.0, 1.0]), v, 1, 0, 10, 5, 1, 1, 1, 1.0, 0.0, *planes(5, 10), 0)
     # and a valid call afterwards still matches numpy (the per-column scratch was left clean)
     hints, image = _scene(1, 200, shuffle=False)
     a = VirtualPatternProjector(backend="native").project(hints, AdaptivePattern(), image, np.random.default_rng(0))
     b = VirtualPatternProjector(backend="numpy").project(hints, AdaptivePattern(), image, np.random.default_rng(0))
     for name in PLANES:
         assert np.array_equal(getattr(a, name), getattr(b, name)), name
+
+
+@pytest.mark.parametrize("shuffle", [False, True])  # cursor per run / counting sort
+@pytest.mark.parametrize("fill", [0.0, 40.0])
+def test_render_threads_change_nothing(shuffle, fill):
+    """Bands of rows on 1, 2, 3 or 8 threads: the very pair of numpy's backend, dense and sparse."""
+    for n in (300, 9000):  # planes blanked first / row by row
+        hints, image = _scene(n, n, shuffle=shuffle, h=180, w=400)
+        expected = VirtualPatternProjector(backend="numpy", fill=fill).project(
+            hints, AdaptivePattern(), image, np.random.default_rng(1))
+        for threads in (1, 2, 3, 8):
+            pair = VirtualPatternProjector(backend="native", fill=fill, threads=threads).project(
+                hints, AdaptivePattern(), image, np.random.default_rng(1))
+            for name in PLANES:
+                assert np.array_equal(getattr(pair, name), getattr(expected, name)), (name, n, threads)
+
+
+def test_render_threads_follow_the_work_and_the_limit(monkeypatch):
+    assert pj.render_threads(0, 100, 8) == 1  # a small pair: one thread
+    assert pj.render_threads(0, 10 * pj.MIN_ROWS_WORK, 4) == 4
+    assert pj.render_threads(pj.MIN_ROWS_WORK // 16, pj.MIN_ROWS_WORK, 8) == 2  # painted pixels count 16 each
+    monkeypatch.setenv("OMP_NUM_THREADS", "1")
+    assert pj.render_threads(0, 10 * pj.MIN_ROWS_WORK) == 1
+    monkeypatch.setenv("OMP_NUM_THREADS", "not a number")  # ignored: the CPUs of the process
+    from vpp4dc.validation import process_cpus, thread_limit
+    assert thread_limit() == process_cpus() >= 1
+    for bad in (0, -1, 1.5, True, "2"):
+        with pytest.raises(InputError, match="threads: must be an integer >= 1 or None"):
+            VirtualPatternProjector(threads=bad)

@@ -64,7 +64,11 @@ def test_uint8_draws_are_numpys_stream_and_state(bit_generator, before):
         expected = a.integers(0, 256, size=count, dtype=np.uint8)
         got = pt._uint8_draws(b, count)
         assert got.dtype == np.uint8 and np.array_equal(got, expected), count
-        assert repr(a.bit_generator.state) == repr(b.bit_generator.state), count
+        sa, sb = a.bit_generator.state, b.bit_generator.state
+        if not sa.get("has_uint32", 1):  # no 32-bit half kept: the value of the (unused) half may differ
+            sa.pop("uinteger")
+            sb.pop("uinteger")
+        assert repr(sa) == repr(sb), count
         assert a.integers(0, 2**32, 3, dtype=np.uint32).tolist() == b.integers(0, 2**32, 3, dtype=np.uint32).tolist()
         assert a.random(3).tolist() == b.random(3).tolist()
 

@@ -140,6 +140,25 @@ def available_memory() -> int | None:
         return None
 
 
+def process_cpus() -> int:
+    """CPUs this process may run on (its affinity mask where the OS has one, else ``os.cpu_count``)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):
+        return max(1, os.cpu_count() or 1)
+
+
+def thread_limit() -> int:
+    """The threads a compiled loop of vpp4dc may use by default: `process_cpus`, capped by
+    ``OMP_NUM_THREADS`` when it is set to a positive integer (the executors set it in their
+    workers so that N workers on N cores do not oversubscribe them)."""
+    cpus = process_cpus()
+    env = os.environ.get("OMP_NUM_THREADS", "").strip()
+    if env.isdigit() and int(env) >= 1:
+        return min(cpus, int(env))
+    return cpus
+
+
 def check_memory(needed: int, what: str, advice: str, *, held: int = 0) -> None:
     """Raise [`InputError`][vpp4dc.errors.InputError] when ``what`` needs more than the available memory (bytes),
     with the estimate and ``advice`` (the option that helps), instead of an allocation failure

@@ -6,7 +6,7 @@
  *
  *   winners(hy, hx, disparity, weights, weight_bytes, shared, patch, h, w) -> (hint, k), bytearrays of int64
  *   render(py, px, pd, pv, channels, pad_left, wp, hp, splat, pad, occlusion, margin, fill,
- *          left, right, coverage, left_mask, occluded) -> None
+ *          left, right, coverage, left_mask, occluded, threads) -> None
  *
  * They compute exactly what the numpy implementation in projector.py computes: the same
  * winners in the same order, and the same float64 sums added in the same order per target
@@ -17,6 +17,7 @@
  * And the helpers that the patterns and the steps around them use whenever the module is
  * built (whichever backend), each giving exactly the values of the numpy code it replaces:
  *
+ *   luminance(rgb, out, rounded)                                  pattern.luminance, rounded_grey
  *   adaptive_weights(grey, y0, hy, hx, table, patch, h, w, out)   AdaptivePattern.weights, band of rows
  *   tap_pixels(image, h, w, C, hy, hx, patch, out)                 its few-hints path: the tap pixels,
  *   tap_weights(grey, hy, hx, table, patch, h, w, out)             then the lookups
@@ -27,7 +28,9 @@
  * The cost follows the number of hints (plus one pass writing the output planes): scratch
  * memory indexed by pixel or by column persists between calls and only the entries a call
  * touched are reset. The GIL is held throughout (the scratch is shared), so concurrent calls
- * from threads serialise.
+ * from threads serialise; render itself may run chunks of rows on threads of its own (POSIX
+ * threads taking chunks of rows, each with its own scratch, no Python call in them), which
+ * changes no result.
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
@@ -36,6 +39,10 @@
 #include <string.h>
 #ifdef __SSE2__
 #include <emmintrin.h>
+#endif
+#if !defined(_WIN32) && !defined(VPP_NO_THREADS)
+#include <pthread.h>
+#define VPP_THREADS 1  /* render: chunks of rows on threads */
 #endif
 
 #if defined(__GNUC__) || defined(__clang__)
@@ -355,68 +362,83 @@ r0:
 
 /* ------------------------------------------------------------------ render */
 enum { SPL = 1, FRONT0 = 2, FRONT1 = 4 };
+enum { MAX_RUNS = 128 };           /* more runs of rows than this: the counting sort */
+enum { MAX_THREADS = 8, MAX_CHUNKS = 64, CHUNKS_PER_THREAD = 8 }; /* render: threads, and chunks of rows they take */
 
-/* the visiting arrays: per contribution of the row being rendered, in contribution order */
-static int32_t *g_col = NULL;   /* floor column of the target */
-static Py_ssize_t g_col_cap = 0;
-static int32_t *g_ref = NULL;   /* column of the reference pixel */
-static Py_ssize_t g_ref_cap = 0;
-static double *g_beta = NULL;   /* weight of the ceil column */
-static Py_ssize_t g_beta_cap = 0;
-static double *g_d = NULL;      /* disparity */
-static Py_ssize_t g_d_cap = 0;
-static float *g_v = NULL;       /* value, C channels */
-static Py_ssize_t g_v_cap = 0;
-static unsigned char *g_flags = NULL; /* SPL, FRONT0, FRONT1 */
-static Py_ssize_t g_flags_cap = 0;
-static int32_t *g_occ_list = NULL;    /* the contributions whose reference pixel re-projects the target */
-static Py_ssize_t g_occ_list_cap = 0;
+/* The scratch of one thread of render. */
+struct scratch {
+    /* the visiting arrays: per contribution of the row being rendered, in contribution order */
+    int32_t *col;           /* floor column of the target */
+    int32_t *ref;           /* column of the reference pixel */
+    double *beta;           /* weight of the ceil column */
+    double *d;              /* disparity */
+    float *v;               /* value, C channels */
+    unsigned char *flags;   /* SPL, FRONT0, FRONT1 */
+    int32_t *occ_list;      /* the contributions whose reference pixel re-projects the target */
+    Py_ssize_t col_cap, ref_cap, beta_cap, d_cap, v_cap, flags_cap, occ_cap;
+    /* per target column of the row being rendered (clean between rows: only touched entries are reset) */
+    double *front;          /* dmax, F0 weight, F1 weight, F0 values x C, F1 values x C */
+    double *back;           /* B0 weight, B1 weight, B0 values x C, B1 values x C (the occluded layer) */
+    unsigned char *seen;    /* bit0 touched, bit1 has occluded contributions */
+    int32_t *touched;       /* the columns the row's contributions reach */
+    Py_ssize_t cols_cap, cols_stride;
+};
+static struct scratch g_scratch[MAX_THREADS];
 static Py_ssize_t *g_rows = NULL; /* counting sort: start of each row */
 static Py_ssize_t g_rows_cap = 0;
 static int32_t *g_order = NULL;   /* counting sort: the painted pixels row by row */
 static Py_ssize_t g_order_cap = 0;
-enum { MAX_RUNS = 128 };           /* more runs of rows than this: the counting sort */
-/* per target column of the row being rendered (clean between rows: only touched entries are reset) */
-static double *g_front = NULL;  /* dmax, F0 weight, F1 weight, F0 values x C, F1 values x C */
-static double *g_back = NULL;   /* B0 weight, B1 weight, B0 values x C, B1 values x C (the occluded layer) */
-static unsigned char *g_seen = NULL; /* bit0 touched, bit1 has occluded contributions */
-static int32_t *g_touched = NULL; /* the columns the row's contributions reach */
-static Py_ssize_t g_cols_cap = 0, g_cols_stride = 0;
+static Py_ssize_t *g_rowcount = NULL; /* painted pixels per row */
+static Py_ssize_t g_rowcount_cap = 0;
 
-static int grow_columns(Py_ssize_t wp, Py_ssize_t C)
+static int grow_columns(struct scratch *s, Py_ssize_t wp, Py_ssize_t C)
 {
     const Py_ssize_t fs = 3 + 2 * C, bs = 2 + 2 * C;
-    if (wp + 1 <= g_cols_cap && fs == g_cols_stride)
+    if (wp + 1 <= s->cols_cap && fs == s->cols_stride)
         return 0;
-    free(g_front);
-    free(g_back);
-    free(g_seen);
-    free(g_touched);
-    g_cols_cap = wp + 1;
-    g_cols_stride = fs;
-    g_front = (double *)malloc((size_t)(g_cols_cap * fs) * sizeof(double));
-    g_back = (double *)calloc((size_t)(g_cols_cap * bs), sizeof(double));
-    g_seen = (unsigned char *)calloc((size_t)g_cols_cap, 1);
-    g_touched = (int32_t *)malloc((size_t)(2 * g_cols_cap) * sizeof(int32_t));
-    if (!g_front || !g_back || !g_seen || !g_touched) {
-        free(g_front);
-        free(g_back);
-        free(g_seen);
-        free(g_touched);
-        g_front = g_back = NULL;
-        g_seen = NULL;
-        g_touched = NULL;
-        g_cols_cap = g_cols_stride = 0;
+    free(s->front);
+    free(s->back);
+    free(s->seen);
+    free(s->touched);
+    s->cols_cap = wp + 1;
+    s->cols_stride = fs;
+    s->front = (double *)malloc((size_t)(s->cols_cap * fs) * sizeof(double));
+    s->back = (double *)calloc((size_t)(s->cols_cap * bs), sizeof(double));
+    s->seen = (unsigned char *)calloc((size_t)s->cols_cap, 1);
+    s->touched = (int32_t *)malloc((size_t)(2 * s->cols_cap) * sizeof(int32_t));
+    if (!s->front || !s->back || !s->seen || !s->touched) {
+        free(s->front);
+        free(s->back);
+        free(s->seen);
+        free(s->touched);
+        s->front = s->back = NULL;
+        s->seen = NULL;
+        s->touched = NULL;
+        s->cols_cap = s->cols_stride = 0;
         PyErr_NoMemory();
         return -1;
     }
-    for (Py_ssize_t c = 0; c < g_cols_cap; c++) {
-        double *a = g_front + c * fs;
+    for (Py_ssize_t c = 0; c < s->cols_cap; c++) {
+        double *a = s->front + c * fs;
         a[0] = -INFINITY;
         for (Py_ssize_t q = 1; q < fs; q++)
             a[q] = 0.0;
     }
     return 0;
+}
+
+/* room for `per_row` contributions in one row, `wp` columns and C channels */
+static int grow_scratch(struct scratch *s, Py_ssize_t per_row, Py_ssize_t wp, Py_ssize_t C)
+{
+    if (grow((void **)&s->col, &s->col_cap, per_row, sizeof(int32_t)) < 0 ||
+        grow((void **)&s->ref, &s->ref_cap, per_row, sizeof(int32_t)) < 0 ||
+        grow((void **)&s->beta, &s->beta_cap, per_row, sizeof(double)) < 0 ||
+        grow((void **)&s->d, &s->d_cap, per_row, sizeof(double)) < 0 ||
+        grow((void **)&s->v, &s->v_cap, per_row * C, sizeof(float)) < 0 ||
+        grow((void **)&s->flags, &s->flags_cap, per_row, 1) < 0 ||
+        grow((void **)&s->occ_list, &s->occ_cap, per_row, sizeof(int32_t)) < 0)
+        return -1;
+    return grow_columns(s, wp, C);
 }
 
 static inline void fill_floats(float *dst, Py_ssize_t count, float value)
@@ -452,24 +474,24 @@ static void stream_floats(float *dst, Py_ssize_t count, float value)
 }
 
 /*
- * One row of the pair: the contributions [0, o1) of the visiting arrays land in this row of
- * the target view, and their reference pixels are in this row of the reference view. Writes
- * the whole row of every output plane (blank: it is blank already). C is a literal at the hot
- * call sites (inlined).
+ * One row of the pair: the contributions [0, o1) of the visiting arrays of `s` land in this
+ * row of the target view, and their reference pixels are in this row of the reference view.
+ * Writes the whole row of every output plane (blank: it is blank already). C is a literal at
+ * the hot call sites (inlined).
  */
 HOT_INLINE void render_row(
-    Py_ssize_t o1, const Py_ssize_t C, Py_ssize_t wp, int blank, int do_occ, double margin, double fill,
-    float *left, float *right, float *cov, unsigned char *lmask, unsigned char *occm)
+    struct scratch *s, Py_ssize_t o1, const Py_ssize_t C, Py_ssize_t wp, int blank, int do_occ, double margin,
+    double fill, float *left, float *right, float *cov, unsigned char *lmask, unsigned char *occm)
 {
     const Py_ssize_t fs = 3 + 2 * C, bs = 2 + 2 * C;
-    double *front = g_front, *back = g_back;
-    unsigned char *seen = g_seen;
-    int32_t *touched = g_touched;
-    const int32_t *col = g_col, *ref = g_ref;
-    const double *vbeta = g_beta, *vd = g_d;
-    const float *vv = g_v;
-    unsigned char *vf = g_flags;
-    int32_t *occ_list = g_occ_list;
+    double *front = s->front, *back = s->back;
+    unsigned char *seen = s->seen;
+    int32_t *touched = s->touched;
+    const int32_t *col = s->col, *ref = s->ref;
+    const double *vbeta = s->beta, *vd = s->d;
+    const float *vv = s->v;
+    unsigned char *vf = s->flags;
+    int32_t *occ_list = s->occ_list;
     Py_ssize_t n_occ = 0;
 
     if (!blank) {  /* the blank row, while the row is in cache */
@@ -610,7 +632,7 @@ HOT_INLINE void render_row(
 
 /* the painted pixels, as render gets them */
 struct painted {
-    const int32_t *px;
+    const int32_t *py, *px;
     const double *pd;
     const float *pv;
     Py_ssize_t C, pad_left, wp;
@@ -618,29 +640,167 @@ struct painted {
 };
 
 /*
- * Put painted pixel j at position o of the visiting arrays: its landing column (floor of
- * t = x + P - d, or the nearest column without splatting), the weight of the next column,
+ * Put painted pixel j at position o of the visiting arrays of `s`: its landing column (floor
+ * of t = x + P - d, or the nearest column without splatting), the weight of the next column,
  * its disparity, value and reference column. Returns o + 1, or o when it is not drawn (left
  * of the view with padding off), or -1 when it falls outside the view.
  */
-HOT_INLINE Py_ssize_t visit(const struct painted *s, Py_ssize_t j, Py_ssize_t o)
+HOT_INLINE Py_ssize_t visit(struct scratch *s, const struct painted *src, Py_ssize_t j, Py_ssize_t o)
 {
-    const double d = s->pd[j];
-    const int64_t xr = (int64_t)s->px[j] + s->pad_left;
+    const double d = src->pd[j];
+    const int64_t xr = (int64_t)src->px[j] + src->pad_left;
     const double t = (double)xr - d;
-    if (!(s->pad || t >= 0))
+    if (!(src->pad || t >= 0))
         return o;
-    const double c0 = s->splat ? floor_fast(t) : (double)round_even(t);
-    const double beta = s->splat ? t - c0 : 0.0;
-    if (!(c0 >= 0) || c0 + (beta > 0) >= (double)s->wp || xr < 0 || xr >= s->wp)
+    const double c0 = src->splat ? floor_fast(t) : (double)round_even(t);
+    const double beta = src->splat ? t - c0 : 0.0;
+    if (!(c0 >= 0) || c0 + (beta > 0) >= (double)src->wp || xr < 0 || xr >= src->wp)
         return -1;
-    g_col[o] = (int32_t)c0;
-    g_ref[o] = (int32_t)xr;
-    g_beta[o] = beta;
-    g_d[o] = d;
-    for (Py_ssize_t q = 0; q < s->C; q++)
-        g_v[o * s->C + q] = s->pv[j * s->C + q];
+    s->col[o] = (int32_t)c0;
+    s->ref[o] = (int32_t)xr;
+    s->beta[o] = beta;
+    s->d[o] = d;
+    for (Py_ssize_t q = 0; q < src->C; q++)
+        s->v[o * src->C + q] = src->pv[j * src->C + q];
     return o + 1;
+}
+
+/* What the threads of one render call share: the painted pixels, the planes, and the chunks
+ * of rows, which the threads take in turn (a thread that starts late, or whose core is busy,
+ * takes fewer). */
+struct render_job {
+    const struct painted *src;
+    int merge;                  /* the painted pixels are `runs` runs of non-decreasing rows */
+    Py_ssize_t runs;
+    const Py_ssize_t *run_start, *run_end;
+    const Py_ssize_t *row_end;  /* (counting sort) row y's pixels are order[row_end[y - 1] .. row_end[y]) */
+    const int32_t *order;
+    int blank, do_occ;
+    double margin, fill;
+    float *left, *right, *cov;
+    unsigned char *lmask, *occm;
+    Py_ssize_t n_chunks, chunk_start[MAX_CHUNKS + 1];
+    Py_ssize_t next;            /* the next chunk to take */
+    int failed;                 /* a painted pixel falls outside the view */
+};
+
+/* the first index in [lo, hi) of the non-decreasing py with py[j] >= y */
+static Py_ssize_t first_row_at(const int32_t *py, Py_ssize_t lo, Py_ssize_t hi, Py_ssize_t y)
+{
+    while (lo < hi) {
+        const Py_ssize_t mid = lo + (hi - lo) / 2;
+        if (py[mid] < y)
+            lo = mid + 1;
+        else
+            hi = mid;
+    }
+    return lo;
+}
+
+/* Rows [y0, y1) of the pair, into scratch `s`. Returns -1 when a painted pixel falls outside the view. */
+static int render_rows(const struct render_job *job, struct scratch *s, Py_ssize_t y0, Py_ssize_t y1)
+{
+    const struct painted *src = job->src;
+    const int32_t *py = src->py;
+    const Py_ssize_t wp = src->wp, C = src->C, pad_left = src->pad_left;
+    float *left = job->left, *right = job->right, *cov = job->cov;
+    unsigned char *lmask = job->lmask, *occm = job->occm;
+    Py_ssize_t cur[MAX_RUNS];   /* (merge) each run's cursor: its first pixel at row y or below */
+    if (job->merge)
+        for (Py_ssize_t r = 0; r < job->runs; r++)
+            cur[r] = first_row_at(py, job->run_start[r], job->run_end[r], y0);
+    if (job->blank) {  /* the rows of every plane, blanked first: memset where it can (the C
+                        * library's is the fastest way to write memory: twice the SSE2 streaming
+                        * loop's rate on the project's machine), else cache-bypassing stores */
+        const Py_ssize_t p0 = y0 * wp, count = (y1 - y0) * wp;
+        if (job->fill == 0.0) {
+            memset(left + p0 * C, 0, (size_t)(count * C) * sizeof(float));
+            memset(right + p0 * C, 0, (size_t)(count * C) * sizeof(float));
+        } else {
+            stream_floats(left + p0 * C, count * C, (float)job->fill);
+            stream_floats(right + p0 * C, count * C, (float)job->fill);
+        }
+        memset(cov + p0, 0, (size_t)count * sizeof(float));
+        memset(lmask + p0, 0, (size_t)count);
+        memset(occm + p0, 0, (size_t)count);
+    }
+    for (Py_ssize_t y = y0; y < y1; y++) {
+        Py_ssize_t o1 = 0;
+        if (job->blank && job->merge && ((y - y0) & (PREFETCH_ROWS - 1)) == 0) {
+            /* the lines of the blanked planes that the next rows' painted pixels write,
+             * fetched together (many misses in flight) instead of one by one as they
+             * are written */
+            for (Py_ssize_t r = 0; r < job->runs; r++)
+                for (Py_ssize_t j = cur[r]; j < job->run_end[r] && py[j] < y + PREFETCH_ROWS; j++) {
+                    const Py_ssize_t row = py[j] * wp, xr = (Py_ssize_t)src->px[j] + pad_left;
+                    const double t = (double)xr - src->pd[j];
+                    const Py_ssize_t c0 = t >= 0.0 && t < (double)wp ? (Py_ssize_t)t : 0;
+                    if (xr >= 0 && xr < wp) {
+                        PREFETCH(left + (row + xr) * C);
+                        PREFETCH(lmask + row + xr);
+                    }
+                    PREFETCH(right + (row + c0) * C);
+                    PREFETCH(cov + row + c0);
+                }
+        }
+        if (job->merge) {
+            for (Py_ssize_t r = 0; r < job->runs; r++) {
+                Py_ssize_t j = cur[r];
+                for (; j < job->run_end[r] && py[j] == y; j++)
+                    if ((o1 = visit(s, src, j, o1)) < 0)
+                        return -1;
+                cur[r] = j;
+            }
+        } else {
+            for (Py_ssize_t e = y ? job->row_end[y - 1] : 0; e < job->row_end[y]; e++)
+                if ((o1 = visit(s, src, job->order[e], o1)) < 0)
+                    return -1;
+        }
+        const Py_ssize_t p = y * wp;
+        const int blank = job->blank, do_occ = job->do_occ;
+        const double margin = job->margin, fill = job->fill;
+        if (C == 3)
+            render_row(s, o1, 3, wp, blank, do_occ, margin, fill, left + p * 3, right + p * 3, cov + p, lmask + p,
+                       occm + p);
+        else if (C == 1)
+            render_row(s, o1, 1, wp, blank, do_occ, margin, fill, left + p, right + p, cov + p, lmask + p, occm + p);
+        else
+            render_row(s, o1, C, wp, blank, do_occ, margin, fill, left + p * C, right + p * C, cov + p, lmask + p,
+                       occm + p);
+    }
+    return 0;
+}
+
+/* one thread's part of a render call: chunks of rows, taken in turn until none is left */
+struct render_worker {
+    struct render_job *job;
+    struct scratch *s;
+};
+
+static void *render_chunks(void *arg)
+{
+    struct render_worker *w = (struct render_worker *)arg;
+    struct render_job *job = w->job;
+    for (;;) {
+#ifdef VPP_THREADS
+        const Py_ssize_t c = __atomic_fetch_add(&job->next, 1, __ATOMIC_RELAXED);
+#else
+        const Py_ssize_t c = job->next++;
+#endif
+        if (c >= job->n_chunks)
+            break;
+        if (render_rows(job, w->s, job->chunk_start[c], job->chunk_start[c + 1]) < 0) {
+#ifdef VPP_THREADS
+            __atomic_store_n(&job->failed, 1, __ATOMIC_RELAXED);
+#else
+            job->failed = 1;
+#endif
+        }
+    }
+#ifdef __SSE2__
+    _mm_sfence();  /* (the cache-bypassing stores of a non-zero fill) */
+#endif
+    return NULL;
 }
 
 /*
@@ -649,20 +809,23 @@ HOT_INLINE Py_ssize_t visit(const struct painted *s, Py_ssize_t j, Py_ssize_t o)
  * uninitialised. The painted pixels arrive in the order (k, hint); the pair is rendered row
  * by row with per-column accumulators (render_row), each row's contributions visited in that
  * order: a target pixel only receives contributions from its own row, and sums them in the
- * numpy implementation's order.
+ * numpy implementation's order. So rows are independent: with threads > 1 the rows are cut
+ * into chunks of about equal work, which the threads take in turn, each with its own scratch
+ * (the same sums in the same order: the result does not depend on the threads).
  */
 static PyObject *k_render(PyObject *self, PyObject *args)
 {
     PyObject *o_py, *o_px, *o_pd, *o_pv, *o_left, *o_right, *o_cov, *o_lmask, *o_occ;
-    int channels, do_splat, do_pad, do_occ;
+    int channels, do_splat, do_pad, do_occ, threads;
     Py_ssize_t pad_left, wp, hp;
     double margin, fill;
-    if (!PyArg_ParseTuple(args, "OOOOinnniiiddOOOOO", &o_py, &o_px, &o_pd, &o_pv, &channels, &pad_left, &wp, &hp,
-                          &do_splat, &do_pad, &do_occ, &margin, &fill, &o_left, &o_right, &o_cov, &o_lmask, &o_occ))
+    if (!PyArg_ParseTuple(args, "OOOOinnniiiddOOOOOi", &o_py, &o_px, &o_pd, &o_pv, &channels, &pad_left, &wp, &hp,
+                          &do_splat, &do_pad, &do_occ, &margin, &fill, &o_left, &o_right, &o_cov, &o_lmask, &o_occ,
+                          &threads))
         return NULL;
-    if (channels < 1 || hp < 0 || wp < 0 || hp * wp >= ((Py_ssize_t)1 << 31)) {
-        PyErr_SetString(PyExc_ValueError,
-                        "_kernels.render: channels must be >= 1 and the padded view have fewer than 2**31 pixels");
+    if (channels < 1 || hp < 0 || wp < 0 || hp * wp >= ((Py_ssize_t)1 << 31) || threads < 1) {
+        PyErr_SetString(PyExc_ValueError, "_kernels.render: channels and threads must be >= 1 and the padded view "
+                                          "have fewer than 2**31 pixels");
         return NULL;
     }
     Py_buffer bpy, bpx, bpd, bpv, bl, br, bc, bm, bo;
@@ -686,33 +849,27 @@ static PyObject *k_render(PyObject *self, PyObject *args)
         goto r6;
     if (get_buf(o_occ, &bo, 1, size, 1, "occluded") < 0)
         goto r7;
-    if (grow((void **)&g_col, &g_col_cap, m, sizeof(int32_t)) < 0 ||
-        grow((void **)&g_ref, &g_ref_cap, m, sizeof(int32_t)) < 0 ||
-        grow((void **)&g_beta, &g_beta_cap, m, sizeof(double)) < 0 ||
-        grow((void **)&g_d, &g_d_cap, m, sizeof(double)) < 0 ||
-        grow((void **)&g_v, &g_v_cap, m * C, sizeof(float)) < 0 ||
-        grow((void **)&g_flags, &g_flags_cap, m, 1) < 0 ||
-        grow((void **)&g_occ_list, &g_occ_list_cap, m, sizeof(int32_t)) < 0 ||
-        grow((void **)&g_rows, &g_rows_cap, hp + 1, sizeof(Py_ssize_t)) < 0 ||
-        grow_columns(wp, C) < 0)
+    if (grow((void **)&g_rows, &g_rows_cap, hp + 1, sizeof(Py_ssize_t)) < 0 ||
+        grow((void **)&g_rowcount, &g_rowcount_cap, hp + 1, sizeof(Py_ssize_t)) < 0)
         goto r8;
     {
-        const struct painted src = {(const int32_t *)bpx.buf, (const double *)bpd.buf, (const float *)bpv.buf,
-                                    C, pad_left, wp, do_splat, do_pad};
-        const int32_t *py = (const int32_t *)bpy.buf;
-        float *left = (float *)bl.buf, *right = (float *)br.buf, *cov = (float *)bc.buf;
-        unsigned char *lmask = (unsigned char *)bm.buf, *occm = (unsigned char *)bo.buf;
+        const struct painted src = {(const int32_t *)bpy.buf, (const int32_t *)bpx.buf, (const double *)bpd.buf,
+                                    (const float *)bpv.buf, C, pad_left, wp, do_splat, do_pad};
+        const int32_t *py = src.py;
         /* The contributions of row y, in contribution order, are visited into the start of the
          * visiting arrays, then rendered. For hints in raster order the painted pixels are a
          * few runs of non-decreasing rows (one per offset k), and row y's contributions are
          * each run's row-y stretch in turn: a cursor per run, no sort. Otherwise (more than
          * MAX_RUNS runs) a stable counting sort by row orders them. */
         Py_ssize_t runs = m > 0, run_start[MAX_RUNS], run_end[MAX_RUNS];
+        Py_ssize_t *count = g_rowcount;
+        memset(count, 0, (size_t)(hp + 1) * sizeof(Py_ssize_t));
         for (Py_ssize_t j = 0; j < m; j++) {
             if (py[j] < 0 || py[j] >= hp) {
                 PyErr_SetString(PyExc_ValueError, "_kernels.render: a painted row falls outside the padded view");
                 goto r8;
             }
+            count[py[j]]++;
             if (j > 0 && py[j] < py[j - 1]) {
                 if (runs < MAX_RUNS)
                     run_end[runs - 1] = run_start[runs] = j;
@@ -720,75 +877,90 @@ static PyObject *k_render(PyObject *self, PyObject *args)
             }
         }
         const int merge = runs <= MAX_RUNS;
-        Py_ssize_t *start = g_rows;
+        Py_ssize_t *row_end = g_rows;
         if (merge && runs) {
             run_start[0] = 0;
             run_end[runs - 1] = m;
         } else if (!merge) {
             if (grow((void **)&g_order, &g_order_cap, m, sizeof(int32_t)) < 0)
                 goto r8;
-            memset(start, 0, (size_t)(hp + 1) * sizeof(Py_ssize_t));
-            for (Py_ssize_t j = 0; j < m; j++)
-                start[py[j] + 1]++;
+            row_end[0] = 0;
             for (Py_ssize_t y = 0; y < hp; y++)
-                start[y + 1] += start[y];  /* start[y]: where row y starts */
+                row_end[y + 1] = row_end[y] + count[y];  /* row_end[y]: where row y starts */
             for (Py_ssize_t j = 0; j < m; j++)
-                g_order[start[py[j]]++] = (int32_t)j;  /* start[y]: where row y ends */
+                g_order[row_end[py[j]]++] = (int32_t)j;  /* row_end[y]: where row y ends */
         }
+        Py_ssize_t per_row = 1;
+        for (Py_ssize_t y = 0; y < hp; y++)
+            per_row = count[y] > per_row ? count[y] : per_row;
+        /* the threads, and the chunks of rows they take: about equal work each, a painted
+         * pixel counted as 16 pixels of the planes; a few chunks per thread */
+        Py_ssize_t nt = threads < MAX_THREADS ? threads : MAX_THREADS;
+#ifndef VPP_THREADS
+        nt = 1;
+#endif
+        struct render_job job;
+        job.src = &src;
+        job.merge = merge;
+        job.runs = merge ? runs : 0;
+        job.run_start = run_start;
+        job.run_end = run_end;
+        job.row_end = row_end;
+        job.order = g_order;
         /* Few painted pixels (fewer than one per 16 pixels of the pair): the planes are
-         * blanked first, with cache-bypassing stores, and each row only writes what is
-         * painted; otherwise each row is blanked as it is rendered (one pass over memory). */
-        const int blank = m < size / 16;
-        if (blank) {
-            stream_floats(left, size * C, (float)fill);
-            stream_floats(right, size * C, (float)fill);
-            stream_floats(cov, size, 0.0f);
-            memset(lmask, 0, (size_t)size);
-            memset(occm, 0, (size_t)size);
-        }
-        for (Py_ssize_t y = 0; y < hp; y++) {
-            Py_ssize_t o1 = 0;
-            if (blank && merge && (y & (PREFETCH_ROWS - 1)) == 0) {
-                /* the lines of the blanked planes that the next rows' painted pixels write,
-                 * fetched together (many misses in flight) instead of one by one as they
-                 * are written */
-                for (Py_ssize_t r = 0; r < runs; r++)
-                    for (Py_ssize_t j = run_start[r]; j < run_end[r] && py[j] < y + PREFETCH_ROWS; j++) {
-                        const Py_ssize_t row = py[j] * wp, xr = (Py_ssize_t)src.px[j] + pad_left;
-                        const double t = (double)xr - src.pd[j];
-                        const Py_ssize_t c0 = t >= 0.0 && t < (double)wp ? (Py_ssize_t)t : 0;
-                        if (xr >= 0 && xr < wp) {
-                            PREFETCH(left + (row + xr) * C);
-                            PREFETCH(lmask + row + xr);
-                        }
-                        PREFETCH(right + (row + c0) * C);
-                        PREFETCH(cov + row + c0);
-                    }
+         * blanked first, and each row only writes what is painted; otherwise each row is
+         * blanked as it is rendered (one pass over memory). */
+        job.blank = m < size / 16;
+        job.do_occ = do_occ;
+        job.margin = margin;
+        job.fill = fill;
+        job.left = (float *)bl.buf;
+        job.right = (float *)br.buf;
+        job.cov = (float *)bc.buf;
+        job.lmask = (unsigned char *)bm.buf;
+        job.occm = (unsigned char *)bo.buf;
+        job.next = 0;
+        job.failed = 0;
+        Py_ssize_t chunks = nt == 1 ? 1 : CHUNKS_PER_THREAD * nt;
+        chunks = chunks < MAX_CHUNKS ? chunks : MAX_CHUNKS;
+        chunks = chunks < hp ? chunks : (hp > 0 ? hp : 1);
+        {
+            const double total = 16.0 * (double)m + (double)size;
+            Py_ssize_t y = 0;
+            double work = 0.0;
+            job.chunk_start[0] = 0;
+            for (Py_ssize_t c = 0; c < chunks; c++) {
+                const double goal = total * (double)(c + 1) / (double)chunks;
+                if (c == chunks - 1)
+                    y = hp;
+                else
+                    for (; y < hp && work + 16.0 * (double)count[y] + (double)wp <= goal; y++)
+                        work += 16.0 * (double)count[y] + (double)wp;
+                job.chunk_start[c + 1] = y;
             }
-            if (merge) {
-                for (Py_ssize_t r = 0; r < runs; r++) {
-                    Py_ssize_t j = run_start[r];
-                    for (; j < run_end[r] && py[j] == y; j++)
-                        if ((o1 = visit(&src, j, o1)) < 0)
-                            goto outside;
-                    run_start[r] = j;
-                }
-            } else {
-                for (Py_ssize_t e = y ? start[y - 1] : 0; e < start[y]; e++)
-                    if ((o1 = visit(&src, g_order[e], o1)) < 0)
-                        goto outside;
-            }
-            const Py_ssize_t p = y * wp;
-            if (C == 3)
-                render_row(o1, 3, wp, blank, do_occ, margin, fill, left + p * 3, right + p * 3, cov + p, lmask + p, occm + p);
-            else if (C == 1)
-                render_row(o1, 1, wp, blank, do_occ, margin, fill, left + p, right + p, cov + p, lmask + p, occm + p);
-            else
-                render_row(o1, C, wp, blank, do_occ, margin, fill, left + p * C, right + p * C, cov + p, lmask + p, occm + p);
+            job.n_chunks = chunks;
         }
-        ok = 1;
+        struct render_worker workers[MAX_THREADS];
+        for (Py_ssize_t i = 0; i < nt; i++) {
+            if (grow_scratch(&g_scratch[i], per_row, wp, C) < 0)
+                goto r8;
+            workers[i].job = &job;
+            workers[i].s = &g_scratch[i];
+        }
+#ifdef VPP_THREADS
+        pthread_t tid[MAX_THREADS];
+        int started[MAX_THREADS] = {0};
+        for (Py_ssize_t i = 1; i < nt; i++)
+            started[i] = pthread_create(&tid[i], NULL, render_chunks, &workers[i]) == 0;
+        render_chunks(&workers[0]);  /* (takes every chunk when no thread could be started) */
+        for (Py_ssize_t i = 1; i < nt; i++)
+            if (started[i])
+                pthread_join(tid[i], NULL);
+#else
+        render_chunks(&workers[0]);
+#endif
+        ok = !job.failed;
     }
-outside:
     if (!ok)
         PyErr_SetString(PyExc_ValueError, "_kernels.render: a painted pixel falls outside the padded view");
 r8:
@@ -1237,7 +1409,76 @@ r0:
     return result;
 }
 
+/* ------------------------------------------------------------------ grey levels */
+/*
+ * luminance(rgb, out, rounded): BT.601 grey of `count` RGB float32 pixels, per pixel
+ * (r * 0.299f + g * 0.587f) + b * 0.114f in float32 (no fused multiply-add: pattern.py's numpy
+ * formula, bit for bit); into float32 `out`, or with rounded = 1 into uint8 `out` as
+ * rint(clip(grey, 0, 255)) (round half to even; NaN gives 0).
+ */
+static PyObject *k_luminance(PyObject *self, PyObject *args)
+{
+    PyObject *o_rgb, *o_out;
+    int rounded;
+    if (!PyArg_ParseTuple(args, "OOi", &o_rgb, &o_out, &rounded))
+        return NULL;
+    Py_buffer brgb, bout;
+    if (get_buf(o_rgb, &brgb, 4, -1, 0, "rgb") < 0)
+        return NULL;
+    const Py_ssize_t count = brgb.len / 12;
+    if (brgb.len != count * 12 || get_buf(o_out, &bout, rounded ? 1 : 4, count, 1, "out") < 0) {
+        if (brgb.len != count * 12)
+            PyErr_SetString(PyExc_ValueError, "_kernels.luminance: rgb must hold whole RGB float32 pixels");
+        PyBuffer_Release(&brgb);
+        return NULL;
+    }
+    const float *src = (const float *)brgb.buf;
+    const float cr = 0.299f, cg = 0.587f, cb = 0.114f;
+    if (rounded) {
+        unsigned char *dst = (unsigned char *)bout.buf;
+        float grey[256];  /* a block of float grey levels, then clipped and rounded */
+        for (Py_ssize_t i0 = 0; i0 < count; i0 += 256) {
+            const Py_ssize_t nb = count - i0 < 256 ? count - i0 : 256;
+            const float *px = src + 3 * i0;
+            for (Py_ssize_t i = 0; i < nb; i++) {
+                const float g = px[3 * i] * cr + px[3 * i + 1] * cg;
+                grey[i] = g + px[3 * i + 2] * cb;
+            }
+            Py_ssize_t i = 0;
+#ifdef __SSE2__
+            const __m128 zero = _mm_setzero_ps(), top = _mm_set1_ps(255.0f), magic = _mm_set1_ps(8388608.0f);
+            for (; i + 16 <= nb; i += 16) {
+                __m128i q[4];
+                for (int l = 0; l < 4; l++) {
+                    /* max(g, 0) is 0 for NaN (maxps returns its second operand when unordered) */
+                    const __m128 g = _mm_min_ps(_mm_max_ps(_mm_loadu_ps(grey + i + 4 * l), zero), top);
+                    q[l] = _mm_cvttps_epi32(_mm_sub_ps(_mm_add_ps(g, magic), magic));
+                }
+                const __m128i w = _mm_packus_epi16(_mm_packs_epi32(q[0], q[1]), _mm_packs_epi32(q[2], q[3]));
+                _mm_storeu_si128((__m128i *)(dst + i0 + i), w);
+            }
+#endif
+            for (; i < nb; i++) {
+                float g = grey[i] > 0.0f ? grey[i] : 0.0f;  /* (NaN: 0) */
+                g = g < 255.0f ? g : 255.0f;
+                /* round half to even, exactly for 0 <= g <= 255 (two IEEE roundings, see round_even) */
+                dst[i0 + i] = (unsigned char)(int32_t)((g + 8388608.0f) - 8388608.0f);
+            }
+        }
+    } else {
+        float *dst = (float *)bout.buf;
+        for (Py_ssize_t i = 0; i < count; i++) {
+            float g = src[3 * i] * cr + src[3 * i + 1] * cg;
+            dst[i] = g + src[3 * i + 2] * cb;
+        }
+    }
+    PyBuffer_Release(&bout);
+    PyBuffer_Release(&brgb);
+    Py_RETURN_NONE;
+}
+
 static PyMethodDef methods[] = {
+    {"luminance", k_luminance, METH_VARARGS, "BT.601 grey levels of RGB float32 pixels (float32, or rounded to uint8)."},
     {"adaptive_weights", k_adaptive_weights, METH_VARARGS, "The adaptive pattern's tap weights from the grey rows."},
     {"tap_positions", k_tap_positions, METH_VARARGS, "The painted pixels (row, column, disparity) of the winning taps."},
     {"padding_extreme", k_padding_extreme, METH_VARARGS, "pair_padding's extreme column offset, in one pass."},

@@ -9,7 +9,7 @@ def winners(
 def render(
     py: NDArray, px: NDArray, pd: NDArray, pv: NDArray, channels: int, pad_left: int, wp: int, hp: int,
     splat: int, pad: int, occlusion: int, margin: float, fill: float,
-    left: NDArray, right: NDArray, coverage: NDArray, left_mask: NDArray, occluded: NDArray, /,
+    left: NDArray, right: NDArray, coverage: NDArray, left_mask: NDArray, occluded: NDArray, threads: int, /,
 ) -> None: ...
 def gather_values(
     draws: NDArray, hint: NDArray, k: NDArray, n: int, per: int, channels: int, out: NDArray, /,

@@ -107,27 +107,53 @@ def spatial_weights(patch_size: int, sigma: float = 1.0) -> NDArray[np.float32]:
     return np.exp(-r2 / (2.0 * sigma**2)).astype(np.float32)
 
 
+#: ITU-R BT.601 weights of R, G and B (OpenCV's), float32
+BT601: tuple[np.float32, np.float32, np.float32] = (np.float32(0.299), np.float32(0.587), np.float32(0.114))
+
+
 def luminance(image: NDArray[np.float32]) -> NDArray[np.float32]:
-    """``(H, W)`` grey 0..255 from ``(H, W, 3)`` RGB (ITU-R BT.601 weights, as OpenCV)."""
+    """``(H, W)`` float32 grey 0..255 from ``(H, W, 3)`` RGB (ITU-R BT.601 weights, as OpenCV).
+
+    Per pixel ``(r * 0.299 + g * 0.587) + b * 0.114`` in float32, each operation rounded
+    (no fused multiply-add), so a pixel's grey level does not depend on where it sits in the
+    array: a band of rows or a gathered row of tap pixels gives the very values of the full
+    image. (OpenCV's conversion differs by one ulp between its vector loop and its scalar
+    tail, so it does depend on the position.) One compiled pass when the module is built, the
+    same values in numpy otherwise. A 1-channel image is returned as it is.
+    """
     if image.shape[2] == 1:
         return image[:, :, 0]
     rgb = np.ascontiguousarray(image, dtype=np.float32)
-    return np.asarray(cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY), dtype=np.float32)
+    out = np.empty(rgb.shape[:2], dtype=np.float32)
+    if _kernels is not None and rgb.shape[2] == 3:
+        _kernels.luminance(rgb, out, 0)
+        return out
+    cr, cg, cb = BT601
+    np.multiply(rgb[:, :, 0], cr, out=out)
+    out += rgb[:, :, 1] * cg
+    out += rgb[:, :, 2] * cb
+    return out
 
 
-def _rounded_grey(image: NDArray[np.float32]) -> NDArray:
-    """``clip(rint(luminance(image)), 0, 255)`` as an integer ``(H, W)`` array (uint8 when fast)."""
-    lum = luminance(image)
-    if lum.dtype == np.float32 and lum.size:
-        # clip first (same result as rint first), then OpenCV rounds half to even to uint8
-        return cv2.convertScaleAbs(np.clip(lum, 0.0, 255.0))
-    return np.clip(np.rint(lum), 0, 255).astype(np.int16)
+def rounded_grey(image: NDArray[np.float32]) -> NDArray[np.uint8]:
+    """``rint(clip(luminance(image), 0, 255))`` (half to even; NaN gives 0) as ``(H, W)`` uint8."""
+    if image.shape[2] == 3 and _kernels is not None:
+        rgb = np.ascontiguousarray(image, dtype=np.float32)
+        out = np.empty(rgb.shape[:2], dtype=np.uint8)
+        _kernels.luminance(rgb, out, 1)
+        return out
+    lum = np.nan_to_num(luminance(image), nan=0.0, posinf=255.0, neginf=0.0)
+    return np.clip(np.rint(lum), 0, 255).astype(np.uint8)
 
 
 def _need_image(image: NDArray[np.float32] | None, who: str) -> NDArray[np.float32]:
     if image is None:
         raise InputError(f"the {who} pattern needs the RGB image, but no image was given")
     return image
+
+
+#: numpy's bit generators of 64-bit words whose 32-bit draws split each word, low half first
+_RAW64 = (np.random.PCG64, np.random.PCG64DXSM, np.random.SFC64, np.random.Philox)
 
 
 def _uint8_draws(rng: np.random.Generator, count: int) -> NDArray[np.uint8]:
@@ -144,6 +170,17 @@ def _uint8_draws(rng: np.random.Generator, count: int) -> NDArray[np.uint8]:
     if sys.byteorder != "little":  # pragma: no cover - no big-endian CI
         return rng.integers(0, 256, size=count, dtype=np.uint8)
     words = (count + 3) // 4
+    bits = rng.bit_generator
+    if words >= 2 and type(bits) in _RAW64 and not bits.state["has_uint32"]:
+        # A generator of 64-bit words that keeps no 32-bit half: its 32-bit draws are the low
+        # then the high half of each word, so the raw words read as uint32 are the same draws
+        # (in half the time); an odd last draw is numpy's own (it keeps the other half, as
+        # numpy's draws would). The state after differs only in the value of the kept half
+        # where none is kept (not used by any later draw).
+        draws = bits.random_raw(words // 2).view(np.uint32)
+        if words % 2:
+            draws = np.concatenate([draws, rng.integers(0, 1 << 32, size=1, dtype=np.uint32)])
+        return draws.view(np.uint8)[:count]
     return rng.integers(0, 1 << 32, size=words, dtype=np.uint32).view(np.uint8)[:count]
 
 
@@ -326,9 +363,9 @@ class AdaptivePattern:
             if _kernels is not None:
                 return self._weights_at_taps_native(img, hints, table32, ps)
             return self._weights_at_taps(img, hy, hx, table32, dy, dx)
-        # Rounded 0..255 grey of the rows the patches reach (luminance works row by row, so a
+        # Rounded 0..255 grey of the rows the patches reach (luminance works pixel by pixel, so a
         # band of whole rows gives the same values as the full image).
-        grey = _rounded_grey(img[y0:y1])
+        grey = rounded_grey(img[y0:y1])
         if _kernels is not None:  # the same lookups in one compiled pass per offset
             weights = np.empty((ps * ps, n), dtype=np.float32)
             _kernels.adaptive_weights(np.ascontiguousarray(grey, dtype=np.uint8), y0, hints.y, hints.x, table32, ps,
@@ -372,7 +409,7 @@ class AdaptivePattern:
         """`_weights_at_taps` with the gather and the lookups in the compiled loops (the same values).
 
         The tap pixels (clipped to the image) are gathered offset-major into one row, converted
-        to grey levels by the same `_rounded_grey` call, then looked up in ``table``.
+        to grey levels by the same `rounded_grey` call, then looked up in ``table``.
         """
         h, w = img.shape[:2]
         p2, n = ps * ps, len(hints)
@@ -380,7 +417,7 @@ class AdaptivePattern:
         channels = img32.shape[2]
         pixels = np.empty((p2 * n, channels), dtype=np.float32)
         _kernels.tap_pixels(img32, h, w, channels, hints.y, hints.x, ps, pixels)
-        grey = _rounded_grey(pixels.reshape(1, p2 * n, channels))
+        grey = rounded_grey(pixels.reshape(1, p2 * n, channels))
         out = np.empty((p2, n), dtype=np.float32)
         _kernels.tap_weights(np.ascontiguousarray(grey, dtype=np.uint8), hints.y, hints.x, table, ps, h, w, out)
         return out
@@ -391,7 +428,7 @@ class AdaptivePattern:
         """The same weights from the grey levels of the tap pixels alone (sparse hints).
 
         The tap pixels are gathered into one row and converted with the same calls as the
-        band (OpenCV's grey conversion is per pixel), so every grey level, hence every weight,
+        band (the grey conversion is per pixel), so every grey level, hence every weight,
         is the same as the band's.
         """
         h, w = img.shape[:2]
@@ -406,7 +443,7 @@ class AdaptivePattern:
             outside = (ty < 0) | (ty >= h) | (tx < 0) | (tx >= w)
             flat[:, border] = np.clip(ty, 0, h - 1) * w + np.clip(tx, 0, w - 1)
         pixels = np.take(np.ascontiguousarray(img, dtype=np.float32).reshape(h * w, -1), flat.reshape(-1), axis=0)
-        grey = _rounded_grey(pixels.reshape(1, p2 * n, -1)).reshape(p2, n)
+        grey = rounded_grey(pixels.reshape(1, p2 * n, -1)).reshape(p2, n)
         centre = grey[(dy == 0) & (dx == 0)]  # (1, n)
         diff = np.maximum(grey, centre) - np.minimum(grey, centre)  # |I(p) - I(c)|, exact (no wrap-around)
         index = diff.astype(np.intp)

@@ -70,7 +70,7 @@ from numpy.typing import NDArray
 from vpp4dc.errors import InputError
 from vpp4dc.geometry.hints import Hints
 from vpp4dc.projection.pattern import Pattern, patch_offsets
-from vpp4dc.validation import round_up
+from vpp4dc.validation import round_up, thread_limit
 
 try:  # the compiled loops (vpp4dc/projection/_kernels.c), built at install time when a C compiler is there
     from vpp4dc.projection import _kernels
@@ -840,6 +840,22 @@ def _reproject_occluded(
 
 # --------------------------------------------------------------------------- the projector
 
+#: Work (pixels of the pair plus 16 per painted pixel, the native render's balance of the two)
+#: below which an extra render thread costs more than it saves (starting and joining a thread
+#: is tens of microseconds).
+MIN_ROWS_WORK: int = 1 << 17
+
+
+def render_threads(painted: int, pixels: int, threads: int | None = None) -> int:
+    """Threads the native render uses for ``painted`` painted pixels on a pair of ``pixels`` pixels.
+
+    ``threads`` caps it (None: `vpp4dc.validation.thread_limit`); a small pair gets fewer, one
+    per `MIN_ROWS_WORK` units of work (at least one).
+    """
+    limit = thread_limit() if threads is None else int(threads)
+    return max(1, min(limit, (16 * int(painted) + int(pixels)) // MIN_ROWS_WORK))
+
+
 
 @attrs.frozen
 class VirtualPatternProjector:
@@ -856,6 +872,11 @@ class VirtualPatternProjector:
         backend: ``"native"`` (the compiled loops in ``vpp4dc.projection._kernels``), ``"numpy"`` (the
             vectorised implementation in this module) or ``"auto"`` (native when it was built,
             else numpy). Both give bit-identical pairs.
+        threads: threads the native render may use (bands of rows, each on its own thread;
+            the pair does not depend on it). None: `vpp4dc.validation.thread_limit` (the CPUs
+            this process may run on, capped by ``OMP_NUM_THREADS``), fewer for a small pair
+            (about one per `MIN_ROWS_WORK` units of work; see `render_threads`). The numpy
+            backend ignores it.
     """
 
     fill: float = attrs.field(default=0.0, converter=float)
@@ -864,8 +885,12 @@ class VirtualPatternProjector:
     occlusion_margin: float = attrs.field(default=1.0, converter=float)
     splat: bool = True
     backend: str = "auto"
+    threads: int | None = None
 
     def __attrs_post_init__(self) -> None:
+        if self.threads is not None and (isinstance(self.threads, bool) or not isinstance(self.threads, int)
+                                         or self.threads < 1):
+            raise InputError(f"threads: must be an integer >= 1 or None (as many as useful), got {self.threads!r}")
         if self.backend not in _BACKENDS:
             raise InputError(f"backend: must be one of {list(_BACKENDS)}, got {self.backend!r}")
         if self.backend == "native" and _kernels is None:
@@ -992,6 +1017,7 @@ class VirtualPatternProjector:
             channels, int(pad_left), int(wp), int(hp), int(self.splat), int(self.pad), int(self.occlusion),
             float(self.occlusion_margin), float(self.fill),
             left, right, coverage, left_mask.view(np.uint8), occluded.view(np.uint8),
+            render_threads(len(taps.y), hp * wp, self.threads),
         )
         return VirtualPair(left=left, right=right, left_mask=left_mask, right_coverage=coverage, occluded=occluded,
                            pad_left=int(pad_left), pad_bottom=int(hp - shape[0]), shape=shape)

@@ -18,7 +18,8 @@ pytest.importorskip("onnx", reason="the onnx package (vpp4dc-onnx[testing]) buil
 import onnx  # noqa: E402
 from onnx import TensorProto, helper  # noqa: E402
 from vpp4dc_onnx import shipped  # noqa: E402
-from vpp4dc_onnx.matcher import process_cpus, session_options  # noqa: E402
+from vpp4dc.validation import process_cpus  # noqa: E402
+from vpp4dc_onnx.matcher import session_options  # noqa: E402
 
 from vpp4dc.completion.baselines import nearest_interpolation  # noqa: E402
 from vpp4dc.errors import InputError, PluginError  # noqa: E402

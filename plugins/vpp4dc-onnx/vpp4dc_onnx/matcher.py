@@ -38,7 +38,7 @@ from vpp4dc.matching.model_description import (
     sidecar_path,
 )
 from vpp4dc.projection.pattern import luminance
-from vpp4dc.validation import check_memory, fitting_batch, round_up
+from vpp4dc.validation import check_memory, fitting_batch, process_cpus, round_up
 
 from .external_data import check_external_data
 from .shipped import resolve_model
@@ -75,14 +75,6 @@ def _resolve_providers(providers: str | Sequence[str], available: Sequence[str])
     if "CPUExecutionProvider" not in out:  # nodes a GPU provider cannot run fall back to the CPU
         out.append("CPUExecutionProvider")
     return out
-
-
-def process_cpus() -> int:
-    """CPUs this process may run on (its affinity mask where the OS has one, else ``os.cpu_count``)."""
-    try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except (AttributeError, OSError):
-        return max(1, os.cpu_count() or 1)
 
 
 def session_options(ort: Any, threads: int | None) -> Any:

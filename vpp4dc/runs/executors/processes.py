@@ -29,6 +29,7 @@ from vpp4dc.runs.executors.base import (
     describe_error,
     limit_threads,
 )
+from vpp4dc.validation import process_cpus
 
 __all__ = ["ProcessExecutor"]
 
@@ -88,7 +89,7 @@ class ProcessExecutor(Executor):
     def __init__(self, workers: int | None = None, *, threads_per_worker: int | None = 1,
                  start_method: str = "spawn") -> None:
         if workers is None:
-            workers = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+            workers = process_cpus()
         if not isinstance(workers, int) or workers < 1:
             raise InputError(f"workers: must be an integer >= 1, got {workers!r}")
         if start_method not in ("spawn", "forkserver"):
