@@ -163,8 +163,9 @@ def test_kernels_refuse_what_they_cannot_handle():
 
 @pytest.mark.parametrize("shuffle", [False, True])  # cursor per run / counting sort
 @pytest.mark.parametrize("fill", [0.0, 40.0])
-def test_render_threads_change_nothing(shuffle, fill):
-    """Bands of rows on 1, 2, 3 or 8 threads: the very pair of numpy's backend, dense and sparse."""
+def test_render_threads_change_nothing(shuffle, fill, monkeypatch):
+    """The render on 1, 2, 3 or 8 threads: the very pair of numpy's backend, dense and sparse."""
+    monkeypatch.setattr(pj, "MIN_ROWS_WORK", 1)  # (threads even for the small pair)
     for n in (300, 9000):  # planes blanked first / row by row
         hints, image = _scene(n, n, shuffle=shuffle, h=180, w=400)
         expected = VirtualPatternProjector(backend="numpy", fill=fill).project(
@@ -176,10 +177,11 @@ def test_render_threads_change_nothing(shuffle, fill):
                 assert np.array_equal(getattr(pair, name), getattr(expected, name)), (name, n, threads)
 
 
-def test_render_threads_follow_the_work_and_the_limit(monkeypatch):
+def test_threads_follow_the_work_and_the_limit(monkeypatch):
     assert pj.render_threads(0, 100, 8) == 1  # a small pair: one thread
     assert pj.render_threads(0, 10 * pj.MIN_ROWS_WORK, 4) == 4
     assert pj.render_threads(pj.MIN_ROWS_WORK // 16, pj.MIN_ROWS_WORK, 8) == 2  # painted pixels count 16 each
+    assert pj.worker_threads(5 * 7, 7, 3) == 3 and pj.worker_threads(5 * 7, 7, 8) == 5
     monkeypatch.setenv("OMP_NUM_THREADS", "1")
     assert pj.render_threads(0, 10 * pj.MIN_ROWS_WORK) == 1
     monkeypatch.setenv("OMP_NUM_THREADS", "not a number")  # ignored: the CPUs of the process

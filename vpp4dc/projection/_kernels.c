@@ -28,8 +28,8 @@
  * The cost follows the number of hints (plus one pass writing the output planes): scratch
  * memory indexed by pixel or by column persists between calls and only the entries a call
  * touched are reset. The GIL is held throughout (the scratch is shared), so concurrent calls
- * from threads serialise; render itself may run chunks of rows on threads of its own (POSIX
- * threads taking chunks of rows, each with its own scratch, no Python call in them), which
+ * from threads serialise; render may share its work out to threads of its own (POSIX
+ * threads, no Python call in them, taking chunks of rows, each with its own scratch), which
  * changes no result.
  */
 #define PY_SSIZE_T_CLEAN
@@ -54,6 +54,29 @@
 #endif
 enum { PREFETCH_AHEAD = 16 };  /* scattered grid accesses: fetch this many entries ahead */
 enum { PREFETCH_ROWS = 16 };   /* render, few painted pixels: fetch the lines they write this many rows at a time */
+enum { MAX_THREADS = 8 };      /* render: at most this many threads */
+
+/* fn(args[t]) for t in [0, nt) (args: nt items of `size` bytes): t >= 1 on threads of their
+ * own, t = 0 on the calling one, and after it any part no thread could be started for. */
+static void run_on_threads(Py_ssize_t nt, void *(*fn)(void *), void *args, size_t size)
+{
+#ifdef VPP_THREADS
+    pthread_t tid[MAX_THREADS];
+    int started[MAX_THREADS] = {0};
+    for (Py_ssize_t t = 1; t < nt && t < MAX_THREADS; t++)
+        started[t] = pthread_create(&tid[t], NULL, fn, (char *)args + (size_t)t * size) == 0;
+    fn(args);
+    for (Py_ssize_t t = 1; t < nt && t < MAX_THREADS; t++) {
+        if (started[t])
+            pthread_join(tid[t], NULL);
+        else
+            fn((char *)args + (size_t)t * size);
+    }
+#else
+    for (Py_ssize_t t = 0; t < nt; t++)
+        fn((char *)args + (size_t)t * size);
+#endif
+}
 
 /* round half to even, as numpy's rint, without a libm call (x86-64 baseline has no SSE4.1
  * round instruction): adding and subtracting 2**52 (2**23 in float) rounds in the default
@@ -316,13 +339,13 @@ static PyObject *k_winners(PyObject *self, PyObject *args)
             PyErr_SetString(PyExc_ValueError, "_kernels.winners: tap weights must be below 2048");
             goto r3;
         }
+        Py_ssize_t nt = 0;
         for (Py_ssize_t e = 0; e < m; e++) {
             const int32_t i = g_lhint[e];
             wkey_t *slot = best + g_lpix[e];
             PREFETCH(best + g_lpix[e + PREFETCH_AHEAD < m ? e + PREFETCH_AHEAD : e]);
             *slot = key_max(tap_key(g_lq[e], dbits[i], i), *slot);
         }
-        Py_ssize_t nt = 0;
         for (int j = 0; j < nk; j++) {
             const int64_t k = ks[j];
             for (Py_ssize_t e = kstart[j]; e < kstart[j + 1]; e++) {
@@ -363,7 +386,7 @@ r0:
 /* ------------------------------------------------------------------ render */
 enum { SPL = 1, FRONT0 = 2, FRONT1 = 4 };
 enum { MAX_RUNS = 128 };           /* more runs of rows than this: the counting sort */
-enum { MAX_THREADS = 8, MAX_CHUNKS = 64, CHUNKS_PER_THREAD = 8 }; /* render: threads, and chunks of rows they take */
+enum { MAX_CHUNKS = 64, CHUNKS_PER_THREAD = 8 }; /* render: the chunks of rows its threads take */
 
 /* The scratch of one thread of render. */
 struct scratch {
@@ -947,18 +970,7 @@ static PyObject *k_render(PyObject *self, PyObject *args)
             workers[i].job = &job;
             workers[i].s = &g_scratch[i];
         }
-#ifdef VPP_THREADS
-        pthread_t tid[MAX_THREADS];
-        int started[MAX_THREADS] = {0};
-        for (Py_ssize_t i = 1; i < nt; i++)
-            started[i] = pthread_create(&tid[i], NULL, render_chunks, &workers[i]) == 0;
-        render_chunks(&workers[0]);  /* (takes every chunk when no thread could be started) */
-        for (Py_ssize_t i = 1; i < nt; i++)
-            if (started[i])
-                pthread_join(tid[i], NULL);
-#else
-        render_chunks(&workers[0]);
-#endif
+        run_on_threads(nt, render_chunks, workers, sizeof(struct render_worker));
         ok = !job.failed;
     }
     if (!ok)

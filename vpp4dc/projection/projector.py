@@ -845,15 +845,17 @@ def _reproject_occluded(
 #: is tens of microseconds).
 MIN_ROWS_WORK: int = 1 << 17
 
+def worker_threads(work: int, grain: int, threads: int | None = None) -> int:
+    """Threads a compiled loop uses for ``work`` units, one per ``grain`` units (at least one),
+    at most ``threads`` (None: `vpp4dc.validation.thread_limit`)."""
+    limit = thread_limit() if threads is None else int(threads)
+    return max(1, min(limit, int(work) // int(grain)))
+
 
 def render_threads(painted: int, pixels: int, threads: int | None = None) -> int:
-    """Threads the native render uses for ``painted`` painted pixels on a pair of ``pixels`` pixels.
-
-    ``threads`` caps it (None: `vpp4dc.validation.thread_limit`); a small pair gets fewer, one
-    per `MIN_ROWS_WORK` units of work (at least one).
-    """
-    limit = thread_limit() if threads is None else int(threads)
-    return max(1, min(limit, (16 * int(painted) + int(pixels)) // MIN_ROWS_WORK))
+    """Threads the native render uses for ``painted`` painted pixels on a pair of ``pixels``
+    pixels: `worker_threads` of ``16 * painted + pixels`` units, one per `MIN_ROWS_WORK`."""
+    return worker_threads(16 * int(painted) + int(pixels), MIN_ROWS_WORK, threads)
 
 
 
@@ -872,11 +874,10 @@ class VirtualPatternProjector:
         backend: ``"native"`` (the compiled loops in ``vpp4dc.projection._kernels``), ``"numpy"`` (the
             vectorised implementation in this module) or ``"auto"`` (native when it was built,
             else numpy). Both give bit-identical pairs.
-        threads: threads the native render may use (bands of rows, each on its own thread;
-            the pair does not depend on it). None: `vpp4dc.validation.thread_limit` (the CPUs
-            this process may run on, capped by ``OMP_NUM_THREADS``), fewer for a small pair
-            (about one per `MIN_ROWS_WORK` units of work; see `render_threads`). The numpy
-            backend ignores it.
+        threads: threads the native render may use (chunks of rows; the pair does not depend
+            on it). None: `vpp4dc.validation.thread_limit` (the CPUs this process may run on,
+            capped by ``OMP_NUM_THREADS``), fewer for a small pair (see `render_threads`). The
+            numpy backend ignores it.
     """
 
     fill: float = attrs.field(default=0.0, converter=float)
