@@ -15,6 +15,7 @@ import pytest
 from vpp4dc.errors import InputError
 from vpp4dc.geometry.hints import Hints
 from vpp4dc.projection import projector as pj
+from vpp4dc.projection import threads as threads_module
 from vpp4dc.projection.pattern import PATCH_SIZES, AdaptivePattern, RandomPattern, RGBPattern
 from vpp4dc.projection.projector import VirtualPatternProjector, painted_taps, pair_padding, winning_taps
 
@@ -164,24 +165,30 @@ def test_kernels_refuse_what_they_cannot_handle():
 @pytest.mark.parametrize("shuffle", [False, True])  # cursor per run / counting sort
 @pytest.mark.parametrize("fill", [0.0, 40.0])
 def test_render_threads_change_nothing(shuffle, fill, monkeypatch):
-    """The render on 1, 2, 3 or 8 threads: the very pair of numpy's backend, dense and sparse."""
-    monkeypatch.setattr(pj, "MIN_ROWS_WORK", 1)  # (threads even for the small pair)
-    for n in (300, 9000):  # planes blanked first / row by row
-        hints, image = _scene(n, n, shuffle=shuffle, h=180, w=400)
-        expected = VirtualPatternProjector(backend="numpy", fill=fill).project(
-            hints, AdaptivePattern(), image, np.random.default_rng(1))
+    """The compiled loops on 1, 2, 3 or 8 threads: the very pair of numpy's backend, dense and sparse."""
+    monkeypatch.setattr(pj, "MIN_ROWS_WORK", 1)  # (threads even for the small pair, and for the
+    monkeypatch.setattr(threads_module, "MIN_WORK", 1)  # patterns' and the taps' loops)
+    for n, pattern in ((300, AdaptivePattern()), (9000, AdaptivePattern()), (9000, RandomPattern())):
+        hints, image = _scene(n, n, shuffle=shuffle, h=180, w=400)  # planes blanked first / row by row
+        expected = VirtualPatternProjector(backend="numpy", fill=fill, threads=1).project(
+            hints, pattern, image, np.random.default_rng(1))
         for threads in (1, 2, 3, 8):
             pair = VirtualPatternProjector(backend="native", fill=fill, threads=threads).project(
-                hints, AdaptivePattern(), image, np.random.default_rng(1))
+                hints, pattern, image, np.random.default_rng(1))
             for name in PLANES:
-                assert np.array_equal(getattr(pair, name), getattr(expected, name)), (name, n, threads)
+                assert np.array_equal(getattr(pair, name), getattr(expected, name)), (name, n, pattern, threads)
 
 
 def test_threads_follow_the_work_and_the_limit(monkeypatch):
     assert pj.render_threads(0, 100, 8) == 1  # a small pair: one thread
     assert pj.render_threads(0, 10 * pj.MIN_ROWS_WORK, 4) == 4
     assert pj.render_threads(pj.MIN_ROWS_WORK // 16, pj.MIN_ROWS_WORK, 8) == 2  # painted pixels count 16 each
-    assert pj.worker_threads(5 * 7, 7, 3) == 3 and pj.worker_threads(5 * 7, 7, 8) == 5
+    assert threads_module.worker_threads(5 * 7, 7, 3) == 3 and threads_module.worker_threads(5 * 7, 7, 8) == 5
+    with threads_module.thread_cap(2):  # a cap for the block (what project sets for the patterns)
+        assert threads_module.worker_threads(10**9) == 2
+        with threads_module.thread_cap(1):
+            assert threads_module.worker_threads(10**9) == 1
+        assert threads_module.worker_threads(10**9) == 2
     monkeypatch.setenv("OMP_NUM_THREADS", "1")
     assert pj.render_threads(0, 10 * pj.MIN_ROWS_WORK) == 1
     monkeypatch.setenv("OMP_NUM_THREADS", "not a number")  # ignored: the CPUs of the process

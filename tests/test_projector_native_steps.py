@@ -96,12 +96,12 @@ def test_gather_values_checks():
     k = pj._kernels
     draws = np.arange(30, dtype=np.uint8)
     out = np.empty((2, 3), np.float32)
-    assert k.gather_values(draws, np.array([0, 4]), np.array([1, 0]), 5, 2, 3, out)
+    assert k.gather_values(draws, np.array([0, 4]), np.array([1, 0]), 5, 2, 3, out, 1)
     assert out.tolist() == [[15, 16, 17], [12, 13, 14]]
-    assert not k.gather_values(draws, np.array([5, 0]), np.array([0, 0]), 5, 2, 3, out)  # hint out of range
-    assert not k.gather_values(draws, np.array([0, 0]), np.array([2, 0]), 5, 2, 3, out)  # offset out of range
+    assert not k.gather_values(draws, np.array([5, 0]), np.array([0, 0]), 5, 2, 3, out, 1)  # hint out of range
+    assert not k.gather_values(draws, np.array([0, 0]), np.array([2, 0]), 5, 2, 3, out, 1)  # offset out of range
     with pytest.raises(ValueError, match="fewer draws"):
-        k.gather_values(draws[:29], np.array([0]), np.array([0]), 5, 2, 3, out[:1])
+        k.gather_values(draws[:29], np.array([0]), np.array([0]), 5, 2, 3, out[:1], 1)
 
 
 @pytest.mark.parametrize("patch_size", PATCH_SIZES)
@@ -125,13 +125,13 @@ def test_adaptive_weight_kernels_refuse_bad_rows():
     grey = np.zeros((4, 10), np.uint8)  # rows 2..5 of a 10x10 image
     y, x = np.array([3, 8], np.int32), np.array([4, 4], np.int32)
     with pytest.raises(ValueError, match="outside the grey rows"):
-        k.adaptive_weights(grey, 2, y, x, table, 3, 10, 10, np.empty((9, 2), np.float32))
+        k.adaptive_weights(grey, 2, y, x, table, 3, 10, 10, np.empty((9, 2), np.float32), 2)
     with pytest.raises(ValueError, match="whole rows"):
-        k.adaptive_weights(grey, 8, y[:1], x[:1], table, 3, 10, 10, np.empty((9, 1), np.float32))
+        k.adaptive_weights(grey, 8, y[:1], x[:1], table, 3, 10, 10, np.empty((9, 1), np.float32), 2)
     with pytest.raises(ValueError, match="outside the grey rows"):  # a tap inside the image, below the rows
-        k.adaptive_weights(grey, 2, np.array([5], np.int32), x[:1], table, 3, 10, 10, np.empty((9, 1), np.float32))
+        k.adaptive_weights(grey, 2, np.array([5], np.int32), x[:1], table, 3, 10, 10, np.empty((9, 1), np.float32), 2)
     out = np.full((9, 1), 7.0, np.float32)
-    k.adaptive_weights(grey, 0, np.array([0], np.int32), np.array([0], np.int32), table, 3, 10, 10, out)
+    k.adaptive_weights(grey, 0, np.array([0], np.int32), np.array([0], np.int32), table, 3, 10, 10, out, 1)
     assert out[[0, 1, 2, 3, 6], 0].tolist() == [0.0] * 5  # taps above the image or left of it
     assert out[4, 0] == 1.0 and out[8, 0] == table[8, 0]
 
@@ -163,10 +163,10 @@ def test_tap_positions_and_padding_extreme_checks():
     k = pj._kernels
     hy, hx, hd = np.array([1, 5], np.int32), np.array([2, 0], np.int32), np.array([1.5, 3.0])
     py, px, pd = np.empty(2, np.int32), np.empty(2, np.int32), np.empty(2)
-    assert k.tap_positions(hy, hx, hd, np.array([1, 0]), np.array([0, 8]), 3, py, px, pd)
+    assert k.tap_positions(hy, hx, hd, np.array([1, 0]), np.array([0, 8]), 3, py, px, pd, 1)
     assert py.tolist() == [4, 2] and px.tolist() == [-1, 3] and pd.tolist() == [3.0, 1.5]
-    assert not k.tap_positions(hy, hx, hd, np.array([2, 0]), np.array([0, 0]), 3, py, px, pd)
-    assert not k.tap_positions(hy, hx, hd, np.array([0, 0]), np.array([9, 0]), 3, py, px, pd)
+    assert not k.tap_positions(hy, hx, hd, np.array([2, 0]), np.array([0, 0]), 3, py, px, pd, 1)
+    assert not k.tap_positions(hy, hx, hd, np.array([0, 0]), np.array([9, 0]), 3, py, px, pd, 1)
     px, pd = np.array([0, 3, 10], np.int32), np.array([2.5, 7.25, 1.0])
     assert k.padding_extreme(px, pd, 0, 0) == 4.25
     assert k.padding_extreme(px, np.array([2.5, 7.5, 1.0]), 1, 0) == 4.0  # rint(4.5): half to even

@@ -17,20 +17,20 @@
  * And the helpers that the patterns and the steps around them use whenever the module is
  * built (whichever backend), each giving exactly the values of the numpy code it replaces:
  *
- *   luminance(rgb, out, rounded)                                  pattern.luminance, rounded_grey
- *   adaptive_weights(grey, y0, hy, hx, table, patch, h, w, out)   AdaptivePattern.weights, band of rows
+ *   luminance(rgb, out, rounded, threads)                         pattern.luminance, rounded_grey
+ *   adaptive_weights(grey, y0, hy, hx, table, patch, h, w, out, threads)   AdaptivePattern.weights, band of rows
  *   tap_pixels(image, h, w, C, hy, hx, patch, out)                 its few-hints path: the tap pixels,
  *   tap_weights(grey, hy, hx, table, patch, h, w, out)             then the lookups
- *   gather_values(draws, hint, k, n, per, channels, out) -> bool   RandomPattern.values
- *   tap_positions(hy, hx, hd, whint, wk, patch, py, px, pd) -> bool   painted_taps
+ *   gather_values(draws, hint, k, n, per, channels, out, threads) -> bool   RandomPattern.values
+ *   tap_positions(hy, hx, hd, whint, wk, patch, py, px, pd, threads) -> bool   painted_taps
  *   padding_extreme(px, pd, mode, shift) -> float                  pair_padding
  *
  * The cost follows the number of hints (plus one pass writing the output planes): scratch
  * memory indexed by pixel or by column persists between calls and only the entries a call
  * touched are reset. The GIL is held throughout (the scratch is shared), so concurrent calls
- * from threads serialise; render may share its work out to threads of its own (POSIX
- * threads, no Python call in them, taking chunks of rows, each with its own scratch), which
- * changes no result.
+ * from threads serialise; render may share its work out to helper threads of its own (POSIX
+ * threads kept between calls, no Python call in them, taking chunks of rows, each with its
+ * own scratch), which changes no result.
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
@@ -53,30 +53,144 @@
 #define PREFETCH(p) ((void)0)
 #endif
 enum { PREFETCH_AHEAD = 16 };  /* scattered grid accesses: fetch this many entries ahead */
-enum { PREFETCH_ROWS = 16 };   /* render, few painted pixels: fetch the lines they write this many rows at a time */
+enum { BLANK_ROWS = 16 };      /* render, few painted pixels: rows blanked at a time, just before they are painted */
 enum { MAX_THREADS = 8 };      /* render: at most this many threads */
 
-/* fn(args[t]) for t in [0, nt) (args: nt items of `size` bytes): t >= 1 on threads of their
- * own, t = 0 on the calling one, and after it any part no thread could be started for. */
-static void run_on_threads(Py_ssize_t nt, void *(*fn)(void *), void *args, size_t size)
-{
 #ifdef VPP_THREADS
-    pthread_t tid[MAX_THREADS];
-    int started[MAX_THREADS] = {0};
-    for (Py_ssize_t t = 1; t < nt && t < MAX_THREADS; t++)
-        started[t] = pthread_create(&tid[t], NULL, fn, (char *)args + (size_t)t * size) == 0;
-    fn(args);
-    for (Py_ssize_t t = 1; t < nt && t < MAX_THREADS; t++) {
-        if (started[t])
-            pthread_join(tid[t], NULL);
-        else
-            fn((char *)args + (size_t)t * size);
-    }
-#else
-    for (Py_ssize_t t = 0; t < nt; t++)
-        fn((char *)args + (size_t)t * size);
-#endif
+/*
+ * Helper threads, started once and kept between calls (waiting on a condition variable), so
+ * that a call neither pays for starting threads nor waits for one that does not get a core:
+ * run_with_helpers(nt, fn, args, size) runs fn(args[0]) on the calling thread and offers the
+ * parts args[1 .. nt) to the helpers; a part no helper claims before fn(args[0]) returns is
+ * not run at all, so fn must share its work out dynamically (render's chunks of rows), and the
+ * call only waits for the helpers that did claim a part. A forked child starts without them.
+ */
+static pthread_mutex_t g_pool_lock = PTHREAD_MUTEX_INITIALIZER;
+static pthread_cond_t g_pool_work = PTHREAD_COND_INITIALIZER, g_pool_done = PTHREAD_COND_INITIALIZER;
+static Py_ssize_t g_pool_size = 0;            /* helpers started */
+static unsigned long g_pool_gen = 0;          /* bumped for each call that offers parts */
+static void *(*g_pool_fn)(void *) = NULL;     /* the open call's function (NULL: none open) */
+static char *g_pool_args = NULL;
+static size_t g_pool_argsize = 0;
+static Py_ssize_t g_pool_next = 0, g_pool_parts = 0; /* the next part to claim, of parts */
+static Py_ssize_t g_pool_active = 0;          /* helpers running a part */
+static int g_pool_atfork = 0;
+
+static void pool_after_fork(void)
+{
+    pthread_mutex_t lock = PTHREAD_MUTEX_INITIALIZER;
+    pthread_cond_t work = PTHREAD_COND_INITIALIZER, done = PTHREAD_COND_INITIALIZER;
+    g_pool_lock = lock;
+    g_pool_work = work;
+    g_pool_done = done;
+    g_pool_size = 0;
+    g_pool_fn = NULL;
+    g_pool_next = g_pool_parts = g_pool_active = 0;
 }
+
+static void *pool_helper(void *unused)
+{
+    (void)unused;
+    unsigned long seen = 0;
+    pthread_mutex_lock(&g_pool_lock);
+    for (;;) {
+        while (g_pool_gen == seen)
+            pthread_cond_wait(&g_pool_work, &g_pool_lock);
+        seen = g_pool_gen;
+        if (!g_pool_fn || g_pool_next >= g_pool_parts)
+            continue;
+        void *(*fn)(void *) = g_pool_fn;
+        void *arg = g_pool_args + (size_t)g_pool_next++ * g_pool_argsize;
+        g_pool_active++;
+        pthread_mutex_unlock(&g_pool_lock);
+        fn(arg);
+        pthread_mutex_lock(&g_pool_lock);
+        if (--g_pool_active == 0)
+            pthread_cond_signal(&g_pool_done);
+    }
+    return NULL;
+}
+
+static void run_with_helpers(Py_ssize_t nt, void *(*fn)(void *), void *args, size_t size)
+{
+    if (nt > MAX_THREADS)
+        nt = MAX_THREADS;
+    if (nt > 1) {
+        pthread_mutex_lock(&g_pool_lock);
+        if (!g_pool_atfork)
+            g_pool_atfork = pthread_atfork(NULL, NULL, pool_after_fork) == 0;
+        while (g_pool_size < nt - 1) {  /* (fewer helpers when the system has no more threads) */
+            pthread_t tid;
+            pthread_attr_t attr;
+            pthread_attr_init(&attr);
+            pthread_attr_setdetachstate(&attr, PTHREAD_CREATE_DETACHED);
+            const int failed = pthread_create(&tid, &attr, pool_helper, NULL);
+            pthread_attr_destroy(&attr);
+            if (failed)
+                break;
+            g_pool_size++;
+        }
+        g_pool_fn = fn;
+        g_pool_args = (char *)args;
+        g_pool_argsize = size;
+        g_pool_next = 1;
+        g_pool_parts = nt;
+        g_pool_gen++;
+        pthread_cond_broadcast(&g_pool_work);
+        pthread_mutex_unlock(&g_pool_lock);
+    }
+    fn(args);
+    if (nt > 1) {
+        pthread_mutex_lock(&g_pool_lock);
+        g_pool_fn = NULL;  /* closed: a helper waking now claims nothing */
+        while (g_pool_active > 0)
+            pthread_cond_wait(&g_pool_done, &g_pool_lock);
+        pthread_mutex_unlock(&g_pool_lock);
+    }
+}
+#define CLAIM(counter) __atomic_fetch_add(counter, 1, __ATOMIC_RELAXED)
+#define SET_FLAG(flag) __atomic_store_n(flag, 1, __ATOMIC_RELAXED)
+#else
+static void run_with_helpers(Py_ssize_t nt, void *(*fn)(void *), void *args, size_t size)
+{
+    (void)nt;
+    (void)size;
+    fn(args);
+}
+#define CLAIM(counter) ((*(counter))++)
+#define SET_FLAG(flag) (*(flag) = 1)
+#endif
+
+/* items [0, n) of a loop, claimed in turn by the calling thread and up to nt - 1 helpers */
+struct items_job {
+    void (*fn)(void *ctx, Py_ssize_t item);
+    void *ctx;
+    Py_ssize_t n, next;
+};
+
+static void *items_worker(void *arg)
+{
+    struct items_job *job = *(struct items_job **)arg;
+    for (;;) {
+        const Py_ssize_t item = CLAIM(&job->next);
+        if (item >= job->n)
+            break;
+        job->fn(job->ctx, item);
+    }
+    return NULL;
+}
+
+static void parallel_items(Py_ssize_t nt, Py_ssize_t n, void (*fn)(void *, Py_ssize_t), void *ctx)
+{
+    struct items_job job = {fn, ctx, n, 0};
+    struct items_job *parts[MAX_THREADS];
+    nt = nt < MAX_THREADS ? nt : MAX_THREADS;
+    nt = nt < n ? nt : (n > 0 ? n : 1);
+    for (Py_ssize_t t = 0; t < nt; t++)
+        parts[t] = &job;
+    run_with_helpers(nt < 1 ? 1 : nt, items_worker, parts, sizeof(parts[0]));
+}
+enum { ITEM = 16384 };  /* the entries of one item of the per-tap and per-pixel loops */
 
 /* round half to even, as numpy's rint, without a libm call (x86-64 baseline has no SSE4.1
  * round instruction): adding and subtracting 2**52 (2**23 in float) rounds in the default
@@ -474,28 +588,6 @@ static inline void fill_floats(float *dst, Py_ssize_t count, float value)
         dst[i] = value;
 }
 
-/* fill_floats with stores that bypass the caches where the CPU has them (SSE2): for planes
- * mostly left blank, which then need not be read into the cache before being written */
-static void stream_floats(float *dst, Py_ssize_t count, float value)
-{
-    Py_ssize_t i = 0;
-#ifdef __SSE2__
-    const __m128 v = _mm_set1_ps(value);
-    for (; i < count && ((uintptr_t)(dst + i) & 15); i++)
-        dst[i] = value;
-    for (; i + 16 <= count; i += 16) {  /* a cache line per iteration */
-        _mm_stream_ps(dst + i, v);
-        _mm_stream_ps(dst + i + 4, v);
-        _mm_stream_ps(dst + i + 8, v);
-        _mm_stream_ps(dst + i + 12, v);
-    }
-    for (; i + 4 <= count; i += 4)
-        _mm_stream_ps(dst + i, v);
-    _mm_sfence();
-#endif
-    fill_floats(dst + i, count - i, value);
-}
-
 /*
  * One row of the pair: the contributions [0, o1) of the visiting arrays of `s` land in this
  * row of the target view, and their reference pixels are in this row of the reference view.
@@ -725,46 +817,31 @@ static int render_rows(const struct render_job *job, struct scratch *s, Py_ssize
 {
     const struct painted *src = job->src;
     const int32_t *py = src->py;
-    const Py_ssize_t wp = src->wp, C = src->C, pad_left = src->pad_left;
+    const Py_ssize_t wp = src->wp, C = src->C;
     float *left = job->left, *right = job->right, *cov = job->cov;
     unsigned char *lmask = job->lmask, *occm = job->occm;
     Py_ssize_t cur[MAX_RUNS];   /* (merge) each run's cursor: its first pixel at row y or below */
     if (job->merge)
         for (Py_ssize_t r = 0; r < job->runs; r++)
             cur[r] = first_row_at(py, job->run_start[r], job->run_end[r], y0);
-    if (job->blank) {  /* the rows of every plane, blanked first: memset where it can (the C
-                        * library's is the fastest way to write memory: twice the SSE2 streaming
-                        * loop's rate on the project's machine), else cache-bypassing stores */
-        const Py_ssize_t p0 = y0 * wp, count = (y1 - y0) * wp;
-        if (job->fill == 0.0) {
-            memset(left + p0 * C, 0, (size_t)(count * C) * sizeof(float));
-            memset(right + p0 * C, 0, (size_t)(count * C) * sizeof(float));
-        } else {
-            stream_floats(left + p0 * C, count * C, (float)job->fill);
-            stream_floats(right + p0 * C, count * C, (float)job->fill);
-        }
-        memset(cov + p0, 0, (size_t)count * sizeof(float));
-        memset(lmask + p0, 0, (size_t)count);
-        memset(occm + p0, 0, (size_t)count);
-    }
     for (Py_ssize_t y = y0; y < y1; y++) {
         Py_ssize_t o1 = 0;
-        if (job->blank && job->merge && ((y - y0) & (PREFETCH_ROWS - 1)) == 0) {
-            /* the lines of the blanked planes that the next rows' painted pixels write,
-             * fetched together (many misses in flight) instead of one by one as they
-             * are written */
-            for (Py_ssize_t r = 0; r < job->runs; r++)
-                for (Py_ssize_t j = cur[r]; j < job->run_end[r] && py[j] < y + PREFETCH_ROWS; j++) {
-                    const Py_ssize_t row = py[j] * wp, xr = (Py_ssize_t)src->px[j] + pad_left;
-                    const double t = (double)xr - src->pd[j];
-                    const Py_ssize_t c0 = t >= 0.0 && t < (double)wp ? (Py_ssize_t)t : 0;
-                    if (xr >= 0 && xr < wp) {
-                        PREFETCH(left + (row + xr) * C);
-                        PREFETCH(lmask + row + xr);
-                    }
-                    PREFETCH(right + (row + c0) * C);
-                    PREFETCH(cov + row + c0);
-                }
+        if (job->blank && (y - y0) % BLANK_ROWS == 0) {
+            /* the next rows of every plane, blanked just before they are painted (the lines
+             * are then in cache when the painted pixels are written): memset where it can
+             * (the C library's is the fastest way to write memory: twice an SSE2 streaming
+             * loop's rate on the project's machine), else the fill's float stores */
+            const Py_ssize_t p0 = y * wp, count = ((y + BLANK_ROWS < y1 ? y + BLANK_ROWS : y1) - y) * wp;
+            if (job->fill == 0.0) {
+                memset(left + p0 * C, 0, (size_t)(count * C) * sizeof(float));
+                memset(right + p0 * C, 0, (size_t)(count * C) * sizeof(float));
+            } else {
+                fill_floats(left + p0 * C, count * C, (float)job->fill);
+                fill_floats(right + p0 * C, count * C, (float)job->fill);
+            }
+            memset(cov + p0, 0, (size_t)count * sizeof(float));
+            memset(lmask + p0, 0, (size_t)count);
+            memset(occm + p0, 0, (size_t)count);
         }
         if (job->merge) {
             for (Py_ssize_t r = 0; r < job->runs; r++) {
@@ -805,24 +882,12 @@ static void *render_chunks(void *arg)
     struct render_worker *w = (struct render_worker *)arg;
     struct render_job *job = w->job;
     for (;;) {
-#ifdef VPP_THREADS
-        const Py_ssize_t c = __atomic_fetch_add(&job->next, 1, __ATOMIC_RELAXED);
-#else
-        const Py_ssize_t c = job->next++;
-#endif
+        const Py_ssize_t c = CLAIM(&job->next);
         if (c >= job->n_chunks)
             break;
-        if (render_rows(job, w->s, job->chunk_start[c], job->chunk_start[c + 1]) < 0) {
-#ifdef VPP_THREADS
-            __atomic_store_n(&job->failed, 1, __ATOMIC_RELAXED);
-#else
-            job->failed = 1;
-#endif
-        }
+        if (render_rows(job, w->s, job->chunk_start[c], job->chunk_start[c + 1]) < 0)
+            SET_FLAG(&job->failed);
     }
-#ifdef __SSE2__
-    _mm_sfence();  /* (the cache-bypassing stores of a non-zero fill) */
-#endif
     return NULL;
 }
 
@@ -970,7 +1035,7 @@ static PyObject *k_render(PyObject *self, PyObject *args)
             workers[i].job = &job;
             workers[i].s = &g_scratch[i];
         }
-        run_on_threads(nt, render_chunks, workers, sizeof(struct render_worker));
+        run_with_helpers(nt, render_chunks, workers, sizeof(struct render_worker));
         ok = !job.failed;
     }
     if (!ok)
@@ -1007,12 +1072,53 @@ r0:
  * hy, hx int32. The values of numpy's band path in pattern.py (a lookup, no arithmetic), one
  * pass per offset, hints far enough from the border without any test.
  */
+struct adaptive_job {
+    const unsigned char *grey, *centre;
+    const int32_t *hy, *hx, *pix;
+    const float *table;
+    float *out;
+    Py_ssize_t n, y0, gh, h, w;
+    int patch, bad;
+};
+
+/* item k: the weights of offset k for every hint */
+static void adaptive_item(void *ctx, Py_ssize_t k)
+{
+    struct adaptive_job *job = (struct adaptive_job *)ctx;
+    const Py_ssize_t patch = job->patch, r = patch / 2, n = job->n, w = job->w, h = job->h, y0 = job->y0,
+                     gh = job->gh;
+    const Py_ssize_t dy = k / patch - r, dx = k % patch - r, off = dy * w + dx;
+    const unsigned char *grey = job->grey, *centre = job->centre;
+    const int32_t *pix = job->pix, *hy = job->hy, *hx = job->hx;
+    const float *restrict tk = job->table + k * 257;
+    float *restrict ok = job->out + k * n;
+    for (Py_ssize_t i = 0; i < n; i++) {
+        const int32_t pc = pix[i];
+        if (pc >= 0) {
+            const int dg = (int)grey[pc + off] - (int)centre[i], sign = dg >> 31;
+            ok[i] = tk[(dg ^ sign) - sign];  /* |dg|, without a branch (unpredictable) */
+        } else {  /* near the border: taps outside the image get 0 */
+            const Py_ssize_t y = hy[i] + dy, x = hx[i] + dx;
+            if (y < 0 || y >= h || x < 0 || x >= w) {
+                ok[i] = 0.0f;
+                continue;
+            }
+            if (y < y0 || y >= y0 + gh) {  /* inside the image, outside the grey rows */
+                SET_FLAG(&job->bad);
+                return;
+            }
+            const int g = grey[(y - y0) * w + x], c = grey[(hy[i] - y0) * w + hx[i]];
+            ok[i] = tk[g > c ? g - c : c - g];
+        }
+    }
+}
+
 static PyObject *k_adaptive_weights(PyObject *self, PyObject *args)
 {
     PyObject *o_grey, *o_hy, *o_hx, *o_table, *o_out, *result = NULL;
     Py_ssize_t y0, h, w;
-    int patch;
-    if (!PyArg_ParseTuple(args, "OnOOOinnO", &o_grey, &y0, &o_hy, &o_hx, &o_table, &patch, &h, &w, &o_out))
+    int patch, threads;
+    if (!PyArg_ParseTuple(args, "OnOOOinnOi", &o_grey, &y0, &o_hy, &o_hx, &o_table, &patch, &h, &w, &o_out, &threads))
         return NULL;
     if (patch < 1 || patch > 9 || (patch & 1) == 0 || h < 1 || w < 1 || y0 < 0 || h * w >= ((Py_ssize_t)1 << 31)) {
         PyErr_SetString(PyExc_ValueError, "_kernels.adaptive_weights: odd patch size 1..9 and an image below 2**31 pixels");
@@ -1057,30 +1163,12 @@ static PyObject *k_adaptive_weights(PyObject *self, PyObject *args)
         unsigned char *centre = g_centre;
         for (Py_ssize_t i = 0; i < n; i++)
             centre[i] = grey[(hy[i] - y0) * w + hx[i]];
-        for (Py_ssize_t k = 0; k < p2; k++) {
-            const Py_ssize_t dy = k / patch - r, dx = k % patch - r, off = dy * w + dx;
-            const float *restrict tk = table + k * 257;
-            float *restrict ok = out + k * n;
-            for (Py_ssize_t i = 0; i < n; i++) {
-                const int32_t pc = pix[i];
-                if (pc >= 0) {
-                    const int dg = (int)grey[pc + off] - (int)centre[i], sign = dg >> 31;
-                    ok[i] = tk[(dg ^ sign) - sign];  /* |dg|, without a branch (unpredictable) */
-                } else {  /* near the border: taps outside the image get 0 */
-                    const Py_ssize_t y = hy[i] + dy, x = hx[i] + dx;
-                    if (y < 0 || y >= h || x < 0 || x >= w) {
-                        ok[i] = 0.0f;
-                        continue;
-                    }
-                    if (y < y0 || y >= y0 + gh) {
-                        PyErr_SetString(PyExc_ValueError, "_kernels.adaptive_weights: a tap inside the image but "
-                                        "outside the grey rows");
-                        goto r4;
-                    }
-                    const int g = grey[(y - y0) * w + x], c = grey[(hy[i] - y0) * w + hx[i]];
-                    ok[i] = tk[g > c ? g - c : c - g];
-                }
-            }
+        struct adaptive_job job = {grey, centre, hy, hx, pix, table, out, n, y0, gh, h, w, patch, 0};
+        parallel_items(threads, p2, adaptive_item, &job);
+        if (job.bad) {
+            PyErr_SetString(PyExc_ValueError, "_kernels.adaptive_weights: a tap inside the image but "
+                            "outside the grey rows");
+            goto r4;
         }
         result = Py_None;
         Py_INCREF(result);
@@ -1227,11 +1315,44 @@ r0:
  * int32 sums), pd = hd[whint] (float64). Returns False, outputs partly written, when a hint or
  * offset is out of range (the caller then does it with numpy, whose indexing rules apply).
  */
+struct positions_job {
+    const int32_t *hy, *hx;
+    const double *hd;
+    const int64_t *wh, *wk;
+    int32_t *py, *px;
+    double *pd;
+    Py_ssize_t n, m;
+    int64_t p2;
+    const uint32_t *tdy, *tdx;
+    int bad;
+};
+
+static void positions_item(void *ctx, Py_ssize_t item)
+{
+    struct positions_job *job = (struct positions_job *)ctx;
+    const Py_ssize_t a = item * ITEM, b = a + ITEM < job->m ? a + ITEM : job->m, n = job->n;
+    const int32_t *hy = job->hy, *hx = job->hx;
+    const double *hd = job->hd;
+    const int64_t *wh = job->wh, *wk = job->wk;
+    const uint32_t *tdy = job->tdy, *tdx = job->tdx;
+    for (Py_ssize_t e = a; e < b; e++) {
+        const int64_t i = wh[e], k = wk[e];
+        if ((uint64_t)i >= (uint64_t)n || (uint64_t)k >= (uint64_t)job->p2) {
+            SET_FLAG(&job->bad);
+            return;
+        }
+        job->py[e] = (int32_t)((uint32_t)hy[i] + tdy[k]);  /* (int32 wrap-around, as numpy's int32 sums) */
+        job->px[e] = (int32_t)((uint32_t)hx[i] + tdx[k]);
+        job->pd[e] = hd[i];
+    }
+}
+
 static PyObject *k_tap_positions(PyObject *self, PyObject *args)
 {
     PyObject *o_hy, *o_hx, *o_hd, *o_wh, *o_wk, *o_py, *o_px, *o_pd, *result = NULL;
-    int patch;
-    if (!PyArg_ParseTuple(args, "OOOOOiOOO", &o_hy, &o_hx, &o_hd, &o_wh, &o_wk, &patch, &o_py, &o_px, &o_pd))
+    int patch, threads;
+    if (!PyArg_ParseTuple(args, "OOOOOiOOOi", &o_hy, &o_hx, &o_hd, &o_wh, &o_wk, &patch, &o_py, &o_px, &o_pd,
+                          &threads))
         return NULL;
     if (patch < 1 || patch > 9 || (patch & 1) == 0) {
         PyErr_SetString(PyExc_ValueError, "_kernels.tap_positions: odd patch size 1..9");
@@ -1268,18 +1389,9 @@ static PyObject *k_tap_positions(PyObject *self, PyObject *args)
             tdy[k] = (uint32_t)(k / patch - r);
             tdx[k] = (uint32_t)(k % patch - r);
         }
-        int bad = 0;
-        for (Py_ssize_t e = 0; e < m; e++) {
-            const int64_t i = wh[e], k = wk[e];
-            if ((uint64_t)i >= (uint64_t)n || (uint64_t)k >= (uint64_t)p2) {
-                bad = 1;
-                break;
-            }
-            py[e] = (int32_t)((uint32_t)hy[i] + tdy[k]);  /* (int32 wrap-around, as numpy's int32 sums) */
-            px[e] = (int32_t)((uint32_t)hx[i] + tdx[k]);
-            pd[e] = hd[i];
-        }
-        result = PyBool_FromLong(!bad);
+        struct positions_job job = {hy, hx, hd, wh, wk, py, px, pd, n, m, p2, tdy, tdx, 0};
+        parallel_items(threads, (m + ITEM - 1) / ITEM, positions_item, &job);
+        result = PyBool_FromLong(!job.bad);
     }
     PyBuffer_Release(&bpd);
 r6:
@@ -1363,11 +1475,45 @@ r0:
  * False, out partly written, when a hint or offset is out of range (the caller then does it
  * with numpy, whose indexing rules apply), else True.
  */
+struct gather_job {
+    const unsigned char *draws;
+    const int64_t *hint, *kk;
+    float *out;
+    Py_ssize_t n, per, channels, m;
+    int bad;
+};
+
+static void gather_item(void *ctx, Py_ssize_t item)
+{
+    struct gather_job *job = (struct gather_job *)ctx;
+    const Py_ssize_t a = item * ITEM, b = a + ITEM < job->m ? a + ITEM : job->m;
+    const Py_ssize_t n = job->n, per = job->per, channels = job->channels;
+    const int64_t *hint = job->hint, *kk = job->kk;
+    float *out = job->out;
+    for (Py_ssize_t i = a; i < b; i++) {
+        const int64_t hi = hint[i], ki = per > 1 ? kk[i] : 0;
+        if ((uint64_t)hi >= (uint64_t)n || (uint64_t)ki >= (uint64_t)per) {
+            SET_FLAG(&job->bad);
+            return;
+        }
+        const unsigned char *src = job->draws + (ki * n + hi) * channels;
+        if (channels == 3) {
+            out[3 * i] = (float)src[0];
+            out[3 * i + 1] = (float)src[1];
+            out[3 * i + 2] = (float)src[2];
+        } else {
+            for (Py_ssize_t c = 0; c < channels; c++)
+                out[i * channels + c] = (float)src[c];
+        }
+    }
+}
+
 static PyObject *k_gather_values(PyObject *self, PyObject *args)
 {
     PyObject *o_draws, *o_hint, *o_k, *o_out;
     Py_ssize_t n, per, channels;
-    if (!PyArg_ParseTuple(args, "OOOnnnO", &o_draws, &o_hint, &o_k, &n, &per, &channels, &o_out))
+    int threads;
+    if (!PyArg_ParseTuple(args, "OOOnnnOi", &o_draws, &o_hint, &o_k, &n, &per, &channels, &o_out, &threads))
         return NULL;
     if (n < 0 || per < 1 || channels < 1) {
         PyErr_SetString(PyExc_ValueError, "_kernels.gather_values: n must be >= 0, per and channels >= 1");
@@ -1389,26 +1535,10 @@ static PyObject *k_gather_values(PyObject *self, PyObject *args)
         goto r3;
     }
     {
-        const unsigned char *draws = (const unsigned char *)bd.buf;
-        const int64_t *hint = (const int64_t *)bh.buf, *kk = (const int64_t *)bk.buf;
-        float *out = (float *)bo.buf;
-        int bad = 0;
-        for (Py_ssize_t i = 0; i < m; i++) {
-            const int64_t hi = hint[i], ki = per > 1 ? kk[i] : 0;
-            bad |= (uint64_t)hi >= (uint64_t)n || (uint64_t)ki >= (uint64_t)per;
-            if (bad)
-                break;
-            const unsigned char *src = draws + (ki * n + hi) * channels;
-            if (channels == 3) {
-                out[3 * i] = (float)src[0];
-                out[3 * i + 1] = (float)src[1];
-                out[3 * i + 2] = (float)src[2];
-            } else {
-                for (Py_ssize_t c = 0; c < channels; c++)
-                    out[i * channels + c] = (float)src[c];
-            }
-        }
-        result = PyBool_FromLong(!bad);
+        struct gather_job job = {(const unsigned char *)bd.buf, (const int64_t *)bh.buf, (const int64_t *)bk.buf,
+                                 (float *)bo.buf, n, per, channels, m, 0};
+        parallel_items(threads, (m + ITEM - 1) / ITEM, gather_item, &job);
+        result = PyBool_FromLong(!job.bad);
     }
 r3:
     PyBuffer_Release(&bo);
@@ -1422,35 +1552,24 @@ r0:
 }
 
 /* ------------------------------------------------------------------ grey levels */
-/*
- * luminance(rgb, out, rounded): BT.601 grey of `count` RGB float32 pixels, per pixel
- * (r * 0.299f + g * 0.587f) + b * 0.114f in float32 (no fused multiply-add: pattern.py's numpy
- * formula, bit for bit); into float32 `out`, or with rounded = 1 into uint8 `out` as
- * rint(clip(grey, 0, 255)) (round half to even; NaN gives 0).
- */
-static PyObject *k_luminance(PyObject *self, PyObject *args)
-{
-    PyObject *o_rgb, *o_out;
+struct luminance_job {
+    const float *src;
+    void *dst;
+    Py_ssize_t count;
     int rounded;
-    if (!PyArg_ParseTuple(args, "OOi", &o_rgb, &o_out, &rounded))
-        return NULL;
-    Py_buffer brgb, bout;
-    if (get_buf(o_rgb, &brgb, 4, -1, 0, "rgb") < 0)
-        return NULL;
-    const Py_ssize_t count = brgb.len / 12;
-    if (brgb.len != count * 12 || get_buf(o_out, &bout, rounded ? 1 : 4, count, 1, "out") < 0) {
-        if (brgb.len != count * 12)
-            PyErr_SetString(PyExc_ValueError, "_kernels.luminance: rgb must hold whole RGB float32 pixels");
-        PyBuffer_Release(&brgb);
-        return NULL;
-    }
-    const float *src = (const float *)brgb.buf;
+};
+
+static void luminance_item(void *ctx, Py_ssize_t item)
+{
+    const struct luminance_job *job = (const struct luminance_job *)ctx;
+    const Py_ssize_t a = item * ITEM, b = a + ITEM < job->count ? a + ITEM : job->count;
+    const float *src = job->src;
     const float cr = 0.299f, cg = 0.587f, cb = 0.114f;
-    if (rounded) {
-        unsigned char *dst = (unsigned char *)bout.buf;
+    if (job->rounded) {
+        unsigned char *dst = (unsigned char *)job->dst;
         float grey[256];  /* a block of float grey levels, then clipped and rounded */
-        for (Py_ssize_t i0 = 0; i0 < count; i0 += 256) {
-            const Py_ssize_t nb = count - i0 < 256 ? count - i0 : 256;
+        for (Py_ssize_t i0 = a; i0 < b; i0 += 256) {
+            const Py_ssize_t nb = b - i0 < 256 ? b - i0 : 256;
             const float *px = src + 3 * i0;
             for (Py_ssize_t i = 0; i < nb; i++) {
                 const float g = px[3 * i] * cr + px[3 * i + 1] * cg;
@@ -1478,12 +1597,38 @@ static PyObject *k_luminance(PyObject *self, PyObject *args)
             }
         }
     } else {
-        float *dst = (float *)bout.buf;
-        for (Py_ssize_t i = 0; i < count; i++) {
-            float g = src[3 * i] * cr + src[3 * i + 1] * cg;
+        float *dst = (float *)job->dst;
+        for (Py_ssize_t i = a; i < b; i++) {
+            const float g = src[3 * i] * cr + src[3 * i + 1] * cg;
             dst[i] = g + src[3 * i + 2] * cb;
         }
     }
+}
+
+/*
+ * luminance(rgb, out, rounded, threads): BT.601 grey of `count` RGB float32 pixels, per pixel
+ * (r * 0.299f + g * 0.587f) + b * 0.114f in float32 (no fused multiply-add: pattern.py's numpy
+ * formula, bit for bit); into float32 `out`, or with rounded = 1 into uint8 `out` as
+ * rint(clip(grey, 0, 255)) (round half to even; NaN gives 0).
+ */
+static PyObject *k_luminance(PyObject *self, PyObject *args)
+{
+    PyObject *o_rgb, *o_out;
+    int rounded, threads;
+    if (!PyArg_ParseTuple(args, "OOii", &o_rgb, &o_out, &rounded, &threads))
+        return NULL;
+    Py_buffer brgb, bout;
+    if (get_buf(o_rgb, &brgb, 4, -1, 0, "rgb") < 0)
+        return NULL;
+    const Py_ssize_t count = brgb.len / 12;
+    if (brgb.len != count * 12 || get_buf(o_out, &bout, rounded ? 1 : 4, count, 1, "out") < 0) {
+        if (brgb.len != count * 12)
+            PyErr_SetString(PyExc_ValueError, "_kernels.luminance: rgb must hold whole RGB float32 pixels");
+        PyBuffer_Release(&brgb);
+        return NULL;
+    }
+    struct luminance_job job = {(const float *)brgb.buf, bout.buf, count, rounded};
+    parallel_items(threads, (count + ITEM - 1) / ITEM, luminance_item, &job);
     PyBuffer_Release(&bout);
     PyBuffer_Release(&brgb);
     Py_RETURN_NONE;

@@ -25,6 +25,7 @@ from numpy.typing import NDArray
 
 from vpp4dc.errors import InputError
 from vpp4dc.geometry.hints import Hints
+from vpp4dc.projection.threads import worker_threads
 
 try:  # the compiled loops (vpp4dc/projection/_kernels.c), built at install time when a C compiler is there
     from vpp4dc.projection import _kernels
@@ -126,7 +127,7 @@ def luminance(image: NDArray[np.float32]) -> NDArray[np.float32]:
     rgb = np.ascontiguousarray(image, dtype=np.float32)
     out = np.empty(rgb.shape[:2], dtype=np.float32)
     if _kernels is not None and rgb.shape[2] == 3:
-        _kernels.luminance(rgb, out, 0)
+        _kernels.luminance(rgb, out, 0, worker_threads(out.size))
         return out
     cr, cg, cb = BT601
     np.multiply(rgb[:, :, 0], cr, out=out)
@@ -140,7 +141,7 @@ def rounded_grey(image: NDArray[np.float32]) -> NDArray[np.uint8]:
     if image.shape[2] == 3 and _kernels is not None:
         rgb = np.ascontiguousarray(image, dtype=np.float32)
         out = np.empty(rgb.shape[:2], dtype=np.uint8)
-        _kernels.luminance(rgb, out, 1)
+        _kernels.luminance(rgb, out, 1, worker_threads(out.size))
         return out
     lum = np.nan_to_num(luminance(image), nan=0.0, posinf=255.0, neginf=0.0)
     return np.clip(np.rint(lum), 0, 255).astype(np.uint8)
@@ -226,7 +227,7 @@ class RandomPattern:
         if _kernels is not None:  # one compiled pass (False: an index out of range, numpy's rules then)
             h64 = np.ascontiguousarray(hint, dtype=np.int64)
             if _kernels.gather_values(draws, h64, h64 if per == 1 else np.ascontiguousarray(k, dtype=np.int64), n,
-                                      per, channels, out):
+                                      per, channels, out, worker_threads(out.size)):
                 return out
         draws = draws.reshape(per * n, channels)
         if self.uniform:
@@ -369,7 +370,7 @@ class AdaptivePattern:
         if _kernels is not None:  # the same lookups in one compiled pass per offset
             weights = np.empty((ps * ps, n), dtype=np.float32)
             _kernels.adaptive_weights(np.ascontiguousarray(grey, dtype=np.uint8), y0, hints.y, hints.x, table32, ps,
-                                      h, w, weights)
+                                      h, w, weights, worker_threads(weights.size))
             return weights
         # Grey on a grid padded by r (any value there: outside taps get weight 0 below). Tap k
         # of every hint is the grid shifted by k's offset, indexed at the hints' patch corners.

@@ -70,7 +70,8 @@ from numpy.typing import NDArray
 from vpp4dc.errors import InputError
 from vpp4dc.geometry.hints import Hints
 from vpp4dc.projection.pattern import Pattern, patch_offsets
-from vpp4dc.validation import round_up, thread_limit
+from vpp4dc.projection.threads import thread_cap, worker_threads
+from vpp4dc.validation import round_up
 
 try:  # the compiled loops (vpp4dc/projection/_kernels.c), built at install time when a C compiler is there
     from vpp4dc.projection import _kernels
@@ -425,7 +426,7 @@ def painted_taps(
     py, px, pd = np.empty(m, dtype=np.int32), np.empty(m, dtype=np.int32), np.empty(m)
     if _kernels is None or ps not in (1, 3, 5, 7, 9) or not _kernels.tap_positions(  # (False: an index out of range)
         hints.y, hints.x, hints.disparity, np.ascontiguousarray(whint, dtype=np.int64),
-        np.ascontiguousarray(wk, dtype=np.int64), ps, py, px, pd,
+        np.ascontiguousarray(wk, dtype=np.int64), ps, py, px, pd, worker_threads(m),
     ):
         dy, dx = patch_offsets(ps)
         py = np.take(hints.y, whint)  # int32, like the hints
@@ -845,13 +846,6 @@ def _reproject_occluded(
 #: is tens of microseconds).
 MIN_ROWS_WORK: int = 1 << 17
 
-def worker_threads(work: int, grain: int, threads: int | None = None) -> int:
-    """Threads a compiled loop uses for ``work`` units, one per ``grain`` units (at least one),
-    at most ``threads`` (None: `vpp4dc.validation.thread_limit`)."""
-    limit = thread_limit() if threads is None else int(threads)
-    return max(1, min(limit, int(work) // int(grain)))
-
-
 def render_threads(painted: int, pixels: int, threads: int | None = None) -> int:
     """Threads the native render uses for ``painted`` painted pixels on a pair of ``pixels``
     pixels: `worker_threads` of ``16 * painted + pixels`` units, one per `MIN_ROWS_WORK`."""
@@ -874,10 +868,12 @@ class VirtualPatternProjector:
         backend: ``"native"`` (the compiled loops in ``vpp4dc.projection._kernels``), ``"numpy"`` (the
             vectorised implementation in this module) or ``"auto"`` (native when it was built,
             else numpy). Both give bit-identical pairs.
-        threads: threads the native render may use (chunks of rows; the pair does not depend
-            on it). None: `vpp4dc.validation.thread_limit` (the CPUs this process may run on,
-            capped by ``OMP_NUM_THREADS``), fewer for a small pair (see `render_threads`). The
-            numpy backend ignores it.
+        threads: threads the compiled loops of a projection may use (the render's rows, the
+            patterns' and the taps' loops; the pair does not depend on it). None:
+            `vpp4dc.validation.thread_limit` (the CPUs this process may run on, capped by
+            ``OMP_NUM_THREADS``); fewer for a small pair (see
+            [`vpp4dc.projection.threads`][vpp4dc.projection.threads]). The numpy backend's own
+            loops ignore it.
     """
 
     fill: float = attrs.field(default=0.0, converter=float)
@@ -926,6 +922,13 @@ class VirtualPatternProjector:
             InputError: bad ``divisor``, an image of another size, a pattern returning arrays
                 of the wrong shape, or a pair larger than `MAX_PAIR_PIXELS`.
         """
+        with thread_cap(self.threads):  # (for the patterns' compiled loops too)
+            return self._project(hints, pattern, image, rng, divisor)
+
+    def _project(
+        self, hints: Hints, pattern: Pattern, image: NDArray[np.float32] | None, rng: np.random.Generator, divisor: int
+    ) -> VirtualPair:
+        """`project`, inside its thread cap."""
         h, w = hints.shape
         if divisor < 1:
             raise InputError(f"divisor: must be >= 1, got {divisor}")
