@@ -16,8 +16,9 @@ Rows (adaptive 5x5 pattern, occlusion handling and left padding on, paper defaul
 (Batched projection on a GPU, ``vpp4dc_torch.projection.TorchProjector``, was removed in 0.2:
 the CPU projector is the one implementation.)
 
-Each row shows the compiled backend (``backend="native"``) and the numpy backend (medians of
-``--runs`` runs, the two interleaved run by run), and the plain
+Each row shows the compiled backend (``backend="native"``, on the threads it takes by default,
+and on one thread) and the numpy backend (medians of ``--runs`` runs, the three interleaved
+run by run), and the plain
 implementation (``ReferenceProjector``: loops in Python, the readable oracle; timed once,
 it takes seconds) in the same process, absolute ms and ratios. Then a stage breakdown of
 row 1 and, with ``--plot``, a scaling plot (time against the number of hints, and against
@@ -54,6 +55,7 @@ from vpp4dc.geometry.hints import Hints  # noqa: E402
 from vpp4dc.projection.pattern import AdaptivePattern  # noqa: E402
 from vpp4dc.projection.projector import VirtualPatternProjector  # noqa: E402
 from vpp4dc.projection.reference_projector import ReferenceProjector  # noqa: E402
+from vpp4dc.validation import thread_limit  # noqa: E402
 
 
 #: Medians (ms) of the authors' numba projection measured in issue 21 on the project's 2-core VM,
@@ -72,10 +74,13 @@ def _ms(fn: Callable[[], object], runs: int, warmup: int = 3) -> float:
     return 1e3 * statistics.median(times)
 
 
-def _backends_ms(hints: Hints, pattern: object, rgb: np.ndarray, runs: int, warmup: int = 3) -> tuple[float, float]:
-    """``(native ms, numpy ms)``: medians of ``runs`` runs of each, interleaved (a change in load hits both)."""
-    projectors = [VirtualPatternProjector(backend=b) for b in ("native", "numpy")]
-    times: list[list[float]] = [[], []]
+def _backends_ms(hints: Hints, pattern: object, rgb: np.ndarray, runs: int,
+                 warmup: int = 3) -> tuple[float, float, float]:
+    """``(native ms, native on one thread ms, numpy ms)``: medians of ``runs`` runs of each,
+    interleaved (a change in load hits all three)."""
+    projectors = [VirtualPatternProjector(backend="native"), VirtualPatternProjector(backend="native", threads=1),
+                  VirtualPatternProjector(backend="numpy")]
+    times: list[list[float]] = [[], [], []]
     for p in projectors:
         for _ in range(warmup):
             p.project(hints, pattern, rgb, np.random.default_rng(0))
@@ -84,7 +89,7 @@ def _backends_ms(hints: Hints, pattern: object, rgb: np.ndarray, runs: int, warm
             t0 = time.perf_counter()
             p.project(hints, pattern, rgb, np.random.default_rng(0))
             t.append(time.perf_counter() - t0)
-    return 1e3 * statistics.median(times[0]), 1e3 * statistics.median(times[1])
+    return tuple(1e3 * statistics.median(t) for t in times)  # type: ignore[return-value]
 
 
 def _middlebury_case(rgb_a: np.ndarray) -> tuple[np.ndarray, Hints]:
@@ -230,26 +235,29 @@ def main(argv: list[str] | None = None) -> int:
     copy_ms = _ms(lambda: np.copy(rgb_a), 50)
     print(f"case 1 frame: {source}; baseline np.copy of the 1216x352x3 float32 frame = {copy_ms:.3f} ms")
     print()
-    print(f"{'row':<44} {'native ms':>9} {'numpy ms':>9} {'plain ms':>9} {'x plain':>8} {'x numpy':>8} {'target':>8}"
-          f" {'authors ms':>10} {'x authors':>9}")
+    print(f"native: the compiled backend on {VirtualPatternProjector().native and thread_limit()} thread(s) "
+          "(the default: the CPUs this process may use); 1 thr: the same on one thread")
+    print(f"{'row':<44} {'native ms':>9} {'1 thr ms':>9} {'numpy ms':>9} {'plain ms':>9} {'x plain':>8} {'x numpy':>8}"
+          f" {'target':>8} {'authors ms':>10} {'x authors':>9} {'1 thr x authors':>15}")
     hints_all = bp.sample_hints(depth_a, int((depth_a > 0).sum()))
     for label, rgb, hints, target in (("1 KITTI-DC 1216x352, 18k hints", rgb_a, hints_a, "<= 7 ms"),
                                       ("1b KITTI-DC 1216x352, 500 hints", rgb_a, bp.sample_hints(depth_a, 500), "<= 1 ms"),
                                       (f"1b KITTI-DC 1216x352, all {len(hints_all)} GT", rgb_a, hints_all, ""),
                                       ("2 Middlebury 741x500, 500 hints", rgb_c, hints_c, "")):
-        nat, num = _backends_ms(hints, pattern, rgb, args.runs)
+        nat, one, num = _backends_ms(hints, pattern, rgb, args.runs)
         ref = float("nan")
         if not args.no_reference:
             reference = ReferenceProjector()
             ref = _ms(lambda p=reference, h=hints, r=rgb: p.project(h, pattern, r, np.random.default_rng(0)), 1, warmup=0)
         authors = AUTHORS_MS.get(min(AUTHORS_MS, key=lambda k: abs(k - len(hints)))) if label.startswith("1") else None
-        theirs = f"{authors:10.1f} {authors / nat:9.2f}" if authors else f"{'':>10} {'':>9}"
-        print(f"{label:<44} {nat:9.2f} {num:9.2f} {ref:9.0f} {ref / nat:8.0f} {num / nat:8.2f} {target:>8} {theirs}",
-              flush=True)
+        theirs = f"{authors:10.1f} {authors / nat:9.2f} {authors / one:15.2f}" if authors else ""
+        print(f"{label:<44} {nat:9.2f} {one:9.2f} {num:9.2f} {ref:9.0f} {ref / nat:8.0f} {num / nat:8.2f} {target:>8} "
+              f"{theirs}", flush=True)
     fresh = {b: [_fresh(b, args.synthetic) for _ in range(args.fresh_runs)] for b in ("native", "numpy")}
     med = {b: [statistics.median(v[i] for v in fresh[b]) for i in range(4)] for b in fresh}
     n, u = med["native"], med["numpy"]
-    print(f"{'3 fresh process -> first KITTI frame (SGM), s':<44} {n[0]:9.2f} {u[0]:9.2f} {'':>9} {'':>8} {u[0] / n[0]:8.2f} {'<= 1.0 s':>8}")
+    print(f"{'3 fresh process -> first KITTI frame (SGM), s':<44} {n[0]:9.2f} {'':>9} {u[0]:9.2f} {'':>9} {'':>8} "
+          f"{u[0] / n[0]:8.2f} {'<= 1.0 s':>8}")
     print(f"    of which: import {n[1]:.2f} s, first frame {n[2]:.2f} s (projection in it {n[3] * 1e3:.1f} ms; numpy "
           f"backend {u[3] * 1e3:.1f} ms), interpreter start and the rest {n[0] - n[1] - n[2]:.2f} s")
     print()
