@@ -155,6 +155,8 @@ def _need_image(image: NDArray[np.float32] | None, who: str) -> NDArray[np.float
 
 #: numpy's bit generators of 64-bit words whose 32-bit draws split each word, low half first
 _RAW64 = (np.random.PCG64, np.random.PCG64DXSM, np.random.SFC64, np.random.Philox)
+#: fewer 32-bit draws than this: numpy's own draws (reading the generator's state costs more than it saves)
+_RAW_WORDS = 4096
 
 
 def _uint8_draws(rng: np.random.Generator, count: int) -> NDArray[np.uint8]:
@@ -172,7 +174,7 @@ def _uint8_draws(rng: np.random.Generator, count: int) -> NDArray[np.uint8]:
         return rng.integers(0, 256, size=count, dtype=np.uint8)
     words = (count + 3) // 4
     bits = rng.bit_generator
-    if words >= 2 and type(bits) in _RAW64 and not bits.state["has_uint32"]:
+    if words >= _RAW_WORDS and type(bits) in _RAW64 and not bits.state["has_uint32"]:
         # A generator of 64-bit words that keeps no 32-bit half: its 32-bit draws are the low
         # then the high half of each word, so the raw words read as uint32 are the same draws
         # (in half the time); an odd last draw is numpy's own (it keeps the other half, as
@@ -306,6 +308,12 @@ def _adaptive_table(patch_size: int, sigma_xy: float, sigma_i: float, threshold:
     table32 = table.astype(np.float32)
     table32.flags.writeable = False
     return table32
+
+
+@functools.lru_cache(maxsize=64)
+def _sized(pattern: RandomPattern | RGBPattern, patch_size: int) -> RandomPattern | RGBPattern:
+    """``pattern`` with ``patch_size`` (patterns are frozen and hashable: made once per setting)."""
+    return attrs.evolve(pattern, patch_size=patch_size)
 
 
 @attrs.frozen
@@ -464,5 +472,4 @@ class AdaptivePattern:
         hint: NDArray[np.int64],
         k: NDArray[np.int64],
     ) -> NDArray[np.float32]:
-        inner = attrs.evolve(self.values_from, patch_size=self.patch_size)
-        return inner.values(hints, image, rng, hint, k)
+        return _sized(self.values_from, self.patch_size).values(hints, image, rng, hint, k)

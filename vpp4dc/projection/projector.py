@@ -946,6 +946,8 @@ class VirtualPatternProjector:
         taps = painted_taps(hints, pattern, image, rng, whint, wk)
         del whint, wk
         pad_left, hp, wp = pair_padding(taps, (h, w), divisor, pad=self.pad, splat=self.splat)
+        if self.native:  # (the compiled render finds its rows itself)
+            return self._render_native(taps, pad_left, (hp, wp), (h, w))
         rows = (int(hints.y.min()) - ps // 2, min(int(hints.y.max()) + ps // 2, h - 1))
         return self.render(taps, n, pad_left, (hp, wp), (h, w), rows)
 
