@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import json
+import os
 import sys
 
 import attrs
@@ -177,11 +178,18 @@ def test_scene_cache_folder_trains_with_a_held_out_frame(tmp_path):
     assert summary["step"] == 2 and np.isfinite(summary["val"]["epe"])
 
 
-def test_cli(tmp_path, capsys):
+def test_cli(tmp_path, capsys, monkeypatch):
+    import cv2
+
+    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):  # (--threads sets them: put back after)
+        monkeypatch.delenv(var, raising=False)
+    cv2_threads = cv2.getNumThreads()
     args = ["train", "--config", "tiny", "--steps", "2", "--batch-size", "1", "--crop", "32", "64", "--iters", "1",
             "--out", str(tmp_path / "run"), "--threads", "1", "--init-from-hints", "--augmentation",
             '{"density": [0.01, 0.02], "scanlines": 0.0}']
     assert main(args) == 0
+    assert os.environ["OMP_NUM_THREADS"] == "1" and cv2.getNumThreads() == 1  # --threads caps every pool
+    cv2.setNumThreads(cv2_threads)
     summary = json.loads(capsys.readouterr().out)
     assert summary["step"] == 2
     cfg = json.loads((tmp_path / "run" / "config.json").read_text())

@@ -44,6 +44,7 @@ from vpp4dc.training.augmentation import (
     sample_rng,
 )
 from vpp4dc.errors import InputError, OutputError, PluginError
+from vpp4dc.runs.executors.base import limit_threads
 
 from .adapters import (
     ADAPTERS,
@@ -430,7 +431,8 @@ def train(cfg: TrainConfig, run_dir: str | os.PathLike[str], *, resume: bool = F
         run_dir: the run folder (created).
         resume: continue from the latest checkpoint.
         stop_after: stop (with a checkpoint) after this step, e.g. to split a run over sessions.
-        threads: torch CPU threads.
+        threads: CPU threads of this process (torch, OpenCV, BLAS and vpp4dc's compiled
+            loops: `vpp4dc.runs.executors.base.limit_threads`).
         workers: DataLoader worker processes (the batches do not depend on it).
         device: ``"cpu"``, ``"cuda"`` or None (CUDA when available).
         log: where progress lines go (default: stderr).
@@ -438,8 +440,8 @@ def train(cfg: TrainConfig, run_dir: str | os.PathLike[str], *, resume: bool = F
     from .common import resolve_device
 
     say = log or (lambda line: print(line, file=sys.stderr, flush=True))
-    if threads is not None:
-        torch.set_num_threads(int(threads))
+    if threads is not None:  # torch's, OpenCV's, BLAS's and the projector's threads
+        limit_threads(int(threads))
     dev = resolve_device(device)
     run = Path(os.fspath(run_dir))
     if run.exists() and not run.is_dir():
