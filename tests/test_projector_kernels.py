@@ -197,3 +197,35 @@ def test_threads_follow_the_work_and_the_limit(monkeypatch):
     for bad in (0, -1, 1.5, True, "2"):
         with pytest.raises(InputError, match="threads: must be an integer >= 1 or None"):
             VirtualPatternProjector(threads=bad)
+
+
+@pytest.mark.skipif(not hasattr(__import__("os"), "fork"), reason="needs os.fork (POSIX)")
+def test_render_helpers_after_fork(monkeypatch):
+    """A forked child renders on helper threads of its own (the parent's are not in the child)."""
+    import os
+
+    monkeypatch.setattr(pj, "MIN_ROWS_WORK", 1)
+    hints, image = _scene(4, 3000, shuffle=False, h=120, w=300)
+    expected = VirtualPatternProjector(backend="numpy", threads=1).project(
+        hints, AdaptivePattern(), image, np.random.default_rng(2))
+    VirtualPatternProjector(backend="native", threads=2).project(  # the parent's helpers start
+        hints, AdaptivePattern(), image, np.random.default_rng(2))
+    pid = os.fork()
+    if pid == 0:  # the child: the same pair on two threads (exit 0), or exit 1
+        code = 1
+        try:
+            pair = VirtualPatternProjector(backend="native", threads=2).project(
+                hints, AdaptivePattern(), image, np.random.default_rng(2))
+            code = 0 if all(np.array_equal(getattr(pair, n), getattr(expected, n)) for n in PLANES) else 1
+        finally:
+            os._exit(code)
+    import time
+
+    deadline = time.monotonic() + 120  # (a deadlock in the child fails the test instead of hanging it)
+    while (done := os.waitpid(pid, os.WNOHANG))[0] == 0 and time.monotonic() < deadline:
+        time.sleep(0.05)
+    if done[0] == 0:
+        os.kill(pid, 9)
+        os.waitpid(pid, 0)
+        pytest.fail("the forked child did not finish its projection within 120 s")
+    assert os.WIFEXITED(done[1]) and os.WEXITSTATUS(done[1]) == 0
