@@ -51,7 +51,9 @@ pairs: the same winners in the same order, and every target pixel's float64 sums
 the same order (floor columns in contribution order, then ceil columns, then the two added;
 the foreground and the occluded layer apart). The native backend renders the pair row by
 row (a target pixel only receives contributions from its own row), with per-column
-accumulators that stay in cache. Both agree with [`ReferenceProjector`][vpp4dc.projection.reference_projector.ReferenceProjector]
+accumulators that stay in cache, and shares the rows out to helper threads (as it does the
+patterns' per-offset and per-tap loops; `VirtualPatternProjector.threads`,
+[`vpp4dc.projection.threads`][vpp4dc.projection.threads]): the pair does not depend on how many. Both agree with [`ReferenceProjector`][vpp4dc.projection.reference_projector.ReferenceProjector]
 within 1e-4. Whichever backend renders, the steps around the render (the tap positions in
 [`painted_taps`][vpp4dc.projection.projector.painted_taps], [`pair_padding`][vpp4dc.projection.projector.pair_padding], and the patterns' weights and random values) run
 compiled helpers of the same module when it is built, with exactly the values of their numpy
@@ -842,15 +844,15 @@ def _reproject_occluded(
 # --------------------------------------------------------------------------- the projector
 
 #: Work (pixels of the pair plus 16 per painted pixel, the native render's balance of the two)
-#: below which an extra render thread costs more than it saves (starting and joining a thread
-#: is tens of microseconds).
+#: below which an extra render thread costs more than it saves (waking a helper thread and
+#: waiting for it).
 MIN_ROWS_WORK: int = 1 << 17
+
 
 def render_threads(painted: int, pixels: int, threads: int | None = None) -> int:
     """Threads the native render uses for ``painted`` painted pixels on a pair of ``pixels``
     pixels: `worker_threads` of ``16 * painted + pixels`` units, one per `MIN_ROWS_WORK`."""
     return worker_threads(16 * int(painted) + int(pixels), MIN_ROWS_WORK, threads)
-
 
 
 @attrs.frozen
