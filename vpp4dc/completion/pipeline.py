@@ -630,7 +630,8 @@ class Pipeline:
         is an [`InputError`][vpp4dc.errors.InputError] naming the baselines that would fit, one where most are a
         warning; hints above the matcher's reach are dropped (`_drop_unreachable`).
         """
-        check_depth_scale(depth[depth > 0], "sparse_depth")
+        flat = depth.ravel()
+        check_depth_scale(np.take(flat, np.flatnonzero(flat > 0)), "sparse_depth")  # (faster than depth[depth > 0])
         hints = self._canonical_hints(depth)  # depth is already checked: no second as_depth_map
         if len(hints) == 0 and (depth > 0).any():
             raise InputError(f"sparse_depth: none of the {int((depth > 0).sum())} hints has a representable virtual "

@@ -30,6 +30,17 @@ def _shape2(value: Any) -> tuple[int, int]:
     return int(value[0]), int(value[1])
 
 
+def _positive_pixels(d: NDArray[Any]) -> tuple[NDArray[np.intp], NDArray[np.intp], NDArray[Any]]:
+    """``(ys, xs, values)`` of the pixels > 0 of the ``(H, W)`` map ``d``, in raster order.
+
+    By flat index (``np.nonzero`` of a 2-D mask is 5x slower than of the flat one plus a divmod).
+    """
+    flat_map = d.ravel()
+    flat = np.flatnonzero(flat_map > 0)
+    ys, xs = np.divmod(flat, d.shape[1]) if d.shape[1] else (flat, flat)
+    return ys, xs, np.take(flat_map, flat)
+
+
 @attrs.frozen(eq=False)
 class Hints:
     """Hints in the canonical (target-to-the-right) orientation.
@@ -68,14 +79,15 @@ class Hints:
     def __len__(self) -> int:
         return int(self.y.shape[0])
 
+
     @classmethod
     def from_disparity_map(cls, disparity: NDArray[np.floating]) -> Hints:
         """Hints at every pixel of an ``(H, W)`` map with a finite disparity > 0, in raster order."""
         d = np.asarray(disparity)
         if d.ndim != 2:
             raise InputError(f"disparity: expected (H, W), got shape {d.shape}")
-        ys, xs = np.nonzero(d > 0)  # NaN > 0 is False
-        values = d[ys, xs].astype(np.float64)
+        ys, xs, values = _positive_pixels(d)  # NaN > 0 is False
+        values = values.astype(np.float64)
         keep = values < np.inf
         if not keep.all():
             ys, xs, values = ys[keep], xs[keep], values[keep]
@@ -103,8 +115,8 @@ class Hints:
         d = np.asarray(depth)
         if d.ndim != 2:
             raise InputError(f"depth: expected (H, W), got shape {d.shape}")
-        ys, xs = np.nonzero(d > 0)
-        values = np.asarray(depth_to_disparity(d[ys, xs].astype(np.float64)), dtype=np.float64)
+        ys, xs, z = _positive_pixels(d)
+        values = np.asarray(depth_to_disparity(z.astype(np.float64)), dtype=np.float64)
         if values.shape != ys.shape:
             raise InputError(f"depth_to_disparity: returned shape {values.shape} for {ys.shape} depths")
         keep = (values > 0) & (values < np.inf)
