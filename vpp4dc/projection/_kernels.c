@@ -996,8 +996,8 @@ static PyObject *k_render(PyObject *self, PyObject *args)
         job.row_end = row_end;
         job.order = g_order;
         /* Few painted pixels (fewer than one per 16 pixels of the pair): the planes are
-         * blanked first, and each row only writes what is painted; otherwise each row is
-         * blanked as it is rendered (one pass over memory). */
+         * blanked BLANK_ROWS rows at a time just before those rows are painted, and each row
+         * only writes what is painted; otherwise each row is blanked as it is rendered. */
         job.blank = m < size / 16;
         job.do_occ = do_occ;
         job.margin = margin;
