@@ -52,7 +52,8 @@ def add_train_command(subparsers: Any) -> None:
     p.add_argument("--checkpoint-every", type=int, default=100)
     p.add_argument("--keep", type=int, default=3, help="checkpoints kept (0: all)")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--threads", type=int, default=None, help="torch CPU threads")
+    p.add_argument("--threads", type=int, default=None,
+                   help="CPU threads of this process: torch, OpenCV, BLAS and vpp4dc's compiled loops")
     p.add_argument("--workers", type=int, default=0, help="DataLoader workers (batches do not depend on it)")
     p.add_argument("--device", default=None, help="cpu or cuda (default: cuda when available)")
     p.add_argument("--mixed-precision", action="store_true", help="float16 autocast on CUDA")
