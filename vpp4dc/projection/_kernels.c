@@ -28,9 +28,10 @@
  * The cost follows the number of hints (plus one pass writing the output planes): scratch
  * memory indexed by pixel or by column persists between calls and only the entries a call
  * touched are reset. The GIL is held throughout (the scratch is shared), so concurrent calls
- * from threads serialise; render may share its work out to helper threads of its own (POSIX
- * threads kept between calls, no Python call in them, taking chunks of rows, each with its
- * own scratch), which changes no result.
+ * from threads serialise; render and the per-offset, per-tap and per-pixel loops may share
+ * their work out to helper threads of their own (POSIX threads kept between calls, no Python
+ * call in them: render's chunks of rows, each with its own scratch, and the loops' items),
+ * which changes no result.
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
@@ -42,7 +43,7 @@
 #endif
 #if !defined(_WIN32) && !defined(VPP_NO_THREADS)
 #include <pthread.h>
-#define VPP_THREADS 1  /* render: chunks of rows on threads */
+#define VPP_THREADS 1  /* helper threads (run_with_helpers) */
 #endif
 
 #if defined(__GNUC__) || defined(__clang__)
@@ -54,7 +55,7 @@
 #endif
 enum { PREFETCH_AHEAD = 16 };  /* scattered grid accesses: fetch this many entries ahead */
 enum { BLANK_ROWS = 16 };      /* render, few painted pixels: rows blanked at a time, just before they are painted */
-enum { MAX_THREADS = 8 };      /* render: at most this many threads */
+enum { MAX_THREADS = 8 };      /* at most this many threads per call */
 
 #ifdef VPP_THREADS
 /*
