@@ -1,11 +1,18 @@
 """The designs of ``vpp4dc train`` on one held-out procedural set (docs/training.md, issue 10).
 
     python benchmarks/val_designs.py LABEL=RUN_DIR[:CHECKPOINT] ... [--crop 256 256] [--samples 16]
+        [--density LO HI] [--init linear] [--scanlines P] [--iters N]
 
 Each run's network (RAFT-Stereo or PSMNet, as its ``config.json`` says; ``CHECKPOINT``: a file of
-``RUN_DIR/checkpoints`` or any path, default the latest) is validated on the same samples: stream 1
-of seed 0 at ``--crop`` (PSMNet needs >= 256 x 256), every run's own augmentation settings. Prints
-a markdown table: EPE and bad-3 of the network and of the interpolated hints it starts from.
+``RUN_DIR/checkpoints`` or any path, default the latest; ``all``: every checkpoint of the run, oldest
+first) is validated on the same samples: stream 1 of seed 0 at ``--crop`` (PSMNet needs >= 256 x 256),
+every run's own augmentation settings unless ``--density``, ``--init``, ``--scanlines`` or
+``--iters`` set them for every run (a probe of one regime, e.g. sparse hints on KITTI-sized crops:
+``--crop 352 1216 --density 0.001 0.001 --init linear``). Prints a markdown table: EPE and bad-3 of
+the network and of the interpolated hints it starts from, and the relative depth error
+``|z - z*| / z*`` (mean and root mean square over the ground-truth pixels; with ``z = b f / d`` it is
+``|d - d*| / d``, independent of the virtual baseline) of both: the metric that weighs far pixels as
+the real frames' MAE and RMSE in metres do.
 """
 
 from __future__ import annotations
@@ -27,30 +34,80 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--crop", type=int, nargs=2, default=(256, 256))
     ap.add_argument("--samples", type=int, default=16)
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--density", type=float, nargs=2, default=None, metavar=("LO", "HI"),
+                    help="hint density range for every run (default: each run's own)")
+    ap.add_argument("--init", choices=("nearest", "linear", "mixed"), default=None,
+                    help="interpolation the refinement starts from (default: each run's own)")
+    ap.add_argument("--scanlines", type=float, default=None, help="probability of scan-line hints")
+    ap.add_argument("--iters", type=int, default=None, help="refinement iterations (default: each run's val_iters)")
     args = ap.parse_args(argv)
+    overrides: dict[str, object] = {}
+    if args.density is not None:
+        overrides["density"] = tuple(args.density)
+    if args.init is not None:
+        overrides["init"] = args.init
+    if args.scanlines is not None:
+        overrides["scanlines"] = args.scanlines
     torch.set_num_threads(args.threads)
-    print(f"held-out procedural samples: stream 1, seed 0, {args.samples} x {args.crop[0]}x{args.crop[1]}\n")
-    print("| design | checkpoint | EPE px | bad-3 % | interpolated hints: EPE px | bad-3 % |")
-    print("|---|---|---:|---:|---:|---:|")
+    print(f"held-out procedural samples: stream 1, seed 0, {args.samples} x {args.crop[0]}x{args.crop[1]}"
+          f"{', ' + json.dumps(overrides) if overrides else ''}\n")
+    print("| design | checkpoint | EPE px | bad-3 % | rel. depth error (mean / RMS) | "
+          "interpolated hints: EPE px | bad-3 % | rel. depth error (mean / RMS) |")
+    print("|---|---|---:|---:|---:|---:|---:|---:|")
     for spec in args.runs:
         label, _, rest = spec.partition("=")
         run_text, _, ckpt_text = rest.partition(":")
         run = Path(run_text)
         saved = TrainConfig.from_json(json.loads((run / "config.json").read_text()))
-        if ckpt_text:
-            ckpt = Path(ckpt_text) if Path(ckpt_text).is_file() else run / "checkpoints" / ckpt_text
+        everything = sorted((run / "checkpoints").glob("step_*.pt"))
+        if ckpt_text == "all":
+            ckpts = everything
+        elif ckpt_text:
+            ckpts = [Path(ckpt_text) if Path(ckpt_text).is_file() else run / "checkpoints" / ckpt_text]
         else:
-            ckpt = sorted((run / "checkpoints").glob("step_*.pt"))[-1]
-        # the weights load as a warm start would (run checkpoints, exported files, PSMNet's .tar)
-        cfg = attrs.evolve(saved, crop=tuple(args.crop), seed=0, val_samples=args.samples, init_weights=str(ckpt))
-        model = build_model(cfg, torch.device("cpu"))
-        _, val_src, _ = make_sources("procedural", cfg.crop)
-        data = VPPTrainingSet(val_src, cfg.make_augmentation(), seed=0, stream=1, length=args.samples)
-        loader = torch.utils.data.DataLoader(data, batch_size=1, shuffle=False)
-        m = validate_model(model, cfg, loader, torch.device("cpu"))
-        print(f"| {label} | {ckpt.name} | {m['epe']:.3f} | {m['bad3']:.2f} | {m['init_epe']:.3f} | "
-              f"{m['init_bad3']:.2f} |", flush=True)
+            ckpts = everything[-1:]
+        if not ckpts:
+            ap.error(f"{run}: no checkpoint in {run / 'checkpoints'}")
+        augmentation = {**saved.augmentation, **overrides}
+        for ckpt in ckpts:
+            # the weights load as a warm start would (run checkpoints, exported files, PSMNet's .tar)
+            cfg = attrs.evolve(saved, crop=tuple(args.crop), seed=0, val_samples=args.samples,
+                               init_weights=str(ckpt), init_partial=False, augmentation=augmentation,
+                               val_iters=args.iters or saved.val_iters)
+            model = build_model(cfg, torch.device("cpu"))
+            _, val_src, _ = make_sources("procedural", cfg.crop)
+            data = VPPTrainingSet(val_src, cfg.make_augmentation(), seed=0, stream=1, length=args.samples)
+            loader = torch.utils.data.DataLoader(data, batch_size=1, shuffle=False)
+            m = validate_model(model, cfg, loader, torch.device("cpu"))
+            net_rel, init_rel = relative_depth_errors(model, cfg, loader)
+            print(f"| {label} | {ckpt.name} | {m['epe']:.3f} | {m['bad3']:.2f} | {net_rel[0]:.4f} / {net_rel[1]:.4f} | "
+                  f"{m['init_epe']:.3f} | {m['init_bad3']:.2f} | {init_rel[0]:.4f} / {init_rel[1]:.4f} |", flush=True)
     return 0
+
+
+def relative_depth_errors(model: object, cfg: object, loader: object) -> tuple[tuple[float, float], tuple[float, float]]:
+    """``((mean, rms), (mean, rms))`` of ``|d - d*| / d`` (= ``|z - z*| / z*``) over the ground-truth
+    pixels of ``loader``'s samples, for the network and for the interpolated hints; disparities
+    below 0.1 px count as 0.1 px (a depth of ``b f / 0.1``)."""
+    import numpy as np
+    import torch
+    from vpp4dc_torch.train import run_model
+
+    sums = np.zeros(4)
+    total = 0
+    model.eval()  # type: ignore[attr-defined]
+    with torch.no_grad():
+        for batch in loader:  # type: ignore[attr-defined]
+            pred = run_model(model, batch, cfg, cfg.val_iters)  # type: ignore[arg-type, attr-defined]
+            v = batch["valid"].bool()
+            gt = batch["disparity"][v]
+            for k, d in enumerate((pred.float()[v], batch["init"][v])):
+                rel = (d - gt).abs() / d.clamp(min=0.1)
+                sums[2 * k] += float(rel.sum())
+                sums[2 * k + 1] += float((rel * rel).sum())
+            total += int(v.sum())
+    n = max(total, 1)
+    return (sums[0] / n, (sums[1] / n) ** 0.5), (sums[2] / n, (sums[3] / n) ** 0.5)
 
 
 if __name__ == "__main__":

@@ -349,3 +349,34 @@ def test_lock_names_other_than_the_two_kinds_are_refused(tmp_path):
     with pytest.raises(ValueError, match="image lock"):
         OutputLock(tmp_path, name="mine.lock")
     assert image_lock_name("a/b") == ".a_b.vpp4dc.lock"
+
+
+def _folder_lock_file(out: Path, age_s: float) -> Path:
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / LOCK_NAME  # held by this (live) process, as a folder run's would be
+    path.write_text(json.dumps({"what": "vpp4dc eval", "pid": os.getpid(), "host": socket.gethostname()}))
+    if age_s:
+        t = path.stat().st_mtime - age_s
+        os.utime(path, (t, t))
+    return path
+
+
+def test_an_image_run_waits_for_a_folder_lock_that_is_giving_itself_up(tmp_path):
+    import threading
+
+    out = tmp_path / "out"
+    lock = _folder_lock_file(out, 0)
+    threading.Timer(0.2, lock.unlink).start()  # the folder run saw an image lock and gave up
+    with OutputLock(out, what="vpp4dc complete a", name=image_lock_name("a")):
+        assert not lock.exists()
+
+
+def test_an_image_run_refuses_a_folder_lock_that_stays(tmp_path):
+    out = tmp_path / "out"
+    _folder_lock_file(out, 0)  # young, but it stays: the folder run did not see the image lock
+    with pytest.raises(OutputError, match="vpp4dc eval"):
+        OutputLock(out, what="vpp4dc complete a", name=image_lock_name("a")).acquire()
+    assert not (out / image_lock_name("a")).exists()
+    _folder_lock_file(out, 30)  # an old folder lock: a running folder run, refused at once
+    with pytest.raises(OutputError, match="vpp4dc eval"):
+        OutputLock(out, what="vpp4dc complete a", name=image_lock_name("a")).acquire()

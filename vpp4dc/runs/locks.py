@@ -15,7 +15,10 @@
   (a live folder lock for an image lock, any live image lock for a folder lock), giving its
   own up when it finds one. Of two runs starting together at least one sees the other
   (each file exists before its owner looks), so a single-image run never writes into a
-  folder that ``complete --input-folder`` or ``eval`` is writing, nor the other way round;
+  folder that ``complete --input-folder`` or ``eval`` is writing, nor the other way round.
+  So that runs starting together are not all refused, an image run that finds a folder lock
+  less than two seconds old waits up to a second for it to go (the folder run gives up when
+  it sees the image lock; a folder lock that stays has not seen it, and the image run gives up);
 * a lock left by a run that was killed (its PID no longer exists on this host) is taken
   over, so a rerun resumes; a lock from another host (shared file system) is never
   guessed stale: the message says which file to delete once that run is gone;
@@ -102,6 +105,30 @@ def _is_stale(path: Path) -> bool:
     return pid != os.getpid() and not _pid_alive(pid)
 
 
+#: An image lock that finds a folder lock this young (s) waits up to `DECIDE_S` for it to go.
+YOUNG_S = 2.0
+DECIDE_S = 1.0
+
+
+def _wait_for_a_new_folder_lock_to_decide(path: Path) -> None:
+    """Return when the folder lock ``path`` is gone, or older than `YOUNG_S`, or after `DECIDE_S`.
+
+    The tie-break of runs that start together: a folder lock that was just created may be
+    about to see this image lock and give itself up (a folder run never waits), so the image
+    run waits a moment for that instead of giving up too, which would leave every run refused.
+    A folder lock that stays has not seen this image lock: the image run then gives up.
+    """
+    deadline = time.monotonic() + DECIDE_S
+    while time.monotonic() < deadline:
+        try:
+            age = time.time() - path.stat().st_mtime
+        except FileNotFoundError:
+            return
+        if age >= YOUNG_S:
+            return
+        time.sleep(0.01)
+
+
 class OutputLock:
     """Use of an output folder by one run (a context manager): the whole folder, or one image's outputs.
 
@@ -184,6 +211,8 @@ class OutputLock:
         else:
             others = [self.folder / LOCK_NAME]
         for other in others:
+            if not self.exclusive:
+                _wait_for_a_new_folder_lock_to_decide(other)
             if not os.path.lexists(other) or _is_stale(other):
                 continue  # a killed run's lock is ignored here (its own kind takes it over)
             _, text = _describe(other)

@@ -302,3 +302,36 @@ def test_training_inference_and_export_prepare_the_input_alike(tmp_path, normali
     other = attrs.evolve(cfg, normalize=not normalize)  # the flag matters: the other preparation differs
     with torch.no_grad():
         assert not torch.allclose(run_model(m.model, batch, other, 2), trained)
+
+
+def test_frozen_modules_keep_their_warm_start_weights_and_the_rest_learns(tmp_path):
+    first = TrainConfig(config="tiny", steps=2, batch_size=1, crop=(32, 64), iters=1, seed=0)
+    train(first, tmp_path / "start", log=_quiet)
+    start = tmp_path / "start" / "checkpoints" / "step_000002.pt"
+    cfg = attrs.evolve(first, steps=3, lr=1e-3, init_weights=str(start), freeze=("fnet", "cnet"), seed=1)
+    lines: list[str] = []
+    train(cfg, tmp_path / "frozen", log=lines.append)
+    assert any(line.startswith("freeze: ") for line in lines)
+    before = torch.load(start, weights_only=True)["model"]
+    after = _final_state(tmp_path / "frozen")["model"]
+    params = {n for n, _ in RAFTStereo("tiny").named_parameters()}
+    frozen = {k for k in params if k.split(".")[0] in ("fnet", "cnet")}
+    assert frozen and params - frozen
+    assert all(torch.equal(before[k], after[k]) for k in frozen)
+    assert any(not torch.equal(before[k], after[k]) for k in params - frozen)
+    assert json.loads((tmp_path / "frozen" / "config.json").read_text())["freeze"] == ["fnet", "cnet"]
+    done = train(cfg, tmp_path / "frozen", resume=True, log=_quiet)  # the saved list reads back
+    assert done["step"] == 3
+
+
+def test_freeze_names_what_is_wrong(tmp_path):
+    with pytest.raises(InputError, match="needs init_weights"):
+        TrainConfig(config="tiny", freeze=("fnet",))
+    with pytest.raises(InputError, match="module name prefixes"):
+        TrainConfig(config="tiny", freeze=("fnet.",), init_weights="x.pt")
+    first = TrainConfig(config="tiny", steps=1, batch_size=1, crop=(32, 64), iters=1, seed=0)
+    train(first, tmp_path / "start", log=_quiet)
+    cfg = attrs.evolve(first, init_weights=str(tmp_path / "start" / "checkpoints" / "step_000001.pt"),
+                       freeze=("encoder",))
+    with pytest.raises(InputError, match=r"'encoder' names no parameter.*fnet"):
+        train(cfg, tmp_path / "bad", log=_quiet)

@@ -65,6 +65,9 @@ def add_train_command(subparsers: Any) -> None:
                         "(e.g. a warm start at another resolution)")
     p.add_argument("--relative-weight", type=float, default=0.0,
                    help="weight of the relative error |d - gt| / max(gt, 1) in the loss (far pixels count more)")
+    p.add_argument("--freeze", nargs="+", default=[], metavar="PREFIX",
+                   help="with --init-weights: keep the parameters under these module paths fixed "
+                        "(e.g. fnet cnet: RAFT-Stereo's feature and context encoders)")
     p.set_defaults(func=run)
 
 
@@ -88,7 +91,7 @@ def run(args: argparse.Namespace) -> int:
                       checkpoint_every=args.checkpoint_every, keep=args.keep, normalize=not args.no_normalize,
                       augmentation=augmentation, mixed_precision=args.mixed_precision,
                       zero_init_head=args.zero_init_head, init_partial=args.init_partial,
-                      relative_weight=args.relative_weight)
+                      relative_weight=args.relative_weight, freeze=tuple(args.freeze))
     summary = train(cfg, args.out, resume=args.resume, stop_after=args.stop_after, threads=args.threads,
                     workers=args.workers, device=args.device)
     json.dump(summary, sys.stdout, indent=2, default=float)

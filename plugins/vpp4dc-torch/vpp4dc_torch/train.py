@@ -57,7 +57,7 @@ from .adapters import (
 )
 
 __all__ = ["PSMNET_LOSS_WEIGHTS", "PSMNET_MAX_DISPARITY", "TRAINABLE", "TrainConfig", "VPPTrainingSet",
-           "build_model", "export_weights", "make_sources", "psmnet_loss", "run_model", "sequence_loss", "train",
+           "build_model", "export_weights", "frozen_parameters", "make_sources", "psmnet_loss", "run_model", "sequence_loss", "train",
            "training_loss", "validate_model"]
 
 #: the registry names of the networks ``vpp4dc train`` trains (one adapter each, :mod:`vpp4dc_torch.adapters`)
@@ -71,6 +71,15 @@ def _crop(v: Any) -> tuple[int, int]:
     if h < 32 or w < 32 or h % 32 or w % 32:
         raise InputError(f"crop: height and width must be multiples of 32 (>= 32), got {h} x {w}")
     return (h, w)
+
+
+def _prefixes(v: Any) -> tuple[str, ...]:
+    if isinstance(v, str):
+        v = (v,)
+    out = tuple(v)
+    if not all(isinstance(x, str) and x and not x.startswith(".") and not x.endswith(".") for x in out):
+        raise InputError(f"freeze: module name prefixes such as 'fnet' or 'update_block.gru08', got {v!r}")
+    return out
 
 
 def _positive_int(instance: Any, attribute: attrs.Attribute, value: int) -> None:
@@ -115,6 +124,9 @@ class TrainConfig:
         relative_weight: weight of a relative term ``|d - gt| / max(gt, 1)`` added to every
             iteration's L1 in the sequence loss: it weighs far pixels (small disparities,
             where a pixel of error is metres of depth) more than plain L1 does.
+        freeze: parameter name prefixes (module paths, e.g. ``("fnet", "cnet")``: RAFT-Stereo's
+            feature and context encoders) left out of the optimizer: those weights stay as
+            ``init_weights`` gave them for the whole run. Each must name some parameter.
     """
 
     matcher: str = "raft-stereo"
@@ -141,6 +153,7 @@ class TrainConfig:
     zero_init_head: bool = False
     init_partial: bool = False
     relative_weight: float = 0.0
+    freeze: tuple[str, ...] = attrs.field(default=(), converter=_prefixes)
 
     def __attrs_post_init__(self) -> None:
         self.adapter.check(self)
@@ -150,6 +163,8 @@ class TrainConfig:
             raise InputError("init_partial: needs init_weights")
         if not (self.relative_weight >= 0 and math.isfinite(self.relative_weight)):
             raise InputError(f"relative_weight: a number >= 0, got {self.relative_weight!r}")
+        if self.freeze and not self.init_weights:
+            raise InputError("freeze: needs init_weights (frozen seeded weights would stay random)")
         if not (0 < self.gamma <= 1):
             raise InputError(f"gamma: in (0, 1], got {self.gamma!r}")
         if self.val_every < 0 or self.checkpoint_every < 1 or self.keep < 0 or self.val_samples < 1:
@@ -174,6 +189,7 @@ class TrainConfig:
     def to_json(self) -> dict[str, Any]:
         d = attrs.asdict(self)
         d["crop"] = list(self.crop)
+        d["freeze"] = list(self.freeze)
         return d
 
     @classmethod
@@ -273,6 +289,22 @@ def build_model(cfg: TrainConfig, device: torch.device) -> nn.Module:
     """The network of ``cfg`` on ``device``: seeded initial weights (``cfg.seed``), or those of ``cfg.init_weights``."""
     torch.manual_seed(cfg.seed)
     return cfg.adapter.build(cfg, device).to(device)
+
+
+def frozen_parameters(model: nn.Module, prefixes: Sequence[str]) -> list[str]:
+    """Stop the gradients of the parameters under ``prefixes`` (a name or a module path prefix of
+    it); returns their names. Raises ``InputError`` for a prefix that names no parameter."""
+    names = [n for n, _ in model.named_parameters()]
+    for pre in prefixes:
+        if not any(n == pre or n.startswith(pre + ".") for n in names):
+            tops = sorted({n.split(".")[0] for n in names})
+            raise InputError(f"freeze: {pre!r} names no parameter of the network (its modules: {tops})")
+    frozen = []
+    for n, p in model.named_parameters():
+        if any(n == pre or n.startswith(pre + ".") for pre in prefixes):
+            p.requires_grad_(False)
+            frozen.append(n)
+    return frozen
 
 
 def freeze_bn(model: nn.Module) -> None:
@@ -472,7 +504,11 @@ def train(cfg: TrainConfig, run_dir: str | os.PathLike[str], *, resume: bool = F
     model = build_model(cfg, dev)
     model.train()
     freeze_bn(model)
-    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay, eps=1e-8)
+    if cfg.freeze:
+        frozen = frozen_parameters(model, cfg.freeze)
+        n_frozen = sum(p.numel() for n, p in model.named_parameters() if n in set(frozen))
+        say(f"freeze: {len(frozen)} tensors ({n_frozen / 1e6:.2f} M parameters) under {list(cfg.freeze)} stay fixed")
+    opt = torch.optim.AdamW([p for p in model.parameters() if p.requires_grad], lr=cfg.lr, weight_decay=cfg.weight_decay, eps=1e-8)
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, cfg.lr, total_steps=cfg.steps + 100, pct_start=0.01,
                                                 cycle_momentum=False, anneal_strategy="linear")
     amp = cfg.mixed_precision and dev.type == "cuda"
