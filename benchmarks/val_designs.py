@@ -1,18 +1,20 @@
 """The designs of ``vpp4dc train`` on one held-out procedural set (docs/training.md, issue 10).
 
     python benchmarks/val_designs.py LABEL=RUN_DIR[:CHECKPOINT] ... [--crop 256 256] [--samples 16]
-        [--density LO HI] [--init linear] [--scanlines P] [--iters N]
+        [--augmentation JSON] [--iters N]
 
 Each run's network (RAFT-Stereo or PSMNet, as its ``config.json`` says; ``CHECKPOINT``: a file of
 ``RUN_DIR/checkpoints`` or any path, default the latest; ``all``: every checkpoint of the run, oldest
 first) is validated on the same samples: stream 1 of seed 0 at ``--crop`` (PSMNet needs >= 256 x 256),
-every run's own augmentation settings unless ``--density``, ``--init``, ``--scanlines`` or
-``--iters`` set them for every run (a probe of one regime, e.g. sparse hints on KITTI-sized crops:
-``--crop 352 1216 --density 0.001 0.001 --init linear``). Prints a markdown table: EPE and bad-3 of
-the network and of the interpolated hints it starts from, and the relative depth error
-``|z - z*| / z*`` (mean and root mean square over the ground-truth pixels; with ``z = b f / d`` it is
-``|d - d*| / d``, independent of the virtual baseline) of both: the metric that weighs far pixels as
-the real frames' MAE and RMSE in metres do.
+every run's own augmentation settings unless ``--augmentation`` or ``--iters`` set them for every
+run (a probe of one regime, e.g. 500 random hints on KITTI-sized crops with KITTI's disparities:
+``--crop 352 1216 --augmentation '{"density": [0.0012, 0.0012], "init": "linear", "scanlines": 0,
+"disparity_fraction": [0.04, 0.08]}'``). Prints a markdown table: EPE and bad-3 of the network and
+of the interpolated hints it starts from, and the relative depth error ``|z - z*| / z*`` (mean and
+root mean square over the ground-truth pixels; with ``z = b f / d`` it is ``|d - d*| / d``,
+independent of the virtual baseline; depths beyond ten times the truth count as ten times, as an
+evaluation clips depth to the sensor's range) of both: the metric that weighs far pixels as the
+real frames' MAE and RMSE in metres do.
 """
 
 from __future__ import annotations
@@ -34,20 +36,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--crop", type=int, nargs=2, default=(256, 256))
     ap.add_argument("--samples", type=int, default=16)
     ap.add_argument("--threads", type=int, default=1)
-    ap.add_argument("--density", type=float, nargs=2, default=None, metavar=("LO", "HI"),
-                    help="hint density range for every run (default: each run's own)")
-    ap.add_argument("--init", choices=("nearest", "linear", "mixed"), default=None,
-                    help="interpolation the refinement starts from (default: each run's own)")
-    ap.add_argument("--scanlines", type=float, default=None, help="probability of scan-line hints")
+    ap.add_argument("--augmentation", type=json.loads, default={}, metavar="JSON",
+                    help="VPPAugmentation options for every run, over each run's own (e.g. density, init, "
+                         "scanlines, disparity_fraction)")
     ap.add_argument("--iters", type=int, default=None, help="refinement iterations (default: each run's val_iters)")
     args = ap.parse_args(argv)
-    overrides: dict[str, object] = {}
-    if args.density is not None:
-        overrides["density"] = tuple(args.density)
-    if args.init is not None:
-        overrides["init"] = args.init
-    if args.scanlines is not None:
-        overrides["scanlines"] = args.scanlines
+    overrides: dict[str, object] = dict(args.augmentation)
     torch.set_num_threads(args.threads)
     print(f"held-out procedural samples: stream 1, seed 0, {args.samples} x {args.crop[0]}x{args.crop[1]}"
           f"{', ' + json.dumps(overrides) if overrides else ''}\n")
@@ -87,8 +81,8 @@ def main(argv: list[str] | None = None) -> int:
 
 def relative_depth_errors(model: object, cfg: object, loader: object) -> tuple[tuple[float, float], tuple[float, float]]:
     """``((mean, rms), (mean, rms))`` of ``|d - d*| / d`` (= ``|z - z*| / z*``) over the ground-truth
-    pixels of ``loader``'s samples, for the network and for the interpolated hints; disparities
-    below 0.1 px count as 0.1 px (a depth of ``b f / 0.1``)."""
+    pixels of ``loader``'s samples, for the network and for the interpolated hints; a disparity
+    below a tenth of the truth counts as that tenth (the error of a depth clipped at ten times the truth)."""
     import numpy as np
     import torch
     from vpp4dc_torch.train import run_model
@@ -102,7 +96,7 @@ def relative_depth_errors(model: object, cfg: object, loader: object) -> tuple[t
             v = batch["valid"].bool()
             gt = batch["disparity"][v]
             for k, d in enumerate((pred.float()[v], batch["init"][v])):
-                rel = (d - gt).abs() / d.clamp(min=0.1)
+                rel = (d - gt).abs() / torch.maximum(d, gt / 10)
                 sums[2 * k] += float(rel.sum())
                 sums[2 * k + 1] += float((rel * rel).sum())
             total += int(v.sum())
