@@ -72,36 +72,39 @@ def main(argv: list[str] | None = None) -> int:
             _, val_src, _ = make_sources("procedural", cfg.crop)
             data = VPPTrainingSet(val_src, cfg.make_augmentation(), seed=0, stream=1, length=args.samples)
             loader = torch.utils.data.DataLoader(data, batch_size=1, shuffle=False)
-            m = validate_model(model, cfg, loader, torch.device("cpu"))
-            net_rel, init_rel = relative_depth_errors(model, cfg, loader)
+            rel = RelativeDepthErrors()
+            m = validate_model(model, cfg, loader, torch.device("cpu"), each=rel.add)
+            net_rel, init_rel = rel.result()
             print(f"| {label} | {ckpt.name} | {m['epe']:.3f} | {m['bad3']:.2f} | {net_rel[0]:.4f} / {net_rel[1]:.4f} | "
                   f"{m['init_epe']:.3f} | {m['init_bad3']:.2f} | {init_rel[0]:.4f} / {init_rel[1]:.4f} |", flush=True)
     return 0
 
 
-def relative_depth_errors(model: object, cfg: object, loader: object) -> tuple[tuple[float, float], tuple[float, float]]:
-    """``((mean, rms), (mean, rms))`` of ``|d - d*| / d`` (= ``|z - z*| / z*``) over the ground-truth
-    pixels of ``loader``'s samples, for the network and for the interpolated hints; a disparity
-    below a tenth of the truth counts as that tenth (the error of a depth clipped at ten times the truth)."""
-    import numpy as np
-    import torch
-    from vpp4dc_torch.train import run_model
+class RelativeDepthErrors:
+    """``|d - d*| / d`` (= ``|z - z*| / z*``) over the ground-truth pixels of the batches given to
+    `add`, for the network and for the interpolated hints; a disparity below a tenth of the truth
+    counts as that tenth (the error of a depth clipped at ten times the truth)."""
 
-    sums = np.zeros(4)
-    total = 0
-    model.eval()  # type: ignore[attr-defined]
-    with torch.no_grad():
-        for batch in loader:  # type: ignore[attr-defined]
-            pred = run_model(model, batch, cfg, cfg.val_iters)  # type: ignore[arg-type, attr-defined]
-            v = batch["valid"].bool()
-            gt = batch["disparity"][v]
-            for k, d in enumerate((pred.float()[v], batch["init"][v])):
-                rel = (d - gt).abs() / torch.maximum(d, gt / 10)
-                sums[2 * k] += float(rel.sum())
-                sums[2 * k + 1] += float((rel * rel).sum())
-            total += int(v.sum())
-    n = max(total, 1)
-    return (sums[0] / n, (sums[1] / n) ** 0.5), (sums[2] / n, (sums[3] / n) ** 0.5)
+    def __init__(self) -> None:
+        self.sums = [0.0, 0.0, 0.0, 0.0]
+        self.total = 0
+
+    def add(self, pred: object, batch: dict[str, object]) -> None:
+        import torch
+
+        v = batch["valid"].bool()  # type: ignore[attr-defined]
+        gt = batch["disparity"][v]  # type: ignore[index]
+        for k, d in enumerate((pred.float()[v], batch["init"][v])):  # type: ignore[attr-defined, index]
+            rel = (d - gt).abs() / torch.maximum(d, gt / 10)
+            self.sums[2 * k] += float(rel.sum())
+            self.sums[2 * k + 1] += float((rel * rel).sum())
+        self.total += int(v.sum())
+
+    def result(self) -> tuple[tuple[float, float], tuple[float, float]]:
+        """``((mean, rms) of the network, (mean, rms) of the interpolated hints)``."""
+        n = max(self.total, 1)
+        s = self.sums
+        return (s[0] / n, (s[1] / n) ** 0.5), (s[2] / n, (s[3] / n) ** 0.5)
 
 
 if __name__ == "__main__":

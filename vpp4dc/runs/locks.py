@@ -211,7 +211,7 @@ class OutputLock:
         else:
             others = [self.folder / LOCK_NAME]
         for other in others:
-            if not self.exclusive:
+            if not self.exclusive and not _is_stale(other):
                 _wait_for_a_new_folder_lock_to_decide(other)
             if not os.path.lexists(other) or _is_stale(other):
                 continue  # a killed run's lock is ignored here (its own kind takes it over)

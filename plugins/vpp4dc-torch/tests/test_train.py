@@ -335,3 +335,14 @@ def test_freeze_names_what_is_wrong(tmp_path):
                        freeze=("encoder",))
     with pytest.raises(InputError, match=r"'encoder' names no parameter.*fnet"):
         train(cfg, tmp_path / "bad", log=_quiet)
+
+
+def test_freeze_refuses_tensors_a_partial_warm_start_leaves_random(tmp_path):
+    first = TrainConfig(config="tiny", steps=1, batch_size=1, crop=(32, 64), iters=1, seed=0)
+    train(first, tmp_path / "start", log=_quiet)
+    start = str(tmp_path / "start" / "checkpoints" / "step_000001.pt")
+    # a warm start of another width: the feature encoder's tensors do not fit, so they start fresh
+    cfg = attrs.evolve(first, config="small", init_weights=start, init_partial=True, freeze=("fnet",))
+    with pytest.raises(InputError, match=r"freeze: \['fnet\..*random initial values"):
+        train(cfg, tmp_path / "bad", log=_quiet)
+    train(attrs.evolve(cfg, freeze=()), tmp_path / "ok", log=_quiet)  # without freeze the same start runs

@@ -30,7 +30,13 @@ if TYPE_CHECKING:
     from .train import TrainConfig
 
 __all__ = ["ADAPTERS", "PSMNET_LOSS_WEIGHTS", "PSMNET_MAX_DISPARITY", "PSMNetTraining", "RAFTStereoTraining",
-           "TrainingAdapter", "adapter_for", "psmnet_loss", "sequence_loss"]
+           "TrainingAdapter", "adapter_for", "psmnet_loss", "sequence_loss", "under_prefixes"]
+
+
+def under_prefixes(name: str, prefixes: Sequence[str]) -> bool:
+    """True when the parameter ``name`` is one of ``prefixes`` or lies under one (``"fnet"``
+    covers ``"fnet.conv1.weight"``, not ``"fnet2.weight"``)."""
+    return any(name == pre or name.startswith(pre + ".") for pre in prefixes)
 
 PSMNET_LOSS_WEIGHTS = (0.5, 0.7, 1.0)   # the official PSMNet training weights of its three outputs
 PSMNET_MAX_DISPARITY = 192
@@ -129,6 +135,10 @@ class RAFTStereoTraining:
                 own = model.state_dict()
                 fits = {k: v for k, v in state.items() if k in own and tuple(v.shape) == tuple(own[k].shape)}
                 fresh = sorted(k for k in own if k not in fits)
+                stuck = [k for k in fresh if under_prefixes(k, cfg.freeze)]
+                if stuck:
+                    raise InputError(f"freeze: {stuck} are not in {Path(cfg.init_weights).name}, so they would "
+                                     "stay at their random initial values; freeze less or warm-start them")
                 print(f"init_partial: {len(fits)} tensors from {Path(cfg.init_weights).name}, "
                       f"{len(fresh)} fresh: {fresh}", flush=True)
                 state = {**own, **fits}

@@ -54,11 +54,12 @@ from .adapters import (
     adapter_for,
     psmnet_loss,
     sequence_loss,
+    under_prefixes,
 )
 
 __all__ = ["PSMNET_LOSS_WEIGHTS", "PSMNET_MAX_DISPARITY", "TRAINABLE", "TrainConfig", "VPPTrainingSet",
-           "build_model", "export_weights", "frozen_parameters", "make_sources", "psmnet_loss", "run_model", "sequence_loss", "train",
-           "training_loss", "validate_model"]
+           "build_model", "export_weights", "frozen_parameters", "make_sources", "psmnet_loss", "run_model",
+           "sequence_loss", "train", "training_loss", "validate_model"]
 
 #: the registry names of the networks ``vpp4dc train`` trains (one adapter each, :mod:`vpp4dc_torch.adapters`)
 TRAINABLE = tuple(ADAPTERS)
@@ -294,16 +295,14 @@ def build_model(cfg: TrainConfig, device: torch.device) -> nn.Module:
 def frozen_parameters(model: nn.Module, prefixes: Sequence[str]) -> list[str]:
     """Stop the gradients of the parameters under ``prefixes`` (a name or a module path prefix of
     it); returns their names. Raises ``InputError`` for a prefix that names no parameter."""
-    names = [n for n, _ in model.named_parameters()]
+    params = dict(model.named_parameters())
     for pre in prefixes:
-        if not any(n == pre or n.startswith(pre + ".") for n in names):
-            tops = sorted({n.split(".")[0] for n in names})
+        if not any(under_prefixes(n, (pre,)) for n in params):
+            tops = sorted({n.split(".")[0] for n in params})
             raise InputError(f"freeze: {pre!r} names no parameter of the network (its modules: {tops})")
-    frozen = []
-    for n, p in model.named_parameters():
-        if any(n == pre or n.startswith(pre + ".") for pre in prefixes):
-            p.requires_grad_(False)
-            frozen.append(n)
+    frozen = [n for n in params if under_prefixes(n, prefixes)]
+    for n in frozen:
+        params[n].requires_grad_(False)
     return frozen
 
 
@@ -432,9 +431,12 @@ def export_weights(model: nn.Module, run: Path) -> Path:
 # --------------------------------------------------------------------------- the loop
 
 
-def validate_model(model: nn.Module, cfg: TrainConfig, loader: Any, device: torch.device) -> dict[str, float]:
+def validate_model(model: nn.Module, cfg: TrainConfig, loader: Any, device: torch.device,
+                   each: Callable[[torch.Tensor, dict[str, torch.Tensor]], None] | None = None) -> dict[str, float]:
     """EPE (px) and bad-3 (%) of the network and of the interpolated hints over ``loader``'s
-    batches (pixel-weighted), as ``val.csv`` records them; the model returns to training mode."""
+    batches (pixel-weighted), as ``val.csv`` records them; the model returns to training mode.
+    ``each``, when given, is called with every batch's prediction ``(B, 1, H, W)`` px and the
+    batch, for metrics of the same pass."""
     model.eval()
     sums = np.zeros(4)
     total = 0
@@ -442,6 +444,8 @@ def validate_model(model: nn.Module, cfg: TrainConfig, loader: Any, device: torc
         for batch in loader:
             batch = {k: v.to(device) for k, v in batch.items()}
             pred = run_model(model, batch, cfg, cfg.val_iters)
+            if each is not None:
+                each(pred, batch)
             epe, bad3, n = _epe(pred, batch["disparity"], batch["valid"])
             iepe, ibad3, _ = _epe(batch["init"], batch["disparity"], batch["valid"])
             if n:
@@ -506,9 +510,10 @@ def train(cfg: TrainConfig, run_dir: str | os.PathLike[str], *, resume: bool = F
     freeze_bn(model)
     if cfg.freeze:
         frozen = frozen_parameters(model, cfg.freeze)
-        n_frozen = sum(p.numel() for n, p in model.named_parameters() if n in set(frozen))
+        n_frozen = sum(p.numel() for p in model.parameters() if not p.requires_grad)
         say(f"freeze: {len(frozen)} tensors ({n_frozen / 1e6:.2f} M parameters) under {list(cfg.freeze)} stay fixed")
-    opt = torch.optim.AdamW([p for p in model.parameters() if p.requires_grad], lr=cfg.lr, weight_decay=cfg.weight_decay, eps=1e-8)
+    trainable = [p for p in model.parameters() if p.requires_grad]
+    opt = torch.optim.AdamW(trainable, lr=cfg.lr, weight_decay=cfg.weight_decay, eps=1e-8)
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, cfg.lr, total_steps=cfg.steps + 100, pct_start=0.01,
                                                 cycle_momentum=False, anneal_strategy="linear")
     amp = cfg.mixed_precision and dev.type == "cuda"
