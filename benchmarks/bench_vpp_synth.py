@@ -1,7 +1,7 @@
-"""Seconds per frame of the VPP networks (v1 `vpp-synth` and v2 candidates) on this CPU, in one process.
+"""Seconds per frame of the VPP networks (v1 `vpp-synth`, v2 `vpp-synth-v2` or a candidate) on this CPU, in one process.
 
-    python benchmarks/bench_vpp_synth.py [--v2 RUN_DIR] [--v2-config fast] [--v2-iters 6]
-        [--threads 2] [--repeat 3] [--ddad] [--onnx [--v2-onnx FILE]]
+    python benchmarks/bench_vpp_synth.py [--v2 TAG|RUN_DIR|FILE] [--v2-config fast] [--v2-iters 6]
+        [--threads 2] [--repeat 3] [--ddad] [--onnx [--v2-onnx TAG|FILE]]
 
 Every row times ``matcher.compute`` (the network only) on the same virtual pair: the KITTI DC
 frame of ``../shared/data/kitti_dc`` cut to the benchmark's 1216x352 crop, 5 % of its ground
@@ -10,10 +10,11 @@ frame with its real LiDAR, baseline 0.30 m, one timed run per network since v1 t
 there). VPP + SGM on the same pair is the same-process baseline: each row prints its median
 seconds and its ratio to SGM and to v1, so rows compare across machines and loads.
 
-``--onnx`` adds ONNX Runtime rows: v1 by its shipped tag and v2 from ``--v2-onnx FILE``
-(``vpp4dc export raft-stereo --weights CKPT --config fast ...``). ``--v2 RUN_DIR`` takes a `vpp4dc train` run folder (its newest checkpoint; speed does not
-depend on how far it trained) or an exported weights file with ``--v2-config`` /
-``--v2-iters``. Nothing asserts on time.
+``--onnx`` adds ONNX Runtime rows: v1 by its shipped tag and v2 by ``--v2-onnx`` (default the
+shipped tag ``vpp-synth-v2``, or a file of ``vpp4dc export``). ``--v2`` is the shipped tag
+``vpp-synth-v2`` (default: its own options), a `vpp4dc train` run folder (its newest
+checkpoint; speed does not depend on how far it trained) or a weights file with
+``--v2-config`` / ``--v2-iters``. Nothing asserts on time.
 """
 
 from __future__ import annotations
@@ -74,15 +75,15 @@ def time_matcher(matcher: Any, pair: Any, hints: Any, context: Any, repeat: int)
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--v2", default=None, help="a vpp4dc train run folder or a weights file")
-    p.add_argument("--v2-config", default="fast")
-    p.add_argument("--v2-iters", type=int, default=6)
+    p.add_argument("--v2", default="vpp-synth-v2", help="a shipped tag, a vpp4dc train run folder or a weights file")
+    p.add_argument("--v2-config", default="fast", help="with a weights file: its configuration")
+    p.add_argument("--v2-iters", type=int, default=None, help="iterations (default: the tag's, else 6)")
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--repeat", type=int, default=3)
     p.add_argument("--ddad", action="store_true", help="the DDAD-like frame instead of KITTI (one run each)")
     p.add_argument("--onnx", action="store_true",
                    help="also ONNX Runtime rows (vpp4dc-onnx): v1 by its tag, v2 from --v2-onnx")
-    p.add_argument("--v2-onnx", default=None, help="v2 exported by vpp4dc export (an .onnx file)")
+    p.add_argument("--v2-onnx", default="vpp-synth-v2", help="v2 for ONNX Runtime: a shipped tag or an .onnx file")
     args = p.parse_args()
     import torch
 
@@ -103,20 +104,25 @@ def main() -> None:
     rows.append(("VPP + SGM (baseline)", time_matcher(sgm, pair, hints, context, repeat)))
     rows.append(("v1 vpp-synth (small, 12 iters)", time_matcher(v1, pair, hints, context, repeat)))
     if args.v2:
+        from vpp4dc_torch.pretrained import get_weights
         from vpp4dc_torch.trained import matcher_from_run
 
         src = Path(args.v2)
-        if src.is_dir():
-            v2 = matcher_from_run(src, checkpoint="latest", iters=args.v2_iters)
+        iters = {} if args.v2_iters is None else {"iters": args.v2_iters}
+        if get_weights("raft-stereo", args.v2) is not None:
+            v2 = create_matcher("raft-stereo", weights=args.v2, **iters)
+        elif src.is_dir():
+            v2 = matcher_from_run(src, checkpoint="latest", **iters)
         else:
             v2 = create_matcher("raft-stereo", weights=str(src), config=args.v2_config, context_variant=True,
-                                normalize=True, init_from_hints=True, iters=args.v2_iters)
-        rows.append((f"v2 {args.v2_config}, {args.v2_iters} iters", time_matcher(v2, pair, hints, context, repeat)))
+                                normalize=True, init_from_hints=True, **({"iters": 6} | iters))
+        rows.append((f"v2 {args.v2 if not src.exists() else v2.config}, {v2.iters} iters",
+                     time_matcher(v2, pair, hints, context, repeat)))
     if args.onnx:
         rows.append(("v1 vpp-synth, ONNX Runtime", time_matcher(
             create_matcher("onnx", model="vpp-synth", threads=args.threads), pair, hints, context, repeat)))
         if args.v2_onnx:
-            rows.append(("v2, ONNX Runtime", time_matcher(
+            rows.append((f"v2 {Path(args.v2_onnx).name}, ONNX Runtime", time_matcher(
                 create_matcher("onnx", model=args.v2_onnx, threads=args.threads), pair, hints, context, repeat)))
     base, first = rows[0][1], rows[1][1]
     print(f"frame {pair.left.shape[1]}x{pair.left.shape[0]} (padded pair), torch {torch.__version__}, "

@@ -1,4 +1,4 @@
-"""The shipped network (``model="vpp-synth"``), the hints input and the session options; no torch."""
+"""The shipped networks (``model="vpp-synth"``, ``"vpp-synth-v2"``), the hints input and the session options; no torch."""
 
 from __future__ import annotations
 
@@ -107,21 +107,23 @@ def test_description_hints_fields_are_validated():
     assert ModelDescription.from_json(d.to_json()) == d
 
 
-def test_the_shipped_network_by_name():
-    entry = shipped.get_model("vpp-synth")
+@pytest.mark.parametrize("name, init", [("vpp-synth", "nearest"), ("vpp-synth-v2", "linear")])
+def test_the_shipped_network_by_name(name, init):
+    assert [m.name for m in shipped.list_models()] == ["vpp-synth", "vpp-synth-v2"]
+    entry = shipped.get_model(name)
     assert entry is not None and entry.path.is_file()
     assert file_sha256(entry.path) == entry.sha256
     assert entry.path.stat().st_size <= 20e6
-    m = create_matcher("onnx", model="vpp-synth")
+    m = create_matcher("onnx", model=name)
     assert m.info.uses_hints and m.info.uses_context and m.info.divisor == 32
     d = m.description
-    assert (d.hints, d.hints_init, d.context, d.dynamic) == ("hints", "nearest", "context", True)
+    assert (d.hints, d.hints_init, d.context, d.dynamic) == ("hints", init, "context", True)
     assert entry.weights_sha256 in d.source
 
 
 def test_unknown_name_and_damaged_file(tmp_path, monkeypatch):
     with pytest.raises(InputError, match=r"model='vpp-nope' is neither a \.onnx file nor a shipped model name; "
-                                         r"shipped: vpp-synth"):
+                                         r"shipped: vpp-synth, vpp-synth-v2"):
         create_matcher("onnx", model="vpp-nope")
     entry = shipped.get_model("vpp-synth")
     assert entry is not None
@@ -138,18 +140,21 @@ def test_unknown_name_and_damaged_file(tmp_path, monkeypatch):
         create_matcher("onnx", model="vpp-synth")
 
 
-def test_the_card_is_the_torch_weights_card_plus_the_onnx_section():
-    entry = shipped.get_model("vpp-synth")
+@pytest.mark.parametrize("name", [m.name for m in shipped.list_models()])
+def test_the_card_is_the_torch_weights_card_plus_the_onnx_section(name):
+    entry = shipped.get_model(name)
     assert entry is not None
     card = entry.card.read_text(encoding="utf-8")
-    assert entry.sha256 in card and entry.weights_sha256 in card
-    if not TORCH_CARD.is_file():
-        pytest.skip(f"needs the vpp4dc-torch sources beside this plugin ({TORCH_CARD} not present)")
-    assert card.startswith(TORCH_CARD.read_text(encoding="utf-8").rstrip("\n")), \
-        "the ONNX card is out of date: run python plugins/vpp4dc-torch/tools/ship_onnx.py"
-    shas = re.findall(r'file="raft-stereo-small-vpp-synth\.safetensors",\n\s+sha256="([0-9a-f]+)"',
-                      PRETRAINED.read_text(encoding="utf-8"))
-    assert shas == [entry.weights_sha256], "the shipped ONNX model was exported from other weights: rerun ship_onnx.py"
+    assert entry.sha256 in card and entry.weights_sha256 in card and f'model="{name}"' in card
+    torch_card = TORCH_CARD.parent / entry.card.name
+    if not torch_card.is_file():
+        pytest.skip(f"needs the vpp4dc-torch sources beside this plugin ({torch_card} not present)")
+    assert card.startswith(torch_card.read_text(encoding="utf-8").rstrip("\n")), \
+        f"the ONNX card is out of date: run python plugins/vpp4dc-torch/tools/ship_onnx.py --name {name}"
+    torch_file = re.escape(Path(entry.file).stem + ".safetensors")
+    shas = re.findall(rf'file="{torch_file}",\n\s+sha256="([0-9a-f]+)"', PRETRAINED.read_text(encoding="utf-8"))
+    assert shas == [entry.weights_sha256], \
+        f"the shipped ONNX model was exported from other weights: rerun ship_onnx.py --name {name}"
 
 
 def test_session_options_are_the_documented_ones():

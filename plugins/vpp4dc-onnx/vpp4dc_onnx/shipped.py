@@ -10,7 +10,7 @@ python plugins/vpp4dc-torch/tools/ship_onnx.py
 
 >>> from vpp4dc_onnx.shipped import list_models
 >>> [m.name for m in list_models()]
-['vpp-synth']
+['vpp-synth', 'vpp-synth-v2']
 ```
 """
 
@@ -63,11 +63,21 @@ _REGISTRY: tuple[ShippedModel, ...] = (
     ShippedModel(
         name="vpp-synth",
         file="raft-stereo-small-vpp-synth.onnx",
-        sha256="9115245377315754830cabf29703543116eacdd5d3b3400c7cf6b5d4ff505542",
+        sha256="e7003dd7455b06d7c7401c9226a845dce7878d3d8355d2cabbd5a6e1bfc4a7df",
         weights_sha256="23b6b882e2a0e60d3dc69e7d8b167c735bc7aa2e4ad88c3808533a07a6ed1553",
         export=("raft-stereo", "--weights", "vpp-synth", "--dynamic", "--height", "64", "--width", "96"),
         summary="RAFT-Stereo small (2.86 M), RGB context, refinement from the nearest-interpolated hints "
                 "(the vpp-synth weights of vpp4dc-torch, exported to ONNX, float32, 12 iterations)",
+    ),
+    ShippedModel(
+        name="vpp-synth-v2",
+        file="raft-stereo-fast-residual-vpp-synth-v2.onnx",
+        sha256="eb25a32064b7a0ecd597fb9564f3c1167c5d0cb7d0ea4c34aeb445251c6b5785",
+        weights_sha256="ad0aa5ca3752125ff1a49bc489a8c4956fba27da6442474b984afc114b16100e",
+        export=("raft-stereo", "--weights", "vpp-synth-v2", "--dynamic", "--height", "64", "--width", "96"),
+        summary="RAFT-Stereo fast-residual (2.91 M, 1/8 resolution), RGB context, refinement from the "
+                "linear-interpolated hints (the vpp-synth-v2 weights of vpp4dc-torch, exported to ONNX, "
+                "float32, 6 iterations)",
     ),
 )
 

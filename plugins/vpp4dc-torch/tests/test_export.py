@@ -93,6 +93,23 @@ def test_exported_model_matches_torch_at_two_sizes(exported, case):
         assert diff < TOL_PX, f"{case} at {h}x{w}: max |onnx - torch| = {diff:.2e} px"
 
 
+def test_a_dynamic_model_traced_where_a_pyramid_level_is_one_column_wide_runs_at_other_widths(tmp_path):
+    """The realtime config's coarsest correlation level is one column wide at a 96-px trace:
+    the exported graph must keep that level's normalisation symbolic (it once froze it, and the
+    model was right at the traced size only: 1-5 px off on a KITTI-sized frame)."""
+    from vpp4dc_torch.export import export_onnx
+
+    weights = _weights("raftstereo-realtime.random.pth")
+    res = export_onnx("raft-stereo", weights=weights, height=64, width=96, dynamic=True, iters=ITERS,
+                      options={"config": "realtime"}, output=tmp_path / "narrow.onnx", verify=False)
+    on = create_matcher("onnx", model=str(res.model), threads=2)
+    tm = create_matcher("raft-stereo", weights=str(weights), config="realtime", iters=ITERS, device="cpu")
+    for (h, w), seed in (((64, 96), 0), ((64, 256), 1)):
+        left, right, context = _frames(h, w, seed)
+        diff = _max_diff(on.compute(left, right), tm.compute(left, right))
+        assert diff < TOL_PX, f"traced at 64x96, run at {h}x{w}: max |onnx - torch| = {diff:.2e} px"
+
+
 @pytest.mark.parametrize("case", list(CASES))
 def test_raw_graph_output_matches_the_torch_module(exported, case):
     """The whole output, sign included (the matchers turn negative values into NaN)."""

@@ -1,7 +1,8 @@
-"""`vpp4dc export raft-stereo --weights vpp-synth --dynamic`: faithful (hints + context inputs),
-verified, equal to the ONNX model shipped in vpp4dc-onnx, and equal to torch on a KITTI frame.
+"""`vpp4dc export raft-stereo --weights TAG --dynamic` for every shipped tag (vpp-synth,
+vpp-synth-v2): faithful (hints + context inputs), verified, equal to the ONNX model shipped in
+vpp4dc-onnx, and equal to torch on a KITTI frame.
 
-One export for the whole module (a minute on a busy 2-core machine), at 64 x 96.
+One export per tag for the whole module (a minute on a busy 2-core machine), at 64 x 96.
 """
 
 from __future__ import annotations
@@ -34,20 +35,38 @@ def _run(argv: list[str]) -> tuple[int, str]:
     return rc, out.getvalue()
 
 
+@pytest.fixture(scope="module", params=["vpp-synth", "vpp-synth-v2"])
+def tag(request: pytest.FixtureRequest) -> str:
+    """A shipped tag: the torch weights and the ONNX model of that name."""
+    return str(request.param)
+
+
 @pytest.fixture(scope="module")
-def exported(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, str]:
+def exported(tmp_path_factory: pytest.TempPathFactory, tag: str) -> tuple[Path, str]:
     """The CLI export of the shipped tag (verified by the command itself) and its output."""
-    path = tmp_path_factory.mktemp("vpp-synth") / "x.onnx"
-    rc, text = _run(["export", "raft-stereo", "--weights", "vpp-synth", "--dynamic", "--height", "64",
-                     "--width", "96", "-o", str(path)])
+    from vpp4dc_onnx.shipped import get_model
+
+    entry = get_model(tag)
+    assert entry is not None, f"{tag}: no ONNX model shipped in vpp4dc-onnx"
+    path = tmp_path_factory.mktemp(tag) / "x.onnx"
+    rc, text = _run(["export", *entry.export, "-o", str(path)])
     assert rc == 0, text
     return path, text
 
 
-def test_export_of_the_shipped_tag_is_faithful_and_verified(exported):
+def _options(tag: str) -> dict[str, object]:
+    from vpp4dc_torch.pretrained import get_weights
+
+    entry = get_weights("raft-stereo", tag)
+    assert entry is not None
+    return dict(entry.options)
+
+
+def test_export_of_the_shipped_tag_is_faithful_and_verified(exported, tag):
     path, text = exported
+    init, iters = _options(tag)["init"], _options(tag)["iters"]
     assert f"conformance kit {len(CHECKS)}/{len(CHECKS)} checks passed" in text
-    assert "inputs: left, right, context, hints (hints filled by nearest interpolation)" in text
+    assert f"inputs: left, right, context, hints (hints filled by {init} interpolation)" in text
     umask = os.umask(0)
     os.umask(umask)
     for p in (path, path.with_suffix(".json")):
@@ -55,8 +74,8 @@ def test_export_of_the_shipped_tag_is_faithful_and_verified(exported):
     on = create_matcher("onnx", model=str(path))
     assert on.info.uses_hints and on.info.uses_context
     d = on.description
-    assert (d.hints, d.hints_init, d.context, d.pad_mode) == ("hints", "nearest", "context", "zeros")
-    assert '"init_from_hints": true' in d.source and '"iters": 12' in d.source
+    assert (d.hints, d.hints_init, d.context, d.pad_mode) == ("hints", init, "context", "zeros")
+    assert '"init_from_hints": true' in d.source and f'"iters": {iters}' in d.source
 
 
 def test_the_exported_model_passes_test_matcher(exported):
@@ -67,12 +86,12 @@ def test_the_exported_model_passes_test_matcher(exported):
     assert statuses == {name: "pass" for name in CHECKS}, text  # every check ran and passed (none skipped)
 
 
-def test_the_shipped_onnx_file_is_an_export_of_the_shipped_safetensors(exported):
+def test_the_shipped_onnx_file_is_an_export_of_the_shipped_safetensors(exported, tag):
     from vpp4dc_onnx.shipped import get_model
 
     from vpp4dc_torch.export import max_disparity_difference
 
-    entry = get_model("vpp-synth")
+    entry = get_model(tag)
     assert entry is not None
     path, _ = exported
     if path.read_bytes() == entry.path.read_bytes():  # the export is deterministic for one torch version
@@ -82,17 +101,20 @@ def test_the_shipped_onnx_file_is_an_export_of_the_shipped_safetensors(exported)
     kw = dict(context=g.uniform(0, 255, (64, 96, 3)).astype(np.float32),
               hints=np.where(g.random((64, 96)) < 0.05, 6.0, np.nan).astype(np.float32))
     a, b = (create_matcher("onnx", model=m).compute(left, np.roll(left, -6, axis=1), **kw)
-            for m in (str(path), "vpp-synth"))
+            for m in (str(path), tag))
     diff = max_disparity_difference(a, b)
     assert diff <= 1e-4, f"shipped ONNX differs from an export by {diff:.2e} px: run plugins/vpp4dc-torch/tools/ship_onnx.py"
 
 
-def test_verification_catches_a_model_that_disagrees_with_torch(exported):
+def test_verification_catches_a_model_that_disagrees_with_torch(exported, tag):
     from vpp4dc_torch.export import verify_export
 
     path, _ = exported
-    fewer = create_matcher("raft-stereo", weights="vpp-synth", iters=2, device="cpu")  # not what was exported
-    with pytest.raises(PluginError, match=r"ONNX Runtime and torch disagree on a 60x90 frame by up to"):
+    # not what was exported: fewer iterations (v1), the other start (v2: its refinement settles
+    # within two iterations on the comparison frames, so fewer iterations change < 1e-3 px)
+    other = {"iters": 2} if tag == "vpp-synth" else {"init": "nearest"}
+    fewer = create_matcher("raft-stereo", weights=tag, device="cpu", **other)
+    with pytest.raises(PluginError, match=r"ONNX Runtime and torch disagree on a \d+x\d+ frame by up to"):
         verify_export(path, fewer)
 
 
@@ -140,12 +162,12 @@ def _kitti_inputs(folder: Path) -> list[str]:
 
 @pytest.mark.skipif(not KITTI.is_dir(), reason=f"needs the shared KITTI frame ../shared/data/kitti_dc/{KITTI.name} "
                                                "(not present here)")
-def test_onnx_agrees_with_torch_on_a_kitti_frame(exported, tmp_path):
+def test_onnx_agrees_with_torch_on_a_kitti_frame(exported, tag, tmp_path):
     """`vpp4dc complete` with the shipped ONNX model, with the fresh export and with torch."""
     args = _kitti_inputs(tmp_path)
-    runs = {"onnx-tag": ["--matcher", "onnx", "--model", "vpp-synth"],
+    runs = {"onnx-tag": ["--matcher", "onnx", "--model", tag],
             "onnx-export": ["--matcher", "onnx", "--model", str(exported[0])],
-            "torch": ["--matcher", "raft-stereo", "--weights", "vpp-synth"]}
+            "torch": ["--matcher", "raft-stereo", "--weights", tag]}
     depth = {}
     for name, extra in runs.items():
         rc, text = _run(["complete", *args, *extra, "-o", str(tmp_path / name)])

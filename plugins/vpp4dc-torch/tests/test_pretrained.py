@@ -29,7 +29,7 @@ MAX_EPE_RATIO = 0.70
 
 def test_every_shipped_file_is_float16_safetensors_under_20_mb_with_a_card():
     entries = pretrained.list_weights()
-    assert [w.name for w in pretrained.list_weights("raft-stereo")] == ["vpp-synth"]
+    assert [w.name for w in pretrained.list_weights("raft-stereo")] == ["vpp-synth", "vpp-synth-v2"]
     for w in entries:
         assert w.path.is_file(), w.path
         assert w.path.stat().st_size <= 20 * 1024 * 1024
@@ -154,14 +154,26 @@ def test_eval_records_the_shipped_file_behind_the_name():
     assert rec == {"name": "vpp-synth", "file": entry.file, "bytes": entry.path.stat().st_size, "sha256": entry.sha256}
 
 
-def test_the_docs_site_shows_the_card_of_the_shipped_file():
+def test_the_docs_site_shows_the_card_of_every_shipped_file():
     from pathlib import Path
 
     docs = Path(__file__).resolve().parents[3] / "docs" / "weights.md"
     if not docs.is_file():
         pytest.skip(f"not a checkout of the repository ({docs} is not here)")
-    entry = pretrained.get_weights("raft-stereo", "vpp-synth")
-    assert docs.read_text() == entry.card.read_text(), "rerun tools/ship_weights.py (docs/weights.md is stale)"
+    page = pretrained.cards_page()
+    for w in pretrained.list_weights():
+        assert w.card.read_text().rstrip("\n") in page
+    assert docs.read_text() == page, "rerun tools/ship_weights.py (docs/weights.md is stale)"
+
+
+def test_v2_fills_in_its_options_and_lets_the_start_be_chosen():
+    m = create_matcher("raft-stereo", weights="vpp-synth-v2", device="cpu")
+    assert (m.config, m.iters, m.init) == ("fast-residual", 6, "linear")
+    assert m.context_variant and m.normalize and m.init_from_hints
+    # trained with both starts (init mixed): nearest is allowed, the architecture is not
+    assert create_matcher("raft-stereo", weights="vpp-synth-v2", init="nearest", device="cpu").init == "nearest"
+    with pytest.raises(InputError, match="were trained with config='fast-residual'"):
+        create_matcher("raft-stereo", weights="vpp-synth-v2", config="small", device="cpu")
 
 
 def test_weights_command_lists_and_checks_without_importing_torch(tmp_path, monkeypatch, capsys):
@@ -173,7 +185,8 @@ def test_weights_command_lists_and_checks_without_importing_torch(tmp_path, monk
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=False)
     assert out.returncode == 0, out.stderr
     rows = json.loads(out.stdout)
-    assert [(r["name"], r["matcher"], r["ok"]) for r in rows] == [("vpp-synth", "raft-stereo", True)]
+    assert [(r["name"], r["matcher"], r["ok"]) for r in rows] == [("vpp-synth", "raft-stereo", True),
+                                                                  ("vpp-synth-v2", "raft-stereo", True)]
 
     from vpp4dc.cli import main
 

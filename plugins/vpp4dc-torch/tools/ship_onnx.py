@@ -1,6 +1,6 @@
-"""Ship the ``vpp-synth`` network as an ONNX model inside vpp4dc-onnx (one command, from a checkout)::
+"""Ship a shipped torch network as an ONNX model inside vpp4dc-onnx (one command, from a checkout)::
 
-    python plugins/vpp4dc-torch/tools/ship_onnx.py [--check]
+    python plugins/vpp4dc-torch/tools/ship_onnx.py [--name vpp-synth] [--check]
 
 Exports the shipped safetensors exactly as ``vpp4dc export`` does with the arguments recorded in
 the registry (``vpp4dc_onnx.shipped``: ``raft-stereo --weights vpp-synth --dynamic --height 64
@@ -27,16 +27,16 @@ import tempfile
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[3]
-NAME = "vpp-synth"
 
 
-def export_fresh(folder: Path) -> Path:
-    """Export the shipped safetensors with the registry's arguments into ``folder``; the .onnx path."""
+def export_fresh(folder: Path, name: str) -> Path:
+    """Export the shipped safetensors of tag ``name`` with the registry's arguments into ``folder``;
+    the .onnx path."""
     from vpp4dc_onnx.shipped import get_model
 
     from vpp4dc.cli import main as cli
 
-    entry = get_model(NAME)
+    entry = get_model(name)
     assert entry is not None
     out = folder / entry.file
     rc = cli(["export", *entry.export, "-o", str(out)])
@@ -45,14 +45,15 @@ def export_fresh(folder: Path) -> Path:
     return out
 
 
-def card_text(torch_card: str, file: str, digest: str, size: int, weights_sha256: str, export: tuple[str, ...]) -> str:
+def card_text(torch_card: str, name: str, file: str, digest: str, size: int, weights_sha256: str,
+              export: tuple[str, ...], init: str = "nearest") -> str:
     """The ONNX card: the torch weights card verbatim, then the ONNX file's section."""
     return torch_card.rstrip("\n") + "\n\n" + "\n".join([
         "## ONNX model (vpp4dc-onnx)",
         "",
         "```python",
         "from vpp4dc.matching.registry import create_matcher",
-        f'matcher = create_matcher("onnx", model="{NAME}")   # no torch: onnxruntime only',
+        f'matcher = create_matcher("onnx", model="{name}")   # no torch: onnxruntime only',
         "```",
         "",
         "| | |",
@@ -61,8 +62,8 @@ def card_text(torch_card: str, file: str, digest: str, size: int, weights_sha256
         f"| sha256 | `{digest}` (checked on every load) |",
         f"| exported from | the safetensors above (sha256 `{weights_sha256}`) |",
         f"| command | `vpp4dc export {' '.join(export)} -o FILE` (via `python plugins/vpp4dc-torch/tools/ship_onnx.py`) |",
-        "| inputs | `left`, `right`, `context` (N, 3, H, W) RGB 0..255; `hints` (N, 1, H, W) px, the nearest "
-        "interpolation of the hints (done by the `onnx` matcher); H, W multiples of 32 (dynamic) |",
+        "| inputs | `left`, `right`, `context` (N, 3, H, W) RGB 0..255; `hints` (N, 1, H, W) px, the "
+        f"{init} interpolation of the hints (done by the `onnx` matcher); H, W multiples of 32 (dynamic) |",
         "| agreement | ONNX Runtime vs torch: <= 1e-3 px max disparity difference (checked on every export "
         "and in CI on a KITTI frame) |",
         "",
@@ -88,6 +89,7 @@ def max_output_difference(a: Path, b: Path) -> float:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--check", action="store_true", help="compare the shipped file with a fresh export; write nothing")
+    ap.add_argument("--name", default="vpp-synth", help="the tag (torch weights and ONNX model of that name)")
     args = ap.parse_args(argv)
 
     from vpp4dc_onnx import shipped
@@ -95,11 +97,12 @@ def main(argv: list[str] | None = None) -> int:
 
     from vpp4dc.io import file_sha256, write_bytes, write_text
 
-    entry = shipped.get_model(NAME)
-    weights = pretrained.get_weights("raft-stereo", NAME)
-    assert entry is not None and weights is not None
+    entry = shipped.get_model(args.name)
+    weights = pretrained.get_weights("raft-stereo", args.name)
+    if entry is None or weights is None:
+        raise SystemExit(f"{args.name!r}: add the entry to vpp4dc_onnx/shipped.py and vpp4dc_torch/pretrained.py first")
     with tempfile.TemporaryDirectory(prefix="ship-onnx-") as folder:
-        fresh = export_fresh(Path(folder))
+        fresh = export_fresh(Path(folder), args.name)
         if args.check:
             if fresh.read_bytes() == entry.path.read_bytes():
                 print(f"{entry.path.name}: byte-identical to a fresh export")
@@ -110,14 +113,14 @@ def main(argv: list[str] | None = None) -> int:
         shipped.MODELS_DIR.mkdir(exist_ok=True)
         write_bytes(entry.path, fresh.read_bytes())
     digest = file_sha256(entry.path)
-    write_text(entry.card, card_text(weights.card.read_text(encoding="utf-8"), entry.file, digest, entry.path.stat().st_size,
-                                     weights.sha256, entry.export))
+    write_text(entry.card, card_text(weights.card.read_text(encoding="utf-8"), entry.name, entry.file, digest, entry.path.stat().st_size,
+                                     weights.sha256, entry.export, str(weights.options.get("init", "nearest"))))
     reg = Path(shipped.__file__)
     text = reg.read_text(encoding="utf-8")
-    text, n = re.subn(r'(file="raft-stereo-small-vpp-synth\.onnx",\n\s+sha256=)"[0-9a-f]*",\n(\s+weights_sha256=)"[0-9a-f]*",',
+    text, n = re.subn(rf'(file="{re.escape(entry.file)}",\n\s+sha256=)"[0-9a-f]*",\n(\s+weights_sha256=)"[0-9a-f]*",',
                       rf'\1"{digest}",\n\2"{weights.sha256}",', text)
     if n != 1:
-        raise SystemExit("shipped.py: the vpp-synth entry was not found")
+        raise SystemExit(f"shipped.py: the {entry.name} entry (file={entry.file!r}) was not found")
     write_text(reg, text)
     print(f"wrote {entry.path} ({entry.path.stat().st_size / 1e6:.2f} MB, sha256 {digest}) and {entry.card}")
     return 0

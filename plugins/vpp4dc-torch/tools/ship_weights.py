@@ -1,19 +1,25 @@
-"""Ship a checkpoint of a ``vpp4dc train`` run as the packaged weights ``vpp-synth``.
+"""Ship ``vpp4dc train`` checkpoints as packaged weights (a tag of ``vpp4dc_torch.pretrained``).
 
-    python plugins/vpp4dc-torch/tools/ship_weights.py RUN_DIR [--checkpoint step_004000.pt] \\
+    python plugins/vpp4dc-torch/tools/ship_weights.py RUN_DIR [--name vpp-synth] [--checkpoint step_004000.pt] \\
         [--evaluation EVAL.md] [--notes NOTES.md]
+    python plugins/vpp4dc-torch/tools/ship_weights.py RUN_A RUN_B --name vpp-synth-v2 \\
+        --average-from 750 --until 4000 [--evaluation EVAL.md] [--notes NOTES.md]
 
-Writes, inside ``vpp4dc_torch/weights/``:
+The tag's entry (file name, matcher options) must already be in ``pretrained.py``; its options
+are checked against the run's config. The weights are one checkpoint (``--checkpoint``, default
+the latest) or the uniform mean (``vpp4dc_torch.averaging``) of every checkpoint from step
+``--average-from`` to ``--until`` of every run given (runs of one recipe that differ only in
+their seed). Writes, inside ``vpp4dc_torch/weights/``:
 
-- ``raft-stereo-small-vpp-synth.safetensors``: the model's state dict in float16 (safetensors,
-  metadata ``vpp4dc``: JSON of the run config, step and source checkpoint sha256; the file is
-  byte-reproducible from the checkpoint);
-- ``raft-stereo-small-vpp-synth.md``: the weights card (data, steps, hyper-parameters,
-  validation curve from ``val.csv``, the file's sha256, then ``--evaluation`` / ``--notes``),
-  also written to ``docs/weights.md`` in a checkout;
+- ``<file>.safetensors``: the state dict in float16 (safetensors, metadata ``vpp4dc``: JSON of
+  the run config, the steps and the source checkpoints' sha256; byte-reproducible from them);
+- ``<file>.md``: the weights card (data, steps, hyper-parameters, the ``vpp4dc train`` command
+  of every run, validation curves from ``val.csv``, the file's sha256, then ``--evaluation`` /
+  ``--notes``);
 
-and puts the file's sha256 into ``vpp4dc_torch/pretrained.py``. The checkpoint is read with
-``torch.load(weights_only=True)``; nothing in the run folder is changed.
+puts the file's sha256 into ``pretrained.py`` and rewrites ``docs/weights.md`` (every card,
+``pretrained.cards_page``) in a checkout. Checkpoints are read with
+``torch.load(weights_only=True)``; nothing in the run folders is changed.
 """
 
 from __future__ import annotations
@@ -22,7 +28,9 @@ import argparse
 import csv
 import json
 import re
+import shlex
 from pathlib import Path
+from typing import Any
 
 import torch
 from safetensors.torch import save_file
@@ -30,38 +38,95 @@ from safetensors.torch import save_file
 REPO = Path(__file__).resolve().parents[3]
 
 
+def step_of(path: Path) -> int:
+    """The step of a run's ``step_NNNNNN.pt``."""
+    return int(path.stem.split("_")[1])
+
+
+def public_config(cfg: dict[str, Any]) -> dict[str, Any]:
+    """The run config with local paths (warm start, data folder) reduced to file names."""
+    out = dict(cfg)
+    for key in ("init_weights", "data"):
+        if out.get(key) and out[key] != "procedural":
+            out[key] = Path(out[key]).name
+    return out
+
+
+def check_options(entry: Any, cfg: dict[str, Any]) -> None:
+    """Stop when the registry entry's options do not describe the runs' network."""
+    init = cfg.get("augmentation", {}).get("init", "nearest")
+    wanted = {"config": cfg["config"], "normalize": cfg["normalize"], "init_from_hints": cfg["init_from_hints"]}
+    bad = {k: (entry.options.get(k), v) for k, v in wanted.items() if entry.options.get(k) != v}
+    if init != "mixed" and entry.options.get("init") != init:
+        bad["init"] = (entry.options.get("init"), init)
+    if init == "mixed" and entry.options.get("init") not in ("nearest", "linear"):
+        bad["init"] = (entry.options.get("init"), "nearest or linear (trained with both)")
+    if bad:
+        raise SystemExit(f"pretrained.py: the {entry.name!r} entry's options do not fit the run: "
+                         + ", ".join(f"{k}={a!r} (run: {b})" for k, (a, b) in bad.items()))
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("run", type=Path)
-    ap.add_argument("--checkpoint", default=None, help="file in RUN/checkpoints (default: the latest)")
+    ap.add_argument("runs", type=Path, nargs="+", help="run folder(s) of one recipe")
+    ap.add_argument("--name", default="vpp-synth", help="the tag (its entry must be in pretrained.py)")
+    ap.add_argument("--checkpoint", default=None, help="file in RUN/checkpoints (one run; default: the latest)")
+    ap.add_argument("--average-from", type=int, default=None, help="average every checkpoint from this step ...")
+    ap.add_argument("--until", type=int, default=None, help="... to this one (default: the last of every run)")
     ap.add_argument("--evaluation", type=Path, default=None, help="markdown appended as the card's evaluation")
     ap.add_argument("--notes", type=Path, default=None, help="markdown appended at the end of the card")
     args = ap.parse_args(argv)
 
     from vpp4dc_torch import pretrained
+    from vpp4dc_torch.averaging import average_checkpoints
+    from vpp4dc_torch.cli_train import train_command
+    from vpp4dc_torch.train import TrainConfig
 
     from vpp4dc.io import file_sha256
 
-    entry = pretrained.get_weights("raft-stereo", "vpp-synth")
-    name = Path(entry.file).stem
+    matches = [w for w in pretrained.list_weights() if w.name == args.name]
+    if len(matches) != 1:
+        raise SystemExit(f"pretrained.py: no single entry {args.name!r}; add it first (file name, options)")
+    entry = matches[0]
+    cfgs = [json.loads((run / "config.json").read_text()) for run in args.runs]
+    base = {k: v for k, v in cfgs[0].items() if k != "seed"}
+    for run, cfg in zip(args.runs, cfgs):
+        if {k: v for k, v in cfg.items() if k != "seed"} != base:
+            raise SystemExit(f"{run}: another recipe than {args.runs[0]} (runs may differ only in their seed)")
+    cfg = public_config(cfgs[0])
+    check_options(entry, cfg)
 
-    cfg = json.loads((args.run / "config.json").read_text())
-    # local paths (warm-start checkpoint, data folder) stay on the machine that trained: file names only
-    for key in ("init_weights", "data"):
-        if cfg.get(key) and cfg[key] != "procedural":
-            cfg[key] = Path(cfg[key]).name
-    ckpts = sorted((args.run / "checkpoints").glob("step_*.pt"))
-    ckpt = args.run / "checkpoints" / args.checkpoint if args.checkpoint else ckpts[-1]
-    state = torch.load(ckpt, map_location="cpu", weights_only=True)
-    step = int(state["step"])
-    model = {k: (v.half() if v.is_floating_point() else v).clone().contiguous() for k, v in state["model"].items()}
-    params = sum(v.numel() for k, v in state["model"].items() if v.is_floating_point() and "running" not in k)
+    if args.average_from is None:
+        if len(args.runs) != 1:
+            raise SystemExit("several runs: give --average-from (and --until)")
+        found = sorted((args.runs[0] / "checkpoints").glob("step_*.pt"))
+        ckpts = [args.runs[0] / "checkpoints" / args.checkpoint] if args.checkpoint else found[-1:]
+    else:
+        ckpts = []
+        for run in args.runs:
+            steps = {step_of(p): p for p in (run / "checkpoints").glob("step_*.pt")}
+            until = args.until if args.until is not None else max(steps)
+            if until not in steps:
+                raise SystemExit(f"{run}: no checkpoint at step {until}")
+            ckpts += [steps[s] for s in sorted(steps) if args.average_from <= s <= until]
+    if not ckpts or not all(p.is_file() for p in ckpts):
+        raise SystemExit(f"no such checkpoint(s): {[str(p) for p in ckpts]}")
+    state = average_checkpoints(ckpts)
+    step = max(step_of(p) for p in ckpts)
+    model = {k: (v.half() if v.is_floating_point() else v).clone().contiguous() for k, v in state.items()}
+    params = sum(v.numel() for k, v in state.items() if v.is_floating_point() and "running" not in k)
     out_dir = pretrained.WEIGHTS_DIR
     out_dir.mkdir(exist_ok=True)
-    target = out_dir / f"{name}.safetensors"
-    tmp = out_dir / f"{name}.tmp.safetensors"
+    target = entry.path
+    tmp = out_dir / f"{target.stem}.tmp.safetensors"
     # one metadata key: safetensors writes several in a random order, and the file must be reproducible
-    meta = {"config": cfg, "step": step, "source_sha256": file_sha256(ckpt)}
+    sources = [{"run": p.parents[1].name, "checkpoint": p.name, "sha256": file_sha256(p)} for p in ckpts]
+    meta: dict[str, Any] = {"config": cfg, "step": step}
+    if len(ckpts) == 1:
+        meta["source_sha256"] = sources[0]["sha256"]
+    else:
+        meta["averaged"] = sources
+        meta["seeds"] = [c["seed"] for c in cfgs]
     save_file(model, str(tmp), metadata={"vpp4dc": json.dumps(meta, sort_keys=True)})
     tmp.chmod(0o644)
     tmp.replace(target)
@@ -69,27 +134,41 @@ def main(argv: list[str] | None = None) -> int:
 
     pre = Path(pretrained.__file__)
     text = pre.read_text()
-    text, n = re.subn(r'(file="raft-stereo-small-vpp-synth\.safetensors",\n\s+sha256=)"[^"]*",[^\n]*',
-                      rf'\1"{digest}",', text)
+    text, n = re.subn(rf'(file="{re.escape(entry.file)}",\n\s+sha256=)"[^"]*",[^\n]*', rf'\1"{digest}",', text)
     if n != 1:
-        raise SystemExit("pretrained.py: the vpp-synth entry was not found")
-    init = cfg.get("augmentation", {}).get("init", "nearest")
-    text, n = re.subn(r'("init_from_hints": True,\n\s+"init": )"[a-z]+"', rf'\1"{init}"', text)
-    if n != 1:
-        raise SystemExit("pretrained.py: the vpp-synth options were not found")
+        raise SystemExit(f"pretrained.py: the {entry.name} entry (file={entry.file!r}) was not found")
     pre.write_text(text)
 
-    with open(args.run / "val.csv", newline="") as f:
-        val = [r for r in csv.DictReader(f) if int(float(r["step"])) <= step]
-    with open(args.run / "losses.csv", newline="") as f:
-        seconds = sum(float(r["seconds"]) for r in csv.DictReader(f) if int(float(r["step"])) <= step)
+    seconds, curves = 0.0, []
+    for run, c in zip(args.runs, cfgs):
+        last = max(step_of(p) for p in ckpts if p.parents[1] == run)
+        with open(run / "val.csv", newline="") as f:
+            curves.append((c["seed"], [r for r in csv.DictReader(f) if int(float(r["step"])) <= last]))
+        with open(run / "losses.csv", newline="") as f:
+            seconds += sum(float(r["seconds"]) for r in csv.DictReader(f) if int(float(r["step"])) <= last)
+    optimizer_steps = sum(max(step_of(p) for p in ckpts if p.parents[1] == run) for run in args.runs)
     aug = cfg.get("augmentation", {})
+    opts = ", ".join(f"{k}={v!r}" for k, v in entry.options.items())
+    start = {"nearest": "the nearest interpolation", "linear": "the linear interpolation"}.get(
+        str(entry.options.get("init")), "the interpolation")
+    if len(ckpts) == 1:
+        steps_line = (f"| steps | {step} of a {cfg['steps']}-step one-cycle schedule"
+                      + (" (an unfinished run) |" if step < cfg["steps"] else " |"))
+    else:
+        per_run = sorted({step_of(p) for p in ckpts})
+        steps_line = (f"| weights | the uniform mean of {len(ckpts)} checkpoints (`vpp4dc_torch.averaging`): steps "
+                      f"{per_run[0]}-{per_run[-1]} (every {cfg['checkpoint_every']}) of {len(args.runs)} run(s) "
+                      f"with seeds {', '.join(str(c['seed']) for c in cfgs)}, each of a {cfg['steps']}-step "
+                      "one-cycle schedule" + (" (unfinished runs)" if step < cfg["steps"] else "") + " |")
+    commands = [shlex.join(["vpp4dc", "train", *train_command(TrainConfig.from_json({**cfg, "seed": c["seed"]}),
+                                                             f"runs/{run.name}"), "--threads", "1"])
+                for run, c in zip(args.runs, cfgs)]
     lines = [
-        "# Weights card: `raft-stereo`, `weights=\"vpp-synth\"`",
+        f"# Weights card: `{entry.matcher}`, `weights=\"{entry.name}\"`",
         "",
         "```python",
         "from vpp4dc.matching.registry import create_matcher",
-        "matcher = create_matcher(\"raft-stereo\", weights=\"vpp-synth\")   # offline: the file ships in vpp4dc-torch",
+        f"matcher = create_matcher(\"{entry.matcher}\", weights=\"{entry.name}\")   # offline: the file ships in vpp4dc-torch",
         "```",
         "",
         "| | |",
@@ -98,51 +177,55 @@ def main(argv: list[str] | None = None) -> int:
         f"| sha256 | `{digest}` (checked on every load) |",
         f"| network | RAFT-Stereo `{cfg['config']}` ({params / 1e6:.2f} M parameters), RGB-context form: the context "
         "encoder reads the real image, the feature encoder the virtual pair |",
-        "| refinement start | " + ("the nearest interpolation of the hints (design 2, `init_from_hints=True`)"
+        "| refinement start | " + (f"{start} of the hints (design 2, `init_from_hints=True`)"
                                   if cfg["init_from_hints"] else "zero flow") + " |",
-        f"| matcher options filled in | `config={cfg['config']!r}, context_variant=True, normalize={cfg['normalize']}, "
-        f"init_from_hints={cfg['init_from_hints']}, init={aug.get('init', 'nearest')!r}, iters={cfg['val_iters']}` |",
+        f"| matcher options filled in | `{opts}` |",
         "| training data | procedural scenes only (`vpp4dc.training.synthetic`, generated on the fly, seed "
-        f"{cfg['seed']}); nothing downloaded, no real images |",
-        f"| steps | {step} of a {cfg['steps']}-step one-cycle schedule"
-        + (" (an unfinished run) |" if step < cfg["steps"] else " |"),
-        *([f"| started from | `{Path(cfg['init_weights']).name}` (weights only; fresh optimizer and schedule; "
-           "see the notes below) |"] if cfg.get("init_weights") else []),
+        f"{', '.join(str(c['seed']) for c in cfgs)}); nothing downloaded, no real images |",
+        steps_line,
+        f"| optimizer steps, samples | {optimizer_steps} steps, {optimizer_steps * cfg['batch_size']} samples of "
+        f"{cfg['crop'][0]}x{cfg['crop'][1]} in these runs"
+        + (" (plus those of the weights they started from)" if cfg.get("init_weights") else "") + " |",
+        *([f"| started from | `{cfg['init_weights']}` (weights only"
+           + (", the tensors that fit" if cfg.get("init_partial") else "")
+           + "; fresh optimizer and schedule; see the notes below) |"] if cfg.get("init_weights") else []),
+        *([f"| frozen | the parameters under `{'`, `'.join(cfg['freeze'])}` keep the warm start's values |"]
+          if cfg.get("freeze") else []),
         f"| batch, crop | {cfg['batch_size']} x {cfg['crop'][0]}x{cfg['crop'][1]} |",
-        f"| iterations | {cfg['iters']} in training, {cfg['val_iters']} at inference |",
+        f"| iterations | {cfg['iters']} in training, {entry.options.get('iters', cfg['val_iters'])} at inference |",
         f"| optimizer | AdamW, peak lr {cfg['lr']}, weight decay {cfg['weight_decay']}, gradient clip 1, "
-        f"sequence-loss gamma {cfg['gamma']} |",
-        f"| augmentation | `VPPAugmentation` defaults{' + ' + json.dumps(aug) if aug else ''} (density 0.1-20 %, "
-        "scan lines, noise, outliers, patterns 1-7 px, adaptive / plain, random baseline) |",
-        f"| hardware | CPU only (2-core VM, one thread), {seconds / 3600:.1f} h of training; no GPU was lent |",
-        f"| command | `vpp4dc train --config {cfg['config']}{' --init-from-hints' if cfg['init_from_hints'] else ''} "
-        f"--data {cfg['data']} --steps {cfg['steps']} --batch-size {cfg['batch_size']} --crop {cfg['crop'][0]} "
-        f"{cfg['crop'][1]} --iters {cfg['iters']} --val-iters {cfg['val_iters']} --lr {cfg['lr']} --val-every "
-        f"{cfg['val_every']} --val-samples {cfg['val_samples']} --seed {cfg['seed']}"
-        + (f" --init {aug['init']}" if aug.get("init", "nearest") != "nearest" else "")
-        + (f" --init-weights {Path(cfg['init_weights']).name}" if cfg.get("init_weights") else "")
-        + f" --threads 1 --out runs/{args.run.name}`" + (f" (stopped at step {step})" if step < cfg["steps"] else "")
-        + " |",
+        f"sequence-loss gamma {cfg['gamma']}"
+        + (f", relative-error weight {cfg['relative_weight']}" if cfg.get("relative_weight") else "") + " |",
+        f"| augmentation | `VPPAugmentation` defaults{' + ' + json.dumps(aug) if aug else ''} (scan lines, noise, "
+        "outliers, patterns 1-7 px, adaptive / plain, random baseline) |",
+        f"| hardware | CPU only (2-core VM, one thread per run), {seconds / 3600:.1f} h of training; no GPU was lent |",
+        *[f"| command{'' if len(commands) == 1 else ' (seed ' + str(c['seed']) + ')'} | `{cmd}`"
+          + (f" (stopped at step {max(step_of(p) for p in ckpts if p.parents[1] == run)})"
+             if max(step_of(p) for p in ckpts if p.parents[1] == run) < cfg["steps"] else "") + " |"
+          for cmd, c, run in zip(commands, cfgs, args.runs)],
+        *([f"| averaged | `python plugins/vpp4dc-torch/tools/ship_weights.py "
+           f"{' '.join('runs/' + r.name for r in args.runs)} --name {entry.name} --average-from {args.average_from} "
+           f"--until {step}` (the mean: `vpp4dc_torch.averaging.average_checkpoints`) |"] if len(ckpts) > 1 else []),
         "| licence | MIT, as the code (trained from scratch by this project; no third-party weights involved) |",
-        "",
-        f"## Validation curve (held-out procedural samples, {cfg['val_samples']} frames, {cfg['val_iters']} "
-        "iterations)",
-        "",
-        "| step | EPE px | bad-3 % | interpolated hints: EPE px | bad-3 % |",
-        "|---:|---:|---:|---:|---:|",
     ]
-    for r in val:
-        lines.append(f"| {int(float(r['step']))} | {float(r['epe']):.3f} | {float(r['bad3']):.2f} | "
-                     f"{float(r['init_epe']):.3f} | {float(r['init_bad3']):.2f} |")
+    for seed, val in curves:
+        lines += ["", f"## Validation curve (held-out procedural samples, {cfg['val_samples']} frames, "
+                      f"{cfg['val_iters']} iterations{'' if len(curves) == 1 else ', the run of seed ' + str(seed)})",
+                  "",
+                  "| step | EPE px | bad-3 % | interpolated hints: EPE px | bad-3 % |",
+                  "|---:|---:|---:|---:|---:|"]
+        for r in val:
+            lines.append(f"| {int(float(r['step']))} | {float(r['epe']):.3f} | {float(r['bad3']):.2f} | "
+                         f"{float(r['init_epe']):.3f} | {float(r['init_bad3']):.2f} |")
     for extra in (args.evaluation, args.notes):
         if extra is not None:
             lines += ["", extra.read_text().rstrip()]
-    card = out_dir / f"{name}.md"
-    card.write_text("\n".join(lines) + "\n")
-    docs = REPO / "docs" / "weights.md"   # the same card on the documentation site
+    entry.card.write_text("\n".join(lines) + "\n")
+    docs = REPO / "docs" / "weights.md"   # every card on the documentation site
     if docs.parent.is_dir():
-        docs.write_text(card.read_text())
-    print(json.dumps({"weights": str(target), "sha256": digest, "step": step, "card": str(card)}, indent=2))
+        docs.write_text(pretrained.cards_page())
+    print(json.dumps({"weights": str(target), "sha256": digest, "step": step, "checkpoints": len(ckpts),
+                      "card": str(entry.card)}, indent=2))
     return 0
 
 

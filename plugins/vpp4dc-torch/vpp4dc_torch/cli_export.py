@@ -43,7 +43,8 @@ def cmd_export(args: argparse.Namespace) -> int:
     else:
         others = ", ".join(f"{name} {status} ({message})" for name, status, message in v.checks if status != "pass")
         print(f"verified: conformance kit {v.passed}/{len(v.checks)} checks passed{'; ' + others if others else ''}; "
-              f"ONNX Runtime vs torch on a {v.frame[0]}x{v.frame[1]} frame: max difference {v.max_diff_px:.2g} px")
+              f"ONNX Runtime vs torch on {' and '.join(f'{h}x{w}' for h, w in (v.frames or (v.frame,)))} frames: "
+              f"max difference {v.max_diff_px:.2g} px")
         for note in v.notes:
             print(f"note: {note}")
     print(f"run it with: vpp4dc complete --matcher onnx --model {result.model} ...")

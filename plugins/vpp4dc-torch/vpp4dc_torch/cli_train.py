@@ -11,7 +11,10 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from .train import TrainConfig
 
 
 def add_train_command(subparsers: Any) -> None:
@@ -71,10 +74,12 @@ def add_train_command(subparsers: Any) -> None:
     p.set_defaults(func=run)
 
 
-def run(args: argparse.Namespace) -> int:
+def config_from_args(args: argparse.Namespace) -> TrainConfig:
+    """The [`TrainConfig`][vpp4dc_torch.train.TrainConfig] that parsed ``vpp4dc train`` arguments describe
+    (``--init`` goes into the augmentation unless ``--augmentation`` names one)."""
     from vpp4dc.errors import InputError
 
-    from .train import TrainConfig, train
+    from .train import TrainConfig
 
     try:
         augmentation = json.loads(args.augmentation) if args.augmentation else {}
@@ -83,15 +88,50 @@ def run(args: argparse.Namespace) -> int:
     if not isinstance(augmentation, dict):
         raise InputError("--augmentation: expected a JSON object")
     augmentation.setdefault("init", args.init)
-    cfg = TrainConfig(matcher=args.matcher, config=args.config, init_from_hints=args.init_from_hints,
-                      init_weights=args.init_weights, data=args.data,
-                      steps=args.steps, batch_size=args.batch_size, crop=tuple(args.crop), lr=args.lr,
-                      weight_decay=args.weight_decay, iters=args.iters, val_iters=args.val_iters, gamma=args.gamma,
-                      seed=args.seed, val_every=args.val_every, val_samples=args.val_samples,
-                      checkpoint_every=args.checkpoint_every, keep=args.keep, normalize=not args.no_normalize,
-                      augmentation=augmentation, mixed_precision=args.mixed_precision,
-                      zero_init_head=args.zero_init_head, init_partial=args.init_partial,
-                      relative_weight=args.relative_weight, freeze=tuple(args.freeze))
+    return TrainConfig(matcher=args.matcher, config=args.config, init_from_hints=args.init_from_hints,
+                       init_weights=args.init_weights, data=args.data,
+                       steps=args.steps, batch_size=args.batch_size, crop=tuple(args.crop), lr=args.lr,
+                       weight_decay=args.weight_decay, iters=args.iters, val_iters=args.val_iters, gamma=args.gamma,
+                       seed=args.seed, val_every=args.val_every, val_samples=args.val_samples,
+                       checkpoint_every=args.checkpoint_every, keep=args.keep, normalize=not args.no_normalize,
+                       augmentation=augmentation, mixed_precision=args.mixed_precision,
+                       zero_init_head=args.zero_init_head, init_partial=args.init_partial,
+                       relative_weight=args.relative_weight, freeze=tuple(args.freeze))
+
+
+def train_command(cfg: TrainConfig, out: str) -> list[str]:
+    """The ``vpp4dc train`` arguments (after ``train``) that make a run of ``cfg`` in ``out``:
+    parsed back, they give ``cfg`` again (what a weights card prints as its recipe).
+
+    Every field is written, defaults included, so the command does not depend on the defaults
+    of the version that reads it (an augmentation without ``init`` comes back with the
+    command's ``--init nearest``, as every config ``vpp4dc train`` writes has one);
+    ``init_weights`` and ``data`` are written as given (a card passes file names, not the
+    paths of the machine that trained).
+    """
+    argv = ["--matcher", cfg.matcher, "--config", cfg.config]
+    argv += ["--init-from-hints"] if cfg.init_from_hints else []
+    argv += ["--init-weights", cfg.init_weights] if cfg.init_weights else []
+    argv += ["--data", cfg.data, "--steps", str(cfg.steps), "--batch-size", str(cfg.batch_size),
+             "--crop", str(cfg.crop[0]), str(cfg.crop[1]), "--lr", repr(cfg.lr),
+             "--weight-decay", repr(cfg.weight_decay), "--iters", str(cfg.iters), "--val-iters", str(cfg.val_iters),
+             "--gamma", repr(cfg.gamma)]
+    argv += ["--augmentation", json.dumps(cfg.augmentation, sort_keys=True)]
+    argv += [] if cfg.normalize else ["--no-normalize"]
+    argv += ["--val-every", str(cfg.val_every), "--val-samples", str(cfg.val_samples),
+             "--checkpoint-every", str(cfg.checkpoint_every), "--keep", str(cfg.keep), "--seed", str(cfg.seed)]
+    argv += ["--mixed-precision"] if cfg.mixed_precision else []
+    argv += ["--zero-init-head"] if cfg.zero_init_head else []
+    argv += ["--init-partial"] if cfg.init_partial else []
+    argv += ["--relative-weight", repr(cfg.relative_weight)] if cfg.relative_weight else []
+    argv += ["--freeze", *cfg.freeze] if cfg.freeze else []
+    return [*argv, "--out", out]
+
+
+def run(args: argparse.Namespace) -> int:
+    from .train import train
+
+    cfg = config_from_args(args)
     summary = train(cfg, args.out, resume=args.resume, stop_after=args.stop_after, threads=args.threads,
                     workers=args.workers, device=args.device)
     json.dump(summary, sys.stdout, indent=2, default=float)

@@ -20,7 +20,8 @@ The files are written with the core's atomic writer (ordinary permissions, from 
 
 After writing, [`export_onnx`][vpp4dc_torch.export.export_onnx] verifies the model (``verify=True``, the default): it runs
 the conformance kit ([`vpp4dc.testing.check_matcher`][vpp4dc.testing.check_matcher]) on ``onnx`` with the new model and
-compares ONNX Runtime with torch on a small frame (hints and context included). On a failure
+compares ONNX Runtime with torch on small frames (hints and context included; a dynamic model at
+two sizes, so a size frozen into the graph by the trace is caught). On a failure
 it **removes** both files and raises [`PluginError`][vpp4dc.errors.PluginError] naming what disagreed
 (export again with ``verify=False`` / ``--no-verify`` to keep an unverified model for
 debugging). An accuracy check (``constant_shift``, ``virtual_pattern_plane``) that the torch
@@ -89,15 +90,17 @@ class Verification:
 
     Attributes:
         checks: ``(check, status, message)`` of each conformance check run on the ONNX model.
-        max_diff_px: largest |ONNX - torch| disparity on the comparison frame, pixels.
-        frame: ``(H, W)`` of the comparison frame.
+        max_diff_px: largest |ONNX - torch| disparity on the comparison frames, pixels.
+        frame: ``(H, W)`` of the (largest) comparison frame.
         notes: accuracy checks both runtimes fail (the weights', not the export's, property).
+        frames: ``(H, W)`` of every comparison frame (a dynamic model: two).
     """
 
     checks: tuple[tuple[str, str, str], ...]
     max_diff_px: float
     frame: tuple[int, int]
     notes: tuple[str, ...] = ()
+    frames: tuple[tuple[int, int], ...] = ()
 
     @property
     def passed(self) -> int:
@@ -306,11 +309,14 @@ def export_onnx(
 
 
 def _comparison_frame(h: int, w: int) -> dict[str, NDArray[np.float32]]:
-    """A textured pair shifted by 5 px, an unrelated RGB context and 5 % hints (NaN elsewhere)."""
+    """A textured pair shifted by 5 px, an unrelated RGB context and 5 % hints (NaN elsewhere)
+    that are off by up to 2 px, so a network that starts from them has to move (a model that
+    only echoes its start, or runs fewer iterations, does not pass as the torch one)."""
     g = np.random.default_rng(17)
     left = g.uniform(0, 255, (h, w, 3)).astype(np.float32)
     hints = np.full((h, w), np.nan, np.float32)
-    hints[g.random((h, w)) < 0.05] = 5.0
+    where = g.random((h, w)) < 0.05
+    hints[where] = g.uniform(3.0, 7.0, int(where.sum())).astype(np.float32)
     return dict(left=left, right=np.roll(left, -5, axis=1), context=g.uniform(0, 255, (h, w, 3)).astype(np.float32),
                 hints=hints)
 
@@ -333,7 +339,8 @@ def verify_export(model: str | os.PathLike[str], torch_matcher: Any, *, toleranc
     Runs the conformance kit on ``onnx`` with ``model`` (every contract check must pass, except
     ``odd_sizes`` for a static model, which refuses larger frames; an accuracy check may fail
     only where the torch matcher fails it too) and compares the two
-    on a small frame (context and hints passed as ``info`` asks): max difference <= ``tolerance_px``.
+    on a small frame, a dynamic model on two frames of different padded sizes (context and hints
+    passed as ``info`` asks): max difference <= ``tolerance_px``.
 
     Raises:
         PluginError: naming the failed checks or the difference found.
@@ -356,15 +363,19 @@ def verify_export(model: str | os.PathLike[str], torch_matcher: Any, *, toleranc
     if failed:
         raise PluginError(f"export: {model} fails the conformance kit (vpp4dc test-matcher onnx --matcher-options "
                           f"'{{\"model\": \"{model}\"}}'): " + "; ".join(f"{r.check}: {r.message}" for r in failed))
-    h, w = (60, 90) if d.dynamic or d.height is None or d.width is None else (d.height - 4, d.width - 6)
-    frame = _comparison_frame(max(h, 8), max(w, 8))
-    kw = dict(context=frame["context"] if on.info.uses_context else None,
-              hints=frame["hints"] if on.info.uses_hints else None)
-    diff = max_disparity_difference(on.compute(frame["left"], frame["right"], **kw),
-                                    torch_matcher.compute(frame["left"], frame["right"], **kw))
-    if not diff <= tolerance_px:
-        raise PluginError(f"export: ONNX Runtime and torch disagree on a {frame['left'].shape[0]}x"
-                          f"{frame['left'].shape[1]} frame by up to {diff:.3g} px (tolerance {tolerance_px:g} px)")
+    # a dynamic model is compared at two sizes that pad to different multiples of 32, so a size
+    # the trace froze into the graph (it runs only at the traced size) cannot pass unseen
+    sizes = [(60, 90), (124, 250)] if d.dynamic or d.height is None or d.width is None else \
+        [(max(d.height - 4, 8), max(d.width - 6, 8))]
+    diff = 0.0
+    for h, w in sizes:
+        frame = _comparison_frame(h, w)
+        kw = dict(context=frame["context"] if on.info.uses_context else None,
+                  hints=frame["hints"] if on.info.uses_hints else None)
+        diff = max(diff, max_disparity_difference(on.compute(frame["left"], frame["right"], **kw),
+                                                  torch_matcher.compute(frame["left"], frame["right"], **kw)))
+        if not diff <= tolerance_px:
+            raise PluginError(f"export: ONNX Runtime and torch disagree on a {h}x{w} frame by up to {diff:.3g} px "
+                              f"(tolerance {tolerance_px:g} px)")
     checks = tuple((r.check, r.status, r.message) for r in results)
-    fh, fw = frame["hints"].shape
-    return Verification(checks=checks, max_diff_px=diff, frame=(int(fh), int(fw)), notes=tuple(notes))
+    return Verification(checks=checks, max_diff_px=diff, frame=sizes[-1], notes=tuple(notes), frames=tuple(sizes))

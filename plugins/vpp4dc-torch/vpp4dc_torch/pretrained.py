@@ -11,7 +11,7 @@ data, steps, hyper-parameters, validation curve and sha256.
     ```pycon
     >>> from vpp4dc_torch.pretrained import list_weights
     >>> [w.name for w in list_weights("raft-stereo")]
-    ['vpp-synth']
+    ['vpp-synth', 'vpp-synth-v2']
 
     ```
 """
@@ -27,7 +27,7 @@ import attrs
 
 from vpp4dc.errors import InputError, PluginError
 
-__all__ = ["PretrainedWeights", "check_file", "get_weights", "list_weights", "looks_like_path", "resolve_options",
+__all__ = ["PretrainedWeights", "cards_page", "check_file", "get_weights", "list_weights", "looks_like_path", "resolve_options",
            "shipped_entry_of_file"]
 
 WEIGHTS_DIR = Path(__file__).parent / "weights"
@@ -79,7 +79,26 @@ _REGISTRY: tuple[PretrainedWeights, ...] = (
         summary="RAFT-Stereo small (2.86 M), RGB context, refinement from the nearest-interpolated hints; "
                 "trained by vpp4dc train on procedural scenes only",
     ),
+    PretrainedWeights(
+        name="vpp-synth-v2",
+        matcher="raft-stereo",
+        file="raft-stereo-fast-residual-vpp-synth-v2.safetensors",
+        sha256="ad0aa5ca3752125ff1a49bc489a8c4956fba27da6442474b984afc114b16100e",
+        options={"config": "fast-residual", "context_variant": True, "normalize": True, "init_from_hints": True,
+                 "init": "linear", "iters": 6},
+        fixed=("config", "context_variant", "normalize", "init_from_hints"),
+        summary="RAFT-Stereo fast-residual (2.91 M; 1/8 resolution), RGB context, refinement from the "
+                "linear-interpolated hints, 6 iterations; v1 warm start, frozen encoders, checkpoint mean; "
+                "procedural scenes only",
+    ),
 )
+
+def cards_page() -> str:
+    """The documentation page of the shipped weights (``docs/weights.md``): every card, in
+    registry order."""
+    cards = [w.card.read_text(encoding="utf-8").rstrip("\n") for w in _REGISTRY]
+    return "\n\n---\n\n".join(cards) + "\n"
+
 
 def list_weights(matcher: str | None = None) -> list[PretrainedWeights]:
     """The shipped weights (of ``matcher``, or all)."""

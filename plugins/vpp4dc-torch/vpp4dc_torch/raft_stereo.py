@@ -198,8 +198,10 @@ class BasicMultiUpdateBlock(nn.Module):
 def _normalized_grid_x(x: torch.Tensor, width: int) -> torch.Tensor:
     # the official code divides by width - 1, which is 0 for a pyramid level one column wide
     # (realtime config at image widths <= 96, default at <= 32) and turns the whole output
-    # into NaN; here such a level is read at its single column (and exported graphs agree)
-    return 2 * x / max(width - 1, 1) - 1
+    # into NaN; here such a level is read at its single column. No Python branch on the width:
+    # a traced (exported) graph keeps it symbolic, so a dynamic model traced where a level was
+    # one column wide still divides by width - 1 at other sizes (``max(width - 1, 1)`` froze 1)
+    return 2 * x / (width - 1 + (width == 1)) - 1
 
 
 class CorrBlock1D:
