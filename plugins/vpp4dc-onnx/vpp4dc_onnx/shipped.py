@@ -72,12 +72,12 @@ _REGISTRY: tuple[ShippedModel, ...] = (
     ShippedModel(
         name="vpp-synth-v2",
         file="raft-stereo-fast-residual-vpp-synth-v2.onnx",
-        sha256="eb25a32064b7a0ecd597fb9564f3c1167c5d0cb7d0ea4c34aeb445251c6b5785",
-        weights_sha256="ad0aa5ca3752125ff1a49bc489a8c4956fba27da6442474b984afc114b16100e",
+        sha256="79155088ad11cc3a27b3d3c364bf48d4845aef0fca77f8c846c30f224209a65c",
+        weights_sha256="b6674a0378c28c025dddae397c47b1992cc502e231eec50398333663c90911a5",
         export=("raft-stereo", "--weights", "vpp-synth-v2", "--dynamic", "--height", "64", "--width", "96"),
         summary="RAFT-Stereo fast-residual (2.91 M, 1/8 resolution), RGB context, refinement from the "
                 "linear-interpolated hints (the vpp-synth-v2 weights of vpp4dc-torch, exported to ONNX, "
-                "float32, 6 iterations)",
+                "float32, 4 iterations)",
     ),
 )
 

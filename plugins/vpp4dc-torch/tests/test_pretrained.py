@@ -168,7 +168,7 @@ def test_the_docs_site_shows_the_card_of_every_shipped_file():
 
 def test_v2_fills_in_its_options_and_lets_the_start_be_chosen():
     m = create_matcher("raft-stereo", weights="vpp-synth-v2", device="cpu")
-    assert (m.config, m.iters, m.init) == ("fast-residual", 6, "linear")
+    assert (m.config, m.iters, m.init) == ("fast-residual", 4, "linear")
     assert m.context_variant and m.normalize and m.init_from_hints
     # trained with both starts (init mixed): nearest is allowed, the architecture is not
     assert create_matcher("raft-stereo", weights="vpp-synth-v2", init="nearest", device="cpu").init == "nearest"

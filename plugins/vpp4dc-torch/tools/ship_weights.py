@@ -155,10 +155,11 @@ def main(argv: list[str] | None = None) -> int:
         steps_line = (f"| steps | {step} of a {cfg['steps']}-step one-cycle schedule"
                       + (" (an unfinished run) |" if step < cfg["steps"] else " |"))
     else:
-        per_run = sorted({step_of(p) for p in ckpts})
-        steps_line = (f"| weights | the uniform mean of {len(ckpts)} checkpoints (`vpp4dc_torch.averaging`): steps "
-                      f"{per_run[0]}-{per_run[-1]} (every {cfg['checkpoint_every']}) of {len(args.runs)} run(s) "
-                      f"with seeds {', '.join(str(c['seed']) for c in cfgs)}, each of a {cfg['steps']}-step "
+        spans = ", ".join(f"{min(step_of(p) for p in ckpts if p.parents[1] == run)}-"
+                          f"{max(step_of(p) for p in ckpts if p.parents[1] == run)} of seed {c['seed']}"
+                          for run, c in zip(args.runs, cfgs))
+        steps_line = (f"| weights | the uniform mean of {len(ckpts)} checkpoints (`vpp4dc_torch.averaging`), every "
+                      f"{cfg['checkpoint_every']} steps: steps {spans}; each run of a {cfg['steps']}-step "
                       "one-cycle schedule" + (" (unfinished runs)" if step < cfg["steps"] else "") + " |")
     commands = [shlex.join(["vpp4dc", "train", *train_command(TrainConfig.from_json({**cfg, "seed": c["seed"]}),
                                                              f"runs/{run.name}"), "--threads", "1"])
@@ -204,8 +205,9 @@ def main(argv: list[str] | None = None) -> int:
              if max(step_of(p) for p in ckpts if p.parents[1] == run) < cfg["steps"] else "") + " |"
           for cmd, c, run in zip(commands, cfgs, args.runs)],
         *([f"| averaged | `python plugins/vpp4dc-torch/tools/ship_weights.py "
-           f"{' '.join('runs/' + r.name for r in args.runs)} --name {entry.name} --average-from {args.average_from} "
-           f"--until {step}` (the mean: `vpp4dc_torch.averaging.average_checkpoints`) |"] if len(ckpts) > 1 else []),
+           f"{' '.join('runs/' + r.name for r in args.runs)} --name {entry.name} --average-from {args.average_from}"
+           + (f" --until {args.until}" if args.until is not None else "")
+           + "` (the mean: `vpp4dc_torch.averaging.average_checkpoints`) |"] if len(ckpts) > 1 else []),
         "| licence | MIT, as the code (trained from scratch by this project; no third-party weights involved) |",
     ]
     for seed, val in curves:

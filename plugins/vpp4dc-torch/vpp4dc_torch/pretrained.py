@@ -83,12 +83,12 @@ _REGISTRY: tuple[PretrainedWeights, ...] = (
         name="vpp-synth-v2",
         matcher="raft-stereo",
         file="raft-stereo-fast-residual-vpp-synth-v2.safetensors",
-        sha256="ad0aa5ca3752125ff1a49bc489a8c4956fba27da6442474b984afc114b16100e",
+        sha256="b6674a0378c28c025dddae397c47b1992cc502e231eec50398333663c90911a5",
         options={"config": "fast-residual", "context_variant": True, "normalize": True, "init_from_hints": True,
-                 "init": "linear", "iters": 6},
+                 "init": "linear", "iters": 4},
         fixed=("config", "context_variant", "normalize", "init_from_hints"),
         summary="RAFT-Stereo fast-residual (2.91 M; 1/8 resolution), RGB context, refinement from the "
-                "linear-interpolated hints, 6 iterations; v1 warm start, frozen encoders, checkpoint mean; "
+                "linear-interpolated hints, 4 iterations; v1 warm start, frozen encoders, mean of two runs' checkpoints; "
                 "procedural scenes only",
     ),
 )
