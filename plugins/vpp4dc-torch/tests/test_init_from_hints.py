@@ -90,7 +90,8 @@ def test_the_kit_passes_with_hints(still_weights):
     assert {r.check for r in results if r.status == "pass"} >= {"constant_shift", "virtual_pattern_plane"}
 
 
-def test_the_residual_head_keeps_the_full_resolution_start_where_the_refinement_adds_nothing() -> None:
+@pytest.mark.parametrize("config", ["fast-residual", "fast-residual-pooled"])
+def test_the_residual_head_keeps_the_full_resolution_start_where_the_refinement_adds_nothing(config: str) -> None:
     """``fast-residual``: the output is the full-resolution start plus the upsampled correction,
     so with a flow head that predicts no motion the start comes back exactly (``fast``, same
     weights, can only return its 1/8-resolution average, convexly upsampled)."""
@@ -99,7 +100,7 @@ def test_the_residual_head_keeps_the_full_resolution_start_where_the_refinement_
     from vpp4dc_torch.raft_stereo import RAFTStereo
 
     torch.manual_seed(0)
-    residual = RAFTStereo("fast-residual").eval()
+    residual = RAFTStereo(config).eval()
     plain = RAFTStereo("fast").eval()
     plain.load_state_dict(residual.state_dict())
     for model in (residual, plain):
@@ -114,3 +115,32 @@ def test_the_residual_head_keeps_the_full_resolution_start_where_the_refinement_
         _, up_plain = plain(left, right, iters=3, init_disparity=start)
     torch.testing.assert_close(-up_res, start, atol=1e-5, rtol=0)
     assert (-up_plain - start).abs().mean() > 0.5  # the plain head loses the fine detail
+
+
+def test_the_pooled_config_runs_v1s_encoders_as_trained_on_the_half_size_images() -> None:
+    """``fast-residual-pooled`` has exactly the tensors of v1's ``small`` (but the 1/8 mask head)
+    and its encoders compute what ``small``'s compute on the pair average-pooled to half size:
+    a 1/8 grid whose features mean what they were trained for."""
+    import torch
+    import torch.nn.functional as F
+
+    from vpp4dc_torch.raft_stereo import RAFTStereo
+
+    torch.manual_seed(0)
+    v1 = RAFTStereo("small").eval()
+    pooled = RAFTStereo("fast-residual-pooled").eval()
+    a, b = v1.state_dict(), pooled.state_dict()
+    differ = sorted(k for k in a if k not in b or a[k].shape != b[k].shape)
+    assert differ == ["update_block.mask.2.bias", "update_block.mask.2.weight"], differ
+    assert sorted(b) == sorted(a)
+    pooled.load_state_dict({k: (a[k] if a[k].shape == b[k].shape else b[k]) for k in b})
+    left, right, ctx = (torch.rand(1, 3, 64, 96) * 2 - 1 for _ in range(3))
+    rec: dict[str, torch.Tensor] = {}
+    with torch.no_grad():
+        _, up = pooled(left, right, iters=2, context=ctx, record=rec, init_disparity=torch.full((1, 1, 64, 96), 3.0))
+        want = v1.fnet(F.avg_pool2d(torch.cat([left, right]), 2))[:1]
+        want_ctx = v1.cnet.heads(v1.cnet.trunk(F.avg_pool2d(ctx, 2)), 2)
+    assert up.shape == (1, 1, 64, 96)
+    assert rec["fnet_left"].shape == (1, 128, 8, 12)  # the 1/8 grid
+    torch.testing.assert_close(rec["fnet_left"], want)
+    torch.testing.assert_close(rec["cnet_outputs08_0"], want_ctx[0][0])

@@ -67,6 +67,14 @@ CONFIGS: dict[str, dict[str, Any]] = {
                           n_downsample=3, context_norm="batch", slow_fast_gru=False, n_gru_layers=2,
                           encoder_dims=(32, 48, 64), fnet_dim=128, motion_dim=128, head_dim=128,
                           residual_init=True),
+    # "fast-residual" whose encoders keep v1's strides (4) and read the images average-pooled to
+    # half size (``input_pool``), instead of taking the extra stride in their first 7x7
+    # convolution: the same cost, and every tensor of v1 (but the 1/8 mask head) means what it
+    # was trained for (benchmarks/corr_wta.py: its features match better than "fast-residual"'s)
+    "fast-residual-pooled": dict(hidden_dims=(64, 64, 64), shared_backbone=False, corr_levels=4, corr_radius=4,
+                                 n_downsample=3, context_norm="batch", slow_fast_gru=False, n_gru_layers=2,
+                                 encoder_dims=(32, 48, 64), fnet_dim=128, motion_dim=128, head_dim=128,
+                                 residual_init=True, input_pool=2),
     "tiny": dict(hidden_dims=(32, 32, 32), shared_backbone=False, corr_levels=2, corr_radius=3,
                  n_downsample=2, context_norm="batch", slow_fast_gru=False, n_gru_layers=2,
                  encoder_dims=(16, 24, 32), fnet_dim=64, motion_dim=64, head_dim=64),
@@ -299,7 +307,10 @@ class RAFTStereo(nn.Module):
         corr_channels = cfg["corr_levels"] * (2 * cfg["corr_radius"] + 1)
         width = {k: cfg.get(k, v) for k, v in _WIDTHS.items()}
         enc = tuple(width["encoder_dims"])
-        self.cnet = MultiBasicEncoder(hd, cfg["context_norm"], self.n_downsample, enc)
+        # the encoders' own strides: the GRU's resolution less the input pooling's
+        self.input_pool = int(cfg.get("input_pool", 1))
+        enc_down = self.n_downsample - (self.input_pool.bit_length() - 1)
+        self.cnet = MultiBasicEncoder(hd, cfg["context_norm"], enc_down, enc)
         self.update_block = BasicMultiUpdateBlock(hd, self.n_gru_layers, corr_channels, self.n_downsample,
                                                   width["motion_dim"], width["head_dim"])
         self.context_zqr_convs = nn.ModuleList(
@@ -308,7 +319,12 @@ class RAFTStereo(nn.Module):
             self.conv2 = nn.Sequential(ResidualBlock(enc[2], enc[2], "instance", 1),
                                        nn.Conv2d(enc[2], width["fnet_dim"], 3, padding=1))
         else:
-            self.fnet = BasicEncoder(width["fnet_dim"], "instance", self.n_downsample, enc)
+            self.fnet = BasicEncoder(width["fnet_dim"], "instance", enc_down, enc)
+
+    def _encoder_input(self, x: torch.Tensor) -> torch.Tensor:
+        """``(B, 3, H, W)`` -> what the encoders read: the image, or its ``input_pool`` x
+        average-pooled copy (config ``input_pool``)."""
+        return F.avg_pool2d(x, self.input_pool) if self.input_pool > 1 else x
 
     def _upsample(self, flow: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
         """Convex combination of each low-res pixel's 3x3 neighbourhood, weights = softmax(mask)."""
@@ -350,7 +366,7 @@ class RAFTStereo(nn.Module):
             if self.cfg["shared_backbone"]:
                 if context is not None:
                     raise InputError("raft-stereo: a separate context image needs the default config")
-                trunk = self.cnet.trunk(torch.cat([left, right], dim=0))
+                trunk = self.cnet.trunk(self._encoder_input(torch.cat([left, right], dim=0)))
                 cnet_out = self.cnet.heads(trunk[: left.shape[0]], self.n_gru_layers)
                 fmaps = self.conv2(trunk)
                 # slices, not split(): an exported graph then keeps a symbolic batch size
@@ -358,8 +374,9 @@ class RAFTStereo(nn.Module):
                 if record is not None:
                     record["conv2_left"], record["conv2_right"] = fmap1.float(), fmap2.float()
             else:
-                cnet_out = self.cnet.heads(self.cnet.trunk(left if context is None else context), self.n_gru_layers)
-                fmaps = self.fnet(torch.cat([left, right], dim=0))
+                cnet_out = self.cnet.heads(self.cnet.trunk(self._encoder_input(left if context is None else context)),
+                                           self.n_gru_layers)
+                fmaps = self.fnet(self._encoder_input(torch.cat([left, right], dim=0)))
                 fmap1, fmap2 = fmaps[: left.shape[0]], fmaps[left.shape[0]:]
                 if record is not None:
                     record["fnet_left"] = fmap1.float()
