@@ -1,6 +1,6 @@
 """Seconds per frame of the VPP networks (v1 `vpp-synth`, v2 `vpp-synth-v2` or a candidate) on this CPU, in one process.
 
-    python benchmarks/bench_vpp_synth.py [--v2 TAG|RUN_DIR|FILE] [--v2-config fast] [--v2-iters 6]
+    python benchmarks/bench_vpp_synth.py [--v2 TAG|RUN_DIR|FILE ...] [--v2-config fast] [--v2-iters 6]
         [--threads 2] [--repeat 3] [--ddad] [--onnx [--v2-onnx TAG|FILE]]
 
 Every row times ``matcher.compute`` (the network only) on the same virtual pair: the KITTI DC
@@ -14,7 +14,7 @@ seconds and its ratio to SGM and to v1, so rows compare across machines and load
 shipped tag ``vpp-synth-v2``, or a file of ``vpp4dc export``). ``--v2`` is the shipped tag
 ``vpp-synth-v2`` (default: its own options), a `vpp4dc train` run folder (its newest
 checkpoint; speed does not depend on how far it trained) or a weights file with
-``--v2-config`` / ``--v2-iters``. Nothing asserts on time.
+``--v2-config`` / ``--v2-iters``; both ``--v2`` and ``--v2-onnx`` repeat, one row each. Nothing asserts on time.
 """
 
 from __future__ import annotations
@@ -75,7 +75,9 @@ def time_matcher(matcher: Any, pair: Any, hints: Any, context: Any, repeat: int)
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--v2", default="vpp-synth-v2", help="a shipped tag, a vpp4dc train run folder or a weights file")
+    p.add_argument("--v2", action="append", default=None,
+                   help="a shipped tag, a vpp4dc train run folder or a weights file (repeat for several rows; "
+                        "default vpp-synth-v2)")
     p.add_argument("--v2-config", default="fast", help="with a weights file: its configuration")
     p.add_argument("--v2-iters", type=int, default=None, help="iterations (default: the tag's, else 6)")
     p.add_argument("--threads", type=int, default=2)
@@ -83,7 +85,8 @@ def main() -> None:
     p.add_argument("--ddad", action="store_true", help="the DDAD-like frame instead of KITTI (one run each)")
     p.add_argument("--onnx", action="store_true",
                    help="also ONNX Runtime rows (vpp4dc-onnx): v1 by its tag, v2 from --v2-onnx")
-    p.add_argument("--v2-onnx", default="vpp-synth-v2", help="v2 for ONNX Runtime: a shipped tag or an .onnx file")
+    p.add_argument("--v2-onnx", action="append", default=None,
+                   help="v2 for ONNX Runtime: a shipped tag or an .onnx file (repeatable; default vpp-synth-v2)")
     args = p.parse_args()
     import torch
 
@@ -103,33 +106,34 @@ def main() -> None:
     sgm = create_matcher("sgm", num_disparities=192 if not args.ddad else 256)
     rows.append(("VPP + SGM (baseline)", time_matcher(sgm, pair, hints, context, repeat)))
     rows.append(("v1 vpp-synth (small, 12 iters)", time_matcher(v1, pair, hints, context, repeat)))
-    if args.v2:
-        from vpp4dc_torch.pretrained import get_weights
-        from vpp4dc_torch.trained import matcher_from_run
+    from vpp4dc_torch.pretrained import get_weights
+    from vpp4dc_torch.trained import matcher_from_run
 
-        src = Path(args.v2)
+    for spec in args.v2 or ["vpp-synth-v2"]:
+        src = Path(spec)
         iters = {} if args.v2_iters is None else {"iters": args.v2_iters}
-        if get_weights("raft-stereo", args.v2) is not None:
-            v2 = create_matcher("raft-stereo", weights=args.v2, **iters)
+        if get_weights("raft-stereo", spec) is not None:
+            v2 = create_matcher("raft-stereo", weights=spec, **iters)
         elif src.is_dir():
             v2 = matcher_from_run(src, checkpoint="latest", **iters)
         else:
             v2 = create_matcher("raft-stereo", weights=str(src), config=args.v2_config, context_variant=True,
                                 normalize=True, init_from_hints=True, **({"iters": 6} | iters))
-        rows.append((f"v2 {args.v2 if not src.exists() else v2.config}, {v2.iters} iters",
+        rows.append((f"v2 {spec if not src.exists() else v2.config}, {v2.iters} iters",
                      time_matcher(v2, pair, hints, context, repeat)))
     if args.onnx:
         rows.append(("v1 vpp-synth, ONNX Runtime", time_matcher(
             create_matcher("onnx", model="vpp-synth", threads=args.threads), pair, hints, context, repeat)))
-        if args.v2_onnx:
-            rows.append((f"v2 {Path(args.v2_onnx).name}, ONNX Runtime", time_matcher(
-                create_matcher("onnx", model=args.v2_onnx, threads=args.threads), pair, hints, context, repeat)))
+        for model in args.v2_onnx or ["vpp-synth-v2"]:
+            rows.append((f"v2 {Path(model).name}, ONNX Runtime", time_matcher(
+                create_matcher("onnx", model=model, threads=args.threads), pair, hints, context, repeat)))
     base, first = rows[0][1], rows[1][1]
     print(f"frame {pair.left.shape[1]}x{pair.left.shape[0]} (padded pair), torch {torch.__version__}, "
           f"{args.threads} threads, load average {os.getloadavg()[0]:.2f}, median of {repeat}")
-    print(f"{'network':<34} {'s/frame':>8} {'x SGM':>7} {'v1 / this':>9}")
+    width = max(34, *(len(name) for name, _ in rows))
+    print(f"{'network':<{width}} {'s/frame':>8} {'x SGM':>7} {'v1 / this':>9}")
     for name, sec in rows:
-        print(f"{name:<34} {sec:8.2f} {sec / base:7.1f} {first / sec:9.2f}")
+        print(f"{name:<{width}} {sec:8.2f} {sec / base:7.1f} {first / sec:9.2f}")
 
 
 if __name__ == "__main__":
