@@ -9,7 +9,8 @@
 #
 # V1=0 leaves v1 out (it is ~10x slower); V2_CONFIG (default fast-residual) is the run's --config;
 # V2_ITERS (default 6) sets v2's refinement iterations;
-# V2_INIT (default nearest) its initial interpolation. A rerun resumes: finished records are kept
+# V2_INIT (default nearest) its initial interpolation; V2_EXTRA more matcher options as JSON members
+# (e.g. ', "max_correction": 0.5'). A rerun resumes: finished records are kept
 # when everything that determined them is unchanged.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -18,7 +19,7 @@ OUT=${1:-eval_v2_out}
 VPP4DC=${VPP4DC:-vpp4dc}
 [ -d "$DATA" ] || { echo "needs $DATA (the shared evaluation data), which is not here" >&2; exit 1; }
 [ -n "${V2:-}" ] || { echo "set V2 to a checkpoint of the v2 run (step_*.pt or model.safetensors)" >&2; exit 1; }
-V2_OPTS=", \"config\": \"${V2_CONFIG:-fast-residual}\", \"context_variant\": true, \"normalize\": true, \"init_from_hints\": true, \"init\": \"${V2_INIT:-nearest}\", \"iters\": ${V2_ITERS:-6}"
+V2_OPTS=", \"config\": \"${V2_CONFIG:-fast-residual}\", \"context_variant\": true, \"normalize\": true, \"init_from_hints\": true, \"init\": \"${V2_INIT:-nearest}\", \"iters\": ${V2_ITERS:-6}${V2_EXTRA:-}"
 raft() {  # label weights [extra options]
   echo "{\"label\": \"$1\", \"kind\": \"vpp\", \"name\": \"raft-stereo\", \"pattern\": \"adaptive\", \"options\": {\"weights\": \"$2\", \"device\": \"cpu\"$3}}"
 }

@@ -9,7 +9,7 @@ torch = pytest.importorskip("torch", reason="needs torch (pip install vpp4dc-tor
 
 from vpp4dc_torch.raft_stereo import RAFTStereo  # noqa: E402
 
-from vpp4dc.completion.baselines import nearest_interpolation  # noqa: E402
+from vpp4dc.completion.baselines import linear_interpolation, nearest_interpolation  # noqa: E402
 from vpp4dc.geometry.camera import Intrinsics  # noqa: E402
 from vpp4dc.errors import InputError, PluginError  # noqa: E402
 from vpp4dc.projection.pattern import RandomPattern  # noqa: E402
@@ -144,3 +144,50 @@ def test_the_pooled_config_runs_v1s_encoders_as_trained_on_the_half_size_images(
     assert rec["fnet_left"].shape == (1, 128, 8, 12)  # the 1/8 grid
     torch.testing.assert_close(rec["fnet_left"], want)
     torch.testing.assert_close(rec["cnet_outputs08_0"], want_ctx[0][0])
+
+
+@pytest.fixture(scope="module")
+def wild_weights(tmp_path_factory) -> str:
+    """A tiny context-variant network whose flow head makes large moves (random, scaled up)."""
+    torch.manual_seed(1)
+    net = RAFTStereo("tiny")
+    with torch.no_grad():
+        net.update_block.flow_head.conv2.weight.mul_(50.0)
+        net.update_block.flow_head.conv2.bias.fill_(-2.0)
+    path = tmp_path_factory.mktemp("w") / "tiny_wild.pt"
+    torch.save(net.state_dict(), path)
+    return str(path)
+
+
+def test_max_correction_keeps_the_output_within_its_fraction_of_the_start(wild_weights):
+    """``max_correction=0.5``: every output pixel lies within 0.5x-1.5x the interpolated hints,
+    where the unbounded network (same weights) leaves that band; inside the band nothing changes."""
+    rng = np.random.default_rng(0)
+    h, w = 64, 96
+    img = rng.uniform(0, 255, (h, w, 3)).astype(np.float32)
+    hints = np.full((h, w), np.nan, np.float32)
+    ys, xs = rng.integers(0, h, 300), rng.integers(0, w, 300)
+    hints[ys, xs] = rng.uniform(2.0, 20.0, 300).astype(np.float32)
+    free = _matcher(wild_weights, init_from_hints=True, init="linear")
+    bound = _matcher(wild_weights, init_from_hints=True, init="linear", max_correction=0.5)
+    start = linear_interpolation(np.nan_to_num(hints, nan=0.0))  # the matcher's start (init='linear')
+    d_free = free.compute(img, img, context=img, hints=hints)
+    d_bound = bound.compute(img, img, context=img, hints=hints)
+    ok = start > 0
+    outside = ok & ((d_free < 0.5 * start - 1e-4) | (d_free > 1.5 * start + 1e-4) | np.isnan(d_free))
+    assert outside.mean() > 0.05  # the unbounded network leaves the band on this frame
+    assert np.all(d_bound[ok] >= 0.5 * start[ok] - 1e-4) and np.all(d_bound[ok] <= 1.5 * start[ok] + 1e-4)
+    inside = ok & ~outside
+    np.testing.assert_allclose(d_bound[inside], d_free[inside], atol=1e-4)
+    assert "within 0.5" in bound.info.description
+
+
+@pytest.mark.parametrize("bad", [0, -0.5, float("nan"), float("inf"), True, "0.5"])
+def test_max_correction_must_be_a_positive_fraction(still_weights, bad):
+    with pytest.raises(InputError, match="max_correction must be a number > 0"):
+        _matcher(still_weights, init_from_hints=True, max_correction=bad)
+
+
+def test_max_correction_needs_a_start(still_weights):
+    with pytest.raises(InputError, match="needs init_from_hints=True"):
+        _matcher(still_weights, max_correction=0.5)

@@ -301,6 +301,9 @@ class RAFTStereo(nn.Module):
         self.cfg = cfg
         self.corr_impl = corr
         self.mixed_precision = mixed_precision
+        #: with a start (``init_disparity``), the output is kept within ``start * (1 +- max_correction)``
+        #: (None: unbounded); an inference setting, set by the matcher's option of that name
+        self.max_correction: float | None = None
         hd = tuple(cfg["hidden_dims"])
         self.n_gru_layers = cfg["n_gru_layers"]
         self.n_downsample = cfg["n_downsample"]
@@ -421,9 +424,23 @@ class RAFTStereo(nn.Module):
             coords1 = coords1 + delta
             if itr == iters - 1:
                 flow_up = self._full_res(coords1 - coords0, mask, start_low, start_full)
+        if init_disparity is not None and self.max_correction is not None:
+            flow_up = bounded_correction(flow_up, init_disparity, self.max_correction)
         if predictions is not None:
             predictions.append(flow_up)
         return coords1 - coords0, flow_up
+
+
+def bounded_correction(flow: torch.Tensor, start: torch.Tensor, fraction: float) -> torch.Tensor:
+    """``(B, 1, H, W)`` flow (``-disparity``, px) kept within ``fraction`` of the start's disparity
+    ``start`` ``(B, 1, H, W)`` (positive px): ``-clamp(-flow, start (1 - f), start (1 + f))``.
+
+    A trust region for a refinement that starts from the interpolated hints: a relative bound
+    is a bound on the change of depth (``z = b f / d``), so far pixels, whose disparity is a few
+    px, cannot be moved to many times their depth by a correction of a few px."""
+    s = start.float()
+    d = torch.minimum(torch.maximum(-flow[:, :1].float(), s * (1 - fraction)), s * (1 + fraction))
+    return -d
 
 
 def _low_res_flow(disparity: torch.Tensor, factor: int, size: tuple[int, int]) -> torch.Tensor:
@@ -493,6 +510,10 @@ class RAFTStereoMatcher:
             hint the start is zero.
         init: ``"nearest"`` or ``"linear"`` interpolation of the hints for ``init_from_hints``
             (use what the run was trained with: ``augmentation.init`` in its config.json).
+        max_correction: with ``init_from_hints``, keep the output within ``start * (1 +-
+            max_correction)`` of the interpolated hints (a fraction > 0, e.g. 0.5; None:
+            unbounded): [`bounded_correction`][vpp4dc_torch.raft_stereo.bounded_correction],
+            part of the network, so an ONNX export keeps it.
 
     Inputs of any size are padded (split evenly, replicate; zeros for the vppdc variant, as
     its test script does) to multiples of 32 and the output cropped back. The output is
@@ -503,9 +524,17 @@ class RAFTStereoMatcher:
 
     def __init__(self, *, weights: str, config: str = "default", context_variant: bool = False,
                  normalize: bool = False, iters: int = 12, corr: str = "reg", mixed_precision: bool = False,
-                 device: str | None = None, init_from_hints: bool = False, init: str = "nearest") -> None:
+                 device: str | None = None, init_from_hints: bool = False, init: str = "nearest",
+                 max_correction: float | None = None) -> None:
         if init not in ("nearest", "linear"):
             raise InputError(f"raft-stereo: init must be 'nearest' or 'linear', got {init!r}")
+        if max_correction is not None:
+            if isinstance(max_correction, bool) or not isinstance(max_correction, (int, float)) \
+                    or not 0 < float(max_correction) < float("inf"):
+                raise InputError(f"raft-stereo: max_correction must be a number > 0 (a fraction of the start's "
+                                 f"disparity) or None, got {max_correction!r}")
+            if not init_from_hints:
+                raise InputError("raft-stereo: max_correction bounds the change of the start: it needs init_from_hints=True")
         if not isinstance(iters, (int, np.integer)) or iters < 1:
             raise InputError(f"raft-stereo: iters must be an integer >= 1, got {iters!r}")
         if context_variant and CONFIGS.get(config, {}).get("shared_backbone", False):
@@ -516,6 +545,7 @@ class RAFTStereoMatcher:
         state = load_state_dict(weights, network="raft-stereo", where=WEIGHTS_WHERE)
         state = {k: (v.float() if v.is_floating_point() else v) for k, v in state.items()}
         load_into(self.model, state, network="raft-stereo", source=f"{weights} (config={config!r})")
+        self.model.max_correction = None if max_correction is None else float(max_correction)
         self.model.eval().to(self.device)
         self.weights_file = Path(weights)   # the file read (a shipped name resolves to its packaged file)
         self.config = config
@@ -524,7 +554,10 @@ class RAFTStereoMatcher:
         self.iters = int(iters)
         self.init_from_hints = bool(init_from_hints)
         self.init = init
+        self.max_correction = self.model.max_correction
         extra = (", vppdc context" if context_variant else "") + (f", init from {init} hints" if init_from_hints else "")
+        if self.max_correction is not None:
+            extra += f", correction within {self.max_correction:g} of it"
         self._info = MatcherInfo(
             name="raft-stereo",
             description=f"RAFT-Stereo ({config}{extra}, {iters} iters)",
