@@ -17,6 +17,9 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -24,6 +27,7 @@ def main(argv: list[str] | None = None) -> int:
     from vpp4dc_torch.pretrained import get_weights
     from vpp4dc_torch.raft_stereo import bounded_correction
     from vpp4dc_torch.train import TrainConfig, VPPTrainingSet, build_model, make_sources, validate_model
+    from val_designs import relative_depth_error  # the one definition (benchmarks/val_designs.py)
 
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--weights", default="vpp-synth-v2", help="a shipped raft-stereo tag or a weights file")
@@ -55,7 +59,7 @@ def main(argv: list[str] | None = None) -> int:
         v, gt, start = batch["valid"].bool(), batch["disparity"], batch["init"]
         outs = {b: (pred.float() if b is None else -bounded_correction(-pred.float(), start, b)) for b in bounds}
         for b, d in [*outs.items(), ("start", start)]:
-            rel = (d - gt).abs() / torch.maximum(d, gt / 10)
+            rel = relative_depth_error(d, gt)
             if b in total:
                 t = total[b]
                 t[0] += float((d - gt).abs()[v].sum())

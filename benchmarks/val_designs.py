@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
+from typing import Any
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -80,6 +81,14 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
+def relative_depth_error(d: Any, gt: Any) -> Any:
+    """``|d - d*| / d`` (= ``|z - z*| / z*``) per pixel of disparity tensors of one shape; a
+    disparity below a tenth of the truth counts as that tenth (a depth clipped at ten times the truth)."""
+    import torch
+
+    return (d - gt).abs() / torch.maximum(d, gt / 10)
+
+
 class RelativeDepthErrors:
     """``|d - d*| / d`` (= ``|z - z*| / z*``) over the ground-truth pixels of the batches given to
     `add`, for the network and for the interpolated hints; a disparity below a tenth of the truth
@@ -95,7 +104,7 @@ class RelativeDepthErrors:
         v = batch["valid"].bool()  # type: ignore[attr-defined]
         gt = batch["disparity"][v]  # type: ignore[index]
         for k, d in enumerate((pred.float()[v], batch["init"][v])):  # type: ignore[attr-defined, index]
-            rel = (d - gt).abs() / torch.maximum(d, gt / 10)
+            rel = relative_depth_error(d, gt)
             self.sums[2 * k] += float(rel.sum())
             self.sums[2 * k + 1] += float((rel * rel).sum())
         self.total += int(v.sum())
