@@ -7,7 +7,9 @@ keeps v1's feature encoder frozen, but at 1/8 resolution, where the extra stride
 first 7x7 convolution (trained at stride 1 in v1). This script asks, without any refinement,
 whether the features it matches on still find the true disparity. For each encoder it builds the
 1-D all-pairs correlation of the virtual pair (as the network's first correlation level does) and
-takes, at every pixel of its grid with ground truth, the disparity of the highest correlation:
+takes, at every cell of its grid with ground truth, the disparity of the best match, by cosine
+similarity and by the raw dot product the GRU reads (whose winner-take-all is poor for every
+encoder: feature norms dominate it):
 
 - **global**: over every disparity >= 0 of the row;
 - **local**: within ``--radius`` cells of the refinement's start (the linear interpolation of the
@@ -32,9 +34,7 @@ def main(argv: list[str] | None = None) -> int:
     import torch
     import torch.nn.functional as F
     from vpp4dc_torch.raft_stereo import prepare_images
-    from vpp4dc_torch.train import TrainConfig, make_sources
-
-    from vpp4dc.training.augmentation import sample_rng
+    from vpp4dc_torch.train import TrainConfig, VPPTrainingSet, make_sources
 
     from vpp4dc import create_matcher
 
@@ -56,14 +56,17 @@ def main(argv: list[str] | None = None) -> int:
     ]
     cfg = TrainConfig(crop=tuple(args.crop), augmentation={"density": [0.0005, 0.2], "init": "linear"})
     _, val_src, _ = make_sources("procedural", cfg.crop)
-    augmentation = cfg.make_augmentation()
+    data = VPPTrainingSet(val_src, cfg.make_augmentation(), seed=0, stream=1, length=args.samples)
+
+    def chw(a: np.ndarray) -> torch.Tensor:
+        return torch.from_numpy(np.ascontiguousarray(a.transpose(2, 0, 1)))[None]
+
+    def one(a: np.ndarray) -> torch.Tensor:
+        return torch.from_numpy(a)[None, None]
 
     def sample(i: int) -> dict[str, torch.Tensor]:
-        """Item ``i`` of the validation stream, as `VPPTrainingSet` draws it, with its hints."""
-        rng = sample_rng(0, i, 1)
-        s = augmentation(rng, *val_src.frame(rng, i))
-        chw = lambda a: torch.from_numpy(np.ascontiguousarray(a.transpose(2, 0, 1)))[None]  # noqa: E731
-        one = lambda a: torch.from_numpy(a)[None, None]  # noqa: E731
+        """Item ``i`` of the validation stream, valid only at its hints."""
+        s = data.sample(i)
         return {"left": chw(s.left), "right": chw(s.right), "init": one(s.init), "disparity": one(s.disparity),
                 "valid": one(s.valid) & (one(s.hints) > 0)}
 
@@ -98,8 +101,6 @@ def main(argv: list[str] | None = None) -> int:
         gt = np.full((h, w), d, np.float32)
         valid = np.zeros((h, w), bool)
         valid[:, : w - int(np.ceil(d))] = True  # pixels whose match is inside the target view
-        chw = lambda a: torch.from_numpy(np.ascontiguousarray(a.transpose(2, 0, 1)))[None]  # noqa: E731
-        one = lambda a: torch.from_numpy(a)[None, None]  # noqa: E731
         start = gt + rng.uniform(-2, 2, (h, w)).astype(np.float32)
         return {"left": chw(left), "right": chw(right), "init": one(start), "disparity": one(gt), "valid": one(valid)}
 

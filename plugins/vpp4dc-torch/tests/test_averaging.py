@@ -8,12 +8,12 @@ import pytest
 
 torch = pytest.importorskip("torch", reason="needs torch (pip install vpp4dc-torch)")
 
-from vpp4dc_torch.averaging import average_checkpoints, average_state_dicts, load_model_state  # noqa: E402
+from vpp4dc_torch.averaging import average_checkpoints, average_state_dicts  # noqa: E402
 from vpp4dc_torch.cli_train import config_from_args, train_command  # noqa: E402
 from vpp4dc_torch.train import TrainConfig  # noqa: E402
 
 from vpp4dc.cli import build_parser  # noqa: E402
-from vpp4dc.errors import DataFileError, InputError, MissingFileError  # noqa: E402
+from vpp4dc.errors import InputError, MissingFileError, PluginError  # noqa: E402
 
 
 def _state(seed: int) -> dict[str, torch.Tensor]:
@@ -58,14 +58,15 @@ def test_checkpoint_files_of_every_kind_load_and_average(tmp_path):
     torch.save({"model": a, "step": 250, "optimizer": {}}, tmp_path / "step_000250.pt")   # a run's checkpoint
     torch.save(b, tmp_path / "plain.pt")                                                # a plain state dict
     save_file({k: v.contiguous() for k, v in b.items()}, str(tmp_path / "b.safetensors"))
-    assert torch.equal(load_model_state(tmp_path / "b.safetensors")["conv.weight"], b["conv.weight"])
-    mean = average_checkpoints([tmp_path / "step_000250.pt", tmp_path / "plain.pt"])
-    assert torch.equal(mean["conv.weight"], average_state_dicts([a, b])["conv.weight"])
-    with pytest.raises(MissingFileError, match="no such checkpoint"):
-        load_model_state(tmp_path / "nope.pt")
+    want = average_state_dicts([a, b])["conv.weight"]
+    for second in ("plain.pt", "b.safetensors"):
+        mean = average_checkpoints([tmp_path / "step_000250.pt", tmp_path / second])
+        assert torch.equal(mean["conv.weight"], want)
+    with pytest.raises(MissingFileError, match="nope.pt does not exist"):
+        average_checkpoints([tmp_path / "step_000250.pt", tmp_path / "nope.pt"])
     torch.save({"step": 3}, tmp_path / "bad.pt")
-    with pytest.raises(DataFileError, match="not a checkpoint"):
-        load_model_state(tmp_path / "bad.pt")
+    with pytest.raises(PluginError, match="bad.pt does not hold a"):
+        average_checkpoints([tmp_path / "bad.pt"])
 
 
 def test_the_averaged_benchmark_file_is_refused_over_an_existing_output(tmp_path):

@@ -139,14 +139,19 @@ def main(argv: list[str] | None = None) -> int:
         raise SystemExit(f"pretrained.py: the {entry.name} entry (file={entry.file!r}) was not found")
     pre.write_text(text)
 
+    # the steps of each run's checkpoints that went into the weights: (first, last)
+    span: dict[Path, tuple[int, int]] = {}
+    for run in args.runs:
+        steps_here = [step_of(p) for p in ckpts if p.parents[1] == run]
+        span[run] = (min(steps_here), max(steps_here))
     seconds, curves = 0.0, []
     for run, c in zip(args.runs, cfgs):
-        last = max(step_of(p) for p in ckpts if p.parents[1] == run)
+        last = span[run][1]
         with open(run / "val.csv", newline="") as f:
             curves.append((c["seed"], [r for r in csv.DictReader(f) if int(float(r["step"])) <= last]))
         with open(run / "losses.csv", newline="") as f:
             seconds += sum(float(r["seconds"]) for r in csv.DictReader(f) if int(float(r["step"])) <= last)
-    optimizer_steps = sum(max(step_of(p) for p in ckpts if p.parents[1] == run) for run in args.runs)
+    optimizer_steps = sum(last for _, last in span.values())
     aug = cfg.get("augmentation", {})
     opts = ", ".join(f"{k}={v!r}" for k, v in entry.options.items())
     start = {"nearest": "the nearest interpolation", "linear": "the linear interpolation"}.get(
@@ -155,8 +160,7 @@ def main(argv: list[str] | None = None) -> int:
         steps_line = (f"| steps | {step} of a {cfg['steps']}-step one-cycle schedule"
                       + (" (an unfinished run) |" if step < cfg["steps"] else " |"))
     else:
-        spans = ", ".join(f"{min(step_of(p) for p in ckpts if p.parents[1] == run)}-"
-                          f"{max(step_of(p) for p in ckpts if p.parents[1] == run)} of seed {c['seed']}"
+        spans = ", ".join(f"{span[run][0]}-{span[run][1]} of seed {c['seed']}"
                           for run, c in zip(args.runs, cfgs))
         steps_line = (f"| weights | the uniform mean of {len(ckpts)} checkpoints (`vpp4dc_torch.averaging`), every "
                       f"{cfg['checkpoint_every']} steps: steps {spans}; each run of a {cfg['steps']}-step "
@@ -201,8 +205,7 @@ def main(argv: list[str] | None = None) -> int:
         "outliers, patterns 1-7 px, adaptive / plain, random baseline) |",
         f"| hardware | CPU only (2-core VM, one thread per run), {seconds / 3600:.1f} h of training; no GPU was lent |",
         *[f"| command{'' if len(commands) == 1 else ' (seed ' + str(c['seed']) + ')'} | `{cmd}`"
-          + (f" (stopped at step {max(step_of(p) for p in ckpts if p.parents[1] == run)})"
-             if max(step_of(p) for p in ckpts if p.parents[1] == run) < cfg["steps"] else "") + " |"
+          + (f" (stopped at step {span[run][1]})" if span[run][1] < cfg["steps"] else "") + " |"
           for cmd, c, run in zip(commands, cfgs, args.runs)],
         *([f"| averaged | `python plugins/vpp4dc-torch/tools/ship_weights.py "
            f"{' '.join('runs/' + r.name for r in args.runs)} --name {entry.name} --average-from {args.average_from}"

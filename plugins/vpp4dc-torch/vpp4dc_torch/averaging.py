@@ -13,41 +13,14 @@ from __future__ import annotations
 
 import os
 from collections.abc import Mapping, Sequence
-from pathlib import Path
 from typing import TYPE_CHECKING
 
-from vpp4dc.errors import DataFileError, InputError, MissingFileError
+from vpp4dc.errors import InputError
 
 if TYPE_CHECKING:
     import torch
 
-__all__ = ["average_checkpoints", "average_state_dicts", "load_model_state"]
-
-
-def load_model_state(path: str | os.PathLike[str]) -> dict[str, torch.Tensor]:
-    """The network's state dict in a checkpoint: a run's ``step_*.pt`` (its ``"model"``), a
-    ``.pt`` of a plain state dict, or a ``.safetensors`` file. Read with
-    ``torch.load(weights_only=True)`` (never pickle).
-
-    Raises:
-        MissingFileError: no such file.
-        DataFileError: the file holds no tensors by name.
-    """
-    import torch
-
-    p = Path(os.fspath(path))
-    if not p.is_file():
-        raise MissingFileError(f"{p}: no such checkpoint")
-    if p.suffix == ".safetensors":
-        from safetensors.torch import load_file
-
-        return dict(load_file(str(p)))
-    state = torch.load(p, map_location="cpu", weights_only=True)
-    if isinstance(state, dict) and isinstance(state.get("model"), dict):
-        state = state["model"]
-    if not isinstance(state, dict) or not state or not all(isinstance(v, torch.Tensor) for v in state.values()):
-        raise DataFileError(f"{p}: not a checkpoint (expected a state dict of tensors, or a run's step_*.pt)")
-    return dict(state)
+__all__ = ["average_checkpoints", "average_state_dicts"]
 
 
 def average_state_dicts(states: Sequence[Mapping[str, torch.Tensor]],
@@ -85,7 +58,17 @@ def average_state_dicts(states: Sequence[Mapping[str, torch.Tensor]],
 
 
 def average_checkpoints(paths: Sequence[str | os.PathLike[str]]) -> dict[str, torch.Tensor]:
-    """The uniform mean of the networks in these checkpoint files
-    ([`load_model_state`][vpp4dc_torch.averaging.load_model_state], then
-    [`average_state_dicts`][vpp4dc_torch.averaging.average_state_dicts])."""
-    return average_state_dicts([load_model_state(p) for p in paths], names=[os.fspath(p) for p in paths])
+    """The uniform mean of the networks in these checkpoint files: a run's ``step_*.pt`` (its
+    ``"model"``), a plain state dict or ``.safetensors``, each read as every matcher reads weights
+    ([`vpp4dc_torch.common.load_state_dict`][vpp4dc_torch.common.load_state_dict]: ``weights_only=True``, never pickle),
+    then [`average_state_dicts`][vpp4dc_torch.averaging.average_state_dicts].
+
+    Raises:
+        MissingFileError: a file does not exist.
+        PluginError: a file holds no ``{name: tensor}`` state dict.
+        InputError: the files hold different networks.
+    """
+    from .common import load_state_dict
+
+    states = [load_state_dict(p, network="average", where="a vpp4dc train run") for p in paths]
+    return average_state_dicts(states, names=[os.fspath(p) for p in paths])

@@ -43,7 +43,7 @@ def cmd_export(args: argparse.Namespace) -> int:
     else:
         others = ", ".join(f"{name} {status} ({message})" for name, status, message in v.checks if status != "pass")
         print(f"verified: conformance kit {v.passed}/{len(v.checks)} checks passed{'; ' + others if others else ''}; "
-              f"ONNX Runtime vs torch on {' and '.join(f'{h}x{w}' for h, w in (v.frames or (v.frame,)))} frames: "
+              f"ONNX Runtime vs torch on {' and '.join(f'{h}x{w}' for h, w in v.frames)} frames: "
               f"max difference {v.max_diff_px:.2g} px")
         for note in v.notes:
             print(f"note: {note}")

@@ -91,16 +91,19 @@ class Verification:
     Attributes:
         checks: ``(check, status, message)`` of each conformance check run on the ONNX model.
         max_diff_px: largest |ONNX - torch| disparity on the comparison frames, pixels.
-        frame: ``(H, W)`` of the (largest) comparison frame.
+        frames: ``(H, W)`` of every comparison frame (a dynamic model: two), at least one.
         notes: accuracy checks both runtimes fail (the weights', not the export's, property).
-        frames: ``(H, W)`` of every comparison frame (a dynamic model: two).
     """
 
     checks: tuple[tuple[str, str, str], ...]
     max_diff_px: float
-    frame: tuple[int, int]
+    frames: tuple[tuple[int, int], ...] = attrs.field(validator=attrs.validators.min_len(1))
     notes: tuple[str, ...] = ()
-    frames: tuple[tuple[int, int], ...] = ()
+
+    @property
+    def frame(self) -> tuple[int, int]:
+        """``(H, W)`` of the last (largest) comparison frame."""
+        return self.frames[-1]
 
     @property
     def passed(self) -> int:
@@ -378,4 +381,4 @@ def verify_export(model: str | os.PathLike[str], torch_matcher: Any, *, toleranc
             raise PluginError(f"export: ONNX Runtime and torch disagree on a {h}x{w} frame by up to {diff:.3g} px "
                               f"(tolerance {tolerance_px:g} px)")
     checks = tuple((r.check, r.status, r.message) for r in results)
-    return Verification(checks=checks, max_diff_px=diff, frame=sizes[-1], notes=tuple(notes), frames=tuple(sizes))
+    return Verification(checks=checks, max_diff_px=diff, frames=tuple(sizes), notes=tuple(notes))

@@ -39,6 +39,7 @@ from vpp4dc.training.augmentation import (
     ProceduralSource,
     SceneCacheSource,
     StereoSource,
+    TrainingSample,
     TrainingSource,
     VPPAugmentation,
     sample_rng,
@@ -263,13 +264,17 @@ class VPPTrainingSet(torch.utils.data.Dataset):
     def __len__(self) -> int:
         return self.length
 
-    def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
+    def sample(self, i: int) -> TrainingSample:
+        """Item ``i`` as the augmentation made it (its hints and what was drawn included)."""
         if not 0 <= i < self.length:
             raise IndexError(i)
         index = self.offset + int(i)
         rng = sample_rng(self.seed, index, self.stream)
         image, disparity = self.source.frame(rng, index)
-        s = self.augmentation(rng, image, disparity)
+        return self.augmentation(rng, image, disparity)
+
+    def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
+        s = self.sample(i)
 
         def chw(a: np.ndarray) -> torch.Tensor:
             return torch.from_numpy(np.ascontiguousarray(a.transpose(2, 0, 1)))
